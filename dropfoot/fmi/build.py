@@ -1,0 +1,185 @@
+"""Build every FMU of the project from one commit: ``dropfoot build [--out DIR]``.
+
+pythonfmu packages each FMU script with the ``dropfoot`` package under ``resources/``; this module
+then completes the ``modelDescription.xml`` that pythonfmu leaves incomplete:
+
+* ``UnitDefinitions`` and a ``unit`` (and display unit: deg, kPa, ...) on every Real variable,
+* ``ModelStructure/InitialUnknowns`` for the calculated outputs (``fmpy validate`` requires it),
+* the project version (pythonfmu writes the class's ``version``).
+
+Each FMU is written to a temporary file and moved into place, so a failed build leaves no
+half-written FMU behind.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import shutil
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Mapping
+from xml.dom import minidom
+from xml.etree import ElementTree as ET
+
+import dropfoot
+from dropfoot._version import __version__
+from dropfoot.units import unit_def
+
+__all__ = ["FmuSource", "PLANT_FMUS", "build_fmu", "build_all", "patch_model_description",
+           "project_root_fmus"]
+
+PACKAGE_DIR = Path(dropfoot.__file__).resolve().parent
+
+
+def project_root_fmus() -> Path:
+    """Folder holding the FMU scripts (the ``fmus`` package, installed or in the checkout)."""
+    import fmus
+
+    return Path(fmus.__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class FmuSource:
+    """One FMU to build: output file stem, script path relative to ``fmus/`` and slave class."""
+
+    name: str
+    script: str
+    class_path: str
+    """``module:Class`` importable once ``dropfoot`` is importable (for the unit table)."""
+
+
+PLANT_FMUS: tuple[FmuSource, ...] = (
+    FmuSource("muscle", "muscle/dropfoot_muscle_fmu.py", "dropfoot.subsystems:MUSCLE_SUBSYSTEM"),
+    FmuSource("pam_valve", "pam_valve/dropfoot_pam_valve_fmu.py",
+              "dropfoot.subsystems:PAM_VALVE_SUBSYSTEM"),
+    FmuSource("ankle", "ankle/dropfoot_ankle_fmu.py", "dropfoot.subsystems:ANKLE_SUBSYSTEM"),
+)
+
+
+def _load(class_path: str):
+    module_name, attr = class_path.split(":")
+    module = __import__(module_name, fromlist=[attr])
+    return getattr(module, attr)
+
+
+def subsystem_units(subsystem) -> dict[str, tuple[str, str | None]]:
+    """``{fmi_name: (unit, display_unit)}`` for every variable of a subsystem FMU."""
+    from dropfoot.fmi.slave import STATE_PREFIX
+
+    units = {p.name: (p.unit, p.display_unit) for p in subsystem.parameters}
+    units.update({s.name: (s.unit, s.display_unit) for s in subsystem.inputs + subsystem.outputs})
+    units.update({STATE_PREFIX + s.name: (s.unit, s.display_unit) for s in subsystem.states})
+    return units
+
+
+def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str | None]],
+                            version: str = __version__) -> bytes:
+    """Add unit definitions, variable units and initial unknowns to a modelDescription.xml.
+
+    Raises
+    ------
+    KeyError
+        If a Real variable has no unit in ``units`` (every variable must declare one).
+    """
+    root = ET.fromstring(xml_text)
+    root.set("version", version)
+    variables = root.find("ModelVariables")
+    used: dict[str, set[str]] = {}
+    output_indices = []
+    for index, sv in enumerate(variables.findall("ScalarVariable"), start=1):
+        name = sv.get("name")
+        if sv.get("causality") == "output" and sv.get("initial") not in ("exact",):
+            output_indices.append(index)
+        real = sv.find("Real")
+        if real is None:
+            continue
+        if name not in units:
+            raise KeyError(f"variable '{name}' has no unit declared")
+        unit, display = units[name]
+        real.set("unit", unit)
+        used.setdefault(unit, set())
+        if display:
+            if display not in unit_def(unit).display:
+                raise KeyError(f"variable '{name}': display unit '{display}' not defined for "
+                               f"unit '{unit}'")
+            real.set("displayUnit", display)
+            used[unit].add(display)
+
+    unit_defs = ET.Element("UnitDefinitions")
+    for unit in sorted(used):
+        d = unit_def(unit)
+        u_el = ET.SubElement(unit_defs, "Unit", name=unit)
+        if d.exponents is not None:
+            attrs = {k: str(v) for k, v in d.exponents.items()}
+            if d.factor != 1.0:
+                attrs["factor"] = repr(d.factor)
+            ET.SubElement(u_el, "BaseUnit", attrs)
+        for disp, (factor, offset) in d.display.items():
+            attrs = {"name": disp, "factor": repr(factor)}
+            if offset:
+                attrs["offset"] = repr(offset)
+            ET.SubElement(u_el, "DisplayUnit", attrs)
+    # Schema order: ModelExchange/CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories...
+    cosim_index = list(root).index(root.find("CoSimulation"))
+    root.insert(cosim_index + 1, unit_defs)
+
+    structure = root.find("ModelStructure")
+    for old in structure.findall("InitialUnknowns"):
+        structure.remove(old)
+    if output_indices:
+        initial = ET.SubElement(structure, "InitialUnknowns")
+        for index in output_indices:
+            ET.SubElement(initial, "Unknown", index=str(index))
+    pretty = minidom.parseString(ET.tostring(root, encoding="utf-8")).toprettyxml(
+        indent="  ", encoding="UTF-8")
+    return b"\n".join(line for line in pretty.splitlines() if line.strip())
+
+
+def _rewrite_zip_member(fmu: Path, member: str, data: bytes) -> None:
+    tmp = fmu.with_suffix(".tmp")
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            payload = data if item.filename == member else src.read(item.filename)
+            dst.writestr(item.filename, payload)
+    os.replace(tmp, fmu)
+
+
+def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, str | None]],
+              extra_project_files: Iterable[Path] = ()) -> Path:
+    """Build one FMU into ``out_dir/<name>.fmu`` and return its path."""
+    from pythonfmu.builder import FmuBuilder
+
+    script = project_root_fmus() / source.script
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="dropfoot_build_") as tmp:
+        with contextlib.redirect_stdout(io.StringIO()):
+            built = FmuBuilder.build_FMU(
+                script, dest=tmp, project_files=[PACKAGE_DIR, *extra_project_files],
+                canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        built = Path(built)
+        with zipfile.ZipFile(built) as zf:
+            xml = zf.read("modelDescription.xml")
+        _rewrite_zip_member(built, "modelDescription.xml", patch_model_description(xml, units))
+        target = out_dir / f"{source.name}.fmu"
+        staged = out_dir / f".{source.name}.fmu.partial"
+        shutil.copyfile(built, staged)
+        os.replace(staged, target)
+    # pythonfmu leaves the script's folder on sys.path; keep the caller's path clean.
+    with contextlib.suppress(ValueError):
+        sys.path.remove(str(script.parent))
+    return target
+
+
+def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
+    """Build the plant FMUs (and, once they exist, the controllers) into ``out_dir``."""
+    out_dir = Path(out_dir)
+    paths = []
+    for source in PLANT_FMUS:
+        units = subsystem_units(_load(source.class_path))
+        paths.append(build_fmu(source, out_dir, units))
+    return paths

@@ -1,0 +1,9 @@
+"""FMU script of the pneumatic artificial muscle with its two valves (built by ``dropfoot build``)."""
+from dropfoot.fmi.slave import SubsystemSlave
+from dropfoot.subsystems import PAM_VALVE_SUBSYSTEM
+
+
+class DropfootPamValve(SubsystemSlave):
+    """PAM + valves FMU: duty cycles and ankle motion -> pressure, force and torque."""
+
+    subsystem = PAM_VALVE_SUBSYSTEM
