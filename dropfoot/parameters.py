@@ -98,7 +98,7 @@ MUSCLE: tuple[Parameter, ...] = (
        "assumed: middle of the 200-300 us saturation range in PARAMETERS.md", lower=0.0,
        upper=1000.0, lower_open=True),
     _p("u_corner", 5.0, "us", "Width of the C1 rounding of the IRC's two corners",
-       "assumed: numerical smoothing, 2.5 % of the linear range; 0 < u_corner", **POSITIVE),
+       "assumed: numerical smoothing, 2.5 % of the linear range", **POSITIVE),
     _p("omega_n", 16.8, "rad/s", "Natural frequency of the activation dynamics G(s)",
        "Mugge et al. 2010 as tabulated in PMC5664365 [checked]", **POSITIVE),
     _p("zeta", 0.99, "1", "Damping ratio of the activation dynamics G(s)",
@@ -130,7 +130,7 @@ MUSCLE: tuple[Parameter, ...] = (
     _p("fitness_start", 1.0, "1", "Fitness f_it at the start (1 = rested muscle)",
        "assumed: a rested muscle", **FRACTION),
     _p("max_substep", 1e-3, "s", "Largest internal integration substep (RK4)",
-       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_accuracy.py)",
+       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )
 
@@ -199,7 +199,7 @@ PAM_VALVE: tuple[Parameter, ...] = (
     _p("pressure_start", 0.0, "Pa", "Initial PAM pressure (gauge)", "assumed: deflated",
        lower=0.0, upper=800e3, display_unit="kPa"),
     _p("max_substep", 2.5e-4, "s", "Largest internal integration substep (RK4)",
-       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_accuracy.py)",
+       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )
 
@@ -222,13 +222,13 @@ ANKLE: tuple[Parameter, ...] = (
        lower=0.0),
     _p("omega_eps", 0.05, "rad/s", "Width of the tanh regularisation of sgn(theta_dot)",
        "assumed: numerical, small against swing velocities of ~3 rad/s", **POSITIVE),
-    _p("passive_a1", -7.97, "1", "Exponent offset of the dorsiflexion-resisting term",
+    _p("passive_a1", -7.97, "1", "Exponent offset of the plantarflexion-resisting term",
        "Riener & Edrich 1999 [recalled], dorsiflexion-positive form of PARAMETERS.md"),
-    _p("passive_b1", 0.19 / DEG, "1/rad", "Exponent slope of the dorsiflexion-resisting term",
+    _p("passive_b1", 0.19 / DEG, "1/rad", "Exponent slope of the plantarflexion-resisting term",
        "Riener & Edrich 1999 [recalled]: 0.19 per degree", lower=0.0),
-    _p("passive_a2", 2.1, "1", "Exponent offset of the plantarflexion-resisting term",
+    _p("passive_a2", 2.1, "1", "Exponent offset of the dorsiflexion-resisting term",
        "Riener & Edrich 1999 [recalled], dorsiflexion-positive form of PARAMETERS.md"),
-    _p("passive_b2", 0.08 / DEG, "1/rad", "Exponent slope of the plantarflexion-resisting term",
+    _p("passive_b2", 0.08 / DEG, "1/rad", "Exponent slope of the dorsiflexion-resisting term",
        "Riener & Edrich 1999 [recalled]: 0.08 per degree", lower=0.0),
     _p("passive_c", 1.79, "N.m", "Constant offset of the passive moment",
        "Riener & Edrich 1999 [recalled]"),
@@ -237,7 +237,7 @@ ANKLE: tuple[Parameter, ...] = (
     _p("theta_dot_start", 0.0, "rad/s", "Initial ankle angular velocity", "assumed: at rest",
        lower=-50.0, upper=50.0, display_unit="deg/s"),
     _p("max_substep", 1e-3, "s", "Largest internal integration substep (RK4)",
-       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_accuracy.py)",
+       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )
 

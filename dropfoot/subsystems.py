@@ -81,10 +81,10 @@ def _muscle_output(x: Vector, u: Vector, p: Any, ops: Ops) -> list:
 
 
 def _muscle_consistency(p: Any, ops: Ops) -> list[str]:
-    if p.u_saturation - p.u_threshold <= p.u_corner:
+    if p.u_saturation - p.u_threshold <= 2.0 * p.u_corner:
         return [f"parameters 'u_threshold' = {p.u_threshold!r} us and 'u_saturation' = "
-                f"{p.u_saturation!r} us: allowed u_saturation - u_threshold > u_corner "
-                f"({p.u_corner!r} us)"]
+                f"{p.u_saturation!r} us: allowed u_saturation - u_threshold > 2 u_corner "
+                f"({2.0 * p.u_corner!r} us)"]
     return []
 
 

@@ -5,7 +5,7 @@
 * ``B(q) = I``, no Coriolis term for one degree of freedom; ``J(q) h = τ_ext``.
 * ``g_FL``: passive elastic moment of Riener & Edrich (1999) in its dorsiflexion-positive form,
   ``exp(a1 - b1 θ) - exp(a2 + b2 θ) + c`` (θ in rad; the published slopes are per degree).
-* ``g(q)``: gravity of the foot with the shank vertical (swing, or the seated trials of §4.4),
+* ``g(q)``: gravity of the foot with the shank vertical (as in swing; assumed for all uses),
   ``-m g d cos θ`` (plantarflexing).
 * ``g_FV`` and ``F_d``: viscous damping ``b θ̇``; ``F_s sgn(θ̇)`` regularised with tanh.
 

@@ -33,8 +33,8 @@ def recruitment(u: Any, p: Any, ops: Ops) -> Any:
     """Isometric recruitment curve ``h_IRC(u)`` in [0, 1].
 
     Piecewise linear between ``u_threshold`` and ``u_saturation`` [us], with C1 corners of width
-    ``u_corner``: exactly 0 below threshold (no spurious fatigue without stimulation) and exactly 1
-    above saturation.
+    ``u_corner`` inside that range: exactly 0 below threshold (no spurious fatigue without
+    stimulation) and exactly 1 above saturation.
     """
     span = p.u_saturation - p.u_threshold
     return smooth_ramp01((u - p.u_threshold) / span, p.u_corner / span, ops)

@@ -39,11 +39,15 @@ def smooth_pos(x: Any, width: Any, ops: Ops) -> Any:
 
 
 def smooth_ramp01(x: Any, width: Any, ops: Ops) -> Any:
-    """Piecewise-linear saturation ``min(max(x, 0), 1)`` with C1 corners of ``width``.
+    """Piecewise-linear saturation ``min(max(x, 0), 1)`` with C1 corners of ``width`` (< 0.5).
 
-    Exactly 0 for ``x <= 0``, exactly ``x`` on ``[width, 1]`` and exactly 1 for ``x >= 1 + width``.
+    Exactly 0 for ``x <= 0``, exactly ``x`` on ``[width, 1 - width]`` and exactly 1 for
+    ``x >= 1``; monotone and never outside [0, 1]. The upper corner mirrors the lower one
+    (``1 - smooth_pos(1 - x)``): subtracting a second lower corner instead would overshoot 1.
     """
-    return smooth_pos(x, width, ops) - smooth_pos(x - 1.0, width, ops)
+    lower = smooth_pos(x, width, ops)
+    upper = 1.0 - smooth_pos(1.0 - x, width, ops)
+    return ops.if_else(x <= 0.5, lower, upper)
 
 
 def smooth_step01(s: Any, ops: Ops) -> Any:

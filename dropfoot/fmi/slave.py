@@ -28,9 +28,23 @@ from dropfoot.fmi.integrate import rk4_step, substeps
 from dropfoot.parameters import check_ranges
 from dropfoot.subsystems import Subsystem
 
-__all__ = ["SubsystemSlave", "STATE_PREFIX"]
+__all__ = ["SubsystemSlave", "STATE_PREFIX", "pin_script_namespace"]
 
 STATE_PREFIX = "state."
+
+_SCRIPT_NAMESPACES: list[dict] = []
+
+
+def pin_script_namespace(namespace: dict) -> None:
+    """Hold one more reference to an FMU script's module namespace; call with ``globals()``.
+
+    pythonfmu 0.7's binary finds the slave class by re-executing the script inside the module's
+    ``__dict__`` at every ``fmi2Instantiate`` and then releases that borrowed dict with
+    ``Py_DECREF``. A script with no functions of its own (ours: a subclass naming its subsystem)
+    holds too few references to survive that, and the second instance segfaults. The call runs at
+    import and again at every re-execution, adding exactly the reference that is released.
+    """
+    _SCRIPT_NAMESPACES.append(namespace)
 
 
 class SubsystemSlave(Fmi2Slave):
@@ -51,14 +65,21 @@ class SubsystemSlave(Fmi2Slave):
             self.register_variable(Real(par.name, causality=Fmi2Causality.parameter,
                                         variability=Fmi2Variability.fixed,
                                         description=f"{par.description}. Source: {par.source}"))
-        for sig in sub.inputs:
-            setattr(self, sig.name, float(sig.start))
-            self.register_variable(Real(sig.name, causality=Fmi2Causality.input,
-                                        description=sig.description))
-        for sig in sub.outputs:
-            setattr(self, sig.name, float(sig.start))
-            self.register_variable(Real(sig.name, causality=Fmi2Causality.output,
-                                        description=sig.description))
+        self._u = [float(sig.start) for sig in sub.inputs]
+        for i, sig in enumerate(sub.inputs):
+            self.register_variable(
+                Real(sig.name, causality=Fmi2Causality.input, description=sig.description,
+                     getter=lambda i=i: self._u[i], setter=lambda v, i=i: self._set_input(i, v)),
+                nested=False)
+        # Outputs may depend directly on inputs (PAM strain on theta, ...): they are evaluated
+        # from the current state and inputs when read, and cached until an input or state changes.
+        self._y = [float(sig.start) for sig in sub.outputs]
+        self._y_stale = False
+        for i, sig in enumerate(sub.outputs):
+            self.register_variable(
+                Real(sig.name, causality=Fmi2Causality.output, description=sig.description,
+                     getter=lambda i=i: self._output(i), setter=lambda v: None),
+                nested=False)
         self._x = [float(s.start) for s in sub.states]
         for i, sig in enumerate(sub.states):
             self.register_variable(
@@ -71,17 +92,20 @@ class SubsystemSlave(Fmi2Slave):
     # -- helpers -------------------------------------------------------------------------------
     def _set_state(self, index: int, value: float) -> None:
         self._x[index] = float(value)
+        self._y_stale = self._p is not None
+
+    def _set_input(self, index: int, value: float) -> None:
+        self._u[index] = float(value)
+        self._y_stale = self._p is not None
+
+    def _output(self, index: int) -> float:
+        if self._y_stale:
+            self._y = [float(v) for v in self.subsystem.output(self._x, self._u, self._p, MATH)]
+            self._y_stale = False
+        return self._y[index]
 
     def _parameter_values(self) -> dict[str, float]:
         return {par.name: getattr(self, par.name) for par in self.subsystem.parameters}
-
-    def _inputs(self) -> list[float]:
-        return [getattr(self, sig.name) for sig in self.subsystem.inputs]
-
-    def _publish_outputs(self) -> None:
-        values = self.subsystem.output(self._x, self._inputs(), self._p, MATH)
-        for sig, value in zip(self.subsystem.outputs, values):
-            setattr(self, sig.name, float(value))
 
     def _fail(self, problems: list[str]) -> None:
         for msg in problems:
@@ -99,12 +123,12 @@ class SubsystemSlave(Fmi2Slave):
             self._fail(problems)
         self._p = params
         self._x = [float(v) for v in self.subsystem.initial_state(self._p)]
-        self._publish_outputs()
+        self._y_stale = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._p is None:
             self._fail(["do_step called before exit_initialization_mode"])
-        sub, p, u = self.subsystem, self._p, self._inputs()
+        sub, p, u = self.subsystem, self._p, list(self._u)
         bad_inputs = [f"input '{s.name}' = {v!r} is not finite" for s, v in zip(sub.inputs, u)
                       if not math.isfinite(v)]
         if bad_inputs:
@@ -125,5 +149,5 @@ class SubsystemSlave(Fmi2Slave):
                      f"{x}; reduce max_substep or the communication step", Fmi2Status.error)
             return False
         self._x = x
-        self._publish_outputs()
+        self._y_stale = True
         return True

@@ -1,0 +1,95 @@
+"""A small fmpy harness for driving one FMU in the tests (the real master comes with cosim/)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, defaultCallbacks
+
+_EXTRACTED: dict[str, str] = {}
+
+
+class Driven:
+    """One instantiated FMU with its log captured in :attr:`messages`."""
+
+    def __init__(self, fmu: Path, instance: str = "instance", params: dict | None = None):
+        key = str(fmu)
+        if key not in _EXTRACTED:
+            _EXTRACTED[key] = extract(key)
+        self.md = read_model_description(key)
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.messages: list[tuple[int, str]] = []
+
+        def log(env, name, status, category, message):
+            self.messages.append((status, message.decode(errors="replace")))
+
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(log)
+        self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        self._callbacks.freeMemory = defaultCallbacks.freeMemory
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=_EXTRACTED[key],
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName=instance)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+        if params:
+            self.set(params)
+        self.time = 0.0
+
+    def initialize(self) -> "Driven":
+        self.slave.exitInitializationMode()
+        return self
+
+    def set(self, values: dict) -> None:
+        self.slave.setReal([self.vr[k] for k in values], [float(v) for v in values.values()])
+
+    def get(self, names) -> list[float]:
+        return self.slave.getReal([self.vr[n] for n in names])
+
+    def step(self, h: float) -> None:
+        self.slave.doStep(currentCommunicationPoint=self.time, communicationStepSize=h)
+        self.time += h
+
+    def run(self, inputs: np.ndarray, input_names, output_names, h: float) -> np.ndarray:
+        """Apply row k of ``inputs`` over step k; return outputs at t=0 and after every step.
+
+        Outputs at step k are read with the inputs of the step that just ended, as the
+        reference simulator reports them.
+        """
+        self.set(dict(zip(input_names, inputs[0])))
+        rows = [self.get(output_names)]
+        for u in inputs:
+            self.set(dict(zip(input_names, u)))
+            self.step(h)
+            rows.append(self.get(output_names))
+        return np.array(rows)
+
+    def close(self) -> None:
+        self.slave.terminate()
+        self.slave.freeInstance()
+
+
+def scenario(name: str, duration: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Time grid and held inputs that exercise a subsystem (transients, saturation, motion)."""
+    t = np.arange(int(round(duration / h))) * h
+    theta = 0.3 * np.sin(2 * math.pi * 0.9 * t) - 0.1
+    theta_dot = 0.3 * 2 * math.pi * 0.9 * np.cos(2 * math.pi * 0.9 * t)
+    if name == "muscle":
+        pulse = np.where((t % 1.0) < 0.5, 260.0, 0.0) * np.minimum(1.0, t / 0.3)
+        u = np.column_stack([pulse, theta, theta_dot])
+    elif name == "pam_valve":
+        phase = t % 1.2
+        inflate = np.where(phase < 0.4, 1.0, np.where(phase < 0.5, 0.5, 0.0))
+        exhaust = np.where(phase >= 0.7, 1.0, 0.0)
+        u = np.column_stack([inflate, exhaust, theta, theta_dot])
+    elif name == "ankle":
+        fes = np.where((t % 1.0) < 0.4, 9.0, 0.0)
+        pam = 4.0 * (1 + np.sin(2 * math.pi * 0.7 * t))
+        ext = np.where((t % 2.0) < 1.0, -2.0, 1.0)
+        u = np.column_stack([fes, pam, ext])
+    else:
+        raise KeyError(name)
+    return np.append(t, duration), u

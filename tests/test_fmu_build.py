@@ -1,0 +1,98 @@
+"""The built FMUs: FMI validity, units, version, and the documented interface contract."""
+from __future__ import annotations
+
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+
+from dropfoot._version import __version__
+from dropfoot.subsystems import SUBSYSTEMS
+
+NAMES = ["muscle", "pam_valve", "ankle"]
+
+# The interface contract of issue 2 (docs/interface.md): name -> (causality, unit).
+CONTRACT = {
+    "muscle": {"pulse_width": ("input", "us"), "theta": ("input", "rad"),
+               "theta_dot": ("input", "rad/s"), "torque": ("output", "N.m"),
+               "activation": ("output", "1"), "fitness": ("output", "1"),
+               "f_min": ("parameter", "1"), "lambda_f": ("parameter", "1"),
+               "tau_fat": ("parameter", "s"), "tau_rec": ("parameter", "s"),
+               "moment_arm": ("parameter", "m")},
+    "pam_valve": {"valve_inflate": ("input", "1"), "valve_exhaust": ("input", "1"),
+                  "theta": ("input", "rad"), "theta_dot": ("input", "rad/s"),
+                  "pressure": ("output", "Pa"), "force": ("output", "N"),
+                  "torque": ("output", "N.m"), "strain": ("output", "1"),
+                  "r0": ("parameter", "m"), "l0": ("parameter", "m"),
+                  "alpha0": ("parameter", "rad"), "k_shape": ("parameter", "1"),
+                  "l_s": ("parameter", "m"), "l_f": ("parameter", "m"),
+                  "theta0": ("parameter", "rad"), "p_supply": ("parameter", "Pa"),
+                  "m1": ("parameter", "kg/(s.Pa0.5)"), "m2": ("parameter", "kg/(s.Pa0.5)"),
+                  "m3": ("parameter", "kg/(s.Pa0.5)"), "m4": ("parameter", "kg/(s.Pa0.5)")},
+    "ankle": {"torque_fes": ("input", "N.m"), "torque_pam": ("input", "N.m"),
+              "torque_ext": ("input", "N.m"), "theta": ("output", "rad"),
+              "theta_dot": ("output", "rad/s")},
+}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fmpy_validate_reports_no_problem(fmu_dir, name):
+    """`fmpy validate` finds nothing wrong with any FMU."""
+    assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_interface_contract(fmu_dir, name):
+    """Names, causality and units are exactly the documented contract."""
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    variables = {v.name: v for v in md.modelVariables}
+    for var, (causality, unit) in CONTRACT[name].items():
+        assert var in variables, f"{name}.fmu lacks {var}"
+        assert variables[var].causality == causality, var
+        assert variables[var].unit == unit, var
+    inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+    outputs = {v.name for v in md.modelVariables if v.causality == "output"}
+    assert inputs == {k for k, (c, _) in CONTRACT[name].items() if c == "input"}
+    assert outputs == {k for k, (c, _) in CONTRACT[name].items() if c == "output"}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_variable_has_a_defined_unit_and_description(fmu_dir, name):
+    """Every Real variable declares a unit from UnitDefinitions and a description."""
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    defined = {u.name: u for u in md.unitDefinitions}
+    for v in md.modelVariables:
+        assert v.unit in defined, v.name
+        assert v.description, v.name
+        if v.displayUnit:
+            assert v.displayUnit in {d.name for d in defined[v.unit].displayUnits}
+
+
+def test_display_units_for_angles_and_pressure(fmu_dir):
+    """Angles display in degrees and pressure in kPa."""
+    pam = {v.name: v for v in read_model_description(str(fmu_dir / "pam_valve.fmu")).modelVariables}
+    ankle = {v.name: v for v in read_model_description(str(fmu_dir / "ankle.fmu")).modelVariables}
+    assert pam["pressure"].displayUnit == "kPa"
+    assert pam["p_supply"].displayUnit == "kPa"
+    assert pam["theta"].displayUnit == "deg"
+    assert ankle["theta"].displayUnit == "deg"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_parameters_are_fmi_parameters_with_default_start(fmu_dir, name):
+    """Every model parameter of the table is an FMI parameter whose start is its default."""
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    variables = {v.name: v for v in md.modelVariables}
+    for par in SUBSYSTEMS[name].parameters:
+        v = variables[par.name]
+        assert v.causality == "parameter"
+        assert float(v.start) == pytest.approx(par.default, rel=1e-15)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_version_and_state_capabilities(fmu_dir, name):
+    """The project version is stamped and FMU state can be got, set and serialised."""
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    assert md.version == __version__
+    assert md.coSimulation.canGetAndSetFMUstate
+    assert md.coSimulation.canSerializeFMUstate
+    assert md.defaultExperiment is not None

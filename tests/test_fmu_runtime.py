@@ -1,0 +1,131 @@
+"""The plant FMUs at run time: rollback, many instances, bad parameters, accuracy, reference."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from fmpy.fmi1 import FMICallException
+
+from dropfoot.parameters import defaults
+from dropfoot.reference import simulate_subsystem
+from dropfoot.subsystems import SUBSYSTEMS
+from fmu_harness import Driven, scenario
+
+NAMES = ["muscle", "pam_valve", "ankle"]
+
+
+def _io(name):
+    sub = SUBSYSTEMS[name]
+    return [s.name for s in sub.inputs], [s.name for s in sub.outputs]
+
+
+def _states(name):
+    return ["state." + s.name for s in SUBSYSTEMS[name].states]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_rollback_restores_all_internal_state(fmu_dir, name):
+    """Get FMU state, step on, set it back: the replay reproduces outputs and states exactly."""
+    inputs, outputs = _io(name)
+    t, u = scenario(name, 2.0, 0.01)
+    fmu = Driven(fmu_dir / f"{name}.fmu").initialize()
+    fmu.run(u[:100], inputs, outputs, 0.01)
+    saved = fmu.slave.getFMUstate()
+    saved_time = fmu.time
+    first = fmu.run(u[100:], inputs, outputs + _states(name), 0.01)
+    fmu.slave.setFMUstate(saved)
+    fmu.time = saved_time
+    replay = fmu.run(u[100:], inputs, outputs + _states(name), 0.01)
+    assert np.ptp(first[:, 0]) > 0, "scenario must move the first output"
+    np.testing.assert_array_equal(first, replay)
+    fmu.close()
+
+
+def test_all_fmus_two_instances_each_in_one_process(fmu_dir):
+    """Two instances of every FMU coexist; each follows its own inputs independently."""
+    runs = {}
+    live = []
+    for name in NAMES:
+        for k, scale in enumerate((1.0, 0.5)):
+            live.append((name, scale, Driven(fmu_dir / f"{name}.fmu", f"{name}{k}").initialize()))
+    for name, scale, fmu in live:
+        inputs, outputs = _io(name)
+        t, u = scenario(name, 1.5, 0.01)
+        runs[(name, scale)] = fmu.run(u * scale, inputs, outputs, 0.01)
+    for name in NAMES:
+        inputs, _ = _io(name)
+        t, u = scenario(name, 1.5, 0.01)
+        ref = simulate_subsystem(SUBSYSTEMS[name], t, u * 0.5, rtol=1e-9, atol=1e-9)
+        first_output = f"{name}.{SUBSYSTEMS[name].outputs[0].name}"
+        np.testing.assert_allclose(runs[(name, 0.5)][:, 0], ref[first_output], rtol=1e-4,
+                                   atol=1e-6 * np.abs(ref[first_output]).max())
+        assert not np.allclose(runs[(name, 1.0)][:, 0], runs[(name, 0.5)][:, 0])
+    for *_, fmu in live:
+        fmu.close()
+
+
+BAD = [
+    ("muscle", "tau_fat", -1.0),
+    ("muscle", "tau_rec", 0.0),
+    ("muscle", "f_min", math.nan),
+    ("pam_valve", "r0", 0.0),
+    ("pam_valve", "r0", -0.004),
+    ("pam_valve", "alpha0", math.radians(60.0)),
+    ("pam_valve", "v0", math.nan),
+    ("ankle", "inertia", -0.02),
+    ("ankle", "damping", math.inf),
+]
+
+
+@pytest.mark.parametrize("name,param,value", BAD)
+def test_bad_parameter_refused_at_initialisation(fmu_dir, name, param, value):
+    """A bad parameter makes exitInitializationMode fail; the log names it and its range."""
+    fmu = Driven(fmu_dir / f"{name}.fmu", params={param: value})
+    with pytest.raises(FMICallException):
+        fmu.initialize()
+    errors = [msg for status, msg in fmu.messages if status >= 3]  # fmi2Error or fmi2Fatal
+    assert any(f"'{param}'" in m and "allowed" in m for m in errors), fmu.messages
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_good_parameters_initialise_without_error(fmu_dir, name):
+    """Defaults pass the same checks (the refusal above is specific)."""
+    fmu = Driven(fmu_dir / f"{name}.fmu", params=defaults(SUBSYSTEMS[name].parameters))
+    fmu.initialize()
+    assert not [m for s, m in fmu.messages if s >= 3]
+    fmu.close()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_halving_the_substep_changes_outputs_by_less_than_0_1_percent(fmu_dir, name):
+    """The default internal substep is converged: halving it moves every output < 0.1 %."""
+    inputs, outputs = _io(name)
+    h = 0.01  # a coarse communication step, so that several substeps are taken
+    t, u = scenario(name, 3.0, h)
+    default = SUBSYSTEMS[name].parameters
+    max_substep = {p.name: p.default for p in default}["max_substep"]
+    coarse = Driven(fmu_dir / f"{name}.fmu").initialize().run(u, inputs, outputs, h)
+    fine = Driven(fmu_dir / f"{name}.fmu", params={"max_substep": max_substep / 2}
+                  ).initialize().run(u, inputs, outputs, h)
+    for j, out in enumerate(outputs):
+        scale = np.abs(fine[:, j]).max()
+        if scale == 0:
+            continue
+        change = np.abs(coarse[:, j] - fine[:, j]).max() / scale
+        assert change < 1e-3, f"{name}.{out}: {change:.2e}"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fmu_matches_monolithic_reference_subsystem(fmu_dir, name):
+    """Each FMU agrees with the reference's matching subsystem under the same held inputs."""
+    inputs, outputs = _io(name)
+    h = 1e-3 if name == "pam_valve" else 5e-3
+    t, u = scenario(name, 2.5, h)
+    got = Driven(fmu_dir / f"{name}.fmu").initialize().run(u, inputs, outputs, h)
+    ref = simulate_subsystem(SUBSYSTEMS[name], t, u)
+    for j, out in enumerate(outputs):
+        expected = ref[f"{name}.{out}"]
+        scale = max(np.abs(expected).max(), 1e-12)
+        err = np.abs(got[:, j] - expected).max() / scale
+        assert err < 2e-4, f"{name}.{out}: relative error {err:.2e}"
