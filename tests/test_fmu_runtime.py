@@ -129,3 +129,17 @@ def test_fmu_matches_monolithic_reference_subsystem(fmu_dir, name):
         scale = max(np.abs(expected).max(), 1e-12)
         err = np.abs(got[:, j] - expected).max() / scale
         assert err < 2e-4, f"{name}.{out}: relative error {err:.2e}"
+
+
+def test_outputs_follow_inputs_without_a_step(fmu_dir):
+    """Direct feedthrough: PAM strain reflects a new theta as soon as it is set (no stale output)."""
+    from dropfoot.backend import MATH
+    from dropfoot.equations.pam import strain
+    from dropfoot.parameters import PAM_VALVE, make_params
+
+    fmu = Driven(fmu_dir / "pam_valve.fmu").initialize()
+    p = make_params(PAM_VALVE)
+    for theta in (-0.3, 0.0, 0.08):
+        fmu.set({"theta": theta})
+        assert fmu.get(["strain"])[0] == pytest.approx(strain(theta, p, MATH), rel=1e-14)
+    fmu.close()
