@@ -129,7 +129,7 @@ MUSCLE: tuple[Parameter, ...] = (
        "assumed: a few rad/s, the order of swing dorsiflexion velocity", **POSITIVE),
     _p("fitness_start", 1.0, "1", "Fitness f_it at the start (1 = rested muscle)",
        "assumed: a rested muscle", **FRACTION),
-    _p("max_substep", 1e-3, "s", "Largest internal integration substep (RK4)",
+    _p("max_substep", 5e-3, "s", "Largest internal integration substep (RK4)",
        "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )
@@ -198,7 +198,7 @@ PAM_VALVE: tuple[Parameter, ...] = (
        "assumed: numerical; relief valve at p_supply, tube collapse at 0 gauge", **POSITIVE),
     _p("pressure_start", 0.0, "Pa", "Initial PAM pressure (gauge)", "assumed: deflated",
        lower=0.0, upper=800e3, display_unit="kPa"),
-    _p("max_substep", 2.5e-4, "s", "Largest internal integration substep (RK4)",
+    _p("max_substep", 5e-4, "s", "Largest internal integration substep (RK4)",
        "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )

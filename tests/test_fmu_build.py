@@ -96,3 +96,18 @@ def test_version_and_state_capabilities(fmu_dir, name):
     assert md.coSimulation.canGetAndSetFMUstate
     assert md.coSimulation.canSerializeFMUstate
     assert md.defaultExperiment is not None
+
+
+def test_all_fmus_carry_the_same_build_commit(fmu_dir):
+    """Built from one commit: every FMU's vendor annotation names the same source commit."""
+    import zipfile
+    from xml.etree import ElementTree as ET
+
+    commits = set()
+    for name in NAMES:
+        with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as zf:
+            root = ET.fromstring(zf.read("modelDescription.xml"))
+        build = root.find("VendorAnnotations/Tool[@name='dropfoot']/Build")
+        assert build is not None and build.get("version") == __version__
+        commits.add(build.get("commit"))
+    assert len(commits) == 1 and "" not in commits

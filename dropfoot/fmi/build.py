@@ -5,7 +5,8 @@ then completes the ``modelDescription.xml`` that pythonfmu leaves incomplete:
 
 * ``UnitDefinitions`` and a ``unit`` (and display unit: deg, kPa, ...) on every Real variable,
 * ``ModelStructure/InitialUnknowns`` for the calculated outputs (``fmpy validate`` requires it),
-* the project version (pythonfmu writes the class's ``version``).
+* the project version (pythonfmu writes the class's ``version``) and, in a vendor annotation,
+  the git commit the FMUs were built from (``-dirty`` when the work tree had changes).
 
 Each FMU is written to a temporary file and moved into place, so a failed build leaves no
 half-written FMU behind.
@@ -60,6 +61,21 @@ PLANT_FMUS: tuple[FmuSource, ...] = (
 )
 
 
+def source_commit() -> str:
+    """Git commit of the checkout being built (``unknown`` outside a git work tree)."""
+    import subprocess
+
+    def run(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=PACKAGE_DIR, capture_output=True, text=True,
+                              check=True, timeout=10).stdout.strip()
+
+    try:
+        commit = run("rev-parse", "HEAD")
+        return commit + ("-dirty" if run("status", "--porcelain") else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def _load(class_path: str):
     module_name, attr = class_path.split(":")
     module = __import__(module_name, fromlist=[attr])
@@ -77,7 +93,7 @@ def subsystem_units(subsystem) -> dict[str, tuple[str, str | None]]:
 
 
 def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str | None]],
-                            version: str = __version__) -> bytes:
+                            version: str = __version__, commit: str = "unknown") -> bytes:
     """Add unit definitions, variable units and initial unknowns to a modelDescription.xml.
 
     Raises
@@ -127,6 +143,12 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
     cosim_index = list(root).index(root.find("CoSimulation"))
     root.insert(cosim_index + 1, unit_defs)
 
+    # Schema order: ... LogCategories, DefaultExperiment, VendorAnnotations, ModelVariables ...
+    vendor = ET.Element("VendorAnnotations")
+    tool = ET.SubElement(vendor, "Tool", name="dropfoot")
+    ET.SubElement(tool, "Build", version=version, commit=commit)
+    root.insert(list(root).index(variables), vendor)
+
     structure = root.find("ModelStructure")
     for old in structure.findall("InitialUnknowns"):
         structure.remove(old)
@@ -149,7 +171,7 @@ def _rewrite_zip_member(fmu: Path, member: str, data: bytes) -> None:
 
 
 def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, str | None]],
-              extra_project_files: Iterable[Path] = ()) -> Path:
+              extra_project_files: Iterable[Path] = (), commit: str | None = None) -> Path:
     """Build one FMU into ``out_dir/<name>.fmu`` and return its path."""
     from pythonfmu.builder import FmuBuilder
 
@@ -164,7 +186,8 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
         built = Path(built)
         with zipfile.ZipFile(built) as zf:
             xml = zf.read("modelDescription.xml")
-        _rewrite_zip_member(built, "modelDescription.xml", patch_model_description(xml, units))
+        xml = patch_model_description(xml, units, commit=commit or source_commit())
+        _rewrite_zip_member(built, "modelDescription.xml", xml)
         target = out_dir / f"{source.name}.fmu"
         staged = out_dir / f".{source.name}.fmu.partial"
         shutil.copyfile(built, staged)
@@ -178,8 +201,9 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
 def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
     """Build the plant FMUs (and, once they exist, the controllers) into ``out_dir``."""
     out_dir = Path(out_dir)
+    commit = source_commit()  # one commit for all: FMUs that bundle different code must not mix
     paths = []
     for source in PLANT_FMUS:
         units = subsystem_units(_load(source.class_path))
-        paths.append(build_fmu(source, out_dir, units))
+        paths.append(build_fmu(source, out_dir, units, commit=commit))
     return paths
