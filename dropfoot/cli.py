@@ -19,16 +19,16 @@ class UserError(Exception):
     """A mistake in what the user asked for; printed without a traceback."""
 
 
-def _parse_assignments(items: Sequence[str]) -> dict[str, float]:
+def _parse_assignments(items: Sequence[str], option: str) -> dict[str, float]:
     values = {}
     for item in items:
         name, sep, text = item.partition("=")
         if not sep or not name:
-            raise UserError(f"--set expects NAME=VALUE, got '{item}'")
+            raise UserError(f"{option} expects NAME=VALUE, got '{item}'")
         try:
             values[name.strip()] = float(text)
         except ValueError:
-            raise UserError(f"--set {name}: '{text}' is not a number") from None
+            raise UserError(f"{option} {name}: '{text}' is not a number") from None
     return values
 
 
@@ -71,17 +71,17 @@ def _cmd_size_pam(args: argparse.Namespace) -> int:
     from dropfoot.parameters import ParameterError
     from dropfoot.statics import check_pam_size, minimal_pam_radius
 
-    pam = _parse_assignments(args.pam)
-    ankle = _parse_assignments(args.ankle)
+    pam = _parse_assignments(args.pam, "--pam")
+    ankle = _parse_assignments(args.ankle, "--ankle")
     try:
         check = check_pam_size(None if args.r0_mm is None else args.r0_mm * 1e-3, pam, ankle)
-        print(check.describe())
-        try:
-            print(f"smallest radius that satisfies it: {minimal_pam_radius(pam, ankle) * 1e3:.2f} mm")
-        except ValueError as exc:
-            print(f"no radius satisfies it: {exc}")
-    except ParameterError as exc:
+    except (ParameterError, ValueError) as exc:  # out-of-range values, or no equilibrium
         raise UserError(str(exc)) from None
+    print(check.describe())
+    try:
+        print(f"smallest radius that satisfies it: {minimal_pam_radius(pam, ankle) * 1e3:.2f} mm")
+    except ValueError as exc:
+        print(f"no radius satisfies it: {exc}")
     return 0 if check.satisfied else 1
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from dropfoot.backend import MATH
-from dropfoot.parameters import make_params
+from dropfoot.parameters import ParameterError, make_params
 from dropfoot.subsystems import ANKLE_SUBSYSTEM, MUSCLE_SUBSYSTEM, PAM_VALVE_SUBSYSTEM, Subsystem
 
 __all__ = ["SimulationResult", "simulate_subsystem", "PlantControl", "plant_params",
@@ -121,7 +121,11 @@ def plant_params(overrides: Mapping[str, Mapping[str, float]] | None = None
     unknown = set(overrides) - {s.name for s in _PLANT}
     if unknown:
         raise KeyError(f"unknown subsystem(s) {sorted(unknown)}; known: muscle, pam_valve, ankle")
-    return {s.name: make_params(s.parameters, overrides.get(s.name)) for s in _PLANT}
+    params = {s.name: make_params(s.parameters, overrides.get(s.name)) for s in _PLANT}
+    problems = [msg for s in _PLANT for msg in s.consistency(params[s.name], MATH)]
+    if problems:  # the same checks the FMUs make at initialisation
+        raise ParameterError(problems)
+    return params
 
 
 def _plant_outputs(xm, xp, xa, c: PlantControl, params) -> dict[str, float]:
@@ -188,6 +192,8 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
     else:
         n_ctrl = int(round(t_end / control_period))
         breaks = np.union1d(sample_times, np.linspace(0.0, n_ctrl * control_period, n_ctrl + 1))
+        # Grid points that coincide up to round-off would make zero-length intervals.
+        breaks = breaks[np.concatenate(([True], np.diff(breaks) > 1e-9))]
     rows: dict[str, list[float]] = {}
 
     def measured(yv) -> dict[str, float]:

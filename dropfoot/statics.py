@@ -45,11 +45,22 @@ def static_equilibrium(p_ankle: SimpleNamespace,
 
     The passive moment is strictly decreasing and dominates at the bracket ends, so the root is
     bracketed and unique for the torques met here (PAM torque decreases with dorsiflexion).
+
+    Raises
+    ------
+    ValueError
+        If the net moment does not change sign over -80..60 deg (no equilibrium in range).
     """
     def total(theta: float) -> float:
         return (ankle.passive_moment(theta, p_ankle, MATH) + ankle.gravity_moment(theta, p_ankle, MATH)
                 + torque(theta))
 
+    low, high = total(_SEARCH[0]), total(_SEARCH[1])
+    if not (low > 0.0 > high):
+        raise ValueError(
+            f"no static equilibrium between {math.degrees(_SEARCH[0]):.0f} and "
+            f"{math.degrees(_SEARCH[1]):.0f} deg: the net moment is {low:.3g} N.m at the lower "
+            f"and {high:.3g} N.m at the upper end (check the ankle parameters)")
     return brentq(total, *_SEARCH, xtol=1e-12)
 
 
