@@ -143,3 +143,16 @@ def test_outputs_follow_inputs_without_a_step(fmu_dir):
         fmu.set({"theta": theta})
         assert fmu.get(["strain"])[0] == pytest.approx(strain(theta, p, MATH), rel=1e-14)
     fmu.close()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_non_finite_input_discards_the_step_and_says_why(fmu_dir, name):
+    """A NaN input is never integrated: fmi2DoStep returns fmi2Discard and the log names it."""
+    inputs, _ = _io(name)
+    fmu = Driven(fmu_dir / f"{name}.fmu").initialize()
+    fmu.set({inputs[-1]: math.nan})
+    with pytest.raises(FMICallException) as info:
+        fmu.step(0.01)
+    assert info.value.status == 2  # fmi2Discard
+    assert any(f"'{inputs[-1]}'" in m and "not finite" in m for _, m in fmu.messages)
+    fmu.close()

@@ -45,12 +45,12 @@ def project_root_fmus() -> Path:
 
 @dataclass(frozen=True)
 class FmuSource:
-    """One FMU to build: output file stem, script path relative to ``fmus/`` and slave class."""
+    """One FMU to build: output file stem, script path relative to ``fmus/``, and its subsystem."""
 
     name: str
     script: str
-    class_path: str
-    """``module:Class`` importable once ``dropfoot`` is importable (for the unit table)."""
+    subsystem: str
+    """``module:attribute`` of the :class:`~dropfoot.subsystems.Subsystem` (for the unit table)."""
 
 
 PLANT_FMUS: tuple[FmuSource, ...] = (
@@ -76,8 +76,8 @@ def source_commit() -> str:
         return "unknown"
 
 
-def _load(class_path: str):
-    module_name, attr = class_path.split(":")
+def _load(path: str):
+    module_name, attr = path.split(":")
     module = __import__(module_name, fromlist=[attr])
     return getattr(module, attr)
 
@@ -204,6 +204,6 @@ def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
     commit = source_commit()  # one commit for all: FMUs that bundle different code must not mix
     paths = []
     for source in PLANT_FMUS:
-        units = subsystem_units(_load(source.class_path))
+        units = subsystem_units(_load(source.subsystem))
         paths.append(build_fmu(source, out_dir, units, commit=commit))
     return paths
