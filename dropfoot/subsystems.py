@@ -51,6 +51,18 @@ class Subsystem:
     """Problems between parameters that single ranges cannot express (empty when consistent)."""
     project: Callable[[list, Any], list] = field(default=lambda x, p: x)
     """Clip a state onto its invariant set after a numerical step (round-off guard only)."""
+    feedthrough: dict[str, tuple[str, ...]] | None = None
+    """Inputs each output depends on directly (no state in between); ``None``: all inputs.
+
+    Written into ``ModelStructure/Outputs`` so that a master can order the exchange at a
+    communication point and find algebraic loops."""
+
+    def direct_dependencies(self) -> dict[str, tuple[str, ...]]:
+        """``{output: inputs it depends on directly}`` for every output."""
+        every = tuple(s.name for s in self.inputs)
+        table = self.feedthrough or {}
+        return {s.name: table.get(s.name, every) if self.feedthrough is not None else every
+                for s in self.outputs}
 
 
 def clip01(value: Any, ops: Ops) -> Any:
@@ -111,6 +123,7 @@ MUSCLE_SUBSYSTEM = Subsystem(
     derivatives=_muscle_derivatives,
     output=_muscle_output,
     consistency=_muscle_consistency,
+    feedthrough={"torque": ("theta", "theta_dot"), "activation": (), "fitness": ()},
 )
 
 
@@ -186,6 +199,8 @@ PAM_VALVE_SUBSYSTEM = Subsystem(
     output=_pam_output,
     consistency=_pam_consistency,
     project=_pam_project,
+    feedthrough={"pressure": (), "force": ("theta", "theta_dot"),
+                 "torque": ("theta", "theta_dot"), "strain": ("theta",)},
 )
 
 
@@ -223,6 +238,7 @@ ANKLE_SUBSYSTEM = Subsystem(
     initial_state=_ankle_initial,
     derivatives=_ankle_derivatives,
     output=_ankle_output,
+    feedthrough={"theta": (), "theta_dot": ()},
 )
 
 SUBSYSTEMS: dict[str, Subsystem] = {

@@ -111,3 +111,16 @@ def test_all_fmus_carry_the_same_build_commit(fmu_dir):
         assert build is not None and build.get("version") == __version__
         commits.add(build.get("commit"))
     assert len(commits) == 1 and "" not in commits
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_output_dependencies_declare_direct_feedthrough(fmu_dir, name):
+    """ModelStructure lists exactly the inputs each output depends on directly (ankle angle: none,
+    so a master can break the actuator-ankle loop at the ankle)."""
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    declared = {u.variable.name: sorted(d.name for d in (u.dependencies or []))
+                for u in md.outputs}
+    expected = {k: sorted(v) for k, v in SUBSYSTEMS[name].direct_dependencies().items()}
+    assert declared == expected
+    if name == "ankle":
+        assert all(not deps for deps in declared.values())

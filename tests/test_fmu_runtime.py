@@ -156,3 +156,23 @@ def test_non_finite_input_discards_the_step_and_says_why(fmu_dir, name):
     assert info.value.status == 2  # fmi2Discard
     assert any(f"'{inputs[-1]}'" in m and "not finite" in m for _, m in fmu.messages)
     fmu.close()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_declared_feedthrough_is_sound(fmu_dir, name):
+    """An output not declared to depend on an input does not move when only that input moves."""
+    inputs, outputs = _io(name)
+    t, u = scenario(name, 0.6, 0.01)
+    fmu = Driven(fmu_dir / f"{name}.fmu").initialize()
+    fmu.run(u, inputs, outputs, 0.01)  # leave the initial state
+    deps = SUBSYSTEMS[name].direct_dependencies()
+    for inp in inputs:
+        before = dict(zip(outputs, fmu.get(outputs)))
+        old = fmu.get([inp])[0]
+        fmu.set({inp: old + 0.37})
+        after = dict(zip(outputs, fmu.get(outputs)))
+        fmu.set({inp: old})
+        for out in outputs:
+            if inp not in deps[out]:
+                assert after[out] == before[out], f"{out} moved with {inp}"
+    fmu.close()

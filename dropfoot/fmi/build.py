@@ -22,7 +22,7 @@ import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Iterable, Mapping, Sequence
 from xml.dom import minidom
 from xml.etree import ElementTree as ET
 
@@ -93,8 +93,12 @@ def subsystem_units(subsystem) -> dict[str, tuple[str, str | None]]:
 
 
 def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str | None]],
-                            version: str = __version__, commit: str = "unknown") -> bytes:
+                            version: str = __version__, commit: str = "unknown",
+                            dependencies: Mapping[str, Sequence[str]] | None = None) -> bytes:
     """Add unit definitions, variable units and initial unknowns to a modelDescription.xml.
+
+    ``dependencies`` maps outputs to the inputs they depend on directly; it is written into
+    ``ModelStructure/Outputs`` (absent: pythonfmu's default, every output depends on everything).
 
     Raises
     ------
@@ -150,6 +154,14 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
     root.insert(list(root).index(variables), vendor)
 
     structure = root.find("ModelStructure")
+    if dependencies is not None:
+        index_of = {sv.get("name"): i for i, sv in
+                    enumerate(variables.findall("ScalarVariable"), start=1)}
+        by_index = {i: n for n, i in index_of.items()}
+        for unknown in structure.findall("Outputs/Unknown"):
+            inputs = dependencies[by_index[int(unknown.get("index"))]]
+            unknown.set("dependencies", " ".join(str(index_of[n]) for n in inputs))
+            unknown.set("dependenciesKind", " ".join("dependent" for _ in inputs))
     for old in structure.findall("InitialUnknowns"):
         structure.remove(old)
     if output_indices:
@@ -171,7 +183,8 @@ def _rewrite_zip_member(fmu: Path, member: str, data: bytes) -> None:
 
 
 def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, str | None]],
-              extra_project_files: Iterable[Path] = (), commit: str | None = None) -> Path:
+              extra_project_files: Iterable[Path] = (), commit: str | None = None,
+              dependencies: Mapping[str, Sequence[str]] | None = None) -> Path:
     """Build one FMU into ``out_dir/<name>.fmu`` and return its path."""
     from pythonfmu.builder import FmuBuilder
 
@@ -186,7 +199,8 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
         built = Path(built)
         with zipfile.ZipFile(built) as zf:
             xml = zf.read("modelDescription.xml")
-        xml = patch_model_description(xml, units, commit=commit or source_commit())
+        xml = patch_model_description(xml, units, commit=commit or source_commit(),
+                                      dependencies=dependencies)
         _rewrite_zip_member(built, "modelDescription.xml", xml)
         target = out_dir / f"{source.name}.fmu"
         staged = out_dir / f".{source.name}.fmu.partial"
@@ -204,6 +218,7 @@ def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
     commit = source_commit()  # one commit for all: FMUs that bundle different code must not mix
     paths = []
     for source in PLANT_FMUS:
-        units = subsystem_units(_load(source.subsystem))
-        paths.append(build_fmu(source, out_dir, units, commit=commit))
+        subsystem = _load(source.subsystem)
+        paths.append(build_fmu(source, out_dir, subsystem_units(subsystem), commit=commit,
+                               dependencies=subsystem.direct_dependencies()))
     return paths
