@@ -103,8 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("params", help="print the parameter tables with units and sources",
                        description="Print every model parameter with default, unit, allowed "
                                    "range and source as Markdown.")
-    p.add_argument("subsystem", nargs="?", choices=["muscle", "pam_valve", "ankle"],
-                   help="only this subsystem's table")
+    from dropfoot.parameters import ALL_TABLES
+
+    p.add_argument("subsystem", nargs="?", choices=list(ALL_TABLES),
+                   help="only this table")
     p.set_defaults(func=_cmd_params)
 
     p = sub.add_parser("docs", help="regenerate docs/interface.md and docs/parameters.md",

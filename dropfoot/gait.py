@@ -12,7 +12,7 @@ from importlib import resources
 
 import numpy as np
 
-__all__ = ["normative_curve", "reference_angle"]
+__all__ = ["normative_curve", "reference_angle", "reference_rate", "contact_torque", "imu_noise"]
 
 _CURVE_FILE = "schwartz2008_free_ankle_sagittal.csv"
 
@@ -34,3 +34,41 @@ def reference_angle(cycle_time: float, cycle_period: float) -> float:
     fraction, angle = normative_curve()
     phase = (cycle_time / cycle_period) % 1.0
     return float(np.interp(phase, fraction, angle))
+
+
+def reference_rate(cycle_time: float, cycle_period: float) -> float:
+    """Slope [rad/s] of the interpolated normative curve at ``cycle_time``."""
+    fraction, angle = normative_curve()
+    phase = (cycle_time / cycle_period) % 1.0
+    k = min(int(np.searchsorted(fraction, phase, side="right")) - 1, len(fraction) - 2)
+    return float((angle[k + 1] - angle[k]) / ((fraction[k + 1] - fraction[k]) * cycle_period))
+
+
+def contact_torque(cycle_time: float, theta: float, theta_dot: float, p) -> float:
+    """Moment of ground contact on the foot [N.m]: stance only, zero in swing.
+
+    Contact law: in stance the foot is on the ground and the shank rolls over it, so the ground
+    imposes the ankle's stance kinematics. We model that as a stiff spring-damper that pulls the
+    ankle onto the normative stance curve, ``k (θ_ref - θ) + b (θ̇_ref - θ̇)``. From toe-off on the
+    foot is in the air (``0``), and without assistance it drops under gravity.
+    """
+    if cycle_time >= p.t_swing:
+        return 0.0
+    return (p.contact_stiffness * (reference_angle(cycle_time, p.cycle_period) - theta)
+            + p.contact_damping * (reference_rate(cycle_time, p.cycle_period) - theta_dot))
+
+
+_MASK64 = (1 << 64) - 1
+
+
+def imu_noise(seed: int, sample: int, amplitude: float) -> float:
+    """Uniform noise in ``[-amplitude, amplitude]`` for sample ``sample`` of stream ``seed``.
+
+    Counter-based (SplitMix64 of seed and sample index), so a run is reproducible and a rolled
+    back FMU replays the same noise without saving a generator state.
+    """
+    z = (seed * 0x9E3779B97F4A7C15 + (sample + 1) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    z ^= z >> 31
+    return amplitude * (2.0 * (z / float(_MASK64)) - 1.0)

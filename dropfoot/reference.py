@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -111,6 +111,10 @@ class PlantControl:
 ControlLaw = Callable[[float, Mapping[str, float]], PlantControl]
 """``control(t, signals) -> PlantControl``; ``signals`` holds the plant outputs at ``t``."""
 
+Environment = Callable[[float, float, float], float]
+"""``environment(t, theta, theta_dot) -> torque`` [N.m]: an external moment evaluated inside the
+ODE at every instant (ground contact), unlike the sampled commands of the control law."""
+
 _PLANT = (MUSCLE_SUBSYSTEM, PAM_VALVE_SUBSYSTEM, ANKLE_SUBSYSTEM)
 
 
@@ -143,21 +147,24 @@ def _split(y):
     return list(y[0:3]), list(y[3:4]), list(y[4:6])
 
 
-def _plant_rhs(y, c: PlantControl, params) -> list:
+def _plant_rhs(y, c: PlantControl, params, t: float = 0.0,
+               environment: "Environment | None" = None) -> list:
     xm, xp, xa = _split(y)
     theta, theta_dot = xa
+    torque_ext = c.torque_ext + (environment(t, theta, theta_dot) if environment else 0.0)
     pm, pp, pa = params["muscle"], params["pam_valve"], params["ankle"]
     torque_fes = MUSCLE_SUBSYSTEM.output(xm, [c.pulse_width, theta, theta_dot], pm, MATH)[0]
     u_pam = [c.valve_inflate, c.valve_exhaust, theta, theta_dot]
     torque_pam = PAM_VALVE_SUBSYSTEM.output(xp, u_pam, pp, MATH)[2]
     return (MUSCLE_SUBSYSTEM.derivatives(xm, [c.pulse_width, theta, theta_dot], pm, MATH)
             + PAM_VALVE_SUBSYSTEM.derivatives(xp, u_pam, pp, MATH)
-            + ANKLE_SUBSYSTEM.derivatives(xa, [torque_fes, torque_pam, c.torque_ext], pa, MATH))
+            + ANKLE_SUBSYSTEM.derivatives(xa, [torque_fes, torque_pam, torque_ext], pa, MATH))
 
 
 def simulate_plant(t_end: float, control: ControlLaw, *,
                    params: Mapping[str, SimpleNamespace] | None = None,
                    control_period: float | None = None, output_interval: float = 1e-2,
+                   environment: Environment | None = None, breaks: Sequence[float] = (),
                    rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
                    method: str = "LSODA") -> SimulationResult:
     """Simulate the coupled plant from its initial state to ``t_end``.
@@ -175,6 +182,12 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
         Sampling period of the control law [s], e.g. 1/40 s for the 40 Hz stimulator.
     output_interval
         Spacing of the returned samples [s].
+    environment
+        Continuous external moment added to the command's ``torque_ext`` (e.g. ground contact);
+        recorded as ``environment.torque_ext``.
+    breaks
+        Times at which the environment is discontinuous (toe-off): the integration restarts
+        there instead of stepping over the jump.
 
     Returns
     -------
@@ -187,13 +200,14 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
                  + ANKLE_SUBSYSTEM.initial_state(params["ankle"]), dtype=float)
     n_out = int(round(t_end / output_interval))
     sample_times = np.linspace(0.0, n_out * output_interval, n_out + 1)
-    if control_period is None:
-        breaks = sample_times
-    else:
+    grid = sample_times
+    if control_period is not None:
         n_ctrl = int(round(t_end / control_period))
-        breaks = np.union1d(sample_times, np.linspace(0.0, n_ctrl * control_period, n_ctrl + 1))
-        # Grid points that coincide up to round-off would make zero-length intervals.
-        breaks = breaks[np.concatenate(([True], np.diff(breaks) > 1e-9))]
+        grid = np.union1d(grid, np.linspace(0.0, n_ctrl * control_period, n_ctrl + 1))
+    extra = np.asarray([b for b in breaks if 0.0 < b < sample_times[-1]], dtype=float)
+    grid = np.union1d(grid, extra)
+    # Grid points that coincide up to round-off would make zero-length intervals.
+    intervals = grid[np.concatenate(([True], np.diff(grid) > 1e-9))]
     rows: dict[str, list[float]] = {}
 
     def measured(yv) -> dict[str, float]:
@@ -201,9 +215,11 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
         # view of the plant needs only the state.
         return _plant_outputs(*_split(yv), PlantControl(), params)
 
-    def record(yv, c: PlantControl) -> None:
+    def record(t: float, yv, c: PlantControl) -> None:
         sig = _plant_outputs(*_split(yv), c, params)
         sig.update({f"control.{k}": v for k, v in vars(c).items()})
+        if environment is not None:
+            sig["environment.torque_ext"] = environment(t, *_split(yv)[2])
         for k, v in sig.items():
             rows.setdefault(k, []).append(v)
 
@@ -211,18 +227,18 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
         return abs(t / period - round(t / period)) < 1e-9
 
     held = control(0.0, measured(y))
-    record(y, held)
-    for t0, t1 in zip(breaks[:-1], breaks[1:]):
+    record(0.0, y, held)
+    for t0, t1 in zip(intervals[:-1], intervals[1:]):
         if control_period is None:
             def rhs(t, yv):
-                return _plant_rhs(yv, control(t, measured(yv)), params)
+                return _plant_rhs(yv, control(t, measured(yv)), params, t, environment)
         else:
             if on_grid(t0, control_period):
                 held = control(t0, measured(y))
 
             def rhs(t, yv, c_now=held):
-                return _plant_rhs(yv, c_now, params)
+                return _plant_rhs(yv, c_now, params, t, environment)
         y = _solve(rhs, t0, t1, y, rtol, atol, method)
         if on_grid(t1, output_interval):
-            record(y, held if control_period is not None else control(t1, measured(y)))
+            record(t1, y, held if control_period is not None else control(t1, measured(y)))
     return SimulationResult(sample_times, {k: np.asarray(v) for k, v in rows.items()})

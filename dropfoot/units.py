@@ -23,6 +23,7 @@ class UnitDef:
 
 
 _DEG = 180.0 / math.pi
+_RAD_PER_DEG = math.pi / 180.0
 
 UNITS: dict[str, UnitDef] = {
     "1": UnitDef({}),
@@ -46,6 +47,11 @@ UNITS: dict[str, UnitDef] = {
     "K": UnitDef({"K": 1}, display={"degC": (1.0, -273.15)}),
     "J/(kg.K)": UnitDef({"m": 2, "s": -2, "K": -1}),
     "kg/(s.Pa0.5)": UnitDef(None),
+    "N.m/rad": UnitDef({"kg": 1, "m": 2, "s": -2, "rad": -1}),
+    # PID gains in the paper's units: pulse width in us per degree of tracking error.
+    "us/deg": UnitDef({"s": 1, "rad": -1}, factor=1e-6 / _RAD_PER_DEG),
+    "us/(deg.s)": UnitDef({"rad": -1}, factor=1e-6 / _RAD_PER_DEG),
+    "us.s/deg": UnitDef({"s": 2, "rad": -1}, factor=1e-6 / _RAD_PER_DEG),
 }
 
 

@@ -9,6 +9,7 @@ from dropfoot._version import __version__
 from dropfoot.subsystems import SUBSYSTEMS
 
 NAMES = ["muscle", "pam_valve", "ankle"]
+ALL = NAMES + ["gait", "controller_hybrid", "controller_fes", "controller_pam", "controller_none"]
 
 # The interface contract of issue 2 (docs/interface.md): name -> (causality, unit).
 CONTRACT = {
@@ -31,16 +32,30 @@ CONTRACT = {
     "ankle": {"torque_fes": ("input", "N.m"), "torque_pam": ("input", "N.m"),
               "torque_ext": ("input", "N.m"), "theta": ("output", "rad"),
               "theta_dot": ("output", "rad/s")},
+    "gait": {"theta": ("input", "rad"), "theta_dot": ("input", "rad/s"),
+             "cycle_time": ("output", "s"), "theta_ref": ("output", "rad"),
+             "torque_ext": ("output", "N.m"), "theta_measured": ("output", "rad"),
+             "cycle_index": ("output", "1"), "in_swing": ("output", "1"),
+             "cycle_period": ("parameter", "s"), "t_swing": ("parameter", "s")},
 }
+# The controller interface of issue 3, shared by every controller FMU.
+CONTROLLER_CONTRACT = {
+    "theta": ("input", "rad"), "theta_dot": ("input", "rad/s"), "cycle_time": ("input", "s"),
+    "pressure": ("input", "Pa"), "pulse_width": ("output", "us"),
+    "valve_inflate": ("output", "1"), "valve_exhaust": ("output", "1"),
+    "theta_ref": ("output", "rad"), "cycle_period": ("parameter", "s"),
+    "t_swing": ("parameter", "s"),
+}
+CONTRACT.update({f"controller_{n}": CONTROLLER_CONTRACT for n in ("hybrid", "fes", "pam", "none")})
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", ALL)
 def test_fmpy_validate_reports_no_problem(fmu_dir, name):
     """`fmpy validate` finds nothing wrong with any FMU."""
     assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", ALL)
 def test_interface_contract(fmu_dir, name):
     """Names, causality and units are exactly the documented contract."""
     md = read_model_description(str(fmu_dir / f"{name}.fmu"))
@@ -55,7 +70,7 @@ def test_interface_contract(fmu_dir, name):
     assert outputs == {k for k, (c, _) in CONTRACT[name].items() if c == "output"}
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", ALL)
 def test_every_variable_has_a_defined_unit_and_description(fmu_dir, name):
     """Every Real variable declares a unit from UnitDefinitions and a description."""
     md = read_model_description(str(fmu_dir / f"{name}.fmu"))
@@ -88,7 +103,7 @@ def test_parameters_are_fmi_parameters_with_default_start(fmu_dir, name):
         assert float(v.start) == pytest.approx(par.default, rel=1e-15)
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", ALL)
 def test_version_and_state_capabilities(fmu_dir, name):
     """The project version is stamped and FMU state can be got, set and serialised."""
     md = read_model_description(str(fmu_dir / f"{name}.fmu"))
@@ -104,7 +119,7 @@ def test_all_fmus_carry_the_same_build_commit(fmu_dir):
     from xml.etree import ElementTree as ET
 
     commits = set()
-    for name in NAMES:
+    for name in ALL:
         with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as zf:
             root = ET.fromstring(zf.read("modelDescription.xml"))
         build = root.find("VendorAnnotations/Tool[@name='dropfoot']/Build")

@@ -30,7 +30,7 @@ import dropfoot
 from dropfoot._version import __version__
 from dropfoot.units import unit_def
 
-__all__ = ["FmuSource", "PLANT_FMUS", "build_fmu", "build_all", "patch_model_description",
+__all__ = ["FmuSource", "PLANT_FMUS", "ENVIRONMENT_FMUS", "CONTROLLER_FMUS", "ALL_FMUS", "build_fmu", "build_all", "patch_model_description",
            "project_root_fmus"]
 
 PACKAGE_DIR = Path(dropfoot.__file__).resolve().parent
@@ -59,6 +59,13 @@ PLANT_FMUS: tuple[FmuSource, ...] = (
               "dropfoot.subsystems:PAM_VALVE_SUBSYSTEM"),
     FmuSource("ankle", "ankle/dropfoot_ankle_fmu.py", "dropfoot.subsystems:ANKLE_SUBSYSTEM"),
 )
+ENVIRONMENT_FMUS: tuple[FmuSource, ...] = (
+    FmuSource("gait", "gait/dropfoot_gait_fmu.py", "dropfoot.environment:GAIT_SPEC"),
+)
+CONTROLLER_FMUS: tuple[FmuSource, ...] = tuple(
+    FmuSource(f"controller_{n}", f"controller/dropfoot_controller_{n}_fmu.py",
+              f"dropfoot.controllers:{n.upper()}_SPEC") for n in ("hybrid", "fes", "pam", "none"))
+ALL_FMUS = PLANT_FMUS + ENVIRONMENT_FMUS + CONTROLLER_FMUS
 
 
 def source_commit() -> str:
@@ -83,7 +90,7 @@ def _load(path: str):
 
 
 def subsystem_units(subsystem) -> dict[str, tuple[str, str | None]]:
-    """``{fmi_name: (unit, display_unit)}`` for every variable of a subsystem FMU."""
+    """``{fmi_name: (unit, display_unit)}`` for every variable of an FMU spec."""
     from dropfoot.fmi.slave import STATE_PREFIX
 
     units = {p.name: (p.unit, p.display_unit) for p in subsystem.parameters}
@@ -213,11 +220,11 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
 
 
 def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
-    """Build the plant FMUs (and, once they exist, the controllers) into ``out_dir``."""
+    """Build every FMU (plant, gait environment, controllers) into ``out_dir``."""
     out_dir = Path(out_dir)
     commit = source_commit()  # one commit for all: FMUs that bundle different code must not mix
     paths = []
-    for source in PLANT_FMUS:
+    for source in ALL_FMUS:
         subsystem = _load(source.subsystem)
         paths.append(build_fmu(source, out_dir, subsystem_units(subsystem), commit=commit,
                                dependencies=subsystem.direct_dependencies()))

@@ -1,22 +1,27 @@
-"""A generic FMI 2.0 co-simulation slave over a :class:`~dropfoot.subsystems.Subsystem`.
+"""Generic FMI 2.0 co-simulation slaves: the FMU scripts under ``fmus/`` are thin subclasses.
 
-Each plant FMU script under ``fmus/`` is a three-line subclass naming its subsystem: the adapter
-holds no physics. It
+:class:`TableSlave` holds what every FMU of the project shares. It
 
-* registers every model parameter (start = the default from :mod:`dropfoot.parameters`), every
-  input and output, and every internal state as a ``local`` variable (``state.<name>``), so that
-  get/set FMU state saves and restores all of it;
+* registers every parameter of the FMU's table (start = the default from
+  :mod:`dropfoot.parameters`), every input and output, and every internal state as a ``local``
+  variable (``state.<name>``), so that get/set FMU state saves and restores all of it;
+* evaluates outputs from the current state and inputs when they are read (direct feedthrough,
+  declared in ``ModelStructure``), cached until an input or a state changes;
 * refuses bad parameters in ``exit_initialization_mode``: every problem is logged at fmi2Error
   level naming the parameter and its allowed range, then the call fails (pythonfmu reports any
   Python exception as fmi2Fatal), so no NaN ever reaches an output;
-* integrates its states over each communication step with classical RK4 in equal substeps no
-  longer than the ``max_substep`` parameter, inputs held constant over the step.
+* discards a step (fmi2Discard, with a logged reason) whose inputs are not finite.
+
+:class:`SubsystemSlave` integrates a continuous :class:`~dropfoot.subsystems.Subsystem` with
+classical RK4 in equal substeps no longer than its ``max_substep`` parameter, inputs held over
+the communication step. The gait environment and the controllers have slaves of their own in
+:mod:`dropfoot.fmi.gait_slave` and :mod:`dropfoot.fmi.controller_slave`.
 """
 from __future__ import annotations
 
 import math
 from types import SimpleNamespace
-from typing import ClassVar
+from typing import Any, ClassVar, Sequence
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.default_experiment import DefaultExperiment
@@ -28,7 +33,7 @@ from dropfoot.fmi.integrate import rk4_step, substeps
 from dropfoot.parameters import check_ranges
 from dropfoot.subsystems import Subsystem
 
-__all__ = ["SubsystemSlave", "STATE_PREFIX", "pin_script_namespace"]
+__all__ = ["TableSlave", "SubsystemSlave", "STATE_PREFIX", "pin_script_namespace"]
 
 STATE_PREFIX = "state."
 
@@ -47,10 +52,15 @@ def pin_script_namespace(namespace: dict) -> None:
     _SCRIPT_NAMESPACES.append(namespace)
 
 
-class SubsystemSlave(Fmi2Slave):
-    """Base class of the plant FMUs; subclasses set :attr:`subsystem` and a docstring."""
+class TableSlave(Fmi2Slave):
+    """Base of every FMU of the project; see the module docstring.
 
-    subsystem: ClassVar[Subsystem]
+    Subclasses provide :attr:`spec` (an object with ``description``, ``parameters``, ``inputs``,
+    ``outputs`` and ``states``) and implement :meth:`_initial_state`, :meth:`_compute_outputs` and
+    :meth:`_advance`.
+    """
+
+    spec: ClassVar[Any]
     author = "dropfoot developers"
     license = "MIT"
     version = __version__
@@ -58,30 +68,28 @@ class SubsystemSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        sub = self.subsystem
-        self.description = sub.description
-        for par in sub.parameters:
+        spec = self.spec
+        self.description = spec.description
+        for par in spec.parameters:
             setattr(self, par.name, float(par.default))
             self.register_variable(Real(par.name, causality=Fmi2Causality.parameter,
                                         variability=Fmi2Variability.fixed,
                                         description=f"{par.description}. Source: {par.source}"))
-        self._u = [float(sig.start) for sig in sub.inputs]
-        for i, sig in enumerate(sub.inputs):
+        self._u = [float(sig.start) for sig in spec.inputs]
+        for i, sig in enumerate(spec.inputs):
             self.register_variable(
                 Real(sig.name, causality=Fmi2Causality.input, description=sig.description,
                      getter=lambda i=i: self._u[i], setter=lambda v, i=i: self._set_input(i, v)),
                 nested=False)
-        # Outputs may depend directly on inputs (PAM strain on theta, ...): they are evaluated
-        # from the current state and inputs when read, and cached until an input or state changes.
-        self._y = [float(sig.start) for sig in sub.outputs]
+        self._y = [float(sig.start) for sig in spec.outputs]
         self._y_stale = False
-        for i, sig in enumerate(sub.outputs):
+        for i, sig in enumerate(spec.outputs):
             self.register_variable(
                 Real(sig.name, causality=Fmi2Causality.output, description=sig.description,
                      getter=lambda i=i: self._output(i), setter=lambda v: None),
                 nested=False)
-        self._x = [float(s.start) for s in sub.states]
-        for i, sig in enumerate(sub.states):
+        self._x = [float(s.start) for s in spec.states]
+        for i, sig in enumerate(spec.states):
             self.register_variable(
                 Real(STATE_PREFIX + sig.name, causality=Fmi2Causality.local,
                      description=f"Internal state: {sig.description}",
@@ -89,7 +97,22 @@ class SubsystemSlave(Fmi2Slave):
                 nested=False)
         self._p: SimpleNamespace | None = None
 
-    # -- helpers -------------------------------------------------------------------------------
+    # -- to implement --------------------------------------------------------------------------
+    def _consistency(self, p: SimpleNamespace) -> list[str]:
+        """Problems between parameters beyond their single ranges (none by default)."""
+        return []
+
+    def _initial_state(self, p: SimpleNamespace) -> list[float]:
+        raise NotImplementedError
+
+    def _compute_outputs(self) -> Sequence[float]:
+        raise NotImplementedError
+
+    def _advance(self, current_time: float, step_size: float) -> list[float] | str:
+        """Return the state at the end of the step, or a message explaining a discard."""
+        raise NotImplementedError
+
+    # -- shared machinery ------------------------------------------------------------------------
     def _set_state(self, index: int, value: float) -> None:
         self._x[index] = float(value)
         self._y_stale = self._p is not None
@@ -100,41 +123,66 @@ class SubsystemSlave(Fmi2Slave):
 
     def _output(self, index: int) -> float:
         if self._y_stale:
-            self._y = [float(v) for v in self.subsystem.output(self._x, self._u, self._p, MATH)]
+            self._y = [float(v) for v in self._compute_outputs()]
             self._y_stale = False
         return self._y[index]
-
-    def _parameter_values(self) -> dict[str, float]:
-        return {par.name: getattr(self, par.name) for par in self.subsystem.parameters}
 
     def _fail(self, problems: list[str]) -> None:
         for msg in problems:
             self.log(f"{self.instance_name}: {msg}", Fmi2Status.error)
         raise ValueError(f"{self.instance_name}: " + "; ".join(problems))
 
-    # -- FMI ----------------------------------------------------------------------------------
+    def _discard(self, current_time: float, message: str) -> bool:
+        self.log(f"{self.instance_name} at t = {current_time:g} s: {message}", Fmi2Status.error)
+        return False
+
     def exit_initialization_mode(self):
-        values = self._parameter_values()
-        problems = check_ranges(self.subsystem.parameters, values)
+        values = {par.name: getattr(self, par.name) for par in self.spec.parameters}
+        problems = check_ranges(self.spec.parameters, values)
+        params = SimpleNamespace(**values)
         if not problems:
-            params = SimpleNamespace(**values)
-            problems = self.subsystem.consistency(params, MATH)
+            problems = self._consistency(params)
         if problems:
             self._fail(problems)
         self._p = params
-        self._x = [float(v) for v in self.subsystem.initial_state(self._p)]
+        self._x = [float(v) for v in self._initial_state(params)]
         self._y_stale = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._p is None:
             self._fail(["do_step called before exit_initialization_mode"])
+        for sig, value in zip(self.spec.inputs, self._u):
+            if not math.isfinite(value):
+                return self._discard(current_time, f"input '{sig.name}' = {value!r} is not finite")
+        result = self._advance(current_time, step_size)
+        if isinstance(result, str):
+            return self._discard(current_time, result)
+        self._x = result
+        self._y_stale = True
+        return True
+
+
+class SubsystemSlave(TableSlave):
+    """Base of the plant FMUs; subclasses set :attr:`subsystem`."""
+
+    subsystem: ClassVar[Subsystem]
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "subsystem" in cls.__dict__:
+            cls.spec = cls.subsystem
+
+    def _consistency(self, p):
+        return self.subsystem.consistency(p, MATH)
+
+    def _initial_state(self, p):
+        return self.subsystem.initial_state(p)
+
+    def _compute_outputs(self):
+        return self.subsystem.output(self._x, self._u, self._p, MATH)
+
+    def _advance(self, current_time, step_size):
         sub, p, u = self.subsystem, self._p, list(self._u)
-        bad_inputs = [f"input '{s.name}' = {v!r} is not finite" for s, v in zip(sub.inputs, u)
-                      if not math.isfinite(v)]
-        if bad_inputs:
-            for msg in bad_inputs:
-                self.log(f"{self.instance_name} at t = {current_time:g} s: {msg}", Fmi2Status.error)
-            return False
         n = substeps(step_size, p.max_substep)
         dt = step_size / n
 
@@ -145,9 +193,8 @@ class SubsystemSlave(Fmi2Slave):
         for _ in range(n):
             x = sub.project(rk4_step(rhs, x, dt), p)
         if not all(math.isfinite(v) for v in x):
-            self.log(f"{self.instance_name} at t = {current_time:g} s: state became non-finite "
-                     f"{x}; reduce max_substep or the communication step", Fmi2Status.error)
-            return False
-        self._x = x
-        self._y_stale = True
-        return True
+            return (f"state became non-finite {x}; reduce max_substep or the communication "
+                    f"step")
+        return x
+
+

@@ -1,1 +1,1 @@
-"""Controller FMUs (hybrid, fes, pam, none) arrive with issue 3; see docs/interface.md."""
+"""Controller FMU scripts: hybrid, fes, pam, none; see docs/interface.md."""

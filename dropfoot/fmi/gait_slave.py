@@ -1,0 +1,27 @@
+"""FMU adapter of the gait environment (:mod:`dropfoot.environment`)."""
+from __future__ import annotations
+
+from dropfoot.environment import (GAIT_SPEC, gait_advance, gait_consistency, gait_initial_state,
+                                  gait_outputs)
+from dropfoot.fmi.slave import TableSlave
+
+__all__ = ["GaitSlave"]
+
+
+class GaitSlave(TableSlave):
+    """Gait environment FMU: timing, reference, contact torque, measured angle."""
+
+    spec = GAIT_SPEC
+
+    def _consistency(self, p):
+        return gait_consistency(p)
+
+    def _initial_state(self, p):
+        return gait_initial_state(p)
+
+    def _compute_outputs(self):
+        theta, theta_dot = self._u
+        return gait_outputs(self._x, theta, theta_dot, self._p)
+
+    def _advance(self, current_time, step_size):
+        return gait_advance(self._x, self._u[0], current_time, step_size, self._p)

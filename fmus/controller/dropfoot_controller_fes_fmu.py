@@ -1,0 +1,12 @@
+"""FMU script of the 'fes' controller (built by ``dropfoot build``)."""
+from dropfoot.controllers import FES_SPEC
+from dropfoot.fmi.controller_slave import ControllerSlave
+from dropfoot.fmi.slave import pin_script_namespace
+
+pin_script_namespace(globals())  # pythonfmu 0.7 workaround, see its docstring
+
+
+class DropfootControllerFes(ControllerSlave):
+    """Controller FMU 'fes': see dropfoot.controllers."""
+
+    spec = FES_SPEC

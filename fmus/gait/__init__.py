@@ -1,0 +1,1 @@
+"""FMU scripts; see docs/interface.md."""
