@@ -190,8 +190,11 @@ PAM_VALVE: tuple[Parameter, ...] = (
     _p("contact_fraction", 0.05, "1", "Proportion 1/n of the surface rubbing on itself (eq. 4)",
        "assumed: dry friction ~10 % of the static force at rest length (Tondu & Lopez hysteresis)",
        **FRACTION),
-    _p("zdot_eps", 1e-3, "m/s", "Width of the tanh regularisation of sgn(zdot)",
-       "assumed: numerical, small against PAM speeds of ~0.1 m/s", **POSITIVE),
+    _p("zdot_eps", 0.02, "m/s", "Width of the tanh regularisation of sgn(zdot)",
+       "assumed: numerical. Friction acts across the FMU boundary on the ankle's velocity; with "
+       "1 mm/s its slope (~200 N.m.s/rad on a 0.02 kg.m2 foot) makes explicit coupling at 1 ms "
+       "oscillate. 20 mm/s keeps that loop gain below 0.5 at 1 ms and is still small against "
+       "swing PAM speeds (~0.1-0.2 m/s) and the Stribeck velocity (0.15 m/s)", **POSITIVE),
     _p("force_corner", 0.5, "N", "Width of the C1 clamp of PAM force at 0 (cannot push)",
        "assumed: numerical, < 0.5 % of the force at 600 kPa", **POSITIVE),
     _p("sqrt_eps", 100.0, "Pa", "Width of the regularised signed square root in eq. (8)",

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -112,7 +113,8 @@ def test_friction_opposes_motion(p, speed):
 def test_friction_force_matches_eq4(p):
     """pam_force - static = -f_fric (1/n) S p sgn(z_dot) (eq. 4) away from the clamp."""
     eps, pressure = 0.1, 300e3
-    for z_dot in (-0.4, -0.05, 0.05, 0.4):  # |z_dot| >> zdot_eps, so tanh = sgn to 1e-20
+    p = SimpleNamespace(**{**vars(p), "zdot_eps": 1e-3})  # narrow band: tanh = sgn to 1e-20
+    for z_dot in (-0.4, -0.05, 0.05, 0.4):  # |z_dot| >> zdot_eps
         expected = (pam.static_force(eps, pressure, p, MATH)
                     - pam.friction_coefficient(z_dot, p, MATH) * p.contact_fraction
                     * pam.contact_surface(eps, p, MATH) * pressure * math.copysign(1.0, z_dot))

@@ -1,0 +1,86 @@
+"""Exceptions of the co-simulation master.
+
+* :class:`WiringError`: the system description is wrong (a malformed ``.ssd``, a connection to a
+  variable that does not exist, an output wired to an output, mismatched units ...). Raised
+  before any FMU is instantiated; the message lists every problem found, one per line.
+* :class:`CosimError`: an FMU call failed while the system was running. The message names the
+  FMU instance, the simulation time, the FMI function and the FMU's own log lines.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+__all__ = ["WiringError", "CosimError"]
+
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+def status_label(status: int | None) -> str:
+    """Name of an FMI 2.0 status code (``3 -> 'error'``); ``'unknown'`` for anything else."""
+    if status is not None and 0 <= status < len(_STATUS):
+        return _STATUS[status]
+    return "unknown"
+
+
+class WiringError(ValueError):
+    """The system description is invalid; :attr:`problems` holds one line per problem.
+
+    Parameters
+    ----------
+    problems
+        Every problem found, each a self-contained sentence naming the element concerned.
+    origin
+        The file the system came from (an ``.ssd``), if any; it heads the message.
+    system
+        Name of the system, if known.
+    """
+
+    def __init__(self, problems: Sequence[str], origin: str | None = None,
+                 system: str | None = None):
+        self.problems = list(problems)
+        self.origin = origin
+        self.system = system
+        where = []
+        if system:
+            where.append(f"system '{system}'")
+        if origin:
+            where.append(f"from {origin}")
+        head = f"{len(self.problems)} wiring problem(s)"
+        if where:
+            head += " in " + " ".join(where)
+        super().__init__(head + ":\n" + "\n".join(f"  - {p}" for p in self.problems))
+
+
+class CosimError(RuntimeError):
+    """An FMI call failed during a co-simulation run.
+
+    Parameters
+    ----------
+    instance
+        Name of the FMU instance (the component name).
+    time
+        Simulation time of the failing call [s] (the communication point for ``fmi2DoStep``).
+    function
+        The FMI function that failed, e.g. ``fmi2DoStep``.
+    status
+        The FMI status it returned (2 discard, 3 error, 4 fatal), None when it did not return one.
+    log
+        The FMU's log lines, oldest first.
+    detail
+        Extra text (e.g. the Python exception raised by fmpy when there is no status).
+    """
+
+    def __init__(self, instance: str, time: float, function: str, status: int | None,
+                 log: Sequence[str] = (), detail: str = ""):
+        self.instance = instance
+        self.time = time
+        self.function = function
+        self.status = status
+        self.log = list(log)
+        head = f"FMU instance '{instance}' failed in {function} at t = {time:g} s"
+        if status is not None:
+            head += f" (status {status}, {status_label(status)})"
+        if detail:
+            head += f": {detail}"
+        body = "\n".join(f"  {line}" for line in self.log) if self.log else "  (no log lines)"
+        super().__init__(f"{head}\nFMU log of '{instance}':\n{body}")

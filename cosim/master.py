@@ -1,0 +1,555 @@
+"""A fixed-step FMI 2.0 co-simulation master over fmpy (it holds no physics).
+
+Usage::
+
+    with Master(system, base_step=1e-3, inputs={"ankle.torque_ext": 0.0}) as m:
+        df = m.run(2.0)                  # pandas.DataFrame: time, <component>.<variable> ...
+        write_csv(df, "run.csv")         # headers "name [unit]", see cosim.results
+
+Schedule
+    Macro steps of ``base_step``; component ``c`` has communication step ``H_c = multiples[c] *
+    base_step`` (default multiple 1) and steps at every master time ``t = k * base_step`` with
+    ``k`` a multiple of ``multiples[c]``, over ``[t, t + H_c]``. Unconnected inputs given by
+    ``inputs=`` are evaluated at ``t`` (``float`` or ``callable(t)``) and held over that step.
+
+Exchange
+    Each component's outputs are read once after its step (``latest``) and *published* to the
+    exchange table (``current``) when the master time reaches the end of that step, so the table
+    at time ``t`` holds every component's outputs at its last communication point ``<= t``.
+
+    * Jacobi: every due component takes its inputs from the table as it was at the start of the
+      macro step; the components are independent within a macro step.
+    * Gauss-Seidel: the due components step one after the other in ``order`` (default: the order
+      of ``system.components``); each takes its inputs from the latest outputs, including those
+      produced earlier in the same macro step (for a slower component: its newest step).
+
+    Direct feedthrough (``ModelStructure/Outputs`` dependencies, FMI's default "every input"
+    when undeclared) is resolved at each communication point before anything steps: the due
+    components with outputs that depend directly on driven inputs are visited in topological
+    order; each gets its inputs set, and its feedthrough outputs read and published at once. A
+    sampled controller therefore acts on the plant's state at the sampling instant, with no
+    extra step of delay, as in the monolithic reference. A cycle of direct dependencies (an
+    algebraic loop) is refused by :meth:`Master.check`.
+
+    Per FMU and step there is one batched ``fmi2SetReal`` (all driven inputs), one ``fmi2DoStep``
+    and one batched ``fmi2GetReal`` after it (connected outputs and recorded variables), plus,
+    for an FMU with direct feedthrough, one more batched ``fmi2GetReal`` of those outputs after
+    the set. Value reference lists are computed once.
+
+Initialisation
+    Each FMU: ``fmi2Instantiate``, ``fmi2SetupExperiment`` (start 0), enter initialisation
+    mode, one ``fmi2SetReal`` of the bound parameters, exit initialisation mode. Then the outputs
+    are read and propagated through the connections ``init_passes`` times (default 2: enough
+    when no output depends on an input through more than one FMU with direct feedthrough).
+
+Recording
+    Every ``record_interval`` (a multiple of ``base_step``), from the exchange table after the
+    feedthrough pass at that time; the default records every output.
+
+Errors and resources
+    The wiring is checked before anything is extracted or instantiated
+    (:func:`cosim.wiring.check`, :class:`~cosim.errors.WiringError`). A failing FMI call
+    (fmpy's ``FMICallException``: discard, error or fatal) ends the run with
+    :class:`~cosim.errors.CosimError` naming the instance, the time, the function and the FMU's
+    log. :meth:`Master.run` always frees every instance before returning or raising, after
+    ``fmi2Terminate`` unless the instance returned fmi2Error or fmi2Fatal (FMI 2.0 forbids
+    further calls after ``fmi2Fatal``, but ``fmi2FreeInstance`` is still called so that a
+    failed FMU does not leak its library). The FMUs
+    are extracted once per master into one temporary directory, removed by :meth:`Master.close`
+    (or on leaving ``with``).
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+import warnings
+from collections import deque
+from dataclasses import dataclass, field
+from numbers import Real
+from pathlib import Path
+from typing import Callable, Literal, Mapping, Sequence, Union
+
+import pandas as pd
+
+from cosim.errors import CosimError, WiringError, status_label
+from cosim.interface import Interface
+from cosim.results import read_csv, write_csv
+from cosim.ssp import System, read_ssd
+from cosim.wiring import check as check_wiring
+from cosim.wiring import split_name
+
+__all__ = ["Master", "ALGORITHMS", "write_csv", "read_csv"]
+
+ALGORITHMS = ("jacobi", "gauss-seidel")
+InputValue = Union[float, Callable[[float], float]]
+CallLogger = Callable[[str, str], None]
+_GRID_TOL = 1e-9
+_DISCARD = 2
+
+
+def _grid_count(value: float, step: float, what: str) -> int:
+    """``value / step`` as an integer; ``ValueError`` if ``value`` is not on the grid."""
+    n = round(value / step)
+    if abs(n * step - value) > _GRID_TOL * max(1.0, abs(value)):
+        raise ValueError(f"{what} = {value!r} is not a multiple of base_step = {step!r}")
+    return int(n)
+
+
+def _as_function(value: InputValue, name: str) -> Callable[[float], float]:
+    if callable(value):
+        return value
+    if isinstance(value, Real) and not isinstance(value, bool):
+        constant = float(value)
+        return lambda t: constant
+    raise ValueError(f"inputs['{name}'] must be a number or a callable(t) -> float, "
+                     f"got {value!r}")
+
+
+@dataclass
+class _Slot:
+    """One component at run time: its schedule, value references, values and FMU instance."""
+
+    name: str
+    interface: Interface
+    multiple: int
+    step: float
+    param_vrs: list[int]
+    param_values: list[float]
+    out_vrs: list[int] = field(default_factory=list)
+    out_index: dict[str, int] = field(default_factory=dict)
+    in_vrs: list[int] = field(default_factory=list)
+    in_names: list[str] = field(default_factory=list)
+    links: list[tuple["_Slot", int]] = field(default_factory=list)
+    ft_index: list[int] = field(default_factory=list)
+    ft_vrs: list[int] = field(default_factory=list)
+    externals: list[Callable[[float], float]] = field(default_factory=list)
+    latest: list[float] = field(default_factory=list)
+    current: list[float] = field(default_factory=list)
+    log: deque = field(default_factory=deque)
+    slave: object = None
+    callbacks: object = None
+    instantiated: bool = False
+    ready: bool = False
+    failed: bool = False
+
+    def output_slot(self, variable: str) -> int:
+        """Index of ``variable`` in the batched read, adding it on first use."""
+        if variable not in self.out_index:
+            self.out_index[variable] = len(self.out_vrs)
+            self.out_vrs.append(self.interface.variables[variable].value_reference)
+        return self.out_index[variable]
+
+    def input_values(self, t: float, latest: bool) -> list[float]:
+        """Values for the batched ``fmi2SetReal``: connected inputs, then external ones."""
+        if latest:
+            values = [src.latest[i] for src, i in self.links]
+        else:
+            values = [src.current[i] for src, i in self.links]
+        values.extend(float(f(t)) for f in self.externals)
+        return values
+
+
+class Master:
+    """Fixed-step Jacobi / Gauss-Seidel co-simulation of a :class:`~cosim.ssp.System`.
+
+    Parameters
+    ----------
+    system
+        The system, or the path of an ``.ssd`` to read it from.
+    base_step
+        Macro step [s].
+    multiples
+        ``{component: m}``: the component's communication step is ``m * base_step`` (default 1).
+    algorithm
+        ``"jacobi"`` or ``"gauss-seidel"``.
+    order
+        Gauss-Seidel order, every component once; default the order of ``system.components``.
+    record
+        Variables to record, ``"<component>.<variable>"``; default every output.
+    record_interval
+        Spacing of the recorded rows [s], a multiple of ``base_step``; default ``base_step``.
+    inputs
+        Values of unconnected inputs, ``{"<component>.<input>": float | callable(t) -> float}``,
+        applied before each step of that component.
+    init_passes
+        Output-to-input propagations at initialisation (see module docstring).
+    log_capacity
+        Log lines kept per FMU instance (the newest; older ones are dropped).
+    fmi_call_logger
+        ``callable(instance, message)`` receiving every FMI call fmpy makes (for debugging).
+
+    Attributes
+    ----------
+    interfaces
+        ``{component: Interface}`` read from the model descriptions by :meth:`check`.
+    record
+        The recorded variables (columns of :meth:`run` after ``time``).
+    logs
+        ``{component: [log line, ...]}`` of the last run, kept after the instances are freed.
+
+    Raises
+    ------
+    WiringError
+        From :meth:`check`, before anything is instantiated.
+    ValueError
+        For a bad step, algorithm, interval or input value.
+    """
+
+    def __init__(self, system: System | str | Path, base_step: float,
+                 multiples: Mapping[str, int] | None = None,
+                 algorithm: Literal["jacobi", "gauss-seidel"] = "jacobi",
+                 order: Sequence[str] | None = None, record: Sequence[str] | None = None,
+                 record_interval: float | None = None,
+                 inputs: Mapping[str, InputValue] | None = None, *, init_passes: int = 2,
+                 log_capacity: int = 1000, fmi_call_logger: CallLogger | None = None):
+        self.system = system if isinstance(system, System) else read_ssd(system)
+        self.base_step = self._positive(base_step, "base_step")
+        if algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+        self.algorithm = algorithm
+        self.multiples = dict(multiples or {})
+        self.order = list(order) if order is not None else None
+        self.record_interval = self._positive(
+            base_step if record_interval is None else record_interval, "record_interval")
+        self._record_every = _grid_count(self.record_interval, self.base_step, "record_interval")
+        if self._record_every < 1:
+            raise ValueError("record_interval must be at least base_step")
+        self.inputs = {k: _as_function(v, k) for k, v in (inputs or {}).items()}
+        self.init_passes = int(init_passes)
+        self.log_capacity = int(log_capacity)
+        self.fmi_call_logger = fmi_call_logger
+        self._requested_record = list(record) if record is not None else None
+        self.interfaces: dict[str, Interface] = {}
+        self._record_map: list[tuple[_Slot, int]] = []
+        self.check()
+        self.record = (self._requested_record if self._requested_record is not None
+                       else self._all_outputs())
+        self._ft_order: list[_Slot] = []
+        self._slots()  # refuses an algebraic loop before anything is instantiated
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self._unzipped: dict[Path, str] = {}
+        self.logs: dict[str, list[str]] = {}
+
+    # -- set-up ---------------------------------------------------------------------------------
+    @staticmethod
+    def _positive(value: float, name: str) -> float:
+        value = float(value)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive finite number of seconds, got {value!r}")
+        return value
+
+    def check(self) -> None:
+        """Verify the wiring against the FMUs' model descriptions (nothing is instantiated).
+
+        Raises
+        ------
+        WiringError
+            Listing every problem, one per line (see :mod:`cosim.wiring`).
+        """
+        self.interfaces = check_wiring(self.system, inputs=self.inputs,
+                                       record=self._requested_record or (),
+                                       multiples=self.multiples, order=self.order)
+
+    def _all_outputs(self) -> list[str]:
+        return [f"{name}.{v.name}" for name in self.system.components
+                for v in self.interfaces[name].of_causality("output")]
+
+    @property
+    def sequence(self) -> list[str]:
+        """Components in stepping order (the Gauss-Seidel order)."""
+        return list(self.order) if self.order is not None else list(self.system.components)
+
+    def units(self) -> dict[str, str | None]:
+        """``{column: unit}`` of the table :meth:`run` returns (``time`` is in s)."""
+        units: dict[str, str | None] = {"time": "s"}
+        for qualified in self.record:
+            component, variable = split_name(qualified)
+            units[qualified] = self.interfaces[component].variables[variable].unit
+        return units
+
+    def _slots(self) -> list[_Slot]:
+        """Fresh run-time slots in stepping order, every value reference list computed once;
+        also sets the ``(slot, index)`` of each recorded variable."""
+        slots = {}
+        for name in self.sequence:
+            comp, iface = self.system.components[name], self.interfaces[name]
+            m = self.multiples.get(name, 1)
+            slots[name] = _Slot(
+                name, iface, m, m * self.base_step,
+                [iface.variables[p].value_reference for p in comp.parameters],
+                [float(v) for v in comp.parameters.values()],
+                log=deque(maxlen=self.log_capacity))
+        for conn in self.system.connections:
+            src, dst = slots[conn.start_component], slots[conn.end_component]
+            dst.in_vrs.append(dst.interface.variables[conn.end_connector].value_reference)
+            dst.in_names.append(conn.end_connector)
+            dst.links.append((src, src.output_slot(conn.start_connector)))
+        for qualified, func in self.inputs.items():
+            component, variable = split_name(qualified)
+            slot = slots[component]
+            slot.in_vrs.append(slot.interface.variables[variable].value_reference)
+            slot.in_names.append(variable)
+            slot.externals.append(func)
+        self._record_map = []
+        for qualified in self.record:
+            component, variable = split_name(qualified)
+            self._record_map.append((slots[component], slots[component].output_slot(variable)))
+        for slot in slots.values():
+            driven = set(slot.in_names)
+            for variable, index in slot.out_index.items():
+                if driven.intersection(slot.interface.direct_inputs(variable)):
+                    slot.ft_index.append(index)
+                    slot.ft_vrs.append(slot.out_vrs[index])
+        self._ft_order = self._feedthrough_order(list(slots.values()))
+        return list(slots.values())
+
+    def _feedthrough_order(self, slots: Sequence[_Slot]) -> list[_Slot]:
+        """Components with direct feedthrough, each after those whose feedthrough outputs it
+        reads through a direct dependency (Kahn's algorithm).
+
+        Raises
+        ------
+        WiringError
+            On an algebraic loop, naming the components in it.
+        """
+        ft = [s for s in slots if s.ft_index]
+        after: dict[str, set[str]] = {s.name: set() for s in ft}
+        for dst in ft:
+            relevant = {n for v, i in dst.out_index.items() if i in dst.ft_index
+                        for n in dst.interface.direct_inputs(v)}
+            for name, (src, index) in zip(dst.in_names, dst.links):
+                if name in relevant and index in src.ft_index and src.name in after:
+                    after[dst.name].add(src.name)
+        order, done = [], set()
+        while len(order) < len(ft):
+            ready = [s for s in ft if s.name not in done and after[s.name] <= done]
+            if not ready:
+                loop = sorted(n for n in after if n not in done)
+                raise WiringError([f"algebraic loop: direct feedthrough cycles through "
+                                   f"{', '.join(loop)}; break it with an FMU whose outputs do not "
+                                   f"depend directly on its inputs"])
+            for s in ready:
+                order.append(s)
+                done.add(s.name)
+        return order
+
+    # -- FMU life cycle ---------------------------------------------------------------------------
+    def _unzip_dir(self, fmu: Path) -> str:
+        from fmpy import extract
+
+        fmu = fmu.resolve()
+        if fmu not in self._unzipped:
+            if self._tmp is None:
+                self._tmp = tempfile.TemporaryDirectory(prefix="cosim_")
+            target = Path(self._tmp.name) / f"{len(self._unzipped)}_{fmu.stem}"
+            self._unzipped[fmu] = str(extract(str(fmu), unzipdir=str(target)))
+        return self._unzipped[fmu]
+
+    def _error(self, slot: _Slot, t: float, function: str, exc: Exception) -> CosimError:
+        status = getattr(exc, "status", None)
+        slot.failed = status != _DISCARD  # after a discarded step fmi2Terminate is still allowed
+        detail = "" if status is not None else f"{type(exc).__name__}: {exc}"
+        return CosimError(slot.name, t, getattr(exc, "function", None) or function, status,
+                          list(slot.log), detail)
+
+    def _call(self, slot: _Slot, t: float, function: str, method: Callable, *args, **kwargs):
+        """Call an FMI function of ``slot``; any failure becomes a :class:`CosimError`."""
+        try:
+            return method(*args, **kwargs)
+        except Exception as exc:  # FMICallException, or fmpy's plain Exception on load
+            raise self._error(slot, t, function, exc) from exc
+
+    def _make_callbacks(self, slot: _Slot):
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, defaultCallbacks
+
+        def logger(env, instance, status, category, message):
+            text = message.decode("utf-8", errors="replace") if message else ""
+            slot.log.append(f"[{status_label(status)}] {text}")
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        callbacks.freeMemory = defaultCallbacks.freeMemory
+        return callbacks
+
+    def _load(self, slot: _Slot) -> None:
+        from fmpy.fmi2 import FMU2Slave
+
+        iface = slot.interface
+        call_logger = None
+        if self.fmi_call_logger is not None:
+            call_logger = lambda message, name=slot.name: self.fmi_call_logger(name, message)
+        unzip = self._call(slot, 0.0, "extract", self._unzip_dir, iface.path)
+        slot.slave = self._call(slot, 0.0, "load", FMU2Slave, guid=iface.guid,
+                                unzipDirectory=unzip, modelIdentifier=iface.model_identifier,
+                                instanceName=slot.name, fmiCallLogger=call_logger)
+        slot.callbacks = self._make_callbacks(slot)
+        self._call(slot, 0.0, "fmi2Instantiate", slot.slave.instantiate,
+                   False, slot.callbacks, True)
+        slot.instantiated = True
+
+    def _initialize(self, slot: _Slot) -> None:
+        s = slot.slave
+        self._call(slot, 0.0, "fmi2SetupExperiment", s.setupExperiment, None, 0.0)
+        self._call(slot, 0.0, "fmi2EnterInitializationMode", s.enterInitializationMode)
+        if slot.param_vrs:
+            self._call(slot, 0.0, "fmi2SetReal", s.setReal, slot.param_vrs, slot.param_values)
+        self._call(slot, 0.0, "fmi2ExitInitializationMode", s.exitInitializationMode)
+        slot.ready = True
+
+    @staticmethod
+    def _release(slot: _Slot) -> None:
+        s = slot.slave
+        if not slot.instantiated:
+            s.freeLibrary()
+            return
+        if slot.ready and not slot.failed:
+            try:
+                s.terminate()
+            except Exception as exc:
+                warnings.warn(f"cosim: fmi2Terminate of '{slot.name}' failed: {exc}",
+                              RuntimeWarning, stacklevel=3)
+        s.freeInstance()
+
+    def _free(self, slots: Sequence[_Slot]) -> None:
+        """Terminate healthy instances and free all of them; never raises."""
+        for slot in reversed(slots):
+            if slot.slave is None:
+                continue
+            try:
+                self._release(slot)
+            except Exception as exc:  # cleanup must not mask the run's own error
+                warnings.warn(f"cosim: freeing FMU instance '{slot.name}' failed: {exc}",
+                              RuntimeWarning, stacklevel=2)
+            finally:
+                slot.slave = None
+                self.logs[slot.name] = list(slot.log)
+
+    # -- exchange and stepping --------------------------------------------------------------------
+    def _read(self, slot: _Slot, t: float) -> None:
+        if slot.out_vrs:
+            slot.latest = self._call(slot, t, "fmi2GetReal", slot.slave.getReal, slot.out_vrs)
+
+    def _write(self, slot: _Slot, t: float, values: list[float]) -> None:
+        if slot.in_vrs:
+            self._call(slot, t, "fmi2SetReal", slot.slave.setReal, slot.in_vrs, values)
+
+    def _initial_exchange(self, slots: Sequence[_Slot]) -> None:
+        for slot in slots:
+            self._read(slot, 0.0)
+        for _ in range(self.init_passes):
+            for slot in slots:
+                self._write(slot, 0.0, slot.input_values(0.0, latest=True))
+            for slot in slots:
+                self._read(slot, 0.0)
+        for slot in slots:
+            slot.current = slot.latest
+
+    def _advance(self, slot: _Slot, t: float, values: list[float]) -> None:
+        self._write(slot, t, values)
+        self._call(slot, t, "fmi2DoStep", slot.slave.doStep, t, slot.step)
+        self._read(slot, t)
+
+    def _feedthrough_pass(self, k: int) -> set[str]:
+        """Set the inputs of the due feedthrough components in order and publish their
+        feedthrough outputs at once; return the names of the components already set."""
+        t = k * self.base_step
+        latest = self.algorithm == "gauss-seidel"
+        done = set()
+        for slot in self._ft_order:
+            if k % slot.multiple:
+                continue
+            self._write(slot, t, slot.input_values(t, latest))
+            values = self._call(slot, t, "fmi2GetReal", slot.slave.getReal, slot.ft_vrs)
+            slot.latest, slot.current = list(slot.latest), list(slot.current)
+            for index, value in zip(slot.ft_index, values):
+                slot.latest[index] = slot.current[index] = value
+            done.add(slot.name)
+        return done
+
+    def _macro_step(self, slots: Sequence[_Slot], k: int, already_set: set[str]) -> None:
+        t = k * self.base_step
+        latest = self.algorithm == "gauss-seidel"
+        for slot in slots:
+            if k % slot.multiple == 0:
+                if slot.name in already_set and not latest:
+                    self._call(slot, t, "fmi2DoStep", slot.slave.doStep, t, slot.step)
+                    self._read(slot, t)
+                else:
+                    self._advance(slot, t, slot.input_values(t, latest))
+        for slot in slots:
+            if (k + 1) % slot.multiple == 0:
+                slot.current = slot.latest
+
+    def _row(self) -> list[float]:
+        return [slot.current[i] for slot, i in self._record_map]
+
+    def run(self, t_end: float) -> pd.DataFrame:
+        """Instantiate, initialise and co-simulate from 0 to ``t_end``, then free the FMUs.
+
+        Parameters
+        ----------
+        t_end
+            End time [s], a multiple of ``base_step``.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``time`` and one column per recorded variable, a row every ``record_interval``;
+            ``attrs["units"]`` is :meth:`units`.
+
+        Raises
+        ------
+        CosimError
+            When an FMI call fails; every instance is freed first.
+        """
+        n_steps = _grid_count(float(t_end), self.base_step, "t_end")
+        if n_steps < 0:
+            raise ValueError(f"t_end must be >= 0, got {t_end!r}")
+        slots = self._slots()
+        steps, rows = [0], []
+        try:
+            for slot in slots:
+                self._load(slot)
+                self._initialize(slot)
+            self._initial_exchange(slots)
+            for k in range(n_steps + 1):
+                already_set = self._feedthrough_pass(k)
+                if k % self._record_every == 0:
+                    if k:
+                        steps.append(k)
+                    rows.append(self._row())
+                if k < n_steps:
+                    self._macro_step(slots, k, already_set)
+        finally:
+            self._free(slots)
+        return self._frame(steps, rows)
+
+    def _frame(self, steps: list[int], rows: list[list[float]]) -> pd.DataFrame:
+        df = pd.DataFrame(rows, columns=self.record)
+        df.insert(0, "time", [k * self.base_step for k in steps])
+        df.attrs["units"] = self.units()
+        return df
+
+    # -- resources --------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Remove the extracted FMUs (the instances are already freed after each run).
+
+        pythonfmu FMUs append their ``resources`` folder to the host's ``sys.path`` when
+        loaded; those entries point into the removed folder and are dropped too.
+        """
+        if self._tmp is not None:
+            roots = {self._tmp.name, str(Path(self._tmp.name).resolve())}
+            sys.path[:] = [p for p in sys.path
+                           if not any(str(p) == r or str(p).startswith(r + os.sep) for r in roots)]
+            self._tmp.cleanup()
+            self._tmp = None
+        self._unzipped.clear()
+
+    def __enter__(self) -> "Master":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
