@@ -6,17 +6,19 @@
 * :mod:`cosim.master` -- :class:`Master`: Jacobi / Gauss-Seidel, multi-rate, recording;
 * :mod:`cosim.results` -- CSV with ``name [unit]`` headers;
 * :mod:`cosim.plant` -- :func:`plant_system`: the plant FMUs wired per docs/interface.md;
+* :mod:`cosim.orthosis` -- :func:`orthosis_system`: gait, any controller FMU and the plant;
 * :mod:`cosim.errors` -- :class:`WiringError`, :class:`CosimError`.
 
 The master holds no physics: every equation lives in the FMUs.
 """
 from cosim.errors import CosimError, WiringError
 from cosim.master import ALGORITHMS, Master
+from cosim.orthosis import controller_multiple, orthosis_system
 from cosim.plant import plant_system
 from cosim.results import read_csv, write_csv
 from cosim.ssp import Component, Connection, Connector, System, read_ssd, write_ssd
 from cosim.wiring import check
 
 __all__ = ["ALGORITHMS", "Component", "Connection", "Connector", "CosimError", "Master",
-           "System", "WiringError", "check", "plant_system", "read_csv", "read_ssd", "write_csv",
+           "System", "WiringError", "check", "controller_multiple", "orthosis_system", "plant_system", "read_csv", "read_ssd", "write_csv",
            "write_ssd"]

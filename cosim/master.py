@@ -447,10 +447,23 @@ class Master:
         for slot in slots:
             slot.current = slot.latest
 
-    def _advance(self, slot: _Slot, t: float, values: list[float]) -> None:
-        self._write(slot, t, values)
+    def _advance(self, slot: _Slot, t: float, values: list[float] | None) -> None:
+        """Step ``slot`` (setting ``values`` first unless None) and read its outputs.
+
+        Feedthrough outputs keep the values of the feedthrough pass: read now they would mix the
+        new state with the inputs of the step that just ended, and for a sampled controller
+        (Gauss-Seidel reads the newest values) they would leak the next sample early. They are
+        refreshed at the component's next communication point.
+        """
+        if values is not None:
+            self._write(slot, t, values)
         self._call(slot, t, "fmi2DoStep", slot.slave.doStep, t, slot.step)
+        held = [slot.latest[i] for i in slot.ft_index]
         self._read(slot, t)
+        if held:
+            slot.latest = list(slot.latest)
+            for index, value in zip(slot.ft_index, held):
+                slot.latest[index] = value
 
     def _feedthrough_pass(self, k: int) -> set[str]:
         """Set the inputs of the due feedthrough components in order and publish their
@@ -475,8 +488,7 @@ class Master:
         for slot in slots:
             if k % slot.multiple == 0:
                 if slot.name in already_set and not latest:
-                    self._call(slot, t, "fmi2DoStep", slot.slave.doStep, t, slot.step)
-                    self._read(slot, t)
+                    self._advance(slot, t, None)
                 else:
                     self._advance(slot, t, slot.input_values(t, latest))
         for slot in slots:
@@ -486,13 +498,16 @@ class Master:
     def _row(self) -> list[float]:
         return [slot.current[i] for slot, i in self._record_map]
 
-    def run(self, t_end: float) -> pd.DataFrame:
+    def run(self, t_end: float, progress: Callable[[float], None] | None = None
+            ) -> pd.DataFrame:
         """Instantiate, initialise and co-simulate from 0 to ``t_end``, then free the FMUs.
 
         Parameters
         ----------
         t_end
             End time [s], a multiple of ``base_step``.
+        progress
+            Called with the simulation time after every recorded row (for a progress bar).
 
         Returns
         -------
@@ -521,6 +536,8 @@ class Master:
                     if k:
                         steps.append(k)
                     rows.append(self._row())
+                    if progress is not None:
+                        progress(k * self.base_step)
                 if k < n_steps:
                     self._macro_step(slots, k, already_set)
         finally:

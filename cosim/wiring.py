@@ -5,7 +5,8 @@ single :class:`~cosim.errors.WiringError` (one line per problem):
 
 * every component's FMU can be read, and component names contain no ``.``;
 * every connection: both components exist, both variables exist, the start is an output and the
-  end an input, both are Real, and their units are equal (two missing units are equal);
+  end an input, both are Real, and their units are equal where both declare one (an FMU that
+  declares no unit, as many tools' exports do, cannot disagree);
 * every input is driven at most once (by a connection or by the master's ``inputs=``);
 * every parameter binding names a Real parameter of the FMU;
 * every connector declared in a ``.ssd`` exists in the FMU with the same kind and unit;
@@ -81,7 +82,8 @@ def _connection_problems(index: int, conn: Connection, system: System,
     end, p_end = _endpoint(label, "end", conn.end_component, conn.end_connector, "input",
                            system, interfaces)
     problems = p_start + p_end
-    if start is not None and end is not None and start.unit != end.unit:
+    if (start is not None and end is not None and start.unit is not None
+            and end.unit is not None and start.unit != end.unit):
         problems.append(f"{label}: unit mismatch, '{conn.start_component}.{start.name}' is "
                         f"[{start.unit}] but '{conn.end_component}.{end.name}' is [{end.unit}]")
     return problems

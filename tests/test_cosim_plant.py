@@ -27,6 +27,7 @@ T_END = 2.0
 RECORD = 0.02  # a multiple of every macro step used here
 _EDGE = 1e-9  # commands switch at exact grid times despite round-off in k * h
 NARROW = {"pam_valve": {"zdot_eps": 1e-3}}
+GAUSS_SEIDEL_ORDER = ("ankle", "muscle", "pam_valve")
 TOLERANCE_1MS = 1e-2
 """rad (0.57 deg, 1.4 % of the 0.7 rad swing). Both algorithms are first order in the macro step
 (inputs held over the step): observed 4.5e-3 (Jacobi) and 5.9e-3 rad (Gauss-Seidel) at 1 ms,
@@ -70,8 +71,11 @@ def cosim(fmu_dir):
     def run(h: float, algorithm: str = "jacobi", narrow: bool = False,
             multiples: tuple = ()):
         system = plant_system(fmu_dir, NARROW if narrow else None)
+        # Gauss-Seidel steps the ankle first, so the actuators see its newest angle (with the
+        # ankle last they would read only values already resolved at t: the same as Jacobi).
+        order = GAUSS_SEIDEL_ORDER if algorithm == "gauss-seidel" else None
         with Master(system, h, algorithm=algorithm, multiples=dict(multiples), inputs=INPUTS,
-                    record_interval=RECORD) as master:
+                    record_interval=RECORD, order=order) as master:
             return master.run(T_END)
 
     return run

@@ -1,0 +1,152 @@
+"""The whole orthosis co-simulated (gait, controller, plant) against the monolithic reference,
+and controller FMUs from elsewhere plugged in."""
+from __future__ import annotations
+
+import math
+import textwrap
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from cosim import Master, WiringError, controller_multiple, orthosis_system
+from cosim.controller_interface import CONTROLLER_CONTRACT
+from dropfoot.closed_loop import reference_closed_loop
+from dropfoot.fmi.build import FmuSource, build_fmu
+
+CYCLES = 2
+RECORD = 5e-3
+
+
+@lru_cache(maxsize=None)
+def _reference(controller: str):
+    return reference_closed_loop(controller, CYCLES, output_interval=RECORD)
+
+
+@pytest.fixture(scope="module")
+def closed_loop(fmu_dir):
+    """``closed_loop(controller, h, algorithm) -> DataFrame``, each run once per module."""
+
+    @lru_cache(maxsize=None)
+    def run(controller: str, h: float, algorithm: str = "jacobi"):
+        system = orthosis_system(fmu_dir, fmu_dir / f"controller_{controller}.fmu")
+        with Master(system, h, multiples={"controller": controller_multiple(0.025, h)},
+                    algorithm=algorithm, record_interval=RECORD) as master:
+            return master.run(CYCLES * 1.1)
+
+    return run
+
+
+def _error_deg(df, controller: str) -> float:
+    ref = _reference(controller)
+    assert len(df) == len(ref.time)
+    return math.degrees(float(np.abs(df["ankle.theta"].to_numpy() - ref["ankle.theta"]).max()))
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_hybrid_closed_loop_converges_to_the_reference(closed_loop, algorithm):
+    """Same control law, same gait: the co-simulation error falls at least linearly as the macro
+    step goes 1 ms -> 0.5 ms -> 0.25 ms (held inputs: first order), and is under 1 deg at
+    1 ms."""
+    steps = (1e-3, 5e-4, 2.5e-4)
+    errors = [_error_deg(closed_loop("hybrid", h, algorithm), "hybrid") for h in steps]
+    orders = [math.log(a / b) / math.log(2.0) for a, b in zip(errors, errors[1:])]
+    message = f"{algorithm}: errors {['%.3f' % e for e in errors]} deg, orders {orders}"
+    assert errors[0] < 1.0, message
+    assert all(q > 0.8 for q in orders), message
+
+
+def test_commands_in_the_cosimulation_follow_the_law(closed_loop):
+    """The recorded commands respect the law's structure: FES only in the first 0.5 s of swing,
+    0..300 us, valves complementary."""
+    df = closed_loop("hybrid", 1e-3)
+    ct = df["gait.cycle_time"].to_numpy()
+    pulse = df["controller.pulse_width"].to_numpy()
+    window = (ct >= 0.66) & (ct < 1.16)
+    assert np.all(pulse[~window] == 0.0) and pulse[window].max() > 0.0
+    assert pulse.min() >= 0.0 and pulse.max() <= 300.0
+    total = df["controller.valve_inflate"] + df["controller.valve_exhaust"]
+    np.testing.assert_allclose(total, 1.0)
+
+
+def test_without_assistance_the_foot_drops_in_swing(closed_loop):
+    """'none': in swing the foot hangs far below the reference, well below the hybrid's angle."""
+    none, hybrid = closed_loop("none", 1e-3), closed_loop("hybrid", 1e-3)
+    swing = none["gait.in_swing"].to_numpy() == 1.0
+    gap_none = (none["gait.theta_ref"] - none["ankle.theta"]).to_numpy()[swing].mean()
+    gap_hybrid = (hybrid["gait.theta_ref"] - hybrid["ankle.theta"]).to_numpy()[swing].mean()
+    assert math.degrees(gap_none) > 5.0
+    assert gap_hybrid < gap_none
+
+
+CONSTANT_CONTROLLER = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+
+class ThirdPartyConstant(Fmi2Slave):
+    """A controller from elsewhere: constant stimulation, PAM vented."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.theta = self.theta_dot = self.cycle_time = self.pressure = 0.0
+        self.pulse_width, self.valve_inflate, self.valve_exhaust = {pulse}, 0.0, 1.0
+        self.theta_ref = 0.0
+        self.cycle_period, self.t_swing = 1.1, 0.66
+        for name in ("theta", "theta_dot", "cycle_time", "pressure"):
+            self.register_variable(Real(name, causality=Fmi2Causality.input))
+        for name in {outputs}:
+            self.register_variable(Real(name, causality=Fmi2Causality.output))
+        for name in ("cycle_period", "t_swing"):
+            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
+                                        variability=Fmi2Variability.tunable))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def _third_party(tmp_path, name: str, pulse: float, outputs: tuple, units: dict | None):
+    """Build the minimal controller; ``units=None``: with stock pythonfmu (no units at all)."""
+    script = tmp_path / f"{name}.py"
+    script.write_text(textwrap.dedent(CONSTANT_CONTROLLER).replace(
+        "ThirdPartyConstant", name.title().replace("_", "")).format(
+        pulse=pulse, outputs=repr(outputs)))
+    if units is None:
+        from pythonfmu.builder import FmuBuilder
+
+        return FmuBuilder.build_FMU(script, dest=tmp_path)
+    return build_fmu(FmuSource(name, str(script), ""), tmp_path, units)
+
+
+def test_a_third_party_controller_plugs_in_and_drives_the_plant(fmu_dir, tmp_path):
+    """A controller built here with stock pythonfmu from a separate minimal source (no dropfoot
+    code, no units declared) plugs in; its constant 280 us stimulation lifts the foot in swing
+    well above the unassisted foot."""
+    outputs = ("pulse_width", "valve_inflate", "valve_exhaust", "theta_ref")
+    fmu = _third_party(tmp_path, "third_party_const", 280.0, outputs, None)
+    system = orthosis_system(fmu_dir, fmu)
+    with Master(system, 1e-3, multiples={"controller": 25}, record_interval=RECORD) as master:
+        df = master.run(1.1)
+    with Master(orthosis_system(fmu_dir, fmu_dir / "controller_none.fmu"), 1e-3,
+                multiples={"controller": 25}, record_interval=RECORD) as master:
+        none = master.run(1.1)
+    assert np.all(df["controller.pulse_width"] == 280.0)
+    swing = df["gait.in_swing"].to_numpy() == 1.0
+    lift = (df["ankle.theta"] - none["ankle.theta"]).to_numpy()[swing].mean()
+    assert math.degrees(lift) > 5.0
+
+
+def test_a_controller_with_a_wrong_interface_is_refused_naming_each_problem(fmu_dir, tmp_path):
+    """Missing valve_exhaust and a pulse width in seconds: refused before anything runs, with
+    one line per missing or mismatched variable."""
+    outputs = ("pulse_width", "valve_inflate", "theta_ref")
+    units = {v: (u, None) for v, (_, u) in CONTROLLER_CONTRACT.items() if v != "valve_exhaust"}
+    units["pulse_width"] = ("s", None)
+    fmu = _third_party(tmp_path, "broken_controller", 100.0, outputs, units)
+    with pytest.raises(WiringError) as info:
+        orthosis_system(fmu_dir, fmu)
+    text = str(info.value)
+    assert "missing output 'valve_exhaust'" in text
+    assert "'pulse_width' has unit 's'" in text
+    assert "theta_ref" not in text.replace("'theta_ref'", "")  # nothing spurious
+    assert len(info.value.problems) == 2
