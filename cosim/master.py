@@ -32,9 +32,9 @@ Exchange
     algebraic loop) is refused by :meth:`Master.check`.
 
     Per FMU and step there is one batched ``fmi2SetReal`` (all driven inputs), one ``fmi2DoStep``
-    and one batched ``fmi2GetReal`` after it (connected outputs and recorded variables), plus,
-    for an FMU with direct feedthrough, one more batched ``fmi2GetReal`` of those outputs after
-    the set. Value reference lists are computed once.
+    and one batched ``fmi2GetReal`` after it (connected outputs and recorded variables); for an
+    FMU with direct feedthrough that read is split in two: the feedthrough outputs right after
+    the set, the others after the step. Value reference lists are computed once.
 
 Initialisation
     Each FMU: ``fmi2Instantiate``, ``fmi2SetupExperiment`` (start 0), enter initialisation
@@ -124,6 +124,8 @@ class _Slot:
     links: list[tuple["_Slot", int]] = field(default_factory=list)
     ft_index: list[int] = field(default_factory=list)
     ft_vrs: list[int] = field(default_factory=list)
+    state_index: list[int] = field(default_factory=list)
+    state_vrs: list[int] = field(default_factory=list)
     externals: list[Callable[[float], float]] = field(default_factory=list)
     latest: list[float] = field(default_factory=list)
     current: list[float] = field(default_factory=list)
@@ -302,6 +304,9 @@ class Master:
                 if driven.intersection(slot.interface.direct_inputs(variable)):
                     slot.ft_index.append(index)
                     slot.ft_vrs.append(slot.out_vrs[index])
+                else:
+                    slot.state_index.append(index)
+                    slot.state_vrs.append(slot.out_vrs[index])
         self._ft_order = self._feedthrough_order(list(slots.values()))
         return list(slots.values())
 
@@ -458,11 +463,12 @@ class Master:
         if values is not None:
             self._write(slot, t, values)
         self._call(slot, t, "fmi2DoStep", slot.slave.doStep, t, slot.step)
-        held = [slot.latest[i] for i in slot.ft_index]
-        self._read(slot, t)
-        if held:
+        if not slot.ft_index:
+            self._read(slot, t)
+        elif slot.state_vrs:  # only the outputs that do not depend directly on inputs
+            values = self._call(slot, t, "fmi2GetReal", slot.slave.getReal, slot.state_vrs)
             slot.latest = list(slot.latest)
-            for index, value in zip(slot.ft_index, held):
+            for index, value in zip(slot.state_index, values):
                 slot.latest[index] = value
 
     def _feedthrough_pass(self, k: int) -> set[str]:

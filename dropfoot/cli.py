@@ -85,6 +85,143 @@ def _cmd_size_pam(args: argparse.Namespace) -> int:
     return 0 if check.satisfied else 1
 
 
+def _progress_bar(enabled: bool, total: float):
+    """A tqdm bar over simulated time on stderr, or None; returns (callback, close)."""
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(total, 6), unit="s", unit_scale=False, file=sys.stderr,
+               desc="simulating", bar_format="{desc}: {percentage:3.0f}%|{bar}| "
+                                             "{n:.2f}/{total:.2f} s simulated [{elapsed}<{remaining}]")
+    done = [0.0]
+
+    def update(t: float) -> None:
+        bar.update(t - done[0])
+        done[0] = t
+
+    return update, bar.close
+
+
+def _one_line(exc: Exception) -> str:
+    """A multi-line error message (wiring problems, FMU logs) folded onto one line."""
+    from cosim.errors import CosimError, WiringError
+
+    if isinstance(exc, WiringError):
+        return f"{len(exc.problems)} wiring problem(s): " + "; ".join(exc.problems)
+    if isinstance(exc, CosimError):
+        head = str(exc).splitlines()[0]
+        errors = [line for line in exc.log if not line.startswith("[ok]")]
+        return head + (f"; FMU log: {' | '.join(errors[-3:])}" if errors else "")
+    return " ".join(str(exc).split())
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    print(f"controller {summary['controller']}: {summary['cycles']} gait cycles, "
+          f"{summary['simulated_time_s']:.2f} s simulated")
+    print(f"J = {summary['J']:.4g} (mean per cycle; tracking {summary['J_tracking']:.4g} "
+          f"+ fatigue {summary['J_fatigue']:.4g} + pressure {summary['J_pressure']:.4g})")
+    print(f"tracking accuracy (eq. 23): mean {summary['accuracy_mean']:.1f} %, first cycle "
+          f"{summary['accuracy_first']:.1f} %, last cycle {summary['accuracy_last']:.1f} %")
+    print(f"final fatigue (1 - fitness): {summary['fatigue_final']:.4f}")
+    print(f"constraint violations (eq. 18): {summary['constraint_violations']} samples")
+    print(f"wall time {summary['wall_time_s']:.2f} s, real-time factor "
+          f"{summary['real_time_factor']:.2f}x")
+    for note in summary.get("notes", []):
+        print(f"note: {note}")
+    print(f"results in {out}")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from cosim.errors import CosimError, WiringError
+    from dropfoot.parameters import GAIT, ParameterError, make_params
+    from dropfoot.simulate import (SettingsError, SimulationSettings, ensure_fmus,
+                                   parse_settings, prepare_output_dir, run_simulation,
+                                   write_outputs)
+
+    if args.cycles < 1:
+        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
+    if not args.base_step > 0:
+        raise UserError(f"--base-step must be a positive number of seconds, got {args.base_step}")
+    try:
+        settings = SimulationSettings(args.controller, args.cycles, base_step=args.base_step,
+                                      algorithm=args.algorithm,
+                                      parameters=parse_settings(args.set))
+        out = prepare_output_dir(args.out)
+        fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda text: print(text, file=sys.stderr))
+        t_end = args.cycles * make_params(GAIT, settings.parameters.get("gait")).cycle_period
+    except (SettingsError, ParameterError) as exc:
+        raise UserError(_one_line(exc)) from None
+    update, close = _progress_bar(not args.no_progress and sys.stderr.isatty(), t_end)
+    try:
+        run = run_simulation(settings, fmu_dir, progress=update)
+    except (SettingsError, ParameterError, WiringError) as exc:
+        close()
+        raise UserError(_one_line(exc)) from None
+    except CosimError as exc:
+        close()
+        print(f"dropfoot simulate: error: simulation failed: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    close()
+    try:
+        write_outputs(run, out)
+    except (OSError, SettingsError) as exc:
+        raise UserError(f"cannot write results into '{out}': "
+                        f"{getattr(exc, 'strerror', None) or exc}") from None
+    _print_summary(run.summary, out)
+    return 0
+
+
+_SIMULATE_EPILOG = """parameter settings (--set NAME=VALUE, repeatable):
+  NAME is component.parameter with component one of gait, controller, muscle,
+  pam_valve, ankle; VALUE is a number in the parameter's SI unit (s, rad, Pa,
+  us for pulse widths, ...), e.g.
+    --set gait.cycle_period=1.2 --set controller.kp=20 --set pam_valve.r0=0.005
+  'dropfoot params' lists every parameter with its unit and allowed range.
+  The controller's cycle_period and t_swing are the gait's: set gait.* instead.
+
+outputs (in --out DIR):
+  timeseries.csv   every recorded signal, headers 'name [unit]' (SI units)
+  cycles.csv       one row per gait cycle: accuracy (eq. 23), fatigue, cost terms
+  summary.json     J (mean per cycle, eq. 20) and its terms, accuracies, fatigue,
+                   constraint violations (eq. 18), timings and the settings used
+  fig7_tracking.png, fig8_accuracy.png, fig9_fatigue.png, actuation.png
+
+exit codes: 0 done, 1 the simulation failed, 2 bad options, parameters or files."""
+
+
+def _add_simulate(sub) -> None:
+    p = sub.add_parser(
+        "simulate", help="co-simulate the orthosis over gait cycles; write results and plots",
+        description="Co-simulate the gait environment, a controller FMU and the plant FMUs "
+                    "(fixed-step FMI master) over whole gait cycles, then score every cycle "
+                    "with the paper's tracking accuracy (eq. 23), fatigue and cost (eq. 20) "
+                    "and plot Figs. 7-9. The FMUs are (re)built into --fmu-dir when missing "
+                    "or built from another commit.",
+        epilog=_SIMULATE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--controller", default="hybrid", metavar="NAME|PATH.fmu",
+                   help="hybrid, fes, pam or none (our controllers, Table 3 gains), or the path "
+                        "of any FMU with the controller interface (default: hybrid)")
+    p.add_argument("--cycles", type=int, default=60, metavar="N",
+                   help="number of gait cycles to simulate, at least 1 (default: 60)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder; created if needed, only our files in it are replaced")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a parameter: component.parameter=value in SI units "
+                        "(repeatable, see below)")
+    p.add_argument("--base-step", type=float, default=1e-3, metavar="S",
+                   help="macro step of the master in s; must divide the controller's sample "
+                        "period (0.025 s) and the 0.005 s recording interval (default: 0.001)")
+    p.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default="jacobi",
+                   help="coupling scheme of the master (default: jacobi)")
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="folder of the FMUs, built there if missing or stale "
+                        "(default: build/fmus)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (it is shown on stderr only when that is a terminal)")
+    p.set_defaults(func=_cmd_simulate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(
@@ -126,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ankle", action="append", default=[], metavar="NAME=VALUE",
                    help="override an ankle parameter (SI units), repeatable")
     p.set_defaults(func=_cmd_size_pam)
+
+    _add_simulate(sub)
     return parser
 
 

@@ -203,7 +203,7 @@ PAM_VALVE: tuple[Parameter, ...] = (
        "assumed: numerical; relief valve at p_supply, tube collapse at 0 gauge", **POSITIVE),
     _p("pressure_start", 0.0, "Pa", "Initial PAM pressure (gauge)", "assumed: deflated",
        lower=0.0, upper=800e3, display_unit="kPa"),
-    _p("max_substep", 5e-4, "s", "Largest internal integration substep (RK4)",
+    _p("max_substep", 1e-3, "s", "Largest internal integration substep (RK4)",
        "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )
