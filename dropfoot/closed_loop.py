@@ -14,6 +14,7 @@ import numpy as np
 
 from dropfoot.control import PidState
 from dropfoot.controllers import CONTROLLER_LAWS, controller_sample
+from dropfoot.environment import periodic_position
 from dropfoot.gait import contact_torque, reference_angle
 from dropfoot.parameters import GAIT, ParameterError, make_params
 from dropfoot.reference import PlantControl, SimulationResult, plant_params, simulate_plant
@@ -63,19 +64,20 @@ def reference_closed_loop(controller: str, cycles: float, *,
     pid = [PidState()]
 
     def control(t: float, signals: Mapping[str, float]) -> PlantControl:
+        cycle_time = periodic_position(t, period)[1]
         commands, pid[0] = controller_sample(law, p_ctrl, pid[0], signals["ankle.theta"],
-                                             t % period, p_ctrl.sample_period)
+                                             cycle_time, p_ctrl.sample_period)
         return PlantControl(commands.pulse_width, commands.valve_inflate, commands.valve_exhaust)
 
     def ground(t: float, theta: float, theta_dot: float) -> float:
-        return contact_torque(t % period, theta, theta_dot, p_gait)
+        return contact_torque(periodic_position(t, period)[1], theta, theta_dot, p_gait)
 
     t_end = cycles * period
     toe_offs = [k * period + p_gait.t_swing for k in range(int(math.ceil(cycles)) + 1)]
     result = simulate_plant(t_end, control, params=plant_params(plant),
                             control_period=p_ctrl.sample_period, output_interval=output_interval,
                             environment=ground, breaks=toe_offs, rtol=rtol, atol=atol)
-    cycle_time = np.mod(result.time, period)
+    cycle_time = np.array([periodic_position(t, period)[1] for t in result.time])
     result.signals["gait.cycle_time"] = cycle_time
     result.signals["gait.theta_ref"] = np.array([reference_angle(c, period) for c in cycle_time])
     return result

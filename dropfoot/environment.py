@@ -23,7 +23,7 @@ from dropfoot.gait import contact_torque, imu_noise, reference_angle
 from dropfoot.parameters import GAIT, Parameter
 from dropfoot.subsystems import Signal
 
-__all__ = ["GAIT_SPEC", "GaitSpec", "gait_initial_state", "gait_outputs", "gait_advance",
+__all__ = ["GAIT_SPEC", "GaitSpec", "periodic_position", "gait_initial_state", "gait_outputs", "gait_advance",
            "gait_consistency", "RUNNING", "PAUSED", "ARMED"]
 
 RUNNING, PAUSED, ARMED = 0.0, 1.0, 2.0
@@ -89,10 +89,14 @@ _EDGE = 1e-9
 """Relative tolerance at cycle boundaries: a time within round-off of k T starts cycle k."""
 
 
-def _periodic_position(time: float, p: Any) -> tuple[int, float]:
-    elapsed = time / p.cycle_period
-    index = math.floor(elapsed + _EDGE)
-    return index, max(0.0, time - index * p.cycle_period)
+def periodic_position(time: float, cycle_period: float) -> tuple[int, float]:
+    """Cycle index and time into the cycle at ``time`` for periodic cycles from t = 0.
+
+    A time within round-off of ``k T`` belongs to cycle ``k`` (``t % T`` would give ``T - ε``
+    there and put the instant in the previous cycle's swing).
+    """
+    index = math.floor(time / cycle_period + _EDGE)
+    return index, max(0.0, time - index * cycle_period)
 
 
 def _cycle_time(x: Sequence[float], p: Any) -> float:
@@ -100,7 +104,7 @@ def _cycle_time(x: Sequence[float], p: Any) -> float:
         if x[_PHASE] != RUNNING:
             return p.cycle_period
         return min(x[_TIME] - x[_START], p.cycle_period)
-    return _periodic_position(x[_TIME], p)[1]
+    return periodic_position(x[_TIME], p.cycle_period)[1]
 
 
 def gait_outputs(x: Sequence[float], theta: float, theta_dot: float, p: Any) -> list[float]:
@@ -108,7 +112,7 @@ def gait_outputs(x: Sequence[float], theta: float, theta_dot: float, p: Any) -> 
     cycle_time = _cycle_time(x, p)
     torque = 0.0 if p.triggered else contact_torque(cycle_time, theta, theta_dot, p)
     measured = theta + imu_noise(int(p.noise_seed), int(x[_SAMPLE]), p.noise_amplitude)
-    index = x[_INDEX] if p.triggered else float(_periodic_position(x[_TIME], p)[0])
+    index = x[_INDEX] if p.triggered else float(periodic_position(x[_TIME], p.cycle_period)[0])
     return [cycle_time, reference_angle(cycle_time, p.cycle_period), torque, measured,
             index, 1.0 if cycle_time >= p.t_swing else 0.0]
 

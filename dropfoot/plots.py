@@ -100,7 +100,10 @@ def fig7_tracking(timeseries: pd.DataFrame, cycles: pd.DataFrame, out_dir: Path 
 def _per_cycle(cycles: pd.DataFrame, column: str, out_dir: Path | str, name: str, ylabel: str,
                title: str, label: str) -> Path:
     fig, (ax,) = _figure()
+    from matplotlib.ticker import MaxNLocator
+
     ax.plot(cycles["cycle"] + 1, cycles[column], "o-", ms=3, lw=1.2, label=label or column)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("gait cycle")
     ax.set_ylabel(ylabel)
     ax.set_title(title)

@@ -377,7 +377,11 @@ def _check_settings(settings: SimulationSettings) -> None:
     if settings.algorithm not in ALGORITHMS:
         raise SettingsError(f"unknown algorithm '{settings.algorithm}' "
                             f"(known: {', '.join(ALGORITHMS)})")
-    _grid_multiple(settings.record_interval, settings.base_step, "the record interval")
+    try:
+        _grid_multiple(settings.record_interval, settings.base_step, "the record interval")
+    except SettingsError as exc:
+        raise SettingsError(f"{exc}: choose a base step that divides "
+                            f"{settings.record_interval:g} s") from None
 
 
 def _sample_period(settings: SimulationSettings, fmu: Path) -> tuple[float, str]:
