@@ -52,9 +52,9 @@ Errors and resources
     (fmpy's ``FMICallException``: discard, error or fatal) ends the run with
     :class:`~cosim.errors.CosimError` naming the instance, the time, the function and the FMU's
     log. :meth:`Master.run` always frees every instance before returning or raising, after
-    ``fmi2Terminate`` unless the instance returned fmi2Error or fmi2Fatal (FMI 2.0 forbids
-    further calls after ``fmi2Fatal``, but ``fmi2FreeInstance`` is still called so that a
-    failed FMU does not leak its library). The FMUs
+    ``fmi2Terminate`` unless the instance returned fmi2Error or fmi2Fatal. An instance that
+    returned fmi2Fatal is not freed: FMI 2.0 forbids any further call, and pythonfmu 0.7 would
+    release its Python objects twice. The FMUs
     are extracted once per master into one temporary directory, removed by :meth:`Master.close`
     (or on leaving ``with``).
 """
@@ -87,6 +87,7 @@ InputValue = Union[float, Callable[[float], float]]
 CallLogger = Callable[[str, str], None]
 _GRID_TOL = 1e-9
 _DISCARD = 2
+_FATAL = 4
 
 
 def _grid_count(value: float, step: float, what: str) -> int:
@@ -135,6 +136,7 @@ class _Slot:
     instantiated: bool = False
     ready: bool = False
     failed: bool = False
+    fatal: bool = False
 
     def output_slot(self, variable: str) -> int:
         """Index of ``variable`` in the batched read, adding it on first use."""
@@ -355,6 +357,7 @@ class Master:
     def _error(self, slot: _Slot, t: float, function: str, exc: Exception) -> CosimError:
         status = getattr(exc, "status", None)
         slot.failed = status != _DISCARD  # after a discarded step fmi2Terminate is still allowed
+        slot.fatal = status is not None and status >= _FATAL
         detail = "" if status is not None else f"{type(exc).__name__}: {exc}"
         return CosimError(slot.name, t, getattr(exc, "function", None) or function, status,
                           list(slot.log), detail)
@@ -409,6 +412,12 @@ class Master:
         s = slot.slave
         if not slot.instantiated:
             s.freeLibrary()
+            return
+        if slot.fatal:
+            # FMI 2.0 allows no further call after fmi2Fatal. pythonfmu 0.7 also releases its
+            # Python objects when it reports a Python exception as fatal and releases them again
+            # in fmi2FreeInstance: freeing would corrupt the host's heap (seen as a later crash
+            # in the garbage collector). The instance is left allocated instead.
             return
         if slot.ready and not slot.failed:
             try:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 from dropfoot._version import __version__
 
@@ -85,18 +85,22 @@ def _cmd_size_pam(args: argparse.Namespace) -> int:
     return 0 if check.satisfied else 1
 
 
-def _progress_bar(enabled: bool, total: float):
-    """A tqdm bar over simulated time on stderr, or None; returns (callback, close)."""
+def _progress_bar(enabled: bool, total: float
+                  ) -> tuple[Callable[[float], None] | None, Callable[[], None]]:
+    """A tqdm bar over simulated time [s] on stderr: ``(update(t), close())``; when disabled,
+    ``(None, no-op)``."""
     if not enabled:
         return None, lambda: None
     from tqdm import tqdm
 
-    bar = tqdm(total=round(total, 6), unit="s", unit_scale=False, file=sys.stderr,
-               desc="simulating", bar_format="{desc}: {percentage:3.0f}%|{bar}| "
-                                             "{n:.2f}/{total:.2f} s simulated [{elapsed}<{remaining}]")
+    total = round(total, 6)
+    bar = tqdm(total=total, unit="s", file=sys.stderr, desc="simulating",
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s simulated "
+                          "[{elapsed}<{remaining}]")
     done = [0.0]
 
     def update(t: float) -> None:
+        t = min(t, total)  # k * base_step may exceed the rounded total by round-off
         bar.update(t - done[0])
         done[0] = t
 

@@ -82,6 +82,8 @@ _GRID_TOL = 1e-9
 TIMESERIES_CSV = "timeseries.csv"
 CYCLES_CSV = "cycles.csv"
 SUMMARY_JSON = "summary.json"
+SYSTEM_SSD = "SystemStructure.ssd"
+"""The wiring of the run as SSP 1.0, readable by other SSP tools and by ``cosim.read_ssd``."""
 
 
 class SettingsError(ValueError):
@@ -235,12 +237,16 @@ def validate_parameters(parameters: Mapping[str, Mapping[str, float]],
         component; also for the periodic-gait requirement (``gait.triggered = 0``) and for
         ``controller.cycle_period``/``t_swing``, which are the gait's.
     """
+    from dropfoot.backend import MATH
     from dropfoot.controllers import controller_consistency
     from dropfoot.environment import gait_consistency
-    from dropfoot.parameters import ANKLE, CONTROLLERS, GAIT, MUSCLE, PAM_VALVE, ParameterError
+    from dropfoot.parameters import CONTROLLERS, GAIT, ParameterError
+    from dropfoot.subsystems import SUBSYSTEMS
 
-    tables = {"gait": (GAIT, gait_consistency), "muscle": (MUSCLE, None),
-              "pam_valve": (PAM_VALVE, None), "ankle": (ANKLE, None)}
+    tables = {"gait": (GAIT, gait_consistency)}
+    for name in ("muscle", "pam_valve", "ankle"):  # the checks the FMUs make at initialisation
+        sub = SUBSYSTEMS[name]
+        tables[name] = (sub.parameters, lambda p, sub=sub: sub.consistency(p, MATH))
     problems: list[str] = []
     for component, (table, consistency) in tables.items():
         problems += _table_problems(component, table, parameters.get(component, {}), consistency)
@@ -346,12 +352,15 @@ class SimulationRun:
         Scalar results and the settings used (:func:`summary`).
     settings
         The settings of the run.
+    system
+        The wired system that ran (written as ``SystemStructure.ssd``).
     """
 
     timeseries: pd.DataFrame
     cycles: pd.DataFrame
     summary: dict[str, Any]
     settings: SimulationSettings
+    system: Any = None
 
 
 # ------------------------------------------------------------------------------------- run
@@ -416,7 +425,7 @@ def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
     ------
     SettingsError
         Bad settings: cycles, steps or algorithm, a missing controller FMU, a sample period or
-        end time off the base-step grid.
+        end time off the base-step grid, a gait cycle period off the recording grid.
     dropfoot.parameters.ParameterError
         Unknown or out-of-range parameter overrides.
     cosim.errors.WiringError
@@ -433,6 +442,8 @@ def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
     named = settings.controller if settings.controller in CONTROLLER_NAMES else None
     validate_parameters(settings.parameters, named)
     gait = make_params(GAIT, settings.parameters.get("gait"))
+    _grid_multiple(gait.cycle_period, settings.record_interval, "gait.cycle_period",
+                   "record interval")  # every cycle starts and ends on a recorded sample
     t_end = settings.cycles * gait.cycle_period
     period, period_source = _sample_period(settings, fmu)
     multiple = _grid_multiple(period, settings.base_step, "the controller's sample period")
@@ -448,7 +459,7 @@ def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
     info = summary(cycles, settings, wall_time_s=wall, simulated_time_s=t_end,
                    controller_fmu=fmu, sample_period=period, sample_period_source=period_source,
                    fmu_dir=fmu_dir)
-    return SimulationRun(df, cycles, info, settings)
+    return SimulationRun(df, cycles, info, settings, system)
 
 
 # --------------------------------------------------------------------------------- metrics
@@ -670,7 +681,11 @@ def _write_all(run: SimulationRun, folder: Path) -> list[Path]:
     from cosim.results import write_csv
     from dropfoot import plots
 
+    from cosim.ssp import write_ssd
+
     paths = [write_csv(run.timeseries, folder / TIMESERIES_CSV)]
+    if run.system is not None:
+        paths.append(write_ssd(run.system, folder / SYSTEM_SSD))
     run.cycles.to_csv(folder / CYCLES_CSV, index=False)
     paths.append(folder / CYCLES_CSV)
     text = json.dumps(_json_safe(run.summary), indent=2, allow_nan=False) + "\n"
@@ -716,7 +731,8 @@ def prepare_output_dir(out_dir: Path | str) -> Path:
 
 
 def write_outputs(run: SimulationRun, out_dir: Path | str) -> list[Path]:
-    """Write ``timeseries.csv``, ``cycles.csv``, ``summary.json`` and the figures.
+    """Write ``timeseries.csv``, ``cycles.csv``, ``summary.json``, the figures and the wiring
+    (``SystemStructure.ssd``).
 
     Everything is first written into a temporary sibling folder and then moved into place, so
     a failure leaves nothing half-written. An existing ``out_dir`` keeps its other files; only

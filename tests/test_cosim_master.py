@@ -100,7 +100,8 @@ def test_parameter_bindings_from_an_ssd_reach_the_fmus(fmu_dir, tmp_path):
 
 def test_invalid_parameter_ends_the_run_with_the_fmus_log(fmu_dir):
     """pam_valve r0 = -1 is refused at initialisation: CosimError names the instance, the time,
-    the FMI function and carries the FMU's log line about r0; every instance is freed."""
+    the FMI function and carries the FMU's log line about r0; the healthy instances are
+    terminated and freed, the fatal one receives no further call (FMI 2.0)."""
     log = CallLog()
     master = Master(plant_system(fmu_dir, {"pam_valve": {"r0": -1.0}}), 1e-3, inputs=INPUTS,
                     fmi_call_logger=log)
@@ -114,8 +115,7 @@ def test_invalid_parameter_ends_the_run_with_the_fmus_log(fmu_dir):
     assert any("'r0'" in line and "allowed" in line for line in err.log), err.log
     assert "parameter 'r0' = -1.0 is out of range" in text
     assert log.functions("muscle")[-2:] == ["fmi2Terminate", "fmi2FreeInstance"]
-    assert log.functions("pam_valve")[-1] == "fmi2FreeInstance"
-    assert "fmi2Terminate" not in log.functions("pam_valve")  # not after fmi2Fatal
+    assert log.functions("pam_valve")[-1] == "fmi2ExitInitializationMode"  # nothing after fatal
     assert "ankle" not in log.calls  # never loaded: the run stopped at the first failure
 
 

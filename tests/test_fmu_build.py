@@ -6,7 +6,11 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from dropfoot._version import __version__
+from dropfoot.controllers import CONTROLLER_SPECS
+from dropfoot.environment import GAIT_SPEC
 from dropfoot.subsystems import SUBSYSTEMS
+
+SPECS = {**SUBSYSTEMS, "gait": GAIT_SPEC, **{s.name: s for s in CONTROLLER_SPECS.values()}}
 
 NAMES = ["muscle", "pam_valve", "ankle"]
 ALL = NAMES + ["gait", "controller_hybrid", "controller_fes", "controller_pam", "controller_none"]
@@ -92,15 +96,15 @@ def test_display_units_for_angles_and_pressure(fmu_dir):
     assert ankle["theta"].displayUnit == "deg"
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", ALL)
 def test_parameters_are_fmi_parameters_with_default_start(fmu_dir, name):
     """Every model parameter of the table is an FMI parameter whose start is its default."""
     md = read_model_description(str(fmu_dir / f"{name}.fmu"))
     variables = {v.name: v for v in md.modelVariables}
-    for par in SUBSYSTEMS[name].parameters:
+    for par in SPECS[name].parameters:
         v = variables[par.name]
         assert v.causality == "parameter"
-        assert float(v.start) == pytest.approx(par.default, rel=1e-15)
+        assert float(v.start) == par.default  # exactly: no digits lost in the XML
 
 
 @pytest.mark.parametrize("name", ALL)

@@ -99,13 +99,23 @@ def subsystem_units(subsystem) -> dict[str, tuple[str, str | None]]:
     return units
 
 
+def subsystem_starts(subsystem) -> dict[str, float]:
+    """``{fmi_name: start}`` of the parameters (their defaults) and the inputs."""
+    starts = {p.name: p.default for p in subsystem.parameters}
+    starts.update({s.name: s.start for s in subsystem.inputs})
+    return starts
+
+
 def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str | None]],
                             version: str = __version__, commit: str = "unknown",
-                            dependencies: Mapping[str, Sequence[str]] | None = None) -> bytes:
+                            dependencies: Mapping[str, Sequence[str]] | None = None,
+                            starts: Mapping[str, float] | None = None) -> bytes:
     """Add unit definitions, variable units and initial unknowns to a modelDescription.xml.
 
     ``dependencies`` maps outputs to the inputs they depend on directly; it is written into
     ``ModelStructure/Outputs`` (absent: pythonfmu's default, every output depends on everything).
+    ``starts`` rewrites start values with Python's shortest round-trip form: pythonfmu writes 16
+    significant digits, which turns 0.69 into 0.6899999999999999.
 
     Raises
     ------
@@ -128,6 +138,8 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
             raise KeyError(f"variable '{name}' has no unit declared")
         unit, display = units[name]
         real.set("unit", unit)
+        if starts and name in starts and real.get("start") is not None:
+            real.set("start", repr(float(starts[name])))
         used.setdefault(unit, set())
         if display:
             if display not in unit_def(unit).display:
@@ -191,7 +203,8 @@ def _rewrite_zip_member(fmu: Path, member: str, data: bytes) -> None:
 
 def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, str | None]],
               extra_project_files: Iterable[Path] = (), commit: str | None = None,
-              dependencies: Mapping[str, Sequence[str]] | None = None) -> Path:
+              dependencies: Mapping[str, Sequence[str]] | None = None,
+              starts: Mapping[str, float] | None = None) -> Path:
     """Build one FMU into ``out_dir/<name>.fmu`` and return its path."""
     from pythonfmu.builder import FmuBuilder
 
@@ -207,7 +220,7 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
         with zipfile.ZipFile(built) as zf:
             xml = zf.read("modelDescription.xml")
         xml = patch_model_description(xml, units, commit=commit or source_commit(),
-                                      dependencies=dependencies)
+                                      dependencies=dependencies, starts=starts)
         _rewrite_zip_member(built, "modelDescription.xml", xml)
         target = out_dir / f"{source.name}.fmu"
         staged = out_dir / f".{source.name}.fmu.partial"
@@ -227,5 +240,6 @@ def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
     for source in ALL_FMUS:
         subsystem = _load(source.subsystem)
         paths.append(build_fmu(source, out_dir, subsystem_units(subsystem), commit=commit,
-                               dependencies=subsystem.direct_dependencies()))
+                               dependencies=subsystem.direct_dependencies(),
+                               starts=subsystem_starts(subsystem)))
     return paths

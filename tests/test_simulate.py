@@ -1,0 +1,443 @@
+"""``dropfoot simulate``: the closed-loop job, its metrics, its outputs and its error messages.
+
+Runs are short (2-3 gait cycles) and each is made once per module. The assertions are
+properties of the physics and of the definitions (eqs. 18, 20, 23), not numbers from a run.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cosim.results import read_csv
+from dropfoot import simulate
+from dropfoot.cli import build_parser, main
+from dropfoot.metrics import cycle_cost
+from dropfoot.parameters import GAIT, make_params
+from dropfoot.simulate import (SettingsError, SimulationSettings, parse_settings,
+                               run_simulation, write_outputs)
+
+SCRIPT = Path(sys.executable).parent / "dropfoot"
+GAIT_DEFAULTS = make_params(GAIT)
+CYCLES = 3
+DATA_FILES = ("timeseries.csv", "cycles.csv", "summary.json", "SystemStructure.ssd")
+PNG_FILES = ("fig7_tracking.png", "fig8_accuracy.png", "fig9_fatigue.png", "actuation.png")
+SUMMARY_KEYS = {"J", "J_tracking", "J_fatigue", "J_pressure", "J_definition", "accuracy_mean",
+                "accuracy_first", "accuracy_last", "fatigue_final", "constraint_violations",
+                "wall_time_s", "real_time_factor", "simulated_time_s", "cycles", "controller",
+                "settings"}
+SETTINGS_KEYS = {"base_step", "algorithm", "parameters", "commit", "version"}
+
+
+# ---------------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def hybrid_cli(fmu_dir, tmp_path_factory):
+    """One 3-cycle hybrid run through the command line: (exit code, stdout, stderr, folder)."""
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("sim") / "hybrid"
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        rc = main(["simulate", "--controller", "hybrid", "--cycles", str(CYCLES), "--out",
+                   str(out), "--fmu-dir", str(fmu_dir), "--no-progress"])
+    return rc, stdout.getvalue(), stderr.getvalue(), out
+
+
+@pytest.fixture(scope="module")
+def runs(fmu_dir):
+    """``runs(controller) -> SimulationRun`` over 2 cycles, each made once per module."""
+    cache: dict[str, simulate.SimulationRun] = {}
+
+    def get(controller: str) -> simulate.SimulationRun:
+        if controller not in cache:
+            cache[controller] = run_simulation(SimulationSettings(controller, cycles=2), fmu_dir)
+        return cache[controller]
+
+    return get
+
+
+def _summary(folder: Path) -> dict:
+    return json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+
+
+def _swing(df: pd.DataFrame) -> np.ndarray:
+    return df["gait.in_swing"].to_numpy() == 1.0
+
+
+# ------------------------------------------------------------------------------------ outputs
+def test_cli_run_writes_the_data_files_and_the_figures(hybrid_cli):
+    rc, out, err, folder = hybrid_cli
+    assert rc == 0, err
+    assert "Traceback" not in err
+    for name in DATA_FILES + PNG_FILES:
+        path = folder / name
+        assert path.is_file() and path.stat().st_size > 0, name
+    for name in PNG_FILES:
+        assert (folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]  # no staging left
+    assert str(folder) in out and "J =" in out and "accuracy" in out
+
+
+def test_timeseries_csv_has_time_and_signals_with_units(hybrid_cli):
+    folder = hybrid_cli[3]
+    df = read_csv(folder / "timeseries.csv")
+    units = df.attrs["units"]
+    assert units["time"] == "s"
+    assert units["ankle.theta"] == "rad"
+    assert units["controller.pulse_width"] == "us"
+    assert df["time"].iloc[-1] == pytest.approx(CYCLES * GAIT_DEFAULTS.cycle_period)
+    assert np.all(np.diff(df["time"].to_numpy()) > 0)
+
+
+def test_cycles_csv_has_one_row_per_cycle(hybrid_cli):
+    cycles = pd.read_csv(hybrid_cli[3] / "cycles.csv")
+    assert {"cycle", "accuracy", "fatigue"} <= set(cycles.columns)
+    assert list(cycles["cycle"]) == list(range(CYCLES))
+    np.testing.assert_allclose(cycles["t_start"], np.arange(CYCLES) * GAIT_DEFAULTS.cycle_period,
+                               atol=1e-9)
+
+
+def test_summary_has_the_required_keys_and_J_is_the_sum_of_its_terms(hybrid_cli):
+    s = _summary(hybrid_cli[3])
+    assert SUMMARY_KEYS <= set(s), SUMMARY_KEYS - set(s)
+    assert SETTINGS_KEYS <= set(s["settings"])
+    assert "mean" in s["J_definition"].lower()
+    assert s["J"] == pytest.approx(s["J_tracking"] + s["J_fatigue"] + s["J_pressure"],
+                                   rel=1e-12)
+    assert s["cycles"] == CYCLES and s["controller"] == "hybrid"
+    assert s["simulated_time_s"] == pytest.approx(CYCLES * GAIT_DEFAULTS.cycle_period)
+    assert s["real_time_factor"] == pytest.approx(s["simulated_time_s"] / s["wall_time_s"])
+    assert s["settings"]["base_step"] == 1e-3 and s["settings"]["algorithm"] == "jacobi"
+
+
+def test_summary_cost_agrees_with_cycle_cost_recomputed_from_the_csv(hybrid_cli):
+    """From timeseries.csv alone: cycle c is the rows with gait.cycle_index == c plus the first
+    row of cycle c + 1 (its end at time (c + 1) T); the tracking term runs over the swing
+    samples and that end row. cycle_cost on those samples gives cycles.csv's terms, and their
+    mean over the cycles is the summary's J."""
+    folder = hybrid_cli[3]
+    df = read_csv(folder / "timeseries.csv")
+    cycles = pd.read_csv(folder / "cycles.csv")
+    s = _summary(folder)
+    index = df["gait.cycle_index"].to_numpy()
+    totals = []
+    for c in range(CYCLES):
+        rows = np.append(np.flatnonzero(index == c), np.flatnonzero(index == c + 1)[0])
+        seg = df.iloc[rows]
+        assert seg["time"].iloc[-1] == pytest.approx((c + 1) * GAIT_DEFAULTS.cycle_period)
+        swing = _swing(seg)
+        swing[-1] = True
+        terms = cycle_cost(seg["time"], seg["ankle.theta"], seg["gait.theta_ref"],
+                           seg["muscle.fitness"], seg["pam_valve.pressure"], swing,
+                           s["w1"], s["w2"])
+        row = cycles.loc[cycles["cycle"] == c].iloc[0]
+        assert row["J_tracking"] == pytest.approx(terms.tracking, rel=1e-9)
+        assert row["J_fatigue"] == pytest.approx(terms.fatigue, rel=1e-9, abs=1e-12)
+        assert row["J_pressure"] == pytest.approx(terms.pressure, rel=1e-9)
+        assert row["J"] == pytest.approx(terms.total, rel=1e-9)
+        totals.append(terms.total)
+    assert s["J"] == pytest.approx(np.mean(totals), rel=1e-9)
+
+
+def test_accuracy_and_fatigue_follow_their_definitions(hybrid_cli):
+    """Eq. (23) on a cycle's swing samples with theta_base the first of them; fatigue is
+    1 - fitness at the cycle's end."""
+    from dropfoot.metrics import tracking_accuracy
+
+    folder = hybrid_cli[3]
+    df = read_csv(folder / "timeseries.csv")
+    cycles = pd.read_csv(folder / "cycles.csv")
+    last = CYCLES - 1
+    seg = df[df["gait.cycle_index"] == last]
+    swing = _swing(seg)
+    theta = seg["ankle.theta"].to_numpy()[swing]
+    expected = tracking_accuracy(theta, seg["gait.theta_ref"].to_numpy()[swing], theta[0])
+    assert cycles["accuracy"].iloc[-1] == pytest.approx(expected, rel=1e-9)
+    assert cycles["fatigue"].iloc[-1] == pytest.approx(1.0 - df["muscle.fitness"].iloc[-1])
+    assert _summary(folder)["fatigue_final"] == pytest.approx(cycles["fatigue"].iloc[-1])
+
+
+def test_default_commands_respect_the_constraints(hybrid_cli):
+    """Eq. (18): the Table 3 controllers keep 0..300 us and 0..600 kPa: no violation counted."""
+    folder = hybrid_cli[3]
+    cycles = pd.read_csv(folder / "cycles.csv")
+    assert (cycles["violations"] == 0).all()
+    assert (cycles["peak_pulse_width_us"] <= 300.0).all()
+    assert (cycles["peak_pressure_kPa"] <= 600.0 + 1e-6).all()
+    assert _summary(folder)["constraint_violations"] == 0
+
+
+# ------------------------------------------------------------------------------------ physics
+def test_without_assistance_the_foot_drops_and_tracks_far_worse(runs, hybrid_cli):
+    """'none': the foot hangs far below the reference in swing (mean gap > 5 deg), and its
+    accuracy is negative (worse than holding the toe-off angle) and well below the hybrid's."""
+    none = runs("none")
+    df = none.timeseries
+    swing = _swing(df)
+    gap = (df["gait.theta_ref"] - df["ankle.theta"]).to_numpy()[swing]
+    assert math.degrees(gap.mean()) > 5.0
+    hybrid = _summary(hybrid_cli[3])
+    assert none.summary["accuracy_mean"] < 0.0
+    assert none.summary["accuracy_mean"] < hybrid["accuracy_mean"] - 25.0
+
+
+@pytest.mark.parametrize("controller", ["none", "pam"])
+def test_no_stimulation_means_no_fatigue(runs, controller):
+    run = runs(controller)
+    assert (run.timeseries["controller.pulse_width"] == 0.0).all()
+    np.testing.assert_allclose(run.cycles["fatigue"], 0.0, atol=1e-12)
+    assert run.summary["J_fatigue"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_fes_fatigues_the_muscle_cycle_after_cycle(runs):
+    run = runs("fes")
+    fatigue = run.cycles["fatigue"].to_numpy()
+    assert fatigue[0] > 0.0
+    assert np.all(np.diff(fatigue) > 0.0)
+    assert run.summary["J_fatigue"] > 0.0
+
+
+def test_only_the_pam_controllers_pressurise(runs):
+    assert runs("pam").cycles["peak_pressure_kPa"].min() > 100.0
+    assert runs("none").summary["J_pressure"] < 1e-3 * runs("pam").summary["J_pressure"]
+
+
+# ----------------------------------------------------------------------------------- settings
+def test_parse_settings_groups_by_component():
+    got = parse_settings(["gait.cycle_period=1.2", "controller.kp=20", "controller.kp=25",
+                          "pam_valve.r0 = 5e-3"])
+    assert got == {"gait": {"cycle_period": 1.2}, "controller": {"kp": 25.0},
+                   "pam_valve": {"r0": 5e-3}}
+
+
+@pytest.mark.parametrize("item, needles", [
+    ("controller.kp=abc", ("controller.kp", "abc", "not a number")),
+    ("nope.x=1", ("nope", "unknown component")),
+    ("controller.kp", ("controller.kp", "NAME=VALUE")),
+    ("kp=3", ("kp=3", "component.parameter")),
+    ("gait.t_swing=nan", ("gait.t_swing", "finite")),
+])
+def test_parse_settings_names_the_bad_item(item, needles):
+    with pytest.raises(SettingsError) as info:
+        parse_settings([item])
+    for needle in needles:
+        assert needle in str(info.value)
+
+
+def test_set_parameters_reach_the_fmus(fmu_dir):
+    """A longer gait cycle set with --set gait.cycle_period stretches the run and the cycles."""
+    run = run_simulation(SimulationSettings("none", cycles=1,
+                                            parameters={"gait": {"cycle_period": 1.3}}), fmu_dir)
+    assert run.timeseries["time"].iloc[-1] == pytest.approx(1.3)
+    assert len(run.cycles) == 1
+    assert run.summary["settings"]["parameters"] == {"gait": {"cycle_period": 1.3}}
+
+
+# ------------------------------------------------------------------------------------- errors
+def _cli(capsys, fmu_dir, tmp_path, *argv: str):
+    rc = main(["simulate", "--cycles", "2", "--out", str(tmp_path / "out"), "--fmu-dir",
+               str(fmu_dir), "--no-progress", *argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.parametrize("argv, needles", [
+    (["--set", "controller.kp=abc"], ("controller.kp", "abc")),
+    (["--set", "nope.x=1"], ("nope",)),
+    (["--set", "gait.t_swing=5"], ("t_swing", "cycle_period")),
+    (["--set", "gait.cycle_period=99"], ("cycle_period", "allowed")),
+    (["--set", "muscle.nope=1"], ("muscle", "nope", "unknown")),
+    (["--set", "controller.t_swing=0.5"], ("t_swing", "gait.t_swing")),
+    (["--set", "muscle.u_threshold=240"], ("u_threshold", "u_saturation")),
+    (["--controller", "/no/such.fmu"], ("/no/such.fmu",)),
+    (["--cycles", "0"], ("--cycles",)),
+    (["--base-step", "0.0007"], ("base step",)),
+    (["--set", "gait.cycle_period=1.101"], ("gait.cycle_period", "record interval")),
+])
+def test_bad_input_fails_cleanly(capsys, fmu_dir, tmp_path, argv, needles):
+    rc, out, err = _cli(capsys, fmu_dir, tmp_path, *argv)
+    assert rc == 2, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    assert not (tmp_path / "out").exists()
+
+
+def test_wrong_controller_fmu_is_refused_in_one_line(capsys, fmu_dir, tmp_path):
+    """A plant FMU given as the controller: the wiring problems, folded onto one line."""
+    rc, out, err = _cli(capsys, fmu_dir, tmp_path, "--controller", str(fmu_dir / "muscle.fmu"))
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "wiring" in lines[0] and "valve_inflate" in lines[0], err
+
+
+def test_a_failing_fmu_ends_with_exit_code_1_and_one_line(capsys, fmu_dir, tmp_path,
+                                                          monkeypatch):
+    """A CosimError (an FMU call failed mid-run) is a failed simulation, not bad input: exit
+    code 1, one line naming the instance, the call and the FMU's own message."""
+    from cosim.errors import CosimError
+
+    def failing(*args, **kwargs):
+        raise CosimError("ankle", 1.234, "fmi2DoStep", 3, ["[ok] fine", "[error] state is NaN"])
+
+    monkeypatch.setattr(simulate, "run_simulation", failing)
+    rc, out, err = _cli(capsys, fmu_dir, tmp_path)
+    assert rc == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    for needle in ("'ankle'", "fmi2DoStep", "1.234", "state is NaN"):
+        assert needle in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_console_script_reports_a_missing_controller_without_traceback(fmu_dir, tmp_path):
+    proc = subprocess.run([str(SCRIPT), "simulate", "--controller", "/no/such.fmu",
+                           "--cycles", "2", "--out", str(tmp_path / "out"),
+                           "--fmu-dir", str(fmu_dir)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "/no/such.fmu" in proc.stderr
+
+
+def test_help_explains_every_option(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", "--help"])
+    assert exc.value.code in (0, None)
+    text = capsys.readouterr().out
+    for option in ("--controller", "--cycles", "--out", "--set", "--base-step", "--algorithm",
+                   "--fmu-dir", "--no-progress"):
+        assert option in text
+    assert "NAME=VALUE" in text and "component.parameter" in text and "SI" in text
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    simulate_parser = sub.choices["simulate"]
+    for action in simulate_parser._actions:
+        assert action.help, action.dest
+
+
+# ------------------------------------------------------------------------------ write_outputs
+def test_write_outputs_replaces_only_its_own_files(runs, tmp_path):
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    (out / "summary.json").write_text("old")
+    paths = write_outputs(runs("none"), out)
+    assert {p.name for p in paths} == set(DATA_FILES + PNG_FILES)
+    assert (out / "notes.txt").read_text() == "keep me"
+    assert json.loads((out / "summary.json").read_text())["controller"] == "none"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+
+
+def test_a_failed_write_leaves_nothing_behind(runs, tmp_path, monkeypatch):
+    from dropfoot import plots
+
+    def broken(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(plots, "all_figures", broken)
+    with pytest.raises(OSError):
+        write_outputs(runs("none"), tmp_path / "results")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_summary_json_is_strict_json(runs, tmp_path):
+    write_outputs(runs("fes"), tmp_path)
+    text = (tmp_path / "summary.json").read_text()
+    json.loads(text, parse_constant=lambda name: pytest.fail(f"non-JSON constant {name}"))
+
+
+# -------------------------------------------------------------------------------- ensure_fmus
+def test_ensure_fmus_builds_only_when_missing_or_stale(fmu_dir, tmp_path, monkeypatch):
+    from dropfoot.fmi import build
+
+    copy = tmp_path / "fmus"
+    copy.mkdir()
+    for name in simulate.REQUIRED_FMUS:
+        shutil.copyfile(fmu_dir / f"{name}.fmu", copy / f"{name}.fmu")
+    calls = []
+    monkeypatch.setattr(build, "build_all", lambda out: calls.append(Path(out)) or [])
+    assert simulate.ensure_fmus(copy) == copy
+    assert calls == []  # all present, stamped with this checkout's commit
+    (copy / "gait.fmu").unlink()
+    simulate.ensure_fmus(copy)
+    assert calls == [copy]
+    shutil.copyfile(fmu_dir / "gait.fmu", copy / "gait.fmu")
+    monkeypatch.setattr(build, "source_commit", lambda: "0" * 40)
+    simulate.ensure_fmus(copy)
+    assert calls == [copy, copy]
+
+
+def test_fmu_build_commit_reads_the_stamp(fmu_dir, tmp_path):
+    from dropfoot.fmi.build import source_commit
+
+    assert simulate.fmu_build_commit(fmu_dir / "ankle.fmu") == source_commit()
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not a zip")
+    assert simulate.fmu_build_commit(junk) is None
+
+
+# ------------------------------------------------------------------------- foreign controller
+FOREIGN = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+
+class ForeignNoPeriod(Fmi2Slave):
+    """A controller from elsewhere without sample_period: no stimulation, PAM vented."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.theta = self.theta_dot = self.cycle_time = self.pressure = 0.0
+        self.pulse_width, self.valve_inflate, self.valve_exhaust = 0.0, 0.0, 1.0
+        self.theta_ref = 0.0
+        self.cycle_period, self.t_swing = 1.1, 0.66
+        for name in ("theta", "theta_dot", "cycle_time", "pressure"):
+            self.register_variable(Real(name, causality=Fmi2Causality.input))
+        for name in ("pulse_width", "valve_inflate", "valve_exhaust", "theta_ref"):
+            self.register_variable(Real(name, causality=Fmi2Causality.output))
+        for name in ("cycle_period", "t_swing"):
+            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
+                                        variability=Fmi2Variability.tunable))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def test_a_foreign_controller_without_sample_period_is_assumed_40_hz(fmu_dir, tmp_path):
+    """Any FMU with the controller interface runs; without a sample_period the controller
+    step is assumed to be 0.025 s and the summary says so."""
+    from pythonfmu.builder import FmuBuilder
+
+    script = tmp_path / "foreign_no_period.py"
+    script.write_text(textwrap.dedent(FOREIGN))
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path))
+    run = run_simulation(SimulationSettings(str(fmu), cycles=1), fmu_dir)
+    assert run.summary["sample_period_s"] == pytest.approx(0.025)
+    assert any("assumed" in note for note in run.summary["notes"])
+    np.testing.assert_allclose(run.cycles["fatigue"], 0.0, atol=1e-12)
+
+
+def test_the_written_system_description_reads_back_and_reruns(runs, tmp_path):
+    """SystemStructure.ssd is the run's wiring as data: read back, it holds the same
+    components, connections and parameter bindings (the gait timing bound to the controller)."""
+    from cosim import read_ssd
+
+    run = runs("hybrid")
+    write_outputs(run, tmp_path)
+    system = read_ssd(tmp_path / "SystemStructure.ssd")
+    assert set(system.components) == {"gait", "controller", "muscle", "pam_valve", "ankle"}
+    assert system.connections == run.system.connections
+    bound = system.components["controller"].parameters
+    assert bound["cycle_period"] == 1.1 and bound["t_swing"] == 0.66
