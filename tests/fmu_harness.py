@@ -93,3 +93,50 @@ def scenario(name: str, duration: float, h: float) -> tuple[np.ndarray, np.ndarr
     else:
         raise KeyError(name)
     return np.append(t, duration), u
+
+
+FOREIGN_CONTROLLER = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+
+class {cls}(Fmi2Slave):
+    """A controller from elsewhere (no dropfoot code): constant commands."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.theta = self.theta_dot = self.cycle_time = self.pressure = 0.0
+        self.pulse_width, self.valve_inflate, self.valve_exhaust = {pulse}, 0.0, 1.0
+        self.theta_ref = 0.0
+        self.cycle_period, self.t_swing = 1.1, 0.66
+        for name in ("theta", "theta_dot", "cycle_time", "pressure"):
+            self.register_variable(Real(name, causality=Fmi2Causality.input))
+        for name in {outputs}:
+            self.register_variable(Real(name, causality=Fmi2Causality.output))
+        for name in ("cycle_period", "t_swing"):
+            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
+                                        variability=Fmi2Variability.tunable))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+ALL_COMMANDS = ("pulse_width", "valve_inflate", "valve_exhaust", "theta_ref")
+
+
+def build_foreign_controller(folder: Path, name: str, pulse: float = 0.0,
+                             outputs: tuple = ALL_COMMANDS, units: dict | None = None) -> Path:
+    """Build a minimal third-party controller FMU from a separate source (no sample_period).
+
+    ``units=None`` builds it with stock pythonfmu (no units declared at all); otherwise
+    ``{variable: (unit, display_unit)}`` for every variable, through dropfoot's builder.
+    """
+    from dropfoot.fmi.build import FmuSource, build_fmu
+
+    script = Path(folder) / f"{name}.py"
+    script.write_text(FOREIGN_CONTROLLER.format(cls=name.title().replace("_", ""),
+                                                pulse=float(pulse), outputs=repr(tuple(outputs))))
+    if units is None:
+        from pythonfmu.builder import FmuBuilder
+
+        return Path(FmuBuilder.build_FMU(script, dest=folder))
+    return build_fmu(FmuSource(name, str(script), ""), Path(folder), units)

@@ -3,7 +3,6 @@ and controller FMUs from elsewhere plugged in."""
 from __future__ import annotations
 
 import math
-import textwrap
 from functools import lru_cache
 
 import numpy as np
@@ -12,7 +11,7 @@ import pytest
 from cosim import Master, WiringError, controller_multiple, orthosis_system
 from cosim.controller_interface import CONTROLLER_CONTRACT
 from dropfoot.closed_loop import reference_closed_loop
-from dropfoot.fmi.build import FmuSource, build_fmu
+from fmu_harness import build_foreign_controller
 
 CYCLES = 2
 RECORD = 5e-3
@@ -79,51 +78,11 @@ def test_without_assistance_the_foot_drops_in_swing(closed_loop):
     assert gap_hybrid < gap_none
 
 
-CONSTANT_CONTROLLER = '''
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
-
-
-class ThirdPartyConstant(Fmi2Slave):
-    """A controller from elsewhere: constant stimulation, PAM vented."""
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.theta = self.theta_dot = self.cycle_time = self.pressure = 0.0
-        self.pulse_width, self.valve_inflate, self.valve_exhaust = {pulse}, 0.0, 1.0
-        self.theta_ref = 0.0
-        self.cycle_period, self.t_swing = 1.1, 0.66
-        for name in ("theta", "theta_dot", "cycle_time", "pressure"):
-            self.register_variable(Real(name, causality=Fmi2Causality.input))
-        for name in {outputs}:
-            self.register_variable(Real(name, causality=Fmi2Causality.output))
-        for name in ("cycle_period", "t_swing"):
-            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
-                                        variability=Fmi2Variability.tunable))
-
-    def do_step(self, current_time, step_size):
-        return True
-'''
-
-
-def _third_party(tmp_path, name: str, pulse: float, outputs: tuple, units: dict | None):
-    """Build the minimal controller; ``units=None``: with stock pythonfmu (no units at all)."""
-    script = tmp_path / f"{name}.py"
-    script.write_text(textwrap.dedent(CONSTANT_CONTROLLER).replace(
-        "ThirdPartyConstant", name.title().replace("_", "")).format(
-        pulse=pulse, outputs=repr(outputs)))
-    if units is None:
-        from pythonfmu.builder import FmuBuilder
-
-        return FmuBuilder.build_FMU(script, dest=tmp_path)
-    return build_fmu(FmuSource(name, str(script), ""), tmp_path, units)
-
-
 def test_a_third_party_controller_plugs_in_and_drives_the_plant(fmu_dir, tmp_path):
     """A controller built here with stock pythonfmu from a separate minimal source (no dropfoot
     code, no units declared) plugs in; its constant 280 us stimulation lifts the foot in swing
     well above the unassisted foot."""
-    outputs = ("pulse_width", "valve_inflate", "valve_exhaust", "theta_ref")
-    fmu = _third_party(tmp_path, "third_party_const", 280.0, outputs, None)
+    fmu = build_foreign_controller(tmp_path, "third_party_const", 280.0)
     system = orthosis_system(fmu_dir, fmu)
     with Master(system, 1e-3, multiples={"controller": 25}, record_interval=RECORD) as master:
         df = master.run(1.1)
@@ -142,7 +101,7 @@ def test_a_controller_with_a_wrong_interface_is_refused_naming_each_problem(fmu_
     outputs = ("pulse_width", "valve_inflate", "theta_ref")
     units = {v: (u, None) for v, (_, u) in CONTROLLER_CONTRACT.items() if v != "valve_exhaust"}
     units["pulse_width"] = ("s", None)
-    fmu = _third_party(tmp_path, "broken_controller", 100.0, outputs, units)
+    fmu = build_foreign_controller(tmp_path, "broken_controller", 100.0, outputs, units)
     with pytest.raises(WiringError) as info:
         orthosis_system(fmu_dir, fmu)
     text = str(info.value)

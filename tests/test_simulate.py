@@ -10,7 +10,6 @@ import math
 import shutil
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -389,40 +388,12 @@ def test_fmu_build_commit_reads_the_stamp(fmu_dir, tmp_path):
 
 
 # ------------------------------------------------------------------------- foreign controller
-FOREIGN = '''
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
-
-
-class ForeignNoPeriod(Fmi2Slave):
-    """A controller from elsewhere without sample_period: no stimulation, PAM vented."""
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.theta = self.theta_dot = self.cycle_time = self.pressure = 0.0
-        self.pulse_width, self.valve_inflate, self.valve_exhaust = 0.0, 0.0, 1.0
-        self.theta_ref = 0.0
-        self.cycle_period, self.t_swing = 1.1, 0.66
-        for name in ("theta", "theta_dot", "cycle_time", "pressure"):
-            self.register_variable(Real(name, causality=Fmi2Causality.input))
-        for name in ("pulse_width", "valve_inflate", "valve_exhaust", "theta_ref"):
-            self.register_variable(Real(name, causality=Fmi2Causality.output))
-        for name in ("cycle_period", "t_swing"):
-            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
-                                        variability=Fmi2Variability.tunable))
-
-    def do_step(self, current_time, step_size):
-        return True
-'''
-
-
 def test_a_foreign_controller_without_sample_period_is_assumed_40_hz(fmu_dir, tmp_path):
     """Any FMU with the controller interface runs; without a sample_period the controller
     step is assumed to be 0.025 s and the summary says so."""
-    from pythonfmu.builder import FmuBuilder
+    from fmu_harness import build_foreign_controller
 
-    script = tmp_path / "foreign_no_period.py"
-    script.write_text(textwrap.dedent(FOREIGN))
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path))
+    fmu = build_foreign_controller(tmp_path, "foreign_no_period")
     run = run_simulation(SimulationSettings(str(fmu), cycles=1), fmu_dir)
     assert run.summary["sample_period_s"] == pytest.approx(0.025)
     assert any("assumed" in note for note in run.summary["notes"])
