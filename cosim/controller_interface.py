@@ -65,6 +65,6 @@ def check_controller(path: Path | str) -> Interface:
         raise WiringError([f"controller FMU {path}: {exc}"]) from None
     problems = controller_problems(interface)
     if problems:
-        raise WiringError([f"controller FMU {path} does not honour the controller interface: "
-                           + msg for msg in problems])
+        raise WiringError([f"controller interface: {msg}" for msg in problems],
+                          origin=f"controller FMU {path}")
     return interface

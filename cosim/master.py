@@ -34,7 +34,9 @@ Exchange
     Per FMU and step there is one batched ``fmi2SetReal`` (all driven inputs), one ``fmi2DoStep``
     and one batched ``fmi2GetReal`` after it (connected outputs and recorded variables); for an
     FMU with direct feedthrough that read is split in two: the feedthrough outputs right after
-    the set, the others after the step. Value reference lists are computed once.
+    the set, the others after the step. Under Gauss-Seidel an FMU with direct feedthrough and a
+    multiple of 1 is set a second time, just before its step, when components stepped before it
+    have produced newer values. Value reference lists are computed once.
 
 Initialisation
     Each FMU: ``fmi2Instantiate``, ``fmi2SetupExperiment`` (start 0), enter initialisation
@@ -106,6 +108,20 @@ def _as_function(value: InputValue, name: str) -> Callable[[float], float]:
         return lambda t: constant
     raise ValueError(f"inputs['{name}'] must be a number or a callable(t) -> float, "
                      f"got {value!r}")
+
+
+def _topological(nodes: Sequence["_Slot"], after: Mapping[str, set[str]]) -> list | None:
+    """Kahn's order of ``nodes`` with ``after[n]`` the names that must precede ``n``; None on
+    a cycle."""
+    order, done = [], set()
+    while len(order) < len(nodes):
+        ready = [n for n in nodes if n.name not in done and after[n.name] <= done]
+        if not ready:
+            return None
+        for n in ready:
+            order.append(n)
+            done.add(n.name)
+    return order
 
 
 @dataclass
@@ -313,33 +329,44 @@ class Master:
         return list(slots.values())
 
     def _feedthrough_order(self, slots: Sequence[_Slot]) -> list[_Slot]:
-        """Components with direct feedthrough, each after those whose feedthrough outputs it
-        reads through a direct dependency (Kahn's algorithm).
+        """Components with direct feedthrough in the order of the feedthrough pass.
+
+        Each comes after every component whose feedthrough outputs it reads, so that, e.g., the
+        actuators are set after the controller has computed its sample. If that graph has a
+        cycle, the order falls back to the dependencies that actually pass through
+        feedthrough outputs (an input that feeds no feedthrough output can wait), and inputs
+        that change after a component was visited are set again before it steps.
 
         Raises
         ------
         WiringError
-            On an algebraic loop, naming the components in it.
+            On an algebraic loop (a cycle of direct dependencies), naming its components.
         """
         ft = [s for s in slots if s.ft_index]
-        after: dict[str, set[str]] = {s.name: set() for s in ft}
+        every: dict[str, set[str]] = {s.name: set() for s in ft}
+        direct: dict[str, set[str]] = {s.name: set() for s in ft}
         for dst in ft:
             relevant = {n for v, i in dst.out_index.items() if i in dst.ft_index
                         for n in dst.interface.direct_inputs(v)}
             for name, (src, index) in zip(dst.in_names, dst.links):
-                if name in relevant and index in src.ft_index and src.name in after:
-                    after[dst.name].add(src.name)
-        order, done = [], set()
-        while len(order) < len(ft):
-            ready = [s for s in ft if s.name not in done and after[s.name] <= done]
-            if not ready:
-                loop = sorted(n for n in after if n not in done)
-                raise WiringError([f"algebraic loop: direct feedthrough cycles through "
-                                   f"{', '.join(loop)}; break it with an FMU whose outputs do not "
-                                   f"depend directly on its inputs"])
-            for s in ready:
-                order.append(s)
-                done.add(s.name)
+                if index in src.ft_index and src.name in every and src is not dst:
+                    every[dst.name].add(src.name)
+                    if name in relevant:
+                        direct[dst.name].add(src.name)
+        order = _topological(ft, every)
+        if order is None:
+            order = _topological(ft, direct)
+        if order is None:
+            done = set()
+            while True:  # report the components left in cycles
+                ready = {n for n, deps in direct.items() if n not in done and deps <= done}
+                if not ready:
+                    break
+                done |= ready
+            loop = sorted(n for n in direct if n not in done)
+            raise WiringError([f"algebraic loop: direct feedthrough cycles through "
+                               f"{', '.join(loop)}; break it with an FMU whose outputs do not "
+                               f"depend directly on its inputs"])
         return order
 
     # -- FMU life cycle ---------------------------------------------------------------------------
@@ -480,32 +507,44 @@ class Master:
             for index, value in zip(slot.state_index, values):
                 slot.latest[index] = value
 
-    def _feedthrough_pass(self, k: int) -> set[str]:
+    def _feedthrough_pass(self, k: int) -> dict[str, list[float]]:
         """Set the inputs of the due feedthrough components in order and publish their
-        feedthrough outputs at once; return the names of the components already set."""
+        feedthrough outputs at once; return ``{component: input values set}``."""
         t = k * self.base_step
         latest = self.algorithm == "gauss-seidel"
-        done = set()
+        done: dict[str, list[float]] = {}
         for slot in self._ft_order:
             if k % slot.multiple:
                 continue
-            self._write(slot, t, slot.input_values(t, latest))
-            values = self._call(slot, t, "fmi2GetReal", slot.slave.getReal, slot.ft_vrs)
+            values = slot.input_values(t, latest)
+            self._write(slot, t, values)
+            outputs = self._call(slot, t, "fmi2GetReal", slot.slave.getReal, slot.ft_vrs)
             slot.latest, slot.current = list(slot.latest), list(slot.current)
-            for index, value in zip(slot.ft_index, values):
+            for index, value in zip(slot.ft_index, outputs):
                 slot.latest[index] = slot.current[index] = value
-            done.add(slot.name)
+            done[slot.name] = values
         return done
 
-    def _macro_step(self, slots: Sequence[_Slot], k: int, already_set: set[str]) -> None:
+    def _macro_step(self, slots: Sequence[_Slot], k: int,
+                    already_set: Mapping[str, list[float]]) -> None:
+        """Step every due component.
+
+        A component set in the feedthrough pass is set again only if its inputs changed since
+        (Jacobi: a source visited after it; Gauss-Seidel: newer outputs of components stepped
+        before it). A sampled component (multiple > 1) keeps the inputs of its sample: its
+        published commands were computed from them, and its state must advance on the same.
+        """
         t = k * self.base_step
         latest = self.algorithm == "gauss-seidel"
         for slot in slots:
-            if k % slot.multiple == 0:
-                if slot.name in already_set and not latest:
-                    self._advance(slot, t, None)
-                else:
-                    self._advance(slot, t, slot.input_values(t, latest))
+            if k % slot.multiple:
+                continue
+            before = already_set.get(slot.name)
+            if before is not None and slot.multiple > 1:
+                self._advance(slot, t, None)
+                continue
+            values = slot.input_values(t, latest)
+            self._advance(slot, t, None if values == before else values)
         for slot in slots:
             if (k + 1) % slot.multiple == 0:
                 slot.current = slot.latest

@@ -75,12 +75,12 @@ def _cmd_size_pam(args: argparse.Namespace) -> int:
     ankle = _parse_assignments(args.ankle, "--ankle")
     try:
         check = check_pam_size(None if args.r0_mm is None else args.r0_mm * 1e-3, pam, ankle)
-    except (ParameterError, ValueError) as exc:  # out-of-range values, or no equilibrium
+    except (ParameterError, ValueError, ArithmeticError) as exc:  # bad values, no equilibrium
         raise UserError(str(exc)) from None
     print(check.describe())
     try:
         print(f"smallest radius that satisfies it: {minimal_pam_radius(pam, ankle) * 1e3:.2f} mm")
-    except ValueError as exc:
+    except (ValueError, ArithmeticError) as exc:
         print(f"no radius satisfies it: {exc}")
     return 0 if check.satisfied else 1
 
@@ -139,18 +139,22 @@ def _print_summary(summary: dict, out: Path) -> None:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from cosim.errors import CosimError, WiringError
     from dropfoot.parameters import GAIT, ParameterError, make_params
-    from dropfoot.simulate import (SettingsError, SimulationSettings, ensure_fmus,
-                                   parse_settings, prepare_output_dir, run_simulation,
-                                   write_outputs)
+    from dropfoot.simulate import (CONTROLLER_NAMES, SettingsError, SimulationSettings,
+                                   ensure_fmus, parse_settings, prepare_output_dir,
+                                   run_simulation, validate_parameters, write_outputs)
 
     if args.cycles < 1:
         raise UserError(f"--cycles must be at least 1, got {args.cycles}")
     if not args.base_step > 0:
         raise UserError(f"--base-step must be a positive number of seconds, got {args.base_step}")
+    if not args.out.strip():
+        raise UserError("--out must name a folder")
     try:
         settings = SimulationSettings(args.controller, args.cycles, base_step=args.base_step,
                                       algorithm=args.algorithm,
                                       parameters=parse_settings(args.set))
+        named = args.controller if args.controller in CONTROLLER_NAMES else None
+        validate_parameters(settings.parameters, named)  # every problem, before anything runs
         out = prepare_output_dir(args.out)
         fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda text: print(text, file=sys.stderr))
         t_end = args.cycles * make_params(GAIT, settings.parameters.get("gait")).cycle_period
@@ -235,8 +239,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("build", help="build every FMU into a folder",
-                       description="Build muscle.fmu, pam_valve.fmu and ankle.fmu (FMI 2.0 "
-                                   "co-simulation, pythonfmu) from this checkout.")
+                       description="Build the plant (muscle, pam_valve, ankle), the gait "
+                                   "environment (gait) and the controllers "
+                                   "(controller_hybrid/fes/pam/none) as FMI 2.0 co-simulation "
+                                   "FMUs with pythonfmu, all from this checkout.")
     p.add_argument("--out", default="build/fmus", metavar="DIR",
                    help="output folder (default: build/fmus)")
     p.set_defaults(func=_cmd_build)

@@ -13,6 +13,7 @@ law", so a co-simulation can be checked against the ground truth.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 __all__ = ["PidGains", "PidState", "pid_step", "fes_active", "valve_duties"]
@@ -65,9 +66,12 @@ def pid_step(error_deg: float, dt: float, gains: PidGains, state: PidState,
     return u, PidState(integral, error_deg)
 
 
-def fes_active(cycle_time: float, t_swing: float, fes_window: float = 0.5) -> bool:
-    """True while FES may be applied: the first ``fes_window`` seconds of swing (§3.2)."""
-    return t_swing <= cycle_time < t_swing + fes_window
+def fes_active(cycle_time: float, t_swing: float, fes_window: float = 0.5,
+               cycle_period: float = math.inf) -> bool:
+    """True while FES may be applied: the first ``fes_window`` seconds of swing (§3.2), and
+    never at or beyond the end of the cycle (between triggered cycles ``cycle_time`` rests at
+    ``cycle_period``)."""
+    return t_swing <= cycle_time < min(t_swing + fes_window, cycle_period)
 
 
 def valve_duties(t_start: float, t_end: float, t_pc: float, t_pr: float) -> tuple[float, float]:

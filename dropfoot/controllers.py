@@ -85,7 +85,7 @@ def controller_sample(law: ControllerLaw, p: Any, pid: PidState, theta: float,
     """
     theta_ref = reference_angle(cycle_time, p.cycle_period)
     pulse, next_pid = 0.0, PidState()
-    if law.uses_fes and fes_active(cycle_time, p.t_swing, p.fes_window):
+    if law.uses_fes and fes_active(cycle_time, p.t_swing, p.fes_window, p.cycle_period):
         error_deg = math.degrees(theta_ref - theta)
         pulse, next_pid = pid_step(error_deg, period, PidGains(p.kp, p.ki, p.kd), pid,
                                    0.0, p.u_max)

@@ -8,8 +8,9 @@ Two modes (parameter ``triggered``):
 * **triggered** (1), the experiment of §4.4: no ground (seated, ``torque_ext = 0``); a cycle
   starts at swing onset (``cycle_time = t_swing``) when the measured angle falls to
   ``trigger_angle``, runs to ``cycle_period``, then pauses for ``pause`` seconds before the
-  trigger is armed again. Between cycles ``cycle_time`` stays at ``cycle_period`` (no FES, PAM
-  exhausted for every controller of eq. 21).
+  trigger is armed again. Between cycles ``cycle_time`` stays at ``cycle_period`` and
+  ``in_swing`` is 0: no controller of eq. (21) stimulates there (the FES window ends with the
+  cycle) and every one exhausts the PAM.
 
 The measured angle carries optional uniform IMU noise (±``noise_amplitude``, seeded).
 """
@@ -113,8 +114,10 @@ def gait_outputs(x: Sequence[float], theta: float, theta_dot: float, p: Any) -> 
     torque = 0.0 if p.triggered else contact_torque(cycle_time, theta, theta_dot, p)
     measured = theta + imu_noise(int(p.noise_seed), int(x[_SAMPLE]), p.noise_amplitude)
     index = x[_INDEX] if p.triggered else float(periodic_position(x[_TIME], p.cycle_period)[0])
+    between_cycles = p.triggered and (x[_PHASE] != RUNNING or cycle_time >= p.cycle_period)
+    swing = cycle_time >= p.t_swing and not between_cycles
     return [cycle_time, reference_angle(cycle_time, p.cycle_period), torque, measured,
-            index, 1.0 if cycle_time >= p.t_swing else 0.0]
+            index, 1.0 if swing else 0.0]
 
 
 def gait_advance(x: Sequence[float], theta: float, start: float, step: float,

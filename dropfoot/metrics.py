@@ -79,11 +79,15 @@ def cycle_cost(time: np.ndarray, theta: np.ndarray, theta_ref: np.ndarray, fitne
     pressure
         PAM gauge pressure [Pa] (converted to kPa here).
     swing
-        Boolean mask of the samples in the swing phase ``[t_swing, T]``.
+        Boolean mask of the samples in the swing phase ``[t_swing, T]``, one contiguous run
+        (include the sample at ``T`` so that the integral closes there).
     """
     time = np.asarray(time, float)
+    swing = np.asarray(swing, bool)
     error_deg = np.degrees(np.asarray(theta_ref, float) - np.asarray(theta, float))
-    tracking = float(np.trapezoid(np.where(swing, error_deg ** 2, 0.0), time))
+    # Over the swing samples only: zeroing the stance samples instead would add half a
+    # sample of the first swing error to the integral.
+    tracking = float(np.trapezoid(error_deg[swing] ** 2, time[swing]))
     fatigue = w1 * float(np.trapezoid((1.0 - np.asarray(fitness, float)) ** 2, time))
     p_kpa = np.asarray(pressure, float) / 1e3
     return CostTerms(tracking, fatigue, w2 * float(np.trapezoid(p_kpa ** 2, time)))

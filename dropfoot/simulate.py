@@ -762,6 +762,9 @@ def write_outputs(run: SimulationRun, out_dir: Path | str) -> list[Path]:
         if not out_dir.exists():
             os.rename(staging, out_dir)
         else:
+            blocked = [out_dir / p.name for p in written if (out_dir / p.name).is_dir()]
+            if blocked:  # checked before anything is replaced
+                raise SettingsError(f"cannot replace '{blocked[0]}': it is a folder")
             for path in written:
                 os.replace(path, out_dir / path.name)
             staging.rmdir()

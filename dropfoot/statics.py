@@ -55,7 +55,11 @@ def static_equilibrium(p_ankle: SimpleNamespace,
         return (ankle.passive_moment(theta, p_ankle, MATH) + ankle.gravity_moment(theta, p_ankle, MATH)
                 + torque(theta))
 
-    low, high = total(_SEARCH[0]), total(_SEARCH[1])
+    try:
+        low, high = total(_SEARCH[0]), total(_SEARCH[1])
+    except OverflowError:
+        raise ValueError("the ankle's moments overflow within -80..60 deg (check the passive "
+                         "moment parameters)") from None
     if not (low > 0.0 > high):
         raise ValueError(
             f"no static equilibrium between {math.degrees(_SEARCH[0]):.0f} and "

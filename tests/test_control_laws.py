@@ -30,13 +30,18 @@ def test_anti_windup_stops_integral_growth_and_recovers_faster():
     error reverses; a naive integrator keeps the output pinned for a while."""
     gains, dt = PidGains(50.0, 200.0, 0.0), 0.025
     errors = [10.0] * 40 + [-2.0] * 40
-    state, naive_integral, outputs, naive = PidState(), 0.0, [], []
+    state, naive_integral, outputs, naive, integrals = PidState(), 0.0, [], [], []
     for e in errors:
         u, state = pid_step(e, dt, gains, state)
         outputs.append(u)
+        integrals.append(state.integral)
         naive_integral += e * dt
         naive.append(min(max(gains.kp * e + gains.ki * naive_integral, 0.0), 300.0))
-    assert state.integral < sum(errors[:40]) * dt  # frozen while saturated
+    saturated = [i for i in range(40) if outputs[i] == 300.0]
+    assert len(saturated) > 10
+    # Frozen while saturated with the error pushing further: no growth after saturation began.
+    before = integrals[saturated[0] - 1] if saturated[0] else 0.0
+    assert all(integrals[i] == before for i in saturated)
     first_drop = next(i for i, u in enumerate(outputs) if i >= 40 and u < 300.0)
     naive_drop = next((i for i, u in enumerate(naive) if i >= 40 and u < 300.0), len(naive))
     assert first_drop < naive_drop

@@ -15,6 +15,7 @@ from fmu_harness import build_foreign_controller
 
 CYCLES = 2
 RECORD = 5e-3
+GAUSS_SEIDEL_ORDER = ("ankle", "gait", "controller", "muscle", "pam_valve")
 
 
 @lru_cache(maxsize=None)
@@ -29,8 +30,10 @@ def closed_loop(fmu_dir):
     @lru_cache(maxsize=None)
     def run(controller: str, h: float, algorithm: str = "jacobi"):
         system = orthosis_system(fmu_dir, fmu_dir / f"controller_{controller}.fmu")
+        # Gauss-Seidel steps the ankle first so that the others see its newest state.
+        order = GAUSS_SEIDEL_ORDER if algorithm == "gauss-seidel" else None
         with Master(system, h, multiples={"controller": controller_multiple(0.025, h)},
-                    algorithm=algorithm, record_interval=RECORD) as master:
+                    algorithm=algorithm, record_interval=RECORD, order=order) as master:
             return master.run(CYCLES * 1.1)
 
     return run
@@ -40,6 +43,11 @@ def _error_deg(df, controller: str) -> float:
     ref = _reference(controller)
     assert len(df) == len(ref.time)
     return math.degrees(float(np.abs(df["ankle.theta"].to_numpy() - ref["ankle.theta"]).max()))
+
+
+def _pressure_error_kpa(df, controller: str) -> float:
+    ref = _reference(controller)
+    return float(np.abs(df["pam_valve.pressure"].to_numpy() - ref["pam_valve.pressure"]).max()) / 1e3
 
 
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
@@ -53,6 +61,15 @@ def test_hybrid_closed_loop_converges_to_the_reference(closed_loop, algorithm):
     message = f"{algorithm}: errors {['%.3f' % e for e in errors]} deg, orders {orders}"
     assert errors[0] < 1.0, message
     assert all(q > 0.8 for q in orders), message
+
+
+@pytest.mark.parametrize("controller", ["hybrid", "pam"])
+def test_pressure_converges_to_the_reference(closed_loop, controller):
+    """The PAM pressure, driven by the 40 Hz valve commands, converges to the reference as the
+    macro step shrinks (the call-order test below checks that commands are not late)."""
+    errors = [_pressure_error_kpa(closed_loop(controller, h), controller)
+              for h in (1e-3, 5e-4, 2.5e-4)]
+    assert errors[1] < 0.6 * errors[0] and errors[2] < 0.6 * errors[1], f"{errors} kPa"
 
 
 def test_commands_in_the_cosimulation_follow_the_law(closed_loop):
@@ -109,3 +126,38 @@ def test_a_controller_with_a_wrong_interface_is_refused_naming_each_problem(fmu_
     assert "'pulse_width' has unit 's'" in text
     assert "theta_ref" not in text.replace("'theta_ref'", "")  # nothing spurious
     assert len(info.value.problems) == 2
+
+
+def test_a_new_sample_reaches_the_actuators_before_they_step(fmu_dir):
+    """At a controller sample (t = 25 ms), the controller's new commands are read and set on
+    the PAM before the PAM steps: the command is not one macro step late (Jacobi)."""
+    calls: list[tuple[str, str]] = []
+    system = orthosis_system(fmu_dir, fmu_dir / "controller_pam.fmu")
+    with Master(system, 1e-3, multiples={"controller": 25}, record_interval=RECORD,
+                fmi_call_logger=lambda name, message: calls.append((name, message))) as master:
+        master.run(0.05)
+    step = next(i for i, (name, msg) in enumerate(calls) if name == "pam_valve"
+                and msg.startswith("fmi2DoStep") and "currentCommunicationPoint=0.025," in msg)
+    sample = max(i for i, (name, msg) in enumerate(calls[:step])
+                 if name == "controller" and msg.startswith("fmi2GetReal"))
+    sets = [msg for name, msg in calls[sample:step]
+            if name == "pam_valve" and msg.startswith("fmi2SetReal")]
+    # t_pc = 30 ms falls inside [25, 50) ms: the new sample opens the inflate valve 80 %.
+    assert sets and "0.8" in sets[-1], calls[sample:step]
+
+
+def test_triggered_cycles_repeat_with_fes_idle_between_them(fmu_dir):
+    """§4.4 in closed loop: with the FES controller and triggered cycles, each cycle ends, the
+    stimulation stops, the foot drops to the trigger angle and the next cycle starts."""
+    system = orthosis_system(fmu_dir, fmu_dir / "controller_fes.fmu", {"gait": {"triggered": 1.0}})
+    with Master(system, 1e-3, multiples={"controller": 25}, record_interval=RECORD) as master:
+        df = master.run(6.0)
+    assert df["gait.cycle_index"].max() >= 3
+    t = df["time"].to_numpy()
+    idle = df["gait.in_swing"].to_numpy() == 0.0
+    ends = t[1:][idle[1:] & ~idle[:-1]]  # swing -> idle transitions
+    # The last sample of a cycle is held for one control period (25 ms) after the cycle ends.
+    held = np.array([np.any((t_i >= ends) & (t_i < ends + 0.025 + 1e-9)) for t_i in t])
+    pulse = df["controller.pulse_width"].to_numpy()
+    assert np.all(pulse[idle & ~held] == 0.0)
+    assert pulse.max() > 0.0

@@ -47,9 +47,9 @@ def test_one_batched_set_and_get_per_fmu_and_step(fmu_dir, algorithm):
             step = ["fmi2SetReal", "fmi2DoStep", "fmi2GetReal"]
             tail = []
         else:  # torques depend directly on theta: set, read them at once, step, get
+            # (in this order nothing stepped earlier changes their inputs, so Gauss-Seidel does
+            # not set them twice)
             step = ["fmi2SetReal", "fmi2GetReal", "fmi2DoStep", "fmi2GetReal"]
-            if algorithm == "gauss-seidel":  # inputs re-set from the newest outputs
-                step = ["fmi2SetReal", "fmi2GetReal", "fmi2SetReal", "fmi2DoStep", "fmi2GetReal"]
             tail = ["fmi2SetReal", "fmi2GetReal"]  # the feedthrough pass at t_end
         first = functions.index("fmi2DoStep") - step.index("fmi2DoStep")
         assert functions[first:] == step * 10 + tail + ["fmi2Terminate", "fmi2FreeInstance"], name

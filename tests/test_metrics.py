@@ -35,11 +35,11 @@ def test_cost_terms_closed_form_for_constant_signals():
     """Constant fitness f and pressure p over T: J_f = w1 (1-f)² T and J_p = w2 (p/kPa)² T;
     a constant 2-degree error over a swing of length T_s gives 4 T_s."""
     t = np.linspace(0.0, 1.1, 1101)
-    swing = t >= 0.66
+    swing = t >= 0.66 - 1e-9  # the swing starts on a sample
     theta_ref = np.zeros_like(t)
     theta = np.where(swing, np.radians(-2.0), 0.0)
     terms = cycle_cost(t, theta, theta_ref, np.full_like(t, 0.8), np.full_like(t, 300e3), swing)
     assert terms.fatigue == pytest.approx(W1 * 0.2 ** 2 * 1.1, rel=1e-9)
     assert terms.pressure == pytest.approx(W2 * 300.0 ** 2 * 1.1, rel=1e-9)
-    assert terms.tracking == pytest.approx(4.0 * (1.1 - 0.66), rel=2e-3)
+    assert terms.tracking == pytest.approx(4.0 * (1.1 - 0.66), rel=1e-9)
     assert terms.total == pytest.approx(terms.tracking + terms.fatigue + terms.pressure)

@@ -36,6 +36,13 @@ SUMMARY_KEYS = {"J", "J_tracking", "J_fatigue", "J_pressure", "J_definition", "a
 SETTINGS_KEYS = {"base_step", "algorithm", "parameters", "commit", "version"}
 
 
+def _error_lines(stderr: str) -> list[str]:
+    """stderr without the notice of an FMU rebuild (printed when the work tree changed after
+    the session's FMUs were built), which is not part of the error message."""
+    return [line for line in stderr.strip().splitlines()
+            if not line.startswith("building the FMUs into ")]
+
+
 # ---------------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def hybrid_cli(fmu_dir, tmp_path_factory):
@@ -266,7 +273,7 @@ def test_bad_input_fails_cleanly(capsys, fmu_dir, tmp_path, argv, needles):
     rc, out, err = _cli(capsys, fmu_dir, tmp_path, *argv)
     assert rc == 2, err
     assert "Traceback" not in err
-    lines = err.strip().splitlines()
+    lines = _error_lines(err)
     assert len(lines) == 1, err
     for needle in needles:
         assert needle in lines[0], (needle, lines[0])
@@ -277,7 +284,7 @@ def test_wrong_controller_fmu_is_refused_in_one_line(capsys, fmu_dir, tmp_path):
     """A plant FMU given as the controller: the wiring problems, folded onto one line."""
     rc, out, err = _cli(capsys, fmu_dir, tmp_path, "--controller", str(fmu_dir / "muscle.fmu"))
     assert rc == 2
-    lines = err.strip().splitlines()
+    lines = _error_lines(err)
     assert len(lines) == 1 and "wiring" in lines[0] and "valve_inflate" in lines[0], err
 
 
@@ -293,7 +300,7 @@ def test_a_failing_fmu_ends_with_exit_code_1_and_one_line(capsys, fmu_dir, tmp_p
     monkeypatch.setattr(simulate, "run_simulation", failing)
     rc, out, err = _cli(capsys, fmu_dir, tmp_path)
     assert rc == 1
-    lines = err.strip().splitlines()
+    lines = _error_lines(err)
     assert len(lines) == 1, err
     for needle in ("'ankle'", "fmi2DoStep", "1.234", "state is NaN"):
         assert needle in lines[0]
@@ -307,7 +314,7 @@ def test_console_script_reports_a_missing_controller_without_traceback(fmu_dir, 
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert len(_error_lines(proc.stderr)) == 1, proc.stderr
     assert "/no/such.fmu" in proc.stderr
 
 
@@ -402,8 +409,9 @@ def test_a_foreign_controller_without_sample_period_is_assumed_40_hz(fmu_dir, tm
 
 def test_the_written_system_description_reads_back_and_reruns(runs, tmp_path):
     """SystemStructure.ssd is the run's wiring as data: read back, it holds the same
-    components, connections and parameter bindings (the gait timing bound to the controller)."""
-    from cosim import read_ssd
+    components, connections and parameter bindings (the gait timing bound to the controller),
+    and the master runs it as it is, reproducing the run."""
+    from cosim import Master, read_ssd
 
     run = runs("hybrid")
     write_outputs(run, tmp_path)
@@ -412,3 +420,11 @@ def test_the_written_system_description_reads_back_and_reruns(runs, tmp_path):
     assert system.connections == run.system.connections
     bound = system.components["controller"].parameters
     assert bound["cycle_period"] == 1.1 and bound["t_swing"] == 0.66
+    settings = run.settings
+    with Master(tmp_path / "SystemStructure.ssd", settings.base_step,
+                multiples={"controller": 25}, record_interval=settings.record_interval,
+                record=["ankle.theta"]) as master:
+        again = master.run(0.5)
+    n = len(again)
+    np.testing.assert_array_equal(again["ankle.theta"].to_numpy(),
+                                  run.timeseries["ankle.theta"].to_numpy()[:n])
