@@ -194,6 +194,7 @@ outputs (in --out DIR):
   summary.json     J (mean per cycle, eq. 20) and its terms, accuracies, fatigue,
                    constraint violations (eq. 18), timings and the settings used
   fig7_tracking.png, fig8_accuracy.png, fig9_fatigue.png, actuation.png
+  SystemStructure.ssd  the wiring of the run (SSP 1.0), for other FMI/SSP tools
 
 exit codes: 0 done, 1 the simulation failed, 2 bad options, parameters or files."""
 

@@ -48,8 +48,10 @@ def reference_closed_loop(controller: str, cycles: float, *,
     Returns
     -------
     SimulationResult
-        Plant signals, ``control.*`` commands, ``environment.torque_ext``, plus
-        ``gait.cycle_time`` and ``gait.theta_ref``.
+        Plant signals, ``control.*`` commands (also as ``controller.*``),
+        ``environment.torque_ext`` (also as ``gait.torque_ext``), and ``gait.cycle_index``,
+        ``gait.cycle_time``, ``gait.in_swing``, ``gait.theta_ref``: the co-simulation's column
+        names, so that :func:`dropfoot.simulate.cycle_metrics` scores both alike.
     """
     if controller not in CONTROLLER_LAWS:
         raise KeyError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLER_LAWS)})")
@@ -77,7 +79,15 @@ def reference_closed_loop(controller: str, cycles: float, *,
     result = simulate_plant(t_end, control, params=plant_params(plant),
                             control_period=p_ctrl.sample_period, output_interval=output_interval,
                             environment=ground, breaks=toe_offs, rtol=rtol, atol=atol)
-    cycle_time = np.array([periodic_position(t, period)[1] for t in result.time])
-    result.signals["gait.cycle_time"] = cycle_time
-    result.signals["gait.theta_ref"] = np.array([reference_angle(c, period) for c in cycle_time])
+    positions = [periodic_position(t, period) for t in result.time]
+    cycle_time = np.array([c for _, c in positions])
+    sig = result.signals
+    sig["gait.cycle_index"] = np.array([float(i) for i, _ in positions])
+    sig["gait.cycle_time"] = cycle_time
+    sig["gait.in_swing"] = (cycle_time >= p_gait.t_swing).astype(float)
+    sig["gait.theta_ref"] = np.array([reference_angle(c, period) for c in cycle_time])
+    sig["gait.torque_ext"] = sig["environment.torque_ext"]
+    # The commands under the co-simulation's names (held over the interval ending at t).
+    for name in ("pulse_width", "valve_inflate", "valve_exhaust"):
+        sig[f"controller.{name}"] = sig[f"control.{name}"]
     return result
