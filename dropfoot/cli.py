@@ -231,6 +231,162 @@ def _add_simulate(sub) -> None:
     p.set_defaults(func=_cmd_simulate)
 
 
+def _value_list(text: str, option: str) -> tuple[str, tuple[float, ...]]:
+    """``NAME=v1,v2,...`` -> ``(NAME, (v1, v2, ...))``."""
+    name, sep, values = text.partition("=")
+    if not sep or not name.strip():
+        raise UserError(f"{option} expects NAME=v1,v2,..., got '{text}'")
+    try:
+        numbers = tuple(float(v) for v in values.split(",") if v.strip())
+    except ValueError:
+        raise UserError(f"{option} {name}: '{values}' is not a comma-separated list of "
+                        f"numbers") from None
+    if not numbers:
+        raise UserError(f"{option} {name}: no values given")
+    return name.strip(), numbers
+
+
+def _executor(args: argparse.Namespace):
+    from dropfoot.executor import make_executor
+
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {args.workers}")
+    try:
+        return make_executor(args.scheduler, args.workers)
+    except (ValueError, OSError, ImportError) as exc:
+        raise UserError(str(exc)) from None
+
+
+class _CountingBar:
+    """An open-ended tqdm counter fed by per-batch ``progress(done, total)`` callbacks."""
+
+    def __init__(self, enabled: bool, description: str):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(desc=description, unit="eval", file=sys.stderr)
+        self.last = 0
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is not None:
+            self.bar.update(done - self.last if done >= self.last else done)
+        self.last = done if done < total else 0
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _check_tuned_values(controller: str, values: dict) -> None:
+    from dropfoot.controllers import CONTROLLER_LAWS
+    from dropfoot.parameters import ParameterError, make_params
+
+    try:
+        make_params(CONTROLLER_LAWS[controller].parameters, values)
+    except ParameterError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from dropfoot import plots
+    from dropfoot.executor import EvaluationError
+    from dropfoot.tuning import TABLE4, TABLE5, sweep
+
+    spec = {"4": TABLE4, "5": TABLE5}[args.table]
+    x = _value_list(args.x, "--x") if args.x else spec["x"]
+    y = _value_list(args.y, "--y") if args.y else spec["y"]
+    fixed = dict(spec["fixed"])
+    fixed.update(_parse_assignments(args.fixed, "--fixed"))
+    controller = spec["controller"]
+    for vx in x[1]:
+        for vy in y[1]:
+            _check_tuned_values(controller, {**fixed, x[0]: vx, y[0]: vy})
+    if args.cycles < 1:
+        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output folder '{out}': {exc.strerror}") from None
+    bar = _CountingBar(not args.no_progress and sys.stderr.isatty(), f"table {args.table}")
+    with _executor(args) as executor:
+        try:
+            grid = sweep(controller, x, y, fixed, args.cycles, executor, progress=bar)
+        except EvaluationError as exc:
+            raise UserError(str(exc)) from None
+        finally:
+            bar.close()
+    stem = f"table{args.table}"
+    grid.to_csv(out / f"{stem}.csv", index=False)
+    pivot = grid.pivot(index=x[0], columns=y[0], values="J")
+    pivot.to_csv(out / f"{stem}_J.csv")
+    plots.sweep_heatmap(grid, x[0], y[0], out, f"{stem}.png",
+                        title=f"Table {args.table} analogue: {controller}, mean J per cycle "
+                              f"over {args.cycles} cycle(s)")
+    with pd.option_context("display.float_format", "{:.1f}".format):
+        print(f"J (eq. 20, mean per cycle over {args.cycles} cycle(s)), {controller}, "
+              f"rows {x[0]}, columns {y[0]} (NaN: N/A, t_pc > t_pr):")
+        print(pivot.to_string())
+    print(f"results in {out}")
+    return 0
+
+
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from dropfoot.evaluation import evaluate
+    from dropfoot.executor import EvaluationError
+    from dropfoot.parameters import CONTROLLERS
+    from dropfoot.tuning import TUNED, optimize
+
+    if args.cycles < 1:
+        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output folder '{out}': {exc.strerror}") from None
+    table3 = {p.name: p.default for p in CONTROLLERS[args.controller] if p.name in
+              TUNED[args.controller]}
+    bar = _CountingBar(not args.no_progress and sys.stderr.isatty(), "evaluations")
+    with _executor(args) as executor:
+        try:
+            result = optimize(args.controller, args.cycles, executor=executor, start=table3,
+                              popsize=args.popsize, maxiter=args.maxiter, seed=args.seed,
+                              progress=bar)
+        except EvaluationError as exc:
+            raise UserError(str(exc)) from None
+        finally:
+            bar.close()
+    if not args.no_confirm:
+        confirmed = evaluate(args.controller, args.cycles, controller_params=result.parameters,
+                             engine="cosim", fmu_dir=args.fmu_dir)
+        result.J_cosim, result.accuracy_cosim = confirmed.J, confirmed.accuracy_mean
+    paper = evaluate(args.controller, args.cycles, controller_params=table3)
+    rows = pd.DataFrame([result.row(), {"controller": f"{args.controller} (Table 3)", **table3,
+                                        "J": paper.J, "accuracy_mean": paper.accuracy_mean}])
+    path = out / f"optimum_{args.controller}.csv"
+    rows.to_csv(path, index=False)
+    with pd.option_context("display.float_format", "{:.4g}".format):
+        print(rows.to_string(index=False))
+    print(f"J: mean per cycle of eq. (20) over {args.cycles} cycles; J on the monolithic "
+          f"reference{', J_cosim confirmed by FMU co-simulation' if not args.no_confirm else ''}"
+          f"; {result.evaluations} evaluations. Saved {path}")
+    return 0
+
+
+def _add_executor_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the evaluations on a Dask cluster, e.g. tcp://host:8786 "
+                        "(default: local worker processes)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local worker processes (default: one per core; 1 runs in-process)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(
@@ -262,6 +418,49 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(generated from the code) as Markdown.")
     p.add_argument("--out", default="docs", metavar="DIR", help="output folder (default: docs)")
     p.set_defaults(func=_cmd_docs)
+
+    p = sub.add_parser("sweep", help="cost J over a grid of two controller parameters",
+                       description="The sensitivity grids of the paper's Table 4 (FES: kp x kd, "
+                                   "ki = 5) and Table 5 (PAM: t_pc x t_pr; N/A where t_pc > "
+                                   "t_pr, t_pc = t_pr means no inflation), evaluated on the "
+                                   "monolithic reference. Writes tableN.csv (one row per "
+                                   "point, J and its terms, mean accuracy), tableN_J.csv (the "
+                                   "grid) and tableN.png (heat map).")
+    p.add_argument("--table", choices=["4", "5"], required=True, help="which grid")
+    p.add_argument("--x", default=None, metavar="NAME=v1,v2,...",
+                   help="rows: parameter and values (default: the paper's)")
+    p.add_argument("--y", default=None, metavar="NAME=v1,v2,...",
+                   help="columns: parameter and values (default: the paper's)")
+    p.add_argument("--fixed", action="append", default=[], metavar="NAME=VALUE",
+                   help="hold another controller parameter (default for Table 4: ki=5)")
+    p.add_argument("--cycles", type=int, default=3,
+                   help="gait cycles per evaluation; J is the mean per cycle (default: 3)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _add_executor_options(p)
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("optimize", help="minimise J of eq. (20) over a controller's parameters",
+                       description="Minimise the mean per-cycle J of eq. (20) (hybrid: kp, ki, "
+                                   "kd, t_pc, t_pr; fes: kp, ki, kd; pam: t_pc, t_pr) with "
+                                   "t_pc <= t_pr, by differential evolution and a local polish "
+                                   "on the monolithic reference, then confirm the optimum by "
+                                   "FMU co-simulation. Prints and saves a row like Table 3, "
+                                   "beside the paper's Table 3 values scored in our model.")
+    p.add_argument("--controller", choices=["hybrid", "fes", "pam"], required=True)
+    p.add_argument("--cycles", type=int, default=3,
+                   help="gait cycles per evaluation (default: 3)")
+    p.add_argument("--popsize", type=int, default=6,
+                   help="population per parameter of the global search (default: 6)")
+    p.add_argument("--maxiter", type=int, default=8,
+                   help="generations of the global search (default: 8)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the global search")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="FMUs for the confirming co-simulation (built if needed)")
+    p.add_argument("--no-confirm", action="store_true",
+                   help="skip the confirming FMU co-simulation")
+    _add_executor_options(p)
+    p.set_defaults(func=_cmd_optimize)
 
     p = sub.add_parser("size-pam", help="check the PAM radius against Section 4.1",
                        description="Check by static torque balance (eqs. 2, 3, 10 with passive "

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["fig7_tracking", "fig8_accuracy", "fig9_fatigue", "actuation", "all_figures",
+__all__ = ["fig7_tracking", "fig8_accuracy", "fig9_fatigue", "actuation", "all_figures", "sweep_heatmap",
            "FIGURE_FILES"]
 
 FIGURE_FILES = ("fig7_tracking.png", "fig8_accuracy.png", "fig9_fatigue.png", "actuation.png")
@@ -153,3 +153,27 @@ def all_figures(timeseries: pd.DataFrame, cycles: pd.DataFrame, out_dir: Path | 
             fig8_accuracy(cycles, out_dir, label=label),
             fig9_fatigue(cycles, out_dir, label=label),
             actuation(timeseries, out_dir, label=label)]
+
+
+def sweep_heatmap(grid: pd.DataFrame, x: str, y: str, out_dir: Path | str, name: str, *,
+                  title: str, value: str = "J") -> Path:
+    """Heat map of ``value`` over the ``x`` x ``y`` grid of a sweep (as the paper's Tables 4-5);
+    N/A cells (NaN) are left blank and every cell is annotated."""
+    xs = sorted(grid[x].unique())
+    ys = sorted(grid[y].unique())
+    table = grid.pivot(index=x, columns=y, values=value).reindex(index=xs, columns=ys)
+    fig, (ax,) = _figure()
+    image = ax.imshow(np.ma.masked_invalid(table.to_numpy(dtype=float)), cmap="viridis_r",
+                      aspect="auto", origin="upper")
+    ax.set_xticks(range(len(ys)), [f"{v:g}" for v in ys])
+    ax.set_yticks(range(len(xs)), [f"{v:g}" for v in xs])
+    ax.set_xlabel(y)
+    ax.set_ylabel(x)
+    for i, row in enumerate(table.to_numpy(dtype=float)):
+        for j, cell in enumerate(row):
+            dark = not np.isnan(cell) and image.norm(cell) > 0.5  # viridis_r: high is dark
+            ax.text(j, i, "N/A" if np.isnan(cell) else f"{cell:.1f}", ha="center", va="center",
+                    color="w" if dark else "k", fontsize=9)
+    fig.colorbar(image, ax=ax, label=f"{value} (eq. 20, mean per cycle)")
+    ax.set_title(title)
+    return _save(fig, out_dir, name)

@@ -1,0 +1,212 @@
+"""Controller tuning: eq. (20) minimised over the structured controllers of eq. (21).
+
+* :func:`optimize` minimises the mean per-cycle J over a controller's own parameters (hybrid:
+  kp, ki, kd, t_pc, t_pr; fes: kp, ki, kd; pam: t_pc, t_pr) with the constraints of eq. (18)
+  (the controllers clamp 0..300 us and the supply caps the pressure at 600 kPa by
+  construction) and ``t_pc <= t_pr``. The inner loop runs on the monolithic reference; the
+  answer is confirmed by a full FMU co-simulation and both values of J are reported.
+* :func:`sweep` evaluates J on a grid of two parameters (the paper's Tables 4 and 5).
+
+Every evaluation is an independent task mapped through a :mod:`dropfoot.executor` (local
+processes or a Dask cluster): results do not depend on the executor.
+
+``t_pc <= t_pr`` is kept by searching over ``t_pc`` and the inflation length
+``t_pr - t_pc >= 0`` instead of ``t_pr``; ``t_pc = t_pr`` means no inflation (Table 5).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from dropfoot.evaluation import evaluate
+from dropfoot.parameters import GAIT, make_params
+
+__all__ = ["TUNED", "SEARCH_BOUNDS", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
+           "OptimizationResult", "optimize"]
+
+TUNED: dict[str, tuple[str, ...]] = {
+    "hybrid": ("kp", "ki", "kd", "t_pc", "t_pr"),
+    "fes": ("kp", "ki", "kd"),
+    "pam": ("t_pc", "t_pr"),
+}
+"""The parameters eq. (20) is minimised over, per controller (§3.2)."""
+
+SEARCH_BOUNDS: dict[str, tuple[float, float]] = {
+    "kp": (0.0, 2000.0),
+    "ki": (0.0, 50.0),
+    "kd": (0.0, 1000.0),
+}
+"""Search ranges of the PID gains [us/deg, us/(deg.s), us.s/deg]: twice the largest value of the
+paper's Table 3/Table 4 grids (kp 1000, kd 500) and ten times its ki (5). The valve times range
+over the cycle, [0, cycle_period]."""
+
+TABLE4 = {"x": ("kp", (10.0, 100.0, 500.0, 1000.0)), "y": ("kd", (10.0, 100.0, 500.0)),
+          "fixed": {"ki": 5.0}, "controller": "fes"}
+"""The paper's Table 4: FES-only J over kp x kd with ki = 5."""
+TABLE5 = {"x": ("t_pc", (0.0, 0.2, 0.4, 0.6)), "y": ("t_pr", (0.2, 0.4, 0.6, 0.8)),
+          "fixed": {}, "controller": "pam"}
+"""The paper's Table 5: PAM-only J over t_pc x t_pr (N/A where t_pc > t_pr)."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One evaluation: picklable, so that any executor can run it."""
+
+    controller: str
+    cycles: int
+    parameters: tuple[tuple[str, float], ...]
+    gait: tuple[tuple[str, float], ...] = ()
+
+
+def evaluate_task(task: Task) -> dict[str, float]:
+    """Run one task on the monolithic reference: mean J, its terms and mean accuracy."""
+    result = evaluate(task.controller, task.cycles, controller_params=dict(task.parameters),
+                      gait=dict(task.gait) or None)
+    cycles = result.cycles
+    return {"J": result.J, "J_tracking": float(cycles["J_tracking"].mean()),
+            "J_fatigue": float(cycles["J_fatigue"].mean()),
+            "J_pressure": float(cycles["J_pressure"].mean()),
+            "accuracy_mean": result.accuracy_mean}
+
+
+def _map(executor, tasks: Sequence[Task], progress, description: str) -> list[dict]:
+    if executor is None:
+        return [evaluate_task(t) for t in tasks]
+    return executor.map(evaluate_task, list(tasks), progress=progress, description=description)
+
+
+def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequence[float]],
+          fixed: Mapping[str, float] | None = None, cycles: int = 3, executor=None,
+          progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
+    """J on the grid ``x`` x ``y`` (one row per point, ``J`` NaN where ``t_pc > t_pr``).
+
+    Parameters
+    ----------
+    controller
+        ``fes``, ``pam`` or ``hybrid``.
+    x, y
+        ``(parameter, values)`` of the two swept parameters.
+    fixed
+        Other controller parameters held at these values.
+    cycles
+        Gait cycles per evaluation (J is the mean per cycle).
+    executor
+        A :mod:`dropfoot.executor` executor; ``None`` runs in this process.
+    """
+    names = (x[0], y[0])
+    points, tasks = [], []
+    for vx in x[1]:
+        for vy in y[1]:
+            point = {**dict(fixed or {}), names[0]: float(vx), names[1]: float(vy)}
+            points.append(point)
+            if point.get("t_pc", -math.inf) > point.get("t_pr", math.inf):
+                continue  # N/A in Table 5: exhausting before inflating
+            tasks.append(Task(controller, cycles, tuple(sorted(point.items()))))
+    results = iter(_map(executor, tasks, progress, f"sweep {controller}"))
+    rows = []
+    for point in points:
+        na = point.get("t_pc", -math.inf) > point.get("t_pr", math.inf)
+        values = {"J": math.nan, "J_tracking": math.nan, "J_fatigue": math.nan,
+                  "J_pressure": math.nan, "accuracy_mean": math.nan} if na else next(results)
+        rows.append({names[0]: point[names[0]], names[1]: point[names[1]], **values})
+    return pd.DataFrame(rows)
+
+
+@dataclass
+class OptimizationResult:
+    """The optimum and how it was confirmed."""
+
+    controller: str
+    parameters: dict[str, float]
+    J: float
+    """Mean per-cycle J on the monolithic reference (the inner loop)."""
+    accuracy_mean: float
+    evaluations: int
+    J_cosim: float | None = None
+    """The same setting confirmed by the FMU co-simulation."""
+    accuracy_cosim: float | None = None
+
+    def row(self) -> dict[str, float | str | None]:
+        """One row of a Table-3-like table."""
+        return {"controller": self.controller, **self.parameters, "J": self.J,
+                "J_cosim": self.J_cosim, "accuracy_mean": self.accuracy_mean,
+                "accuracy_cosim": self.accuracy_cosim, "evaluations": self.evaluations}
+
+
+def _bounds(controller: str, period: float) -> list[tuple[float, float]]:
+    return [SEARCH_BOUNDS.get(n, (0.0, period)) for n in TUNED[controller]]
+
+
+def optimize(controller: str, cycles: int = 3, *, executor=None, start: Mapping | None = None,
+             popsize: int = 6, maxiter: int = 8, seed: int = 1,
+             fixed: Mapping[str, float] | None = None,
+             progress: Callable[[int, int], None] | None = None) -> OptimizationResult:
+    """Minimise the mean per-cycle J of eq. (20) over the controller's parameters.
+
+    A global search (scipy's differential evolution, seeded, generations evaluated in parallel
+    through ``executor``) followed by a local polish (Nelder-Mead), both on the reference.
+
+    Parameters
+    ----------
+    controller
+        ``hybrid``, ``fes`` or ``pam``.
+    cycles
+        Gait cycles per evaluation.
+    executor
+        Where generations are evaluated; ``None`` in this process.
+    start
+        An initial guess included in the first population (e.g. the paper's Table 3).
+    popsize, maxiter, seed
+        Differential-evolution settings (population ``popsize`` x number of parameters).
+    fixed
+        Parameters of :data:`TUNED` held fixed (removed from the search).
+    """
+    from scipy.optimize import differential_evolution, minimize
+
+    if controller not in TUNED:
+        raise ValueError(f"controller must be one of {', '.join(TUNED)}, got '{controller}'")
+    period = make_params(GAIT).cycle_period
+    fixed = dict(fixed or {})
+    names = [n for n in TUNED[controller] if n not in fixed]
+    bounds = [b for n, b in zip(TUNED[controller], _bounds(controller, period)) if n in names]
+    counter = {"n": 0}
+
+    def params_of(z) -> dict[str, float]:
+        full = dict(fixed)
+        full.update({n: float(v) for n, v in zip(names, z)})
+        if "t_pc" in full and "t_pr" in full and "t_pr" in names:
+            full["t_pr"] = min(full["t_pc"] + full["t_pr"], period)  # search holds the length
+        return full
+
+    def tasks_of(zs) -> list[Task]:
+        return [Task(controller, cycles, tuple(sorted(params_of(z).items()))) for z in zs]
+
+    def batch(zs) -> list[float]:
+        counter["n"] += len(zs)
+        return [r["J"] for r in _map(executor, tasks_of(zs), progress, f"optimize {controller}")]
+
+    def mapper(func, zs):  # differential_evolution's `workers`: evaluate a generation at once
+        return batch(list(zs))
+
+    x0 = None
+    if start:
+        s = {n: float(start[n]) for n in names}
+        if "t_pr" in s and "t_pc" in s:
+            s["t_pr"] = max(0.0, s["t_pr"] - s["t_pc"])
+        x0 = np.clip([s[n] for n in names], [b[0] for b in bounds], [b[1] for b in bounds])
+    result = differential_evolution(lambda z: batch([z])[0], bounds, popsize=popsize,
+                                    maxiter=maxiter, seed=seed, polish=False, x0=x0,
+                                    workers=mapper, updating="deferred", tol=1e-3)
+    local = minimize(lambda z: batch([np.clip(z, [b[0] for b in bounds],
+                                              [b[1] for b in bounds])])[0],
+                     result.x, method="Nelder-Mead",
+                     options={"maxfev": 10 * len(names), "xatol": 1e-3, "fatol": 1e-3})
+    best = local.x if local.fun < result.fun else result.x
+    best = np.clip(best, [b[0] for b in bounds], [b[1] for b in bounds])
+    final = evaluate_task(tasks_of([best])[0])
+    return OptimizationResult(controller, params_of(best), final["J"], final["accuracy_mean"],
+                              counter["n"] + 1)

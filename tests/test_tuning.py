@@ -1,0 +1,56 @@
+"""Controller tuning: sweeps (Tables 4-5) and the optimiser against brute force."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dropfoot.executor import LocalExecutor
+from dropfoot.tuning import TABLE5, Task, evaluate_task, optimize, sweep
+
+
+@pytest.fixture(scope="module")
+def executor():
+    with LocalExecutor(workers=2) as ex:
+        yield ex
+
+
+def test_table5_grid_has_na_and_equal_diagonal(executor):
+    """t_pc > t_pr is N/A; t_pc = t_pr never inflates, so every diagonal cell has the same J
+    (the paper's Table 5 shows the same: 1815 on its diagonal)."""
+    grid = sweep("pam", TABLE5["x"], TABLE5["y"], cycles=1, executor=executor)
+    na = grid["t_pc"] > grid["t_pr"]
+    assert grid.loc[na, "J"].isna().all() and grid.loc[~na, "J"].notna().all()
+    diagonal = grid.loc[np.isclose(grid["t_pc"], grid["t_pr"]), "J"].to_numpy()
+    assert len(diagonal) == 3 and np.ptp(diagonal) < 1e-9 * abs(diagonal[0])
+    # A vented PAM holds only the few pascals the moving ankle squeezes into it.
+    assert (grid.loc[np.isclose(grid["t_pc"], grid["t_pr"]), "J_pressure"] < 1e-3).all()
+
+
+def test_optimizer_finds_the_brute_force_optimum(executor):
+    """PAM with t_pc fixed at 0.6 s: the optimiser's t_pr does at least as well as the best
+    point of a fine grid (within 0.5 %), and lies near it."""
+    grid_t = np.linspace(0.6, 1.1, 26)
+    tasks = [Task("pam", 1, (("t_pc", 0.6), ("t_pr", float(t)))) for t in grid_t]
+    J = np.array([r["J"] for r in executor.map(evaluate_task, tasks)])
+    best = int(np.argmin(J))
+    result = optimize("pam", 1, executor=executor, fixed={"t_pc": 0.6}, popsize=5, maxiter=6)
+    assert result.J <= J[best] * 1.005, (result.parameters, J[best], grid_t[best])
+    assert abs(result.parameters["t_pr"] - grid_t[best]) <= 2 * (grid_t[1] - grid_t[0])
+    assert result.parameters["t_pc"] == 0.6
+
+
+def test_optimizer_keeps_valve_order_and_bounds(executor):
+    """Any optimum respects t_pc <= t_pr <= T and the gain bounds."""
+    result = optimize("hybrid", 1, executor=executor, popsize=2, maxiter=1)
+    p = result.parameters
+    assert 0.0 <= p["t_pc"] <= p["t_pr"] <= 1.1
+    assert all(0.0 <= p[k] for k in ("kp", "ki", "kd"))
+    assert math.isfinite(result.J)
+
+
+def test_unknown_controller_is_refused():
+    """'none' has nothing to tune."""
+    with pytest.raises(ValueError, match="controller"):
+        optimize("none", 1)
