@@ -104,7 +104,9 @@ def _cycle_time(x: Sequence[float], p: Any) -> float:
     if p.triggered:
         if x[_PHASE] != RUNNING:
             return p.cycle_period
-        return min(x[_TIME] - x[_START], p.cycle_period)
+        # A triggered cycle starts at t_swing; the max() keeps round-off in now - start from
+        # putting the trigger instant just before swing onset.
+        return min(max(x[_TIME] - x[_START], p.t_swing), p.cycle_period)
     return periodic_position(x[_TIME], p.cycle_period)[1]
 
 

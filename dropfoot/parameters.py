@@ -94,7 +94,8 @@ FRACTION = dict(lower=0.0, upper=1.0)
 # --------------------------------------------------------------------------------------------
 MUSCLE: tuple[Parameter, ...] = (
     _p("u_threshold", 50.0, "us", "Pulse width at which recruitment starts (IRC threshold)",
-       "assumed: middle of the 40-80 us TA threshold range in shared/data/PARAMETERS.md",
+       "assumed: within the 40-80 us TA threshold range of shared/data/PARAMETERS.md, nearer "
+       "its low end (a responsive stimulation site)",
        lower=0.0, upper=300.0),
     _p("u_saturation", 250.0, "us", "Pulse width at which recruitment saturates",
        "assumed: middle of the 200-300 us saturation range in PARAMETERS.md", lower=0.0,

@@ -1,0 +1,156 @@
+"""Virtual-patient cohorts: seeded sampling inside the allowed ranges, executor-independent
+tables, the summary, the fatigue fixed point and the command line."""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import dropfoot.cohort as co
+from dropfoot.executor import LocalExecutor, SerialExecutor
+from dropfoot.parameters import ALL_TABLES
+from dropfoot.reference import plant_params
+
+CONTROLLERS = ("fes", "hybrid")
+
+
+@pytest.fixture(scope="module")
+def serial():
+    return co.run_cohort(3, 1, 1, CONTROLLERS, executor=SerialExecutor())
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dropfoot")
+    co.add_cohort_parser(parser.add_subparsers(dest="command"))
+    return parser
+
+
+def test_sampling_is_seeded_and_prefix_stable():
+    """Same seed, same patients; another seed, other patients; the first patients of a larger
+    cohort are those of a smaller one (seeds_for depends on the index only)."""
+    a, b, other = co.sample_cohort(5, 1), co.sample_cohort(5, 1), co.sample_cohort(5, 2)
+    pd.testing.assert_frame_equal(a, b)
+    names = [d.name for d in co.DISTRIBUTIONS]
+    assert not np.any(np.isclose(a[names].to_numpy(), other[names].to_numpy()))
+    pd.testing.assert_frame_equal(co.sample_cohort(3, 1), a.iloc[:3])
+
+
+def test_every_sampled_value_is_allowed():
+    """Over many patients every value set is inside its parameter's allowed range, the
+    muscle's and ankle's consistency checks pass, and each sampled quantity stays in its clip
+    interval; the spread is the documented one (clipping is rare)."""
+    cohort = co.sample_cohort(300, 7)
+    tables = {"muscle": ALL_TABLES["muscle"], "ankle": ALL_TABLES["ankle"]}
+    for _, row in cohort.iterrows():
+        values = {d.name: float(row[d.name]) for d in co.DISTRIBUTIONS}
+        overrides = co.patient_overrides(values)
+        for component, params in overrides.items():
+            for p in tables[component]:
+                if p.name in params:
+                    assert p.problem(params[p.name]) is None, (component, p.name)
+        plant_params(overrides)  # raises on an inconsistent patient
+    for d in co.DISTRIBUTIONS:
+        lo, hi = d.interval()
+        assert cohort[d.name].between(lo, hi).all(), d.name
+        x = cohort[d.name].to_numpy()
+        observed = np.std(np.log(x / d.center)) if d.kind == "lognormal" else np.std(x)
+        assert 0.8 * d.spread < observed < 1.2 * d.spread, d.name
+    assert all(d.source for d in co.DISTRIBUTIONS)
+
+
+def test_serial_and_local_executors_give_identical_tables(serial):
+    """Seeded per patient and deterministic per evaluation: the same tables from 2 processes;
+    another seed gives other results."""
+    with LocalExecutor(workers=2) as executor:
+        patients, results = co.run_cohort(3, 1, 1, CONTROLLERS, executor=executor)
+    pd.testing.assert_frame_equal(patients, serial[0])
+    pd.testing.assert_frame_equal(results, serial[1])
+    _, again = co.run_cohort(1, 2, 1, ("fes",))
+    first = serial[1][serial[1]["controller"] == "fes"].iloc[0]
+    assert again["J"].iloc[0] != first["J"]
+
+
+def test_tables_and_summary(serial, tmp_path):
+    """One row per patient x controller, the parameters used, a summary row per controller
+    whose statistics match the table, and the files."""
+    patients, results = serial
+    assert len(results) == 3 * len(CONTROLLERS)
+    assert list(results["controller"]) == list(CONTROLLERS) * 3
+    assert (results.loc[results["controller"] == "fes", "controller.kp"] == 1000.0).all()
+    assert np.isfinite(results[["J", "accuracy_mean", "fatigue_final"]].to_numpy()).all()
+    summary = co.summarize(results)
+    assert list(summary["controller"]) == list(CONTROLLERS)
+    for _, row in summary.iterrows():
+        part = results[results["controller"] == row["controller"]]
+        assert row["n"] == 3
+        assert row["J_mean"] == pytest.approx(part["J"].mean())
+        assert row["accuracy_sd"] == pytest.approx(part["accuracy_mean"].std(ddof=1))
+        assert row["fatigue_p50"] == pytest.approx(part["fatigue_final"].median())
+        assert row["J_p5"] <= row["J_p50"] <= row["J_p95"]
+    paths = co.write_cohort(patients, results, tmp_path, cycles=1)
+    assert {p.name for p in paths} == {"cohort.csv", "cohort_summary.csv", "cohort_patients.csv",
+                                       "cohort_distributions.csv", "cohort_boxplots.png"}
+    assert len(pd.read_csv(tmp_path / "cohort_summary.csv")) == len(CONTROLLERS)
+
+
+def test_fatigue_fixed_point():
+    """Constant full recruitment: the closed-form steady state of eq. (1); no stimulation: a
+    rested muscle; a cycle repeated from its fixed point returns to it."""
+    from dropfoot.equations.muscle import fatigue_rate, fatigue_steady_state
+    from dropfoot.parameters import MUSCLE, make_params
+
+    p = make_params(MUSCLE)
+    steady = co.fatigue_fixed_point([0.5] * 4, [300.0] * 4)
+    assert steady == pytest.approx(1.0 - fatigue_steady_state(1.0, p), rel=1e-12)
+    assert co.fatigue_fixed_point([0.1] * 10, [0.0] * 10) == 0.0
+    # A swing-like cycle: 0.5 s at 300 us, 0.6 s without; integrate eq. (1) from the fixed
+    # point over one cycle with small Euler steps and come back to it.
+    fixed = co.fatigue_fixed_point([0.5, 0.6], [300.0, 0.0])
+    f, h = 1.0 - fixed, 1e-5
+    for w, span in ((1.0, 0.5), (0.0, 0.6)):
+        for _ in range(round(span / h)):
+            f += h * fatigue_rate(f, w, p)
+    assert 1.0 - f == pytest.approx(fixed, rel=1e-4)
+    slower = co.fatigue_fixed_point([0.5, 0.6], [300.0, 0.0], {"tau_fat": 60.0})
+    assert 0.0 < slower < fixed
+
+
+def test_params_files(tmp_path):
+    """An optimum CSV (as dropfoot optimize writes) sets its controller's parameters; rows such
+    as 'fes (Table 3)' are ignored; a file without the controller, or with a value out of range,
+    is refused naming the file."""
+    good = tmp_path / "optimum_fes.csv"
+    pd.DataFrame([{"controller": "fes", "kp": 200.0, "ki": 4.0, "kd": 50.0, "J": 9.0},
+                  {"controller": "fes (Table 3)", "kp": 1000.0, "ki": 5.0, "kd": 100.0}]
+                 ).to_csv(good, index=False)
+    params = co.controller_parameters(["fes", "pam"], [good])
+    assert params["fes"]["kp"] == 200.0 and params["fes"]["kd"] == 50.0
+    assert params["pam"]["t_pc"] == 0.03  # Table 3
+    bad = tmp_path / "bad.csv"
+    pd.DataFrame([{"controller": "fes", "kp": -1.0}]).to_csv(bad, index=False)
+    with pytest.raises(co.ParamsFileError, match="kp"):
+        co.controller_parameters(["fes"], [bad])
+    with pytest.raises(co.ParamsFileError, match="no row"):
+        co.controller_parameters(["hybrid"], [good])
+
+
+def test_command_line(tmp_path, capsys):
+    """The subcommand writes its files; user mistakes are one UserError each."""
+    from dropfoot.cli import UserError
+
+    out = tmp_path / "cohort"
+    args = _parser().parse_args(["cohort", "--n", "2", "--cycles", "1", "--controllers",
+                                 "fes,pam", "--workers", "1", "--out", str(out),
+                                 "--no-progress"])
+    assert args.func(args) == 0
+    assert "fes" in capsys.readouterr().out
+    table = pd.read_csv(out / "cohort.csv")
+    assert len(table) == 4 and (out / "cohort_boxplots.png").stat().st_size > 0
+    for argv, needle in ((["--n", "0"], "--n"), (["--controllers", "fes,mpc"], "mpc"),
+                         (["--params", str(tmp_path / "missing.csv")], "missing.csv"),
+                         (["--scheduler", " "], "scheduler")):
+        args = _parser().parse_args(["cohort", "--out", str(out), *argv])
+        with pytest.raises(UserError, match=needle):
+            args.func(args)

@@ -1,0 +1,133 @@
+"""The §4.4-4.5 experiments in simulation: triggered cycles, the probe and its carry-over."""
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import dropfoot.experiments as ex
+from dropfoot.cohort import controller_parameters
+from dropfoot.parameters import GAIT, make_params
+
+CYCLES = 3
+G = make_params(GAIT, {"triggered": 1.0})
+
+
+@pytest.fixture(scope="module")
+def sessions(fmu_dir):
+    """Sessions of 3 triggered cycles: FES only, hybrid, and 'none' (no stimulation in the run)
+    as the control for the probe."""
+    params = controller_parameters(["fes", "hybrid", "none"])
+    return {c: ex.run_session(ex.ExperimentSettings(c, CYCLES, params[c]), fmu_dir)
+            for c in ("fes", "hybrid", "none")}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dropfoot")
+    ex.add_experiment_parser(parser.add_subparsers(dest="command"))
+    return parser
+
+
+def test_cycles_really_triggered(sessions):
+    """Exactly the cycles asked completed; each started at swing onset right after the measured
+    angle was at or below the trigger angle, and no earlier than the previous cycle's swing plus
+    the pause; the table ends at the hand-over (the pause after the last cycle)."""
+    for session in sessions.values():
+        df, cycles = session.run.timeseries, session.run.cycles
+        assert list(cycles["cycle"]) == list(range(CYCLES))
+        # Reached, and later cycles trimmed away (the last row may be the next trigger).
+        assert df["gait.cycle_index"].iloc[:-1].max() == CYCLES - 1
+        time = df["time"].to_numpy()
+        for k, start in enumerate(cycles["t_start"]):
+            row = int(np.flatnonzero(np.isclose(time, start))[0])
+            assert df["gait.cycle_time"].iloc[row] == pytest.approx(G.t_swing, abs=1e-9)
+            assert df["gait.cycle_index"].iloc[row] == k
+            assert df["gait.theta_measured"].iloc[row - 1] <= G.trigger_angle
+        swing = cycles["t_swing_end"] - cycles["t_start"]
+        assert np.allclose(swing, G.cycle_period - G.t_swing, atol=2e-3)
+        gaps = cycles["t_start"].to_numpy()[1:] - cycles["t_swing_end"].to_numpy()[:-1]
+        assert np.all(gaps >= G.pause - 1e-9)
+        assert time[-1] == pytest.approx(cycles["t_swing_end"].iloc[-1] + G.pause, abs=1e-9)
+        assert (df["gait.torque_ext"] == 0.0).all()  # seated: no ground contact
+
+
+def test_fatigue_carries_over_and_lowers_the_fes_response(sessions):
+    """Eq. (1): with recruitment w > 0 the fitness falls towards f_min < 1, and it recovers only
+    towards 1 at (1 - f) / tau_rec, so after a run with FES the muscle starts the post probe
+    less fit than the pre probe. The probe's torque is F_max M_u times an activation driven by
+    f w, so the same 300 us pulse lifts the foot less: dtheta_post <= dtheta_pre. The post
+    probe starts exactly where the run ended (the fitness is handed over), and the 'none'
+    session, whose run does not stimulate, shows that the drop after the FES run is more than
+    what the pre probe itself and the foot's start angle account for."""
+    fes, none = sessions["fes"], sessions["none"]
+    assert fes.post.start.fitness == fes.run.end.fitness
+    assert fes.run.start.fitness == fes.pre.end.fitness
+    assert fes.run.end.fitness < fes.run.start.fitness
+    assert fes.post.fitness_at_pulse < fes.pre.fitness_at_pulse
+    assert fes.post.dtheta_deg <= fes.pre.dtheta_deg
+    assert fes.post.dtheta_deg < none.post.dtheta_deg <= none.pre.dtheta_deg
+    assert abs(fes.post.theta_before_deg - fes.pre.theta_before_deg) < 0.1  # settled foot
+    assert fes.run.end.activation < 5e-3  # the untransferred activation had decayed
+    assert none.run.cycles["peak_pulse_width_us"].max() == 0.0
+    assert fes.pre.dtheta_deg > 10.0  # a real response to measure
+
+
+def test_files_and_columns(sessions, tmp_path):
+    """experiment.csv (Table 6), probe.csv (Table 7), the per-cycle table and the figures."""
+    chosen = [sessions["fes"], sessions["hybrid"]]
+    paths = ex.write_experiment(chosen, tmp_path)
+    assert {p.name for p in paths} == {"experiment.csv", "experiment_cycles.csv", "probe.csv",
+                                       "experiment_accuracy.png", "probe.png"}
+    assert all(p.stat().st_size > 0 for p in paths)
+    table6 = pd.read_csv(tmp_path / "experiment.csv")
+    assert list(table6["controller"]) == ["fes", "hybrid"]
+    assert {"accuracy_mean", "accuracy_first", "accuracy_last", "fatigue_final",
+            "cycles"} <= set(table6.columns)
+    assert (table6["cycles"] == CYCLES).all()
+    per_cycle = pd.read_csv(tmp_path / "experiment_cycles.csv")
+    for controller, row in table6.set_index("controller").iterrows():
+        acc = per_cycle.loc[per_cycle["controller"] == controller, "accuracy"]
+        assert row["accuracy_mean"] == pytest.approx(acc.mean())
+    table7 = pd.read_csv(tmp_path / "probe.csv")
+    assert list(table7.columns[:3]) == ["controller", "dtheta_pre_deg", "dtheta_post_deg"]
+    assert np.isfinite(table7[["dtheta_pre_deg", "dtheta_post_deg"]].to_numpy()).all()
+
+
+def test_short_estimate_is_extended_until_the_cycles_complete(fmu_dir, monkeypatch):
+    """A run estimated too short is repeated longer, and the count is checked."""
+    monkeypatch.setattr(ex, "estimate_run_time", lambda settings, start: 1.0)
+    settings = ex.ExperimentSettings("none", 2)
+    run = ex.run_triggered(fmu_dir, settings, ex.rest_state())
+    assert run.attempts >= 2
+    assert list(run.cycles["cycle"]) == [0, 1]
+
+
+def test_untriggerable_foot_is_refused():
+    """A trigger angle below the foot's resting angle could never start a cycle."""
+    settings = ex.ExperimentSettings("fes", 2, gait={"trigger_angle": math.radians(-40.0)})
+    with pytest.raises(ex.ExperimentError, match="trigger angle"):
+        ex.estimate_run_time(settings, ex.rest_state())
+
+
+def test_command_line(fmu_dir, tmp_path, capsys):
+    """The subcommand runs end to end, and a user mistake is a UserError naming it."""
+    from dropfoot.cli import UserError
+
+    out = tmp_path / "exp"
+    args = _parser().parse_args(["experiment", "--cycles", "1", "--controllers", "fes",
+                                 "--out", str(out), "--fmu-dir", str(fmu_dir),
+                                 "--no-progress"])
+    assert args.func(args) == 0
+    assert "Table 6 analogue" in capsys.readouterr().out
+    assert (out / "probe.csv").is_file() and (out / "experiment_accuracy.png").is_file()
+    for argv, needle in ((["--controllers", "fes,mpc"], "mpc"),
+                         (["--set", "gait.triggered=0"], "triggered"),
+                         (["--set", "muscle.tau_fat=-1"], "tau_fat"),
+                         (["--cycles", "0"], "--cycles")):
+        args = _parser().parse_args(["experiment", "--out", str(out), "--fmu-dir",
+                                     str(fmu_dir), *argv])
+        with pytest.raises(UserError, match=needle.replace(".", r"\.")):
+            args.func(args)
