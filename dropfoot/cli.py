@@ -462,6 +462,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_executor_options(p)
     p.set_defaults(func=_cmd_optimize)
 
+    from dropfoot.cohort import add_cohort_parser
+    from dropfoot.experiments import add_experiment_parser
+    from dropfoot.study import add_study_parser
+
+    add_study_parser(sub)
+    add_experiment_parser(sub)
+    add_cohort_parser(sub)
+
     p = sub.add_parser("size-pam", help="check the PAM radius against Section 4.1",
                        description="Check by static torque balance (eqs. 2, 3, 10 with passive "
                                    "and gravity moments) that every angle in -15..5 deg is "
