@@ -88,6 +88,8 @@ def gait_initial_state(p: Any) -> list[float]:
 
 _EDGE = 1e-9
 """Relative tolerance at cycle boundaries: a time within round-off of k T starts cycle k."""
+_DIGITS = 9
+"""Cycle times are reported to the nanosecond (far below any step or sample period)."""
 
 
 def periodic_position(time: float, cycle_period: float) -> tuple[int, float]:
@@ -97,7 +99,9 @@ def periodic_position(time: float, cycle_period: float) -> tuple[int, float]:
     there and put the instant in the previous cycle's swing).
     """
     index = math.floor(time / cycle_period + _EDGE)
-    return index, max(0.0, time - index * cycle_period)
+    # Rounded to the nanosecond: t = k h carries round-off, and 0.6599999999999999 instead of
+    # 0.66 would start swing (and release the ground contact) one sample late.
+    return index, round(max(0.0, time - index * cycle_period), _DIGITS)
 
 
 def _cycle_time(x: Sequence[float], p: Any) -> float:
@@ -106,7 +110,7 @@ def _cycle_time(x: Sequence[float], p: Any) -> float:
             return p.cycle_period
         # A triggered cycle starts at t_swing; the max() keeps round-off in now - start from
         # putting the trigger instant just before swing onset.
-        return min(max(x[_TIME] - x[_START], p.t_swing), p.cycle_period)
+        return round(min(max(x[_TIME] - x[_START], p.t_swing), p.cycle_period), _DIGITS)
     return periodic_position(x[_TIME], p.cycle_period)[1]
 
 
