@@ -288,6 +288,18 @@ def _check_tuned_values(controller: str, values: dict) -> None:
         raise UserError(str(exc)) from None
 
 
+def _cycles_and_output_folder(args: argparse.Namespace) -> Path:
+    """Check ``--cycles`` and create ``--out`` (sweep, optimize)."""
+    if args.cycles < 1:
+        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output folder '{out}': {exc.strerror}") from None
+    return out
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import pandas as pd
 
@@ -304,13 +316,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for vx in x[1]:
         for vy in y[1]:
             _check_tuned_values(controller, {**fixed, x[0]: vx, y[0]: vy})
-    if args.cycles < 1:
-        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create output folder '{out}': {exc.strerror}") from None
+    out = _cycles_and_output_folder(args)
     bar = _CountingBar(not args.no_progress and sys.stderr.isatty(), f"table {args.table}")
     with _executor(args) as executor:
         try:
@@ -342,13 +348,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     from dropfoot.parameters import CONTROLLERS
     from dropfoot.tuning import TUNED, optimize
 
-    if args.cycles < 1:
-        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create output folder '{out}': {exc.strerror}") from None
+    out = _cycles_and_output_folder(args)
     table3 = {p.name: p.default for p in CONTROLLERS[args.controller] if p.name in
               TUNED[args.controller]}
     bar = _CountingBar(not args.no_progress and sys.stderr.isatty(), "evaluations")
