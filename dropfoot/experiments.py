@@ -73,6 +73,7 @@ import numpy as np
 import pandas as pd
 
 from dropfoot.metrics import tracking_accuracy
+from dropfoot.plots import new_figure
 
 __all__ = [
     "EXPERIMENT_CONTROLLERS",
@@ -682,20 +683,11 @@ def cycles_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
     return table[["controller", *[c for c in table.columns if c != "controller"]]]
 
 
-def _figure(rows: int, figsize: tuple[float, float]):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots(rows, 1, squeeze=False)[:, 0]
-
-
 def accuracy_figure(sessions: Sequence[ControllerSession], path: Path | str) -> Path:
     """Tracking accuracy per triggered cycle, one line per controller (as the paper's Fig. 10)."""
     from matplotlib.ticker import MaxNLocator
 
-    fig, (ax,) = _figure(1, (7.0, 4.2))
+    fig, (ax,) = new_figure(1, (7.0, 4.2))
     for s in sessions:
         c = s.run.cycles
         ax.plot(c["cycle"] + 1, c["accuracy"], "o-", ms=3, lw=1.2,
@@ -713,7 +705,7 @@ def accuracy_figure(sessions: Sequence[ControllerSession], path: Path | str) -> 
 
 def probe_figure(sessions: Sequence[ControllerSession], path: Path | str) -> Path:
     """Ankle angle during the pre and post probes of each controller (§4.5)."""
-    fig, axes = _figure(len(sessions), (7.0, 2.8 * max(1, len(sessions))))
+    fig, axes = new_figure(len(sessions), (7.0, 2.8 * max(1, len(sessions))))
     for ax, s in zip(axes, sessions):
         for label, probe in (("pre", s.pre), ("post", s.post)):
             ts = probe.timeseries

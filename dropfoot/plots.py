@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["fig7_tracking", "fig8_accuracy", "fig9_fatigue", "actuation", "all_figures", "sweep_heatmap",
+__all__ = ["fig7_tracking", "fig8_accuracy", "fig9_fatigue", "actuation", "all_figures", "sweep_heatmap", "new_figure", "save_figure",
            "FIGURE_FILES"]
 
 FIGURE_FILES = ("fig7_tracking.png", "fig8_accuracy.png", "fig9_fatigue.png", "actuation.png")
@@ -20,7 +20,8 @@ FIGURE_FILES = ("fig7_tracking.png", "fig8_accuracy.png", "fig9_fatigue.png", "a
 _DPI = 120
 
 
-def _figure(rows: int = 1, figsize: tuple[float, float] = (7.0, 4.2), sharex: bool = False):
+def new_figure(rows: int = 1, figsize: tuple[float, float] = (7.0, 4.2), sharex: bool = False):
+    """A figure with ``rows`` stacked axes on an Agg canvas (no pyplot state, no display)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -30,7 +31,8 @@ def _figure(rows: int = 1, figsize: tuple[float, float] = (7.0, 4.2), sharex: bo
     return fig, axes
 
 
-def _save(fig, out_dir: Path | str, name: str) -> Path:
+def save_figure(fig, out_dir: Path | str, name: str) -> Path:
+    """Write ``fig`` as ``out_dir/name`` (PNG at the project's resolution) and return the path."""
     path = Path(out_dir) / name
     fig.savefig(path, dpi=_DPI)
     return path
@@ -72,7 +74,7 @@ def fig7_tracking(timeseries: pd.DataFrame, cycles: pd.DataFrame, out_dir: Path 
     -------
     Path
     """
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     reference = _reference(timeseries)
     numbers = list(cycles["cycle"]) if len(cycles) else []
     chosen = sorted({numbers[0], numbers[-1]}) if numbers else []
@@ -94,12 +96,12 @@ def fig7_tracking(timeseries: pd.DataFrame, cycles: pd.DataFrame, out_dir: Path 
     ax.set_title(f"Tracking, first and last cycle{f' ({label})' if label else ''}")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    return _save(fig, out_dir, FIGURE_FILES[0])
+    return save_figure(fig, out_dir, FIGURE_FILES[0])
 
 
 def _per_cycle(cycles: pd.DataFrame, column: str, out_dir: Path | str, name: str, ylabel: str,
                title: str, label: str) -> Path:
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     from matplotlib.ticker import MaxNLocator
 
     ax.plot(cycles["cycle"] + 1, cycles[column], "o-", ms=3, lw=1.2, label=label or column)
@@ -109,7 +111,7 @@ def _per_cycle(cycles: pd.DataFrame, column: str, out_dir: Path | str, name: str
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    return _save(fig, out_dir, name)
+    return save_figure(fig, out_dir, name)
 
 
 def fig8_accuracy(cycles: pd.DataFrame, out_dir: Path | str, *, label: str = "") -> Path:
@@ -126,7 +128,7 @@ def fig9_fatigue(cycles: pd.DataFrame, out_dir: Path | str, *, label: str = "") 
 
 def actuation(timeseries: pd.DataFrame, out_dir: Path | str, *, label: str = "") -> Path:
     """PAM pressure [kPa] and stimulation pulse width [us] against time, stacked axes."""
-    fig, (top, bottom) = _figure(2, figsize=(8.0, 5.0), sharex=True)
+    fig, (top, bottom) = new_figure(2, figsize=(8.0, 5.0), sharex=True)
     t = timeseries["time"].to_numpy()
     top.plot(t, timeseries["pam_valve.pressure"].to_numpy() / 1e3, color="tab:blue", lw=0.9,
              label="PAM pressure (gauge)")
@@ -141,7 +143,7 @@ def actuation(timeseries: pd.DataFrame, out_dir: Path | str, *, label: str = "")
     for ax in (top, bottom):
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize="small")
-    return _save(fig, out_dir, FIGURE_FILES[3])
+    return save_figure(fig, out_dir, FIGURE_FILES[3])
 
 
 def all_figures(timeseries: pd.DataFrame, cycles: pd.DataFrame, out_dir: Path | str, *,
@@ -162,7 +164,7 @@ def sweep_heatmap(grid: pd.DataFrame, x: str, y: str, out_dir: Path | str, name:
     xs = sorted(grid[x].unique())
     ys = sorted(grid[y].unique())
     table = grid.pivot(index=x, columns=y, values=value).reindex(index=xs, columns=ys)
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     image = ax.imshow(np.ma.masked_invalid(table.to_numpy(dtype=float)), cmap="viridis_r",
                       aspect="auto", origin="upper")
     ax.set_xticks(range(len(ys)), [f"{v:g}" for v in ys])
@@ -176,4 +178,4 @@ def sweep_heatmap(grid: pd.DataFrame, x: str, y: str, out_dir: Path | str, name:
                     color="w" if dark else "k", fontsize=9)
     fig.colorbar(image, ax=ax, label=f"{value} (eq. 20, mean per cycle)")
     ax.set_title(title)
-    return _save(fig, out_dir, name)
+    return save_figure(fig, out_dir, name)

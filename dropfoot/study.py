@@ -75,6 +75,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from dropfoot.plots import new_figure, save_figure
+
 __all__ = [
     "STUDY_CONTROLLERS",
     "PARAMETER_COLUMNS",
@@ -122,7 +124,6 @@ STUDY_COLUMNS = (
 """Columns of ``study.csv``, in order."""
 _COLOURS = {"fes": "tab:orange", "pam": "tab:blue", "hybrid": "tab:green"}
 _LABELS = {"fes": "FES only", "pam": "PAM only", "hybrid": "hybrid"}
-_DPI = 120
 
 
 class StudyError(ValueError):
@@ -623,19 +624,7 @@ class _CountingBar:
 
 
 # ---------------------------------------------------------------------------------- figures
-def _figure(figsize: tuple[float, float] = (7.5, 4.4)):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots()
-
-
-def _save(fig, out_dir: Path | str, name: str) -> Path:
-    path = Path(out_dir) / name
-    fig.savefig(path, dpi=_DPI)
-    return path
+_FIGSIZE = (7.5, 4.4)
 
 
 def fig7_study(last_cycle: Mapping[str, pd.DataFrame], out_dir: Path | str, *,
@@ -645,7 +634,7 @@ def fig7_study(last_cycle: Mapping[str, pd.DataFrame], out_dir: Path | str, *,
     ``last_cycle[c]`` holds ``time``, ``gait.cycle_index``, ``ankle.theta`` and
     ``gait.theta_ref`` of one cycle (with the row closing it). Writes ``fig7_study.png``.
     """
-    fig, ax = _figure()
+    fig, (ax,) = new_figure(figsize=_FIGSIZE)
     drew_reference = False
     cycle_number = None
     for name, seg in last_cycle.items():
@@ -668,14 +657,14 @@ def fig7_study(last_cycle: Mapping[str, pd.DataFrame], out_dir: Path | str, *,
     ax.set_title(f"Tracking over {which}: FES, PAM and hybrid")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    return _save(fig, out_dir, FIGURE_FILES[0])
+    return save_figure(fig, out_dir, FIGURE_FILES[0])
 
 
 def fig8_study(cycles: Mapping[str, pd.DataFrame], out_dir: Path | str) -> Path:
     """Tracking accuracy of eq. (23) per cycle, one line per controller (as Fig. 8)."""
     from matplotlib.ticker import MaxNLocator
 
-    fig, ax = _figure()
+    fig, (ax,) = new_figure(figsize=_FIGSIZE)
     for name, table in cycles.items():
         ax.plot(table["cycle"] + 1, table["accuracy"], "o-", ms=2.5, lw=1.2,
                 color=_COLOURS.get(name), label=_LABELS.get(name, name))
@@ -685,7 +674,7 @@ def fig8_study(cycles: Mapping[str, pd.DataFrame], out_dir: Path | str) -> Path:
     ax.set_title("Tracking accuracy over gait cycles")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    return _save(fig, out_dir, FIGURE_FILES[1])
+    return save_figure(fig, out_dir, FIGURE_FILES[1])
 
 
 def fig9_study(cycles: Mapping[str, pd.DataFrame], plateaus: Mapping[str, FatiguePlateau],
@@ -698,7 +687,7 @@ def fig9_study(cycles: Mapping[str, pd.DataFrame], plateaus: Mapping[str, Fatigu
     """
     from matplotlib.ticker import MaxNLocator
 
-    fig, ax = _figure()
+    fig, (ax,) = new_figure(figsize=_FIGSIZE)
     for name in controllers:
         if name not in cycles:
             continue
@@ -730,7 +719,7 @@ def fig9_study(cycles: Mapping[str, pd.DataFrame], plateaus: Mapping[str, Fatigu
     ax.set_title("Muscle fatigue over gait cycles")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    return _save(fig, out_dir, FIGURE_FILES[2])
+    return save_figure(fig, out_dir, FIGURE_FILES[2])
 
 
 # -------------------------------------------------------------------------------------- CLI
