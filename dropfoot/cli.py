@@ -354,7 +354,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     bar = _CountingBar(not args.no_progress and sys.stderr.isatty(), "evaluations")
     with _executor(args) as executor:
         try:
-            result = optimize(args.controller, args.cycles, executor=executor, start=table3,
+            result = optimize(args.controller, args.cycles, executor=executor, starts=[table3],
                               popsize=args.popsize, maxiter=args.maxiter, seed=args.seed,
                               progress=bar)
         except EvaluationError as exc:

@@ -100,6 +100,12 @@ def controller_consistency(p: Any) -> list[str]:
     if not p.t_swing < p.cycle_period:
         problems.append(f"parameter 't_swing' = {p.t_swing!r} s: allowed 0 < t_swing < "
                         f"cycle_period ({p.cycle_period!r} s)")
+    t_pc, t_pr = getattr(p, "t_pc", None), getattr(p, "t_pr", None)
+    if t_pc is not None and t_pr is not None and t_pc > t_pr:
+        # Table 5's N/A cells: exhausting before inflating is not a valve timing of eq. (21).
+        problems.append(f"parameter 't_pc' = {t_pc!r} s is after 't_pr' = {t_pr!r} s: allowed "
+                        f"t_pc <= t_pr (the PAM inflates before it exhausts; equal: no "
+                        f"inflation)")
     return problems
 
 

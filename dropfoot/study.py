@@ -247,9 +247,6 @@ def _check_values(controller: str, values: Mapping[str, float], where: str) -> N
         validate_parameters({"controller": dict(values)}, controller)
     except ParameterError as exc:
         raise StudyError(f"{where}: " + "; ".join(exc.problems)) from None
-    if "t_pc" in values and "t_pr" in values and values["t_pc"] > values["t_pr"]:
-        raise StudyError(f"{where}: t_pc = {values['t_pc']:g} s is after t_pr = "
-                         f"{values['t_pr']:g} s (the PAM must inflate before it exhausts)")
 
 
 def read_optimum_csv(path: Path | str) -> dict[str, ControllerSetting]:
@@ -353,11 +350,12 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
     StudyError
         A bad parameter file, or one controller in two files.
     """
-    from dropfoot.tuning import optimize as run_optimize
+    from dropfoot.tuning import hybrid_starts, optimize as run_optimize
 
     from_files = read_parameter_files(params_files)
     settings: dict[str, ControllerSetting] = {}
-    for name in controllers:
+    # Single-actuator controllers first: their optima seed the hybrid search.
+    for name in sorted(controllers, key=lambda c: c == "hybrid"):
         if name in from_files:
             settings[name] = from_files[name]
         elif not optimize:
@@ -365,8 +363,12 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
         else:
             bar = progress_factory(f"optimize {name}") if progress_factory else None
             try:
+                starts = [paper_parameters(name)]
+                if name == "hybrid":
+                    starts += hybrid_starts(*(settings[c].parameters if c in settings else None
+                                              for c in ("fes", "pam")))
                 result = run_optimize(name, optimize_cycles, executor=executor,
-                                      start=paper_parameters(name), popsize=popsize,
+                                      starts=starts, popsize=popsize,
                                       maxiter=maxiter, seed=seed, progress=bar)
             finally:
                 if bar is not None:
@@ -374,10 +376,11 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
             settings[name] = ControllerSetting(
                 name, dict(result.parameters),
                 f"optimized (popsize {popsize}, maxiter {maxiter}, seed {seed}, "
-                f"{optimize_cycles} cycles, reference)",
+                f"{optimize_cycles} cycles, reference, started from Table 3"
+                f"{' and the FES/PAM optima' if name == 'hybrid' else ''})",
                 J_tuning=result.J, tuning_cycles=optimize_cycles,
                 evaluations=result.evaluations)
-    return settings
+    return {name: settings[name] for name in controllers}
 
 
 # ------------------------------------------------------------------------------ simulations
@@ -427,7 +430,7 @@ class StudyResult:
     wall_time_s: float = 0.0
 
 
-def _fitted_change(values: pd.Series) -> float:
+def fitted_change(values: pd.Series) -> float:
     y = values.to_numpy(dtype=float)
     ok = np.isfinite(y)
     if ok.sum() < 2:
@@ -455,7 +458,7 @@ def _row(setting: ControllerSetting, outcome: Mapping[str, Any],
         "accuracy_mean": summary["accuracy_mean"],
         "accuracy_first": float(accuracy.iloc[0]),
         "accuracy_last": float(accuracy.iloc[-1]),
-        "accuracy_change": _fitted_change(accuracy),
+        "accuracy_change": fitted_change(accuracy),
         "fatigue_final": plateau.final,
         "fatigue_plateau": plateau.plateau,
         "plateau_reached": plateau.reached,

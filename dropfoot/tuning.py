@@ -26,7 +26,7 @@ from dropfoot.evaluation import evaluate
 from dropfoot.parameters import GAIT, make_params
 
 __all__ = ["TUNED", "SEARCH_BOUNDS", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
-           "OptimizationResult", "optimize"]
+           "OptimizationResult", "optimize", "hybrid_starts"]
 
 TUNED: dict[str, tuple[str, ...]] = {
     "hybrid": ("kp", "ki", "kd", "t_pc", "t_pr"),
@@ -141,8 +141,51 @@ def _bounds(controller: str, period: float) -> list[tuple[float, float]]:
     return [SEARCH_BOUNDS.get(n, (0.0, period)) for n in TUNED[controller]]
 
 
-def optimize(controller: str, cycles: int = 3, *, executor=None, start: Mapping | None = None,
-             popsize: int = 6, maxiter: int = 8, seed: int = 1,
+def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | None
+                  ) -> list[dict[str, float]]:
+    """Hybrid starting points made of the FES-only and PAM-only optima.
+
+    The hybrid law (21) with no inflation (``t_pc = t_pr``) is the FES-only controller, and with
+    zero gains it is the PAM-only controller, so both optima are points of the hybrid search
+    space; so is their combination. Started from them, the hybrid optimum cannot be worse than
+    either single-actuator optimum (the paper's claim that hybrid J is lower is then a question
+    of whether the combination helps, not of the optimiser's luck).
+    """
+    period = make_params(GAIT).cycle_period
+    starts = []
+    if fes is not None:
+        starts.append({**{k: fes[k] for k in TUNED["fes"]}, "t_pc": period, "t_pr": period})
+    if pam is not None:
+        starts.append({"kp": 0.0, "ki": 0.0, "kd": 0.0, **{k: pam[k] for k in TUNED["pam"]}})
+    if fes is not None and pam is not None:
+        starts.append({**{k: fes[k] for k in TUNED["fes"]}, **{k: pam[k] for k in TUNED["pam"]}})
+    return starts
+
+
+def _initial_population(names: Sequence[str], bounds: Sequence[tuple[float, float]],
+                        starts: Sequence[Mapping[str, float]], popsize: int,
+                        seed: int) -> np.ndarray:
+    """A seeded Latin hypercube over ``bounds`` whose first rows are the ``starts``.
+
+    The starts are written in search coordinates (``t_pr`` as the inflation length) and
+    clipped into the bounds.
+    """
+    from scipy.stats import qmc
+
+    low, high = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+    size = max(popsize * len(names), len(starts), 5)  # scipy needs at least 5 members
+    population = qmc.scale(qmc.LatinHypercube(d=len(names), seed=seed).random(size), low, high)
+    for row, start in enumerate(starts):
+        s = {n: float(start[n]) for n in names}
+        if "t_pr" in s and "t_pc" in s:
+            s["t_pr"] = max(0.0, s["t_pr"] - s["t_pc"])
+        population[row] = np.clip([s[n] for n in names], low, high)
+    return population
+
+
+def optimize(controller: str, cycles: int = 3, *, executor=None,
+             starts: Sequence[Mapping[str, float]] = (), popsize: int = 6, maxiter: int = 8,
+             seed: int = 1,
              fixed: Mapping[str, float] | None = None,
              progress: Callable[[int, int], None] | None = None) -> OptimizationResult:
     """Minimise the mean per-cycle J of eq. (20) over the controller's parameters.
@@ -158,8 +201,11 @@ def optimize(controller: str, cycles: int = 3, *, executor=None, start: Mapping 
         Gait cycles per evaluation.
     executor
         Where generations are evaluated; ``None`` in this process.
-    start
-        An initial guess included in the first population (e.g. the paper's Table 3).
+    starts
+        Initial guesses placed in the first population (e.g. the paper's Table 3, or for the
+        hybrid controller the FES-only and PAM-only optima, which are points of its own search
+        space: with them the hybrid optimum can be no worse than either). The rest of the
+        population is a seeded Latin hypercube, as differential evolution's default.
     popsize, maxiter, seed
         Differential-evolution settings (population ``popsize`` x number of parameters).
     fixed
@@ -173,6 +219,8 @@ def optimize(controller: str, cycles: int = 3, *, executor=None, start: Mapping 
     fixed = dict(fixed or {})
     names = [n for n in TUNED[controller] if n not in fixed]
     bounds = [b for n, b in zip(TUNED[controller], _bounds(controller, period)) if n in names]
+    if "t_pc" in fixed and "t_pr" in names:  # the inflation length can only reach the cycle end
+        bounds[names.index("t_pr")] = (0.0, period - float(fixed["t_pc"]))
     counter = {"n": 0}
 
     def params_of(z) -> dict[str, float]:
@@ -192,14 +240,9 @@ def optimize(controller: str, cycles: int = 3, *, executor=None, start: Mapping 
     def mapper(func, zs):  # differential_evolution's `workers`: evaluate a generation at once
         return batch(list(zs))
 
-    x0 = None
-    if start:
-        s = {n: float(start[n]) for n in names}
-        if "t_pr" in s and "t_pc" in s:
-            s["t_pr"] = max(0.0, s["t_pr"] - s["t_pc"])
-        x0 = np.clip([s[n] for n in names], [b[0] for b in bounds], [b[1] for b in bounds])
+    init = _initial_population(names, bounds, starts, popsize, seed)
     result = differential_evolution(lambda z: batch([z])[0], bounds, popsize=popsize,
-                                    maxiter=maxiter, seed=seed, polish=False, x0=x0,
+                                    maxiter=maxiter, seed=seed, polish=False, init=init,
                                     workers=mapper, updating="deferred", tol=1e-3)
     local = minimize(lambda z: batch([np.clip(z, [b[0] for b in bounds],
                                               [b[1] for b in bounds])])[0],

@@ -92,6 +92,14 @@ def test_controller_refuses_swing_outside_the_cycle(fmu_dir):
     assert any("'t_swing'" in m and "allowed" in m for _, m in fmu.messages)
 
 
+def test_controller_refuses_exhaust_before_inflation(fmu_dir):
+    """t_pc > t_pr (Table 5's N/A cells) is refused at initialisation, naming both."""
+    fmu = Driven(fmu_dir / "controller_pam.fmu", params={"t_pc": 0.8, "t_pr": 0.3})
+    with pytest.raises(FMICallException):
+        fmu.initialize()
+    assert any("'t_pc'" in m and "'t_pr'" in m for _, m in fmu.messages)
+
+
 def test_rollback_restores_the_pid(fmu_dir):
     """Get/set FMU state restores the PID memory: replayed commands are identical."""
     fmu = Driven(fmu_dir / "controller_hybrid.fmu").initialize()

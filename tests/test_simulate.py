@@ -268,6 +268,7 @@ def _cli(capsys, fmu_dir, tmp_path, *argv: str):
     (["--cycles", "0"], ("--cycles",)),
     (["--base-step", "0.0007"], ("base step",)),
     (["--set", "gait.cycle_period=1.101"], ("gait.cycle_period", "record interval")),
+    (["--set", "controller.t_pc=0.8", "--set", "controller.t_pr=0.3"], ("t_pc", "t_pr")),
 ])
 def test_bad_input_fails_cleanly(capsys, fmu_dir, tmp_path, argv, needles):
     rc, out, err = _cli(capsys, fmu_dir, tmp_path, *argv)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dropfoot.executor import LocalExecutor
-from dropfoot.tuning import TABLE5, Task, evaluate_task, optimize, sweep
+from dropfoot.tuning import TABLE5, Task, evaluate_task, hybrid_starts, optimize, sweep
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +48,31 @@ def test_optimizer_keeps_valve_order_and_bounds(executor):
     assert 0.0 <= p["t_pc"] <= p["t_pr"] <= 1.1
     assert all(0.0 <= p[k] for k in ("kp", "ki", "kd"))
     assert math.isfinite(result.J)
+
+
+def test_hybrid_law_contains_the_single_actuator_laws(executor):
+    """Eq. (21) with no inflation is the FES-only law, and with zero gains the PAM-only law:
+    the hybrid starts built from the two optima cost exactly what the optima cost."""
+    fes = {"kp": 800.0, "ki": 7.0, "kd": 300.0}
+    pam = {"t_pc": 0.75, "t_pr": 0.95}
+    no_inflation, no_stimulation, both = hybrid_starts(fes, pam)
+    tasks = [Task("fes", 1, tuple(sorted(fes.items()))),
+             Task("hybrid", 1, tuple(sorted(no_inflation.items()))),
+             Task("pam", 1, tuple(sorted(pam.items()))),
+             Task("hybrid", 1, tuple(sorted(no_stimulation.items()))),
+             Task("hybrid", 1, tuple(sorted(both.items())))]
+    J_fes, J_h_fes, J_pam, J_h_pam, J_both = [r["J"] for r in executor.map(evaluate_task, tasks)]
+    assert J_h_fes == pytest.approx(J_fes, rel=1e-9)
+    assert J_h_pam == pytest.approx(J_pam, rel=1e-9)
+    assert J_both != pytest.approx(J_fes, rel=1e-3)  # the combination is a different point
+
+
+def test_optimizer_never_ends_worse_than_a_start(executor):
+    """Starts are members of the first population and the best member is kept."""
+    start = {"t_pc": 0.75, "t_pr": 0.95}
+    J_start = evaluate_task(Task("pam", 1, tuple(sorted(start.items()))))["J"]
+    result = optimize("pam", 1, executor=executor, starts=[start], popsize=2, maxiter=1)
+    assert result.J <= J_start * (1 + 1e-12)
 
 
 def test_unknown_controller_is_refused():
