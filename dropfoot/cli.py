@@ -464,11 +464,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     from dropfoot.cohort import add_cohort_parser
     from dropfoot.experiments import add_experiment_parser
+    from dropfoot.fmu_env import add_parser as add_fmu_env_parser
     from dropfoot.study import add_study_parser
 
     add_study_parser(sub)
     add_experiment_parser(sub)
     add_cohort_parser(sub)
+    add_fmu_env_parser(sub)
 
     p = sub.add_parser("size-pam", help="check the PAM radius against Section 4.1",
                        description="Check by static torque balance (eqs. 2, 3, 10 with passive "
