@@ -117,6 +117,22 @@ def test_version_and_state_capabilities(fmu_dir, name):
     assert md.defaultExperiment is not None
 
 
+@pytest.mark.parametrize("name", ALL)
+def test_default_experiment_is_one_gait_cycle_at_the_fmus_step(fmu_dir, name):
+    """From t = 0 over one gait cycle; controllers at their sample period (40 Hz), the others at
+    the master's default macro step."""
+    from dropfoot.parameters import GAIT
+    from dropfoot.simulate import SimulationSettings
+
+    experiment = read_model_description(str(fmu_dir / f"{name}.fmu")).defaultExperiment
+    own = {p.name: p.default for p in SPECS[name].parameters}
+    assert float(experiment.startTime) == 0.0
+    assert float(experiment.stopTime) == next(p.default for p in GAIT if p.name == "cycle_period")
+    assert float(experiment.stepSize) == own.get("sample_period", SimulationSettings.base_step)
+    if name.startswith("controller_"):
+        assert float(experiment.stepSize) == 1 / 40
+
+
 def test_all_fmus_carry_the_same_build_commit(fmu_dir):
     """Built from one commit: every FMU's vendor annotation names the same source commit."""
     import zipfile

@@ -5,8 +5,15 @@ then completes the ``modelDescription.xml`` that pythonfmu leaves incomplete:
 
 * ``UnitDefinitions`` and a ``unit`` (and display unit: deg, kPa, ...) on every Real variable,
 * ``ModelStructure/InitialUnknowns`` for the calculated outputs (``fmpy validate`` requires it),
+* the ``DefaultExperiment``: one gait cycle from t = 0, at the step the FMU is meant to run at
+  (the master's default macro step; a controller's own sample period),
 * the project version (pythonfmu writes the class's ``version``) and, in a vendor annotation,
-  the git commit the FMUs were built from (``-dirty`` when the work tree had changes).
+  the git commit the FMUs were built from (``-dirty`` when the work tree had changes) and the
+  FMU's role in the system (``dropfoot validate`` checks that role's contract).
+
+Each FMU also carries ``resources/requirements.txt``: the packages its bundled code imports at run
+time, with the version ranges of ``pyproject.toml``, for ``pythonfmu deploy`` or ``pip install
+-r`` on another machine (pythonfmu itself is bundled in ``resources/``).
 
 Each FMU is written to a temporary file and moved into place, so a failed build leaves no
 half-written FMU behind.
@@ -14,8 +21,10 @@ half-written FMU behind.
 from __future__ import annotations
 
 import contextlib
+import importlib.metadata
 import io
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -30,8 +39,10 @@ import dropfoot
 from dropfoot._version import __version__
 from dropfoot.units import unit_def
 
-__all__ = ["FmuSource", "PLANT_FMUS", "ENVIRONMENT_FMUS", "CONTROLLER_FMUS", "ALL_FMUS", "build_fmu", "build_all", "patch_model_description",
-           "project_root_fmus"]
+__all__ = ["FmuSource", "PLANT_FMUS", "ENVIRONMENT_FMUS", "CONTROLLER_FMUS", "ALL_FMUS",
+           "build_fmu", "build_all", "patch_model_description", "project_root_fmus",
+           "default_experiment", "runtime_requirements", "FMU_RUNTIME_PACKAGES",
+           "REQUIREMENTS_FILE"]
 
 PACKAGE_DIR = Path(dropfoot.__file__).resolve().parent
 
@@ -45,26 +56,32 @@ def project_root_fmus() -> Path:
 
 @dataclass(frozen=True)
 class FmuSource:
-    """One FMU to build: output file stem, script path relative to ``fmus/``, and its subsystem."""
+    """One FMU to build: output file stem, script path relative to ``fmus/``, its subsystem and
+    its role in the system (a key of :data:`cosim.contracts.CONTRACTS`)."""
 
     name: str
     script: str
     subsystem: str
     """``module:attribute`` of the :class:`~dropfoot.subsystems.Subsystem` (for the unit table)."""
+    role: str | None = None
+    """``None`` for an FMU that fills no slot of the system (test FMUs)."""
 
 
 PLANT_FMUS: tuple[FmuSource, ...] = (
-    FmuSource("muscle", "muscle/dropfoot_muscle_fmu.py", "dropfoot.subsystems:MUSCLE_SUBSYSTEM"),
+    FmuSource("muscle", "muscle/dropfoot_muscle_fmu.py", "dropfoot.subsystems:MUSCLE_SUBSYSTEM",
+              "muscle"),
     FmuSource("pam_valve", "pam_valve/dropfoot_pam_valve_fmu.py",
-              "dropfoot.subsystems:PAM_VALVE_SUBSYSTEM"),
-    FmuSource("ankle", "ankle/dropfoot_ankle_fmu.py", "dropfoot.subsystems:ANKLE_SUBSYSTEM"),
+              "dropfoot.subsystems:PAM_VALVE_SUBSYSTEM", "pam_valve"),
+    FmuSource("ankle", "ankle/dropfoot_ankle_fmu.py", "dropfoot.subsystems:ANKLE_SUBSYSTEM",
+              "ankle"),
 )
 ENVIRONMENT_FMUS: tuple[FmuSource, ...] = (
-    FmuSource("gait", "gait/dropfoot_gait_fmu.py", "dropfoot.environment:GAIT_SPEC"),
+    FmuSource("gait", "gait/dropfoot_gait_fmu.py", "dropfoot.environment:GAIT_SPEC", "gait"),
 )
 CONTROLLER_FMUS: tuple[FmuSource, ...] = tuple(
     FmuSource(f"controller_{n}", f"controller/dropfoot_controller_{n}_fmu.py",
-              f"dropfoot.controllers:{n.upper()}_SPEC") for n in ("hybrid", "fes", "pam", "none"))
+              f"dropfoot.controllers:{n.upper()}_SPEC", "controller")
+    for n in ("hybrid", "fes", "pam", "none"))
 ALL_FMUS = PLANT_FMUS + ENVIRONMENT_FMUS + CONTROLLER_FMUS
 
 
@@ -106,16 +123,75 @@ def subsystem_starts(subsystem) -> dict[str, float]:
     return starts
 
 
+def default_experiment(subsystem) -> dict[str, float]:
+    """``DefaultExperiment`` attributes of an FMU spec: one gait cycle from t = 0.
+
+    The step is the one the FMU is meant to run at: a spec with a ``sample_period`` parameter
+    (the controllers, 40 Hz) runs at that period, every other at the master's default macro step.
+    """
+    from dropfoot.parameters import GAIT, defaults
+    from dropfoot.simulate import SimulationSettings
+
+    own = defaults(subsystem.parameters)
+    step = own.get("sample_period", SimulationSettings.base_step)
+    return {"startTime": 0.0, "stopTime": defaults(GAIT)["cycle_period"], "stepSize": step}
+
+
+FMU_RUNTIME_PACKAGES: tuple[str, ...] = ("numpy",)
+"""Distributions the code bundled in an FMU imports at run time (``dropfoot.backend`` and
+``dropfoot.gait`` import numpy); tests/test_validate.py runs every FMU's bundled code alone and
+checks that it imports nothing else."""
+
+REQUIREMENTS_FILE = "requirements.txt"
+"""Name pythonfmu's ``deploy`` looks for in ``resources/``."""
+
+
+def _normalise(name: str) -> str:
+    """PEP 503 name: ``Dask_Distributed`` and ``dask-distributed`` are one distribution."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def runtime_requirements(packages: Iterable[str] = FMU_RUNTIME_PACKAGES) -> str:
+    """Text of the FMU's ``requirements.txt``: ``packages`` with the version ranges that
+    ``pyproject.toml`` declares (read from the installed ``dropfoot`` metadata).
+
+    Raises
+    ------
+    LookupError
+        If a package is not a dependency of ``dropfoot`` (its range would be made up here).
+    """
+    declared = {}
+    for requirement in importlib.metadata.requires("dropfoot") or []:
+        if ";" in requirement:  # an extra's (tests) or a platform's: not a run-time need
+            continue
+        name = re.match(r"[A-Za-z0-9][A-Za-z0-9._-]*", requirement).group(0)
+        declared[_normalise(name)] = requirement.strip()
+    lines = [f"# Python packages the bundled dropfoot {__version__} code imports at run time.",
+             "# Install them where the FMU runs: pythonfmu deploy -f THIS.fmu",
+             "# or: unzip -p THIS.fmu resources/requirements.txt | pip install -r /dev/stdin"]
+    for package in packages:
+        key = _normalise(package)
+        if key not in declared:
+            raise LookupError(f"'{package}' is not a dependency of dropfoot in pyproject.toml")
+        built_with = importlib.metadata.version(package)
+        lines.append(f"{declared[key]}  # built with {built_with}")
+    return "\n".join(lines) + "\n"
+
+
 def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str | None]],
                             version: str = __version__, commit: str = "unknown",
                             dependencies: Mapping[str, Sequence[str]] | None = None,
-                            starts: Mapping[str, float] | None = None) -> bytes:
+                            starts: Mapping[str, float] | None = None,
+                            experiment: Mapping[str, float] | None = None,
+                            role: str | None = None) -> bytes:
     """Add unit definitions, variable units and initial unknowns to a modelDescription.xml.
 
     ``dependencies`` maps outputs to the inputs they depend on directly; it is written into
     ``ModelStructure/Outputs`` (absent: pythonfmu's default, every output depends on everything).
     ``starts`` rewrites start values with Python's shortest round-trip form: pythonfmu writes 16
     significant digits, which turns 0.69 into 0.6899999999999999.
+    ``experiment`` replaces the ``DefaultExperiment`` attributes (see :func:`default_experiment`);
+    ``role`` is recorded in the vendor annotation.
 
     Raises
     ------
@@ -167,9 +243,16 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
     root.insert(cosim_index + 1, unit_defs)
 
     # Schema order: ... LogCategories, DefaultExperiment, VendorAnnotations, ModelVariables ...
+    if experiment is not None:
+        for old in root.findall("DefaultExperiment"):
+            root.remove(old)
+        root.insert(list(root).index(variables),
+                    ET.Element("DefaultExperiment", {k: repr(float(v)) for k, v in
+                                                     experiment.items()}))
     vendor = ET.Element("VendorAnnotations")
     tool = ET.SubElement(vendor, "Tool", name="dropfoot")
-    ET.SubElement(tool, "Build", version=version, commit=commit)
+    build = {"version": version, "commit": commit, **({"role": role} if role else {})}
+    ET.SubElement(tool, "Build", build)
     root.insert(list(root).index(variables), vendor)
 
     structure = root.find("ModelStructure")
@@ -204,23 +287,33 @@ def _rewrite_zip_member(fmu: Path, member: str, data: bytes) -> None:
 def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, str | None]],
               extra_project_files: Iterable[Path] = (), commit: str | None = None,
               dependencies: Mapping[str, Sequence[str]] | None = None,
-              starts: Mapping[str, float] | None = None) -> Path:
-    """Build one FMU into ``out_dir/<name>.fmu`` and return its path."""
+              starts: Mapping[str, float] | None = None,
+              experiment: Mapping[str, float] | None = None) -> Path:
+    """Build one FMU into ``out_dir/<name>.fmu`` and return its path.
+
+    ``resources/requirements.txt`` (:func:`runtime_requirements`) goes in with the project files.
+    """
     from pythonfmu.builder import FmuBuilder
 
     script = project_root_fmus() / source.script
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="dropfoot_build_") as tmp:
+        # A top-level project file lands in resources/, where `pythonfmu deploy` looks for it.
+        requirements = Path(tmp, "project") / REQUIREMENTS_FILE
+        requirements.parent.mkdir()
+        requirements.write_text(runtime_requirements(), encoding="utf-8")
         with contextlib.redirect_stdout(io.StringIO()):
             built = FmuBuilder.build_FMU(
-                script, dest=tmp, project_files=[PACKAGE_DIR, *extra_project_files],
+                script, dest=tmp,
+                project_files=[PACKAGE_DIR, requirements, *extra_project_files],
                 canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         built = Path(built)
         with zipfile.ZipFile(built) as zf:
             xml = zf.read("modelDescription.xml")
         xml = patch_model_description(xml, units, commit=commit or source_commit(),
-                                      dependencies=dependencies, starts=starts)
+                                      dependencies=dependencies, starts=starts,
+                                      experiment=experiment, role=source.role)
         _rewrite_zip_member(built, "modelDescription.xml", xml)
         target = out_dir / f"{source.name}.fmu"
         staged = out_dir / f".{source.name}.fmu.partial"
@@ -241,5 +334,6 @@ def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
         subsystem = _load(source.subsystem)
         paths.append(build_fmu(source, out_dir, subsystem_units(subsystem), commit=commit,
                                dependencies=subsystem.direct_dependencies(),
-                               starts=subsystem_starts(subsystem)))
+                               starts=subsystem_starts(subsystem),
+                               experiment=default_experiment(subsystem)))
     return paths
