@@ -120,6 +120,13 @@ class ControllerSpec:
         Signal("pid_integral", "1", "Integral of the tracking error [deg.s]"),
         Signal("pid_previous_error", "1", "Tracking error at the previous sample [deg]"),
         Signal("pid_has_previous", "1", "1 once the PID has a previous sample in this window"),
+        Signal("time", "s", "FMU time: end of the last step (the start time before any step)"),
+        Signal("last_sample", "1", "Index k of the last sample taken, at t = k sample_period"),
+        Signal("held_pulse_width", "us", "Pulse width of the last sample taken (held)"),
+        Signal("held_valve_inflate", "1", "Inflate duty of the last sample taken (held)"),
+        Signal("held_valve_exhaust", "1", "Exhaust duty of the last sample taken (held)", 1.0),
+        Signal("held_theta_ref", "rad", "Reference angle of the last sample taken (held)",
+               display_unit="deg"),
     )
 
     @property

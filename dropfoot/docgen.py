@@ -45,9 +45,11 @@ inputs `theta` [rad], `theta_dot` [rad/s], `cycle_time` [s], `pressure` [Pa], th
 `pulse_width` [us], `valve_inflate` [1], `valve_exhaust` [1], `theta_ref` [rad] and the
 parameters `cycle_period` and `t_swing` [s], all Real (`cosim/controller_interface.py` checks it
 and names every missing or mismatched variable; an undeclared unit is accepted). The system
-binds `cycle_period` and `t_swing` to the gait environment's values. Ours compute the commands
-of the sample that starts now from the inputs just set (direct feedthrough) and advance their PID
-state in `fmi2DoStep`; the master runs them every `sample_period` (40 Hz).
+binds `cycle_period` and `t_swing` to the gait environment's values. Ours sample at
+`sample_period` (40 Hz) themselves and hold their commands in between (zero-order hold): at a
+sample instant the commands come from the inputs just set (direct feedthrough), `fmi2DoStep`
+takes the sample (advancing the PID) and holds it. So any master may step them at any step that
+divides the sample period (ours steps them every 25 ms; the exported SSP at the base step).
 """
 
 
