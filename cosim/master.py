@@ -199,6 +199,12 @@ class Master:
         Log lines kept per FMU instance (the newest; older ones are dropped).
     fmi_call_logger
         ``callable(instance, message)`` receiving every FMI call fmpy makes (for debugging).
+    feedthrough
+        Resolve direct feedthrough at each communication point (default). ``False`` reads every
+        output only after ``fmi2DoStep``, as libcosim's fixed-step algorithm and OMSimulator's
+        weakly coupled master do: an output that depends directly on an input then reaches the
+        components it drives one communication step later. It exists to compare with those
+        masters step for step.
 
     Attributes
     ----------
@@ -223,7 +229,8 @@ class Master:
                  order: Sequence[str] | None = None, record: Sequence[str] | None = None,
                  record_interval: float | None = None,
                  inputs: Mapping[str, InputValue] | None = None, *, init_passes: int = 2,
-                 log_capacity: int = 1000, fmi_call_logger: CallLogger | None = None):
+                 log_capacity: int = 1000, fmi_call_logger: CallLogger | None = None,
+                 feedthrough: bool = True):
         self.system = system if isinstance(system, System) else read_ssd(system)
         self.base_step = self._positive(base_step, "base_step")
         if algorithm not in ALGORITHMS:
@@ -240,6 +247,7 @@ class Master:
         self.init_passes = int(init_passes)
         self.log_capacity = int(log_capacity)
         self.fmi_call_logger = fmi_call_logger
+        self.feedthrough = bool(feedthrough)
         self._requested_record = list(record) if record is not None else None
         self.interfaces: dict[str, Interface] = {}
         self._record_map: list[tuple[_Slot, int]] = []
@@ -319,7 +327,8 @@ class Master:
         for slot in slots.values():
             driven = set(slot.in_names)
             for variable, index in slot.out_index.items():
-                if driven.intersection(slot.interface.direct_inputs(variable)):
+                direct = driven.intersection(slot.interface.direct_inputs(variable))
+                if self.feedthrough and direct:
                     slot.ft_index.append(index)
                     slot.ft_vrs.append(slot.out_vrs[index])
                 else:

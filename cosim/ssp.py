@@ -38,6 +38,15 @@ Supported subset
     dictionaries, external ``.ssv`` or parameter mappings, system-level connectors) is reported
     by :func:`read_ssd` as a :class:`~cosim.errors.WiringError` naming the file, line and element.
     ``ssd:Units`` are written for units the FMU defines with a base unit and ignored on reading.
+
+Experiment
+    :attr:`System.experiment` (an :class:`Experiment`) is written as ``ssd:DefaultExperiment``
+    (start and stop time) with the fixed macro step in the two annotations other masters read:
+    the Open Simulation Platform's ``osp:FixedStepAlgorithm baseStepSize`` in the
+    DefaultExperiment (libcosim requires it) and OMSimulator's ``oms:FixedStepMaster stepSize``
+    in the system's annotations. On reading, the OSP step is taken, else OMSimulator's; other
+    annotations are ignored, as the standard allows. Namespace prefixes are written as
+    ``ssd``/``ssc``/``ssv``/``osp``/``oms``: libcosim 0.11 matches prefixes literally.
 """
 from __future__ import annotations
 
@@ -52,13 +61,18 @@ from lxml import etree
 from cosim.errors import WiringError
 from cosim.interface import Interface, read_interface
 
-__all__ = ["Connector", "Component", "Connection", "System", "write_ssd", "read_ssd",
-           "SSD_NS", "SSC_NS", "SSV_NS", "FMU_TYPE"]
+__all__ = ["Connector", "Component", "Connection", "Experiment", "System", "write_ssd",
+           "read_ssd", "SSD_NS", "SSC_NS", "SSV_NS", "OSP_NS", "OMS_NS", "FMU_TYPE"]
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 NSMAP = {"ssd": SSD_NS, "ssc": SSC_NS, "ssv": SSV_NS}
+OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+ANNOTATION_NS = {"osp": OSP_NS, "oms": OMS_NS}
+OSP_ANNOTATION = "com.opensimulationplatform"
+OMS_ANNOTATION = "org.openmodelica"
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 PARAMETER_SET_TYPE = "application/x-ssp-parameter-set"
 CONNECTOR_KINDS = ("input", "output", "parameter", "calculatedParameter")
@@ -112,6 +126,16 @@ class Connection:
                 f"{self.end_component}.{self.end_connector}")
 
 
+@dataclass(frozen=True)
+class Experiment:
+    """The run a system is meant for: its time span and fixed macro step [s]."""
+
+    start_time: float = 0.0
+    stop_time: float | None = None
+    step_size: float | None = None
+    """The master's fixed communication step (None: not stated)."""
+
+
 @dataclass
 class System:
     """A flat system: components by name and the connections between them.
@@ -127,12 +151,15 @@ class System:
     origin
         The ``.ssd`` the system was read from (None when built in memory); relative sources are
         resolved against its folder. Not compared by ``==``.
+    experiment
+        The default experiment (time span and macro step), or None.
     """
 
     name: str
     components: dict[str, Component] = field(default_factory=dict)
     connections: list[Connection] = field(default_factory=list)
     origin: str | None = field(default=None, compare=False)
+    experiment: Experiment | None = None
 
     def source_path(self, component: str, base: Path | str | None = None) -> Path:
         """Path of a component's FMU.
@@ -162,7 +189,7 @@ def _source_to_path(source: str) -> Path:
 
 # -- writing ----------------------------------------------------------------------------------
 def _q(prefix: str, local: str) -> str:
-    return f"{{{NSMAP[prefix]}}}{local}"
+    return f"{{{({**NSMAP, **ANNOTATION_NS})[prefix]}}}{local}"
 
 
 def _xs_double(value: float) -> str:
@@ -241,6 +268,28 @@ def _write_units(root, used: dict[str, dict[str, float]]) -> None:
                          else _xs_double(value))
 
 
+def _annotation(parent, tool: str):
+    """``<ssd:Annotations><ssc:Annotation type=tool>`` under ``parent``; returns the latter."""
+    box = etree.SubElement(parent, _q("ssd", "Annotations"))
+    return etree.SubElement(box, _q("ssc", "Annotation"), type=tool)
+
+
+def _write_experiment(root, sys_el, experiment: Experiment) -> None:
+    attrs = {"startTime": _xs_double(experiment.start_time)}
+    if experiment.stop_time is not None:
+        attrs["stopTime"] = _xs_double(experiment.stop_time)
+    if experiment.step_size is not None:
+        step = _xs_double(experiment.step_size)
+        oms = etree.SubElement(etree.SubElement(_annotation(sys_el, OMS_ANNOTATION),
+                                                _q("oms", "Annotations")),
+                               _q("oms", "SimulationInformation"))
+        etree.SubElement(oms, _q("oms", "FixedStepMaster"), description="oms-ma", stepSize=step)
+    default = etree.SubElement(root, _q("ssd", "DefaultExperiment"), attrs)
+    if experiment.step_size is not None:
+        algorithm = etree.SubElement(_annotation(default, OSP_ANNOTATION), _q("osp", "Algorithm"))
+        etree.SubElement(algorithm, _q("osp", "FixedStepAlgorithm"), baseStepSize=step)
+
+
 def write_ssd(system: System, path: Path | str) -> Path:
     """Write ``system`` as an SSP 1.0 system structure description.
 
@@ -259,7 +308,8 @@ def write_ssd(system: System, path: Path | str) -> Path:
         ``path``.
     """
     path = Path(path)
-    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=NSMAP, version="1.0",
+    nsmap = {**NSMAP, **(ANNOTATION_NS if system.experiment else {})}
+    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=nsmap, version="1.0",
                          name=system.name)
     sys_el = etree.SubElement(root, _q("ssd", "System"), name=system.name)
     elements = etree.SubElement(sys_el, _q("ssd", "Elements"))
@@ -283,6 +333,8 @@ def write_ssd(system: System, path: Path | str) -> Path:
                              startConnector=c.start_connector, endElement=c.end_component,
                              endConnector=c.end_connector)
     _write_units(root, used_units)
+    if system.experiment is not None:  # schema order: System, Units, DefaultExperiment
+        _write_experiment(root, sys_el, system.experiment)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.partial")
     etree.ElementTree(root).write(str(tmp), xml_declaration=True, encoding="UTF-8",
@@ -455,7 +507,45 @@ class _Reader:
             self.unsupported(sys_el, "system-level connectors")
         name = self.attr(sys_el, "name") or ""
         return System(name, self.elements(sys_el), self.connections(sys_el),
-                      origin=str(self.path))
+                      origin=str(self.path), experiment=self.experiment(root, sys_el))
+
+    # experiment ----------------------------------------------------------------------------
+    def number(self, el, name: str, positive: bool = False) -> float | None:
+        text = el.get(name)
+        if text is None:
+            return None
+        try:
+            value = float(text)
+        except ValueError:
+            self.problem(el, f"{name} '{text}' is not a number")
+            return None
+        if not math.isfinite(value) or (positive and not value > 0):
+            self.problem(el, f"{name} = {text}: must be a {'positive ' if positive else ''}"
+                             f"finite number of seconds")
+            return None
+        return value
+
+    def experiment(self, root, sys_el) -> Experiment | None:
+        ns = {**NSMAP, **ANNOTATION_NS}
+        default = root.find("ssd:DefaultExperiment", ns)
+        osp = None if default is None else default.find(
+            f"ssd:Annotations/ssc:Annotation[@type='{OSP_ANNOTATION}']/osp:Algorithm/"
+            f"osp:FixedStepAlgorithm", ns)
+        oms = sys_el.find(f"ssd:Annotations/ssc:Annotation[@type='{OMS_ANNOTATION}']/"
+                          f"oms:Annotations/oms:SimulationInformation/oms:FixedStepMaster", ns)
+        if default is None and oms is None:
+            return None
+        step = None
+        if osp is not None:
+            step = self.number(osp, "baseStepSize", positive=True)
+        elif oms is not None:
+            step = self.number(oms, "stepSize", positive=True)
+        start = self.number(default, "startTime") if default is not None else None
+        stop = self.number(default, "stopTime") if default is not None else None
+        start = 0.0 if start is None else start
+        if stop is not None and not stop > start:
+            self.problem(default, f"stopTime {stop:g} is not after startTime {start:g}")
+        return Experiment(start, stop, step)
 
 
 def read_ssd(path: Path | str) -> System:

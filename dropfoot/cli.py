@@ -466,6 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
     from dropfoot.experiments import add_experiment_parser
     from dropfoot.fmi.validate import add_parser as add_validate_parser
     from dropfoot.fmu_env import add_parser as add_fmu_env_parser
+    from dropfoot.ssp_export import add_parsers as add_ssp_parsers
     from dropfoot.study import add_study_parser
 
     add_study_parser(sub)
@@ -473,6 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_cohort_parser(sub)
     add_fmu_env_parser(sub)
     add_validate_parser(sub)
+    add_ssp_parsers(sub)
 
     p = sub.add_parser("size-pam", help="check the PAM radius against Section 4.1",
                        description="Check by static torque balance (eqs. 2, 3, 10 with passive "

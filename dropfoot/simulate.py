@@ -372,7 +372,8 @@ def _grid_multiple(value: float, step: float, what: str, step_what: str = "base 
     return int(n)
 
 
-def _check_settings(settings: SimulationSettings) -> None:
+def check_settings(settings: SimulationSettings) -> None:
+    """Refuse bad cycles, steps, algorithm or recording grid (:class:`SettingsError`)."""
     from cosim.master import ALGORITHMS
 
     cycles = settings.cycles
@@ -393,7 +394,8 @@ def _check_settings(settings: SimulationSettings) -> None:
                             f"{settings.record_interval:g} s") from None
 
 
-def _sample_period(settings: SimulationSettings, fmu: Path) -> tuple[float, str]:
+def sample_period_of(settings: SimulationSettings, fmu: Path) -> tuple[float, str]:
+    """The controller's sample period [s] and where it came from (override, FMU, assumed)."""
     own = settings.parameters.get("controller", {})
     if "sample_period" in own:
         return float(own["sample_period"]), "set by controller.sample_period"
@@ -437,7 +439,7 @@ def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
     from cosim.orthosis import orthosis_system
     from dropfoot.parameters import GAIT, make_params
 
-    _check_settings(settings)
+    check_settings(settings)
     fmu = resolve_controller(settings.controller, fmu_dir)
     named = settings.controller if settings.controller in CONTROLLER_NAMES else None
     validate_parameters(settings.parameters, named)
@@ -445,7 +447,7 @@ def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
     _grid_multiple(gait.cycle_period, settings.record_interval, "gait.cycle_period",
                    "record interval")  # every cycle starts and ends on a recorded sample
     t_end = settings.cycles * gait.cycle_period
-    period, period_source = _sample_period(settings, fmu)
+    period, period_source = sample_period_of(settings, fmu)
     multiple = _grid_multiple(period, settings.base_step, "the controller's sample period")
     _grid_multiple(t_end, settings.base_step,
                    f"the end time {settings.cycles} x cycle_period =")

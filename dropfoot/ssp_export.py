@@ -1,0 +1,187 @@
+"""``dropfoot export-ssp`` and ``dropfoot run-ssp``: the wired orthosis as a portable SSP archive.
+
+``export-ssp`` writes the system that ``dropfoot simulate`` runs (gait environment, a controller
+FMU, the plant FMUs, the parameter bindings) as one self-contained ``.ssp``
+(:func:`cosim.ssp_archive.write_ssp`) with its default experiment: ``cycles`` gait cycles and
+the fixed macro step, in the annotations libcosim and OMSimulator read. Every FMU steps with
+that macro step; the controller FMUs sample at 40 Hz themselves (zero-order hold), so a master
+needs no per-component step (``docs/cosimulation.md``).
+
+``run-ssp`` runs any such archive in this project's master and writes ``timeseries.csv``: the
+way to check an archive, ours or another tool's, before handing it on. Its wiring is checked
+first, and every problem (a broken connection, a unit mismatch) is reported before anything
+runs.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Mapping
+
+__all__ = ["export_orthosis_ssp", "run_ssp", "add_parsers"]
+
+
+def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int = 2,
+                        base_step: float = 1e-3,
+                        parameters: Mapping[str, Mapping[str, float]] | None = None,
+                        fmu_dir: Path | str = "build/fmus") -> Path:
+    """Write the orthosis with ``controller`` as an ``.ssp`` archive.
+
+    Parameters
+    ----------
+    out
+        The archive to write (``.ssp``).
+    controller
+        ``hybrid``, ``fes``, ``pam``, ``none`` or the path of any controller FMU.
+    cycles
+        Gait cycles in the default experiment (``stopTime = cycles * cycle_period``).
+    base_step
+        The fixed macro step [s]; must divide the controller's sample period.
+    parameters
+        ``{component: {parameter: value}}`` overrides (as ``dropfoot simulate --set``),
+        written as parameter bindings.
+    fmu_dir
+        Folder of the FMUs (built there when missing or stale).
+
+    Raises
+    ------
+    dropfoot.simulate.SettingsError, dropfoot.parameters.ParameterError, cosim.errors.WiringError
+        Bad settings, parameters or controller FMU, before anything is written.
+    """
+    from cosim.orthosis import controller_multiple, orthosis_system
+    from cosim.ssp import Experiment
+    from cosim.ssp_archive import write_ssp
+    from dropfoot.parameters import GAIT, make_params
+    from dropfoot.simulate import (CONTROLLER_NAMES, SettingsError, SimulationSettings,
+                                   check_settings, ensure_fmus, sample_period_of,
+                                   resolve_controller, validate_parameters)
+
+    settings = SimulationSettings(controller, cycles, base_step=base_step,
+                                  record_interval=base_step,
+                                  parameters={k: dict(v) for k, v in (parameters or {}).items()})
+    check_settings(settings)
+    named = controller if controller in CONTROLLER_NAMES else None
+    validate_parameters(settings.parameters, named)
+    fmu_dir = ensure_fmus(fmu_dir, announce=lambda text: print(text, file=sys.stderr))
+    fmu = resolve_controller(controller, fmu_dir)
+    period, _ = sample_period_of(settings, fmu)
+    try:
+        controller_multiple(period, base_step)
+    except ValueError as exc:
+        raise SettingsError(str(exc)) from None
+    gait = make_params(GAIT, settings.parameters.get("gait"))
+    system = orthosis_system(fmu_dir, fmu, settings.parameters)
+    system.experiment = Experiment(0.0, cycles * gait.cycle_period, base_step)
+    return write_ssp(system, out)
+
+
+def run_ssp(ssp: Path | str, out_dir: Path | str, stop_time: float | None = None,
+            base_step: float | None = None, feedthrough: bool = True) -> Path:
+    """Run an ``.ssp`` archive (or ``.ssd``) in our master; write ``out_dir/timeseries.csv``.
+
+    The stop time and step default to the archive's default experiment.
+
+    Raises
+    ------
+    cosim.errors.WiringError
+        The archive or its wiring is broken (every problem listed).
+    dropfoot.simulate.SettingsError
+        No stop time or step given here or in the archive.
+    cosim.errors.CosimError
+        An FMU failed during the run.
+    """
+    from cosim.master import Master
+    from cosim.results import write_csv
+    from cosim.ssp_archive import open_ssp
+    from dropfoot.simulate import TIMESERIES_CSV, SettingsError, prepare_output_dir
+
+    out = prepare_output_dir(out_dir)  # before a long run
+    with open_ssp(ssp) as system:
+        experiment = system.experiment
+        stop = stop_time if stop_time is not None else getattr(experiment, "stop_time", None)
+        step = base_step if base_step is not None else getattr(experiment, "step_size", None)
+        if stop is None or step is None:
+            missing = " and ".join(n for n, v in (("a stop time", stop), ("a step", step))
+                                   if v is None)
+            raise SettingsError(f"{ssp} states no {missing} (DefaultExperiment stopTime, "
+                                f"osp:FixedStepAlgorithm baseStepSize): give --stop-time and "
+                                f"--base-step")
+        with Master(system, step, feedthrough=feedthrough) as master:  # checks the wiring first
+            frame = master.run(stop)
+            units = master.units()
+    out.mkdir(exist_ok=True)
+    return write_csv(frame, out / TIMESERIES_CSV, units)
+
+
+# ------------------------------------------------------------------------------------ CLI
+def _cmd_export(args: argparse.Namespace) -> int:
+    from cosim.errors import WiringError
+    from dropfoot.cli import UserError, _one_line
+    from dropfoot.parameters import ParameterError
+    from dropfoot.simulate import SettingsError, parse_settings
+
+    if not str(args.out).lower().endswith(".ssp"):
+        raise UserError(f"--out must name an .ssp file, got '{args.out}'")
+    try:
+        path = export_orthosis_ssp(args.out, args.controller, args.cycles, args.base_step,
+                                   parse_settings(args.set), args.fmu_dir)
+    except (SettingsError, ParameterError, WiringError, ValueError) as exc:
+        raise UserError(_one_line(exc)) from None
+    except OSError as exc:
+        raise UserError(f"cannot write '{args.out}': {exc.strerror or exc}") from None
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from cosim.errors import CosimError, WiringError
+    from dropfoot.cli import UserError, _one_line
+    from dropfoot.simulate import SettingsError
+
+    try:
+        path = run_ssp(args.ssp, args.out, args.stop_time, args.base_step,
+                       feedthrough=not args.no_feedthrough)
+    except (SettingsError, WiringError, ValueError) as exc:
+        raise UserError(_one_line(exc)) from None
+    except CosimError as exc:
+        print(f"dropfoot run-ssp: error: simulation failed: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    print(f"wrote {path}")
+    return 0
+
+
+def add_parsers(subparsers) -> None:
+    """Add ``export-ssp`` and ``run-ssp`` to the ``dropfoot`` subparsers."""
+    p = subparsers.add_parser(
+        "export-ssp", help="write the wired orthosis as a self-contained SSP archive",
+        description="Write the gait environment, a controller FMU and the plant FMUs, wired "
+                    "and parameterised as 'dropfoot simulate' runs them, into one .ssp archive "
+                    "(SystemStructure.ssd + resources/*.fmu) that libcosim and OMSimulator "
+                    "load as it is. Non-Python hosts need 'dropfoot fmu-env'.")
+    p.add_argument("--controller", default="hybrid", metavar="NAME|PATH.fmu",
+                   help="hybrid, fes, pam or none, or any controller FMU (default: hybrid)")
+    p.add_argument("--out", required=True, metavar="FILE.ssp", help="the archive to write")
+    p.add_argument("--cycles", type=int, default=2, metavar="N",
+                   help="gait cycles of the default experiment (default: 2)")
+    p.add_argument("--base-step", type=float, default=1e-3, metavar="S",
+                   help="fixed macro step in s (default: 0.001)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="parameter override, as in 'dropfoot simulate' (repeatable)")
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="folder of the FMUs, built there if missing or stale")
+    p.set_defaults(func=_cmd_export)
+
+    p = subparsers.add_parser(
+        "run-ssp", help="run an SSP archive in this project's master; write timeseries.csv",
+        description="Check the wiring of an .ssp archive (or .ssd) against its FMUs, listing "
+                    "every problem, then co-simulate it and write DIR/timeseries.csv.")
+    p.add_argument("ssp", metavar="FILE.ssp")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--stop-time", type=float, default=None, metavar="S",
+                   help="end time in s (default: the archive's DefaultExperiment stopTime)")
+    p.add_argument("--base-step", type=float, default=None, metavar="S",
+                   help="macro step in s (default: the archive's fixed step)")
+    p.add_argument("--no-feedthrough", action="store_true",
+                   help="read outputs only after each step, as libcosim and OMSimulator do")
+    p.set_defaults(func=_cmd_run)

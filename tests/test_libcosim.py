@@ -1,0 +1,106 @@
+"""The exported SSP archive runs in libcosim (OSP's C++ master) and agrees with our master.
+
+Two comparisons over two hybrid gait cycles at the same 1 ms step:
+
+* with our master in libcosim's algorithm (Jacobi, outputs read after each step only:
+  ``Master(feedthrough=False)``) the results are the same to round-off: the FMUs, the wiring,
+  the parameter bindings and the experiment in the archive are read the same way by both;
+* against ``dropfoot simulate``'s co-simulation (direct feedthrough resolved, so the sampled
+  controller acts at its sampling instant) libcosim lags by one macro step wherever an output
+  depends directly on an input; the difference in ankle angle is bounded by
+  :data:`ONE_STEP_LAG_TOL` (measured: see ``docs/cosimulation.md``).
+"""
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cosim.libcosim import LibcosimError, libcosim_available, run_libcosim
+from cosim.master import Master
+from cosim.ssp_archive import open_ssp
+from dropfoot.ssp_export import export_orthosis_ssp
+
+pytestmark = pytest.mark.skipif(
+    not libcosim_available(),
+    reason="libcosimpy is not installed (pip install -e '.[libcosim]'; Linux x86_64 wheels)")
+
+CYCLES = 2
+STOP = 2.2
+RECORD = ["ankle.theta", "ankle.theta_dot", "controller.pulse_width", "controller.valve_inflate",
+          "pam_valve.pressure", "muscle.torque", "gait.cycle_time"]
+SAME_ALGORITHM_TOL = 1e-9
+"""rad: the same algorithm on the same FMUs differs by round-off only."""
+ONE_STEP_LAG_TOL = np.deg2rad(0.5)
+"""rad: libcosim's one-macro-step lag of the feedthrough outputs against our master
+(measured 0.24 deg over two hybrid cycles at 1 ms; the plant alone lags 0.24 deg too)."""
+
+
+@pytest.fixture(scope="module")
+def archive(fmu_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("libcosim") / "system.ssp"
+    return export_orthosis_ssp(out, "hybrid", cycles=CYCLES, base_step=1e-3, fmu_dir=fmu_dir)
+
+
+@pytest.fixture(scope="module")
+def libcosim_result(archive) -> pd.DataFrame:
+    return run_libcosim(archive, STOP, RECORD)
+
+
+def _on_time(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame.set_index(frame["time"].round(9)).drop(columns="time")
+
+
+def _ours(archive, feedthrough: bool) -> pd.DataFrame:
+    with open_ssp(archive) as system, Master(system, system.experiment.step_size,
+                                             record=RECORD, feedthrough=feedthrough) as master:
+        return master.run(system.experiment.stop_time)
+
+
+def test_libcosim_runs_the_whole_experiment(libcosim_result):
+    """Every macro step to the stop time; the foot moves and the controller acts."""
+    assert len(libcosim_result) == round(STOP / 1e-3)
+    assert libcosim_result["time"].iloc[-1] == pytest.approx(STOP)
+    assert np.isfinite(libcosim_result[RECORD].to_numpy()).all()
+    assert libcosim_result["controller.pulse_width"].max() > 0
+    assert libcosim_result["pam_valve.pressure"].max() > 1e3  # the PAM inflated
+
+
+def test_same_algorithm_gives_the_same_closed_loop(archive, libcosim_result):
+    """libcosim and Master(feedthrough=False) agree to round-off on every recorded variable."""
+    ours = _on_time(_ours(archive, feedthrough=False))
+    theirs = _on_time(libcosim_result)
+    common = theirs.index.intersection(ours.index)
+    assert len(common) == len(theirs)
+    theta = (ours.loc[common, "ankle.theta"] - theirs.loc[common, "ankle.theta"]).abs().max()
+    assert theta < SAME_ALGORITHM_TOL
+    for name in RECORD:
+        scale = max(1.0, float(theirs[name].abs().max()))
+        assert (ours.loc[common, name] - theirs.loc[common, name]).abs().max() < 1e-9 * scale, name
+
+
+def test_libcosim_is_within_one_step_of_lag_of_our_master(archive, libcosim_result):
+    """Against our standard master (feedthrough resolved): the ankle angles agree within
+    ONE_STEP_LAG_TOL, and the difference is not zero (the lag is real)."""
+    ours = _on_time(_ours(archive, feedthrough=True))
+    theirs = _on_time(libcosim_result)
+    common = theirs.index.intersection(ours.index)
+    diff = (ours.loc[common, "ankle.theta"] - theirs.loc[common, "ankle.theta"]).abs()
+    assert diff.max() < ONE_STEP_LAG_TOL, np.rad2deg(diff.max())
+    assert diff.max() > SAME_ALGORITHM_TOL
+
+
+def test_a_broken_archive_in_libcosim_is_reported(archive, tmp_path):
+    """A component whose FMU is missing from the archive: a LibcosimError carrying libcosim's
+    reason, not a crash of this process."""
+    with zipfile.ZipFile(archive) as zf:
+        members = {n: zf.read(n) for n in zf.namelist() if n != "resources/ankle.fmu"}
+    broken = tmp_path / "broken.ssp"
+    with zipfile.ZipFile(broken, "w") as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    with pytest.raises(LibcosimError, match="libcosim failed") as info:
+        run_libcosim(broken, 0.01, ["ankle.theta"])
+    assert "ankle" in str(info.value)
