@@ -142,10 +142,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         path = run_ssp(args.ssp, args.out, args.stop_time, args.base_step,
                        feedthrough=not args.no_feedthrough)
-    except (SettingsError, WiringError, ValueError) as exc:
+    except WiringError as exc:
+        raise UserError(f"{args.ssp}: {_one_line(exc)}") from None
+    except (SettingsError, ValueError) as exc:
         raise UserError(_one_line(exc)) from None
     except CosimError as exc:
-        print(f"dropfoot run-ssp: error: simulation failed: {_one_line(exc)}", file=sys.stderr)
+        print(f"dropfoot run-ssp: error: {args.ssp}: simulation failed: {_one_line(exc)}",
+              file=sys.stderr)
         return 1
     print(f"wrote {path}")
     return 0

@@ -138,7 +138,7 @@ def test_broken_connection_is_refused_with_a_clear_message(archive, tmp_path, ca
     rc = main(["run-ssp", str(broken), "--out", str(tmp_path / "out")])
     err = _error_line(capsys)
     assert rc == 2
-    assert "pulse_widht" in err and "muscle" in err
+    assert "pulse_widht" in err and "muscle" in err and str(broken) in err
     assert not (tmp_path / "out").exists()
 
 
