@@ -7,7 +7,11 @@
 * :mod:`cosim.results` -- CSV with ``name [unit]`` headers;
 * :mod:`cosim.plant` -- :func:`plant_system`: the plant FMUs wired per docs/interface.md;
 * :mod:`cosim.orthosis` -- :func:`orthosis_system`: gait, any controller FMU and the plant;
-* :mod:`cosim.errors` -- :class:`WiringError`, :class:`CosimError`.
+* :mod:`cosim.errors` -- :class:`WiringError`, :class:`CosimError`;
+* :mod:`cosim.contracts`, :mod:`cosim.controller_interface` -- the interface contract of each
+  FMU role, checked on any FMU before it is plugged in;
+* :mod:`cosim.ssp_archive` -- self-contained ``.ssp`` archives (the FMUs under ``resources/``);
+* :mod:`cosim.libcosim` -- the same archive run in libcosim (optional ``libcosimpy``).
 
 The master holds no physics: every equation lives in the FMUs.
 """

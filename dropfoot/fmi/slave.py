@@ -24,7 +24,6 @@ from types import SimpleNamespace
 from typing import Any, ClassVar, Sequence
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
-from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from dropfoot._version import __version__
@@ -64,7 +63,7 @@ class TableSlave(Fmi2Slave):
     author = "dropfoot developers"
     license = "MIT"
     version = __version__
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+    # The DefaultExperiment is written by dropfoot.fmi.build (one gait cycle, the FMU's step).
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
