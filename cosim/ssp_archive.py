@@ -84,11 +84,15 @@ def write_ssp(system: System, path: Path | str) -> Path:
                 shutil.copyfile(system.source_path(name), stage / resource)
                 copied.add(resource)
         write_ssd(packed, stage / SSD_NAME)  # after the copies: connectors come from the FMUs
-        with zipfile.ZipFile(staged, "w") as zf:
-            zf.write(stage / SSD_NAME, SSD_NAME, compress_type=zipfile.ZIP_DEFLATED)
-            for resource in sorted(copied):  # an FMU is a zip already: store it as it is
-                zf.write(stage / resource, resource, compress_type=zipfile.ZIP_STORED)
-    os.replace(staged, path)
+        try:
+            with zipfile.ZipFile(staged, "w") as zf:
+                zf.write(stage / SSD_NAME, SSD_NAME, compress_type=zipfile.ZIP_DEFLATED)
+                for resource in sorted(copied):  # an FMU is a zip already: store it as it is
+                    zf.write(stage / resource, resource, compress_type=zipfile.ZIP_STORED)
+            os.replace(staged, path)
+        except BaseException:
+            staged.unlink(missing_ok=True)  # nothing half-written
+            raise
     return path
 
 
@@ -125,15 +129,22 @@ def extract_ssp(path: Path | str, into: Path | str) -> Path:
 def open_ssp(path: Path | str) -> Iterator[System]:
     """The system of an ``.ssp`` archive, extracted into a temporary folder for the ``with``.
 
-    Also accepts a plain ``.ssd`` file (read in place). Sources resolve inside the extracted
-    archive, so :class:`cosim.master.Master` runs the system as it is.
+    Also accepts an extracted archive (a folder holding ``SystemStructure.ssd``) or a plain
+    ``.ssd`` file, read in place. Sources resolve inside the archive, so
+    :class:`cosim.master.Master` runs the system as it is.
 
     Raises
     ------
     WiringError
-        From :func:`extract_ssp` or :func:`cosim.ssp.read_ssd`.
+        From :func:`extract_ssp` or :func:`cosim.ssp.read_ssd`; also for a folder without
+        ``SystemStructure.ssd``.
     """
     path = Path(path)
+    if path.is_dir():
+        if not (path / SSD_NAME).is_file():
+            raise WiringError([f"no {SSD_NAME} in the folder"], origin=str(path))
+        yield read_ssd(path / SSD_NAME)
+        return
     if path.suffix.lower() == ".ssd":
         yield read_ssd(path)
         return

@@ -107,7 +107,7 @@ def _progress_bar(enabled: bool, total: float
     return update, bar.close
 
 
-def _one_line(exc: Exception) -> str:
+def one_line(exc: Exception) -> str:
     """A multi-line error message (wiring problems, FMU logs) folded onto one line."""
     from cosim.errors import CosimError, WiringError
 
@@ -117,6 +117,9 @@ def _one_line(exc: Exception) -> str:
         head = str(exc).splitlines()[0]
         errors = [line for line in exc.log if not line.startswith("[ok]")]
         return head + (f"; FMU log: {' | '.join(errors[-3:])}" if errors else "")
+    problems = getattr(exc, "problems", None)  # ParameterError and the like: every problem
+    if problems:
+        return "; ".join(problems)
     return " ".join(str(exc).split())
 
 
@@ -159,16 +162,16 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda text: print(text, file=sys.stderr))
         t_end = args.cycles * make_params(GAIT, settings.parameters.get("gait")).cycle_period
     except (SettingsError, ParameterError) as exc:
-        raise UserError(_one_line(exc)) from None
+        raise UserError(one_line(exc)) from None
     update, close = _progress_bar(not args.no_progress and sys.stderr.isatty(), t_end)
     try:
         run = run_simulation(settings, fmu_dir, progress=update)
     except (SettingsError, ParameterError, WiringError) as exc:
         close()
-        raise UserError(_one_line(exc)) from None
+        raise UserError(one_line(exc)) from None
     except CosimError as exc:
         close()
-        print(f"dropfoot simulate: error: simulation failed: {_one_line(exc)}", file=sys.stderr)
+        print(f"dropfoot simulate: error: simulation failed: {one_line(exc)}", file=sys.stderr)
         return 1
     close()
     try:

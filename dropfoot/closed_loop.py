@@ -13,7 +13,7 @@ from typing import Mapping
 import numpy as np
 
 from dropfoot.control import PidState
-from dropfoot.controllers import CONTROLLER_LAWS, controller_sample
+from dropfoot.controllers import CONTROLLER_LAWS, controller_consistency, controller_sample
 from dropfoot.environment import periodic_position
 from dropfoot.gait import contact_torque, reference_angle
 from dropfoot.parameters import GAIT, ParameterError, make_params
@@ -62,6 +62,9 @@ def reference_closed_loop(controller: str, cycles: float, *,
     own = dict(controller_params or {})
     own.update(cycle_period=p_gait.cycle_period, t_swing=p_gait.t_swing)
     p_ctrl = make_params(law.parameters, own)
+    problems = controller_consistency(p_ctrl)  # the checks the controller FMU makes
+    if problems:
+        raise ParameterError(problems)
     period = p_gait.cycle_period
     pid = [PidState()]
 

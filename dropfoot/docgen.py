@@ -44,12 +44,16 @@ Any controller FMU, ours or exported from another tool, plugs into the system if
 inputs `theta` [rad], `theta_dot` [rad/s], `cycle_time` [s], `pressure` [Pa], the outputs
 `pulse_width` [us], `valve_inflate` [1], `valve_exhaust` [1], `theta_ref` [rad] and the
 parameters `cycle_period` and `t_swing` [s], all Real (`cosim/controller_interface.py` checks it
-and names every missing or mismatched variable; an undeclared unit is accepted). The system
+and names every missing or mismatched variable; an undeclared unit is accepted; a parameter
+that ours also have, such as `sample_period`, is optional but must then be Real and in our
+unit). The system
 binds `cycle_period` and `t_swing` to the gait environment's values. Ours sample at
 `sample_period` (40 Hz) themselves and hold their commands in between (zero-order hold): at a
 sample instant the commands come from the inputs just set (direct feedthrough), `fmi2DoStep`
-takes the sample (advancing the PID) and holds it. So any master may step them at any step that
-divides the sample period (ours steps them every 25 ms; the exported SSP at the base step).
+takes the sample (advancing the PID) and holds it. A master that resolves feedthrough may step
+them at any step that divides the sample period (ours: 25 ms); one that reads outputs only after
+the step should step them faster than they sample (the exported SSP: the 1 ms base step); see
+`docs/cosimulation.md`.
 """
 
 

@@ -406,6 +406,50 @@ def sample_period_of(settings: SimulationSettings, fmu: Path) -> tuple[float, st
                                    f"has no sample_period parameter")
 
 
+@dataclass
+class PreparedRun:
+    """The checked system of a run and its timing (see :func:`prepare_run`)."""
+
+    system: Any
+    controller_fmu: Path
+    gait: Any
+    t_end: float
+    sample_period: float
+    sample_period_source: str
+    controller_multiple: int
+
+
+def prepare_run(settings: SimulationSettings, fmu_dir: Path | str) -> PreparedRun:
+    """Check ``settings`` and wire the orthosis, before anything is instantiated.
+
+    The one set of checks of a run (``dropfoot simulate`` and ``dropfoot export-ssp``): cycles,
+    steps, algorithm, the controller FMU, parameter overrides, and that the gait cycle, the end
+    time and the controller's sample period lie on the base-step and recording grids.
+
+    Raises
+    ------
+    SettingsError, dropfoot.parameters.ParameterError, cosim.errors.WiringError
+        As :func:`run_simulation`.
+    """
+    from cosim.orthosis import orthosis_system
+    from dropfoot.parameters import GAIT, make_params
+
+    check_settings(settings)
+    fmu = resolve_controller(settings.controller, fmu_dir)
+    named = settings.controller if settings.controller in CONTROLLER_NAMES else None
+    validate_parameters(settings.parameters, named)
+    gait = make_params(GAIT, settings.parameters.get("gait"))
+    _grid_multiple(gait.cycle_period, settings.record_interval, "gait.cycle_period",
+                   "record interval")  # every cycle starts and ends on a recorded sample
+    t_end = settings.cycles * gait.cycle_period
+    period, period_source = sample_period_of(settings, fmu)
+    multiple = _grid_multiple(period, settings.base_step, "the controller's sample period")
+    _grid_multiple(t_end, settings.base_step,
+                   f"the end time {settings.cycles} x cycle_period =")
+    system = orthosis_system(fmu_dir, fmu, settings.parameters)
+    return PreparedRun(system, fmu, gait, t_end, period, period_source, multiple)
+
+
 def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
                    progress: Callable[[float], None] | None = None) -> SimulationRun:
     """Co-simulate ``settings.cycles`` gait cycles of the orthosis and score them.
@@ -436,32 +480,19 @@ def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
         An FMU call failed during the run.
     """
     from cosim.master import Master
-    from cosim.orthosis import orthosis_system
-    from dropfoot.parameters import GAIT, make_params
 
-    check_settings(settings)
-    fmu = resolve_controller(settings.controller, fmu_dir)
-    named = settings.controller if settings.controller in CONTROLLER_NAMES else None
-    validate_parameters(settings.parameters, named)
-    gait = make_params(GAIT, settings.parameters.get("gait"))
-    _grid_multiple(gait.cycle_period, settings.record_interval, "gait.cycle_period",
-                   "record interval")  # every cycle starts and ends on a recorded sample
-    t_end = settings.cycles * gait.cycle_period
-    period, period_source = sample_period_of(settings, fmu)
-    multiple = _grid_multiple(period, settings.base_step, "the controller's sample period")
-    _grid_multiple(t_end, settings.base_step,
-                   f"the end time {settings.cycles} x cycle_period =")
-    system = orthosis_system(fmu_dir, fmu, settings.parameters)
+    run = prepare_run(settings, fmu_dir)
     started = _time.perf_counter()
-    with Master(system, settings.base_step, multiples={"controller": multiple},
+    with Master(run.system, settings.base_step,
+                multiples={"controller": run.controller_multiple},
                 algorithm=settings.algorithm, record_interval=settings.record_interval) as master:
-        df = master.run(t_end, progress=progress)
+        df = master.run(run.t_end, progress=progress)
     wall = _time.perf_counter() - started
-    cycles = cycle_metrics(df, gait, settings.w1, settings.w2)
-    info = summary(cycles, settings, wall_time_s=wall, simulated_time_s=t_end,
-                   controller_fmu=fmu, sample_period=period, sample_period_source=period_source,
-                   fmu_dir=fmu_dir)
-    return SimulationRun(df, cycles, info, settings, system)
+    cycles = cycle_metrics(df, run.gait, settings.w1, settings.w2)
+    info = summary(cycles, settings, wall_time_s=wall, simulated_time_s=run.t_end,
+                   controller_fmu=run.controller_fmu, sample_period=run.sample_period,
+                   sample_period_source=run.sample_period_source, fmu_dir=fmu_dir)
+    return SimulationRun(df, cycles, info, settings, run.system)
 
 
 # --------------------------------------------------------------------------------- metrics

@@ -23,7 +23,7 @@ __all__ = ["export_orthosis_ssp", "run_ssp", "add_parsers"]
 
 
 def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int = 2,
-                        base_step: float = 1e-3,
+                        base_step: float | None = None,
                         parameters: Mapping[str, Mapping[str, float]] | None = None,
                         fmu_dir: Path | str = "build/fmus") -> Path:
     """Write the orthosis with ``controller`` as an ``.ssp`` archive.
@@ -37,7 +37,8 @@ def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int
     cycles
         Gait cycles in the default experiment (``stopTime = cycles * cycle_period``).
     base_step
-        The fixed macro step [s]; must divide the controller's sample period.
+        The fixed macro step [s]; must divide the controller's sample period (default: that of
+        ``dropfoot simulate``, :class:`dropfoot.simulate.SimulationSettings`).
     parameters
         ``{component: {parameter: value}}`` overrides (as ``dropfoot simulate --set``),
         written as parameter bindings.
@@ -49,30 +50,20 @@ def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int
     dropfoot.simulate.SettingsError, dropfoot.parameters.ParameterError, cosim.errors.WiringError
         Bad settings, parameters or controller FMU, before anything is written.
     """
-    from cosim.orthosis import controller_multiple, orthosis_system
     from cosim.ssp import Experiment
     from cosim.ssp_archive import write_ssp
-    from dropfoot.parameters import GAIT, make_params
-    from dropfoot.simulate import (CONTROLLER_NAMES, SettingsError, SimulationSettings,
-                                   check_settings, ensure_fmus, sample_period_of,
-                                   resolve_controller, validate_parameters)
+    from dropfoot.simulate import SimulationSettings, check_settings, ensure_fmus, prepare_run
 
+    if base_step is None:
+        base_step = SimulationSettings.base_step
     settings = SimulationSettings(controller, cycles, base_step=base_step,
                                   record_interval=base_step,
                                   parameters={k: dict(v) for k, v in (parameters or {}).items()})
-    check_settings(settings)
-    named = controller if controller in CONTROLLER_NAMES else None
-    validate_parameters(settings.parameters, named)
+    check_settings(settings)  # before a build
     fmu_dir = ensure_fmus(fmu_dir, announce=lambda text: print(text, file=sys.stderr))
-    fmu = resolve_controller(controller, fmu_dir)
-    period, _ = sample_period_of(settings, fmu)
-    try:
-        controller_multiple(period, base_step)
-    except ValueError as exc:
-        raise SettingsError(str(exc)) from None
-    gait = make_params(GAIT, settings.parameters.get("gait"))
-    system = orthosis_system(fmu_dir, fmu, settings.parameters)
-    system.experiment = Experiment(0.0, cycles * gait.cycle_period, base_step)
+    run = prepare_run(settings, fmu_dir)  # the checks of 'dropfoot simulate'
+    system = run.system
+    system.experiment = Experiment(0.0, run.t_end, base_step)
     return write_ssp(system, out)
 
 
@@ -99,14 +90,18 @@ def run_ssp(ssp: Path | str, out_dir: Path | str, stop_time: float | None = None
     out = prepare_output_dir(out_dir)  # before a long run
     with open_ssp(ssp) as system:
         experiment = system.experiment
+        if experiment is not None and experiment.start_time != 0.0:
+            raise SettingsError(f"{ssp}: DefaultExperiment startTime = "
+                                f"{experiment.start_time:g} s; this master runs from t = 0 only")
         stop = stop_time if stop_time is not None else getattr(experiment, "stop_time", None)
         step = base_step if base_step is not None else getattr(experiment, "step_size", None)
-        if stop is None or step is None:
-            missing = " and ".join(n for n, v in (("a stop time", stop), ("a step", step))
-                                   if v is None)
-            raise SettingsError(f"{ssp} states no {missing} (DefaultExperiment stopTime, "
-                                f"osp:FixedStepAlgorithm baseStepSize): give --stop-time and "
-                                f"--base-step")
+        missing = [(what, source, option) for what, value, source, option in (
+            ("stop time", stop, "DefaultExperiment stopTime", "--stop-time"),
+            ("step", step, "osp:FixedStepAlgorithm baseStepSize", "--base-step"))
+            if value is None]
+        if missing:
+            raise SettingsError(f"{ssp} states no " + " and no ".join(
+                f"{what} ({source}): give {option}" for what, source, option in missing))
         with Master(system, step, feedthrough=feedthrough) as master:  # checks the wiring first
             frame = master.run(stop)
             units = master.units()
@@ -117,7 +112,7 @@ def run_ssp(ssp: Path | str, out_dir: Path | str, stop_time: float | None = None
 # ------------------------------------------------------------------------------------ CLI
 def _cmd_export(args: argparse.Namespace) -> int:
     from cosim.errors import WiringError
-    from dropfoot.cli import UserError, _one_line
+    from dropfoot.cli import UserError, one_line
     from dropfoot.parameters import ParameterError
     from dropfoot.simulate import SettingsError, parse_settings
 
@@ -127,7 +122,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         path = export_orthosis_ssp(args.out, args.controller, args.cycles, args.base_step,
                                    parse_settings(args.set), args.fmu_dir)
     except (SettingsError, ParameterError, WiringError, ValueError) as exc:
-        raise UserError(_one_line(exc)) from None
+        raise UserError(one_line(exc)) from None
     except OSError as exc:
         raise UserError(f"cannot write '{args.out}': {exc.strerror or exc}") from None
     print(f"wrote {path}")
@@ -136,18 +131,21 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from cosim.errors import CosimError, WiringError
-    from dropfoot.cli import UserError, _one_line
+    from dropfoot.cli import UserError, one_line
     from dropfoot.simulate import SettingsError
 
     try:
         path = run_ssp(args.ssp, args.out, args.stop_time, args.base_step,
                        feedthrough=not args.no_feedthrough)
     except WiringError as exc:
-        raise UserError(f"{args.ssp}: {_one_line(exc)}") from None
+        raise UserError(f"{args.ssp}: {one_line(exc)}") from None
     except (SettingsError, ValueError) as exc:
-        raise UserError(_one_line(exc)) from None
+        raise UserError(one_line(exc)) from None
+    except OSError as exc:
+        raise UserError(f"cannot write results into '{args.out}': "
+                        f"{exc.strerror or exc}") from None
     except CosimError as exc:
-        print(f"dropfoot run-ssp: error: {args.ssp}: simulation failed: {_one_line(exc)}",
+        print(f"dropfoot run-ssp: error: {args.ssp}: simulation failed: {one_line(exc)}",
               file=sys.stderr)
         return 1
     print(f"wrote {path}")
@@ -167,8 +165,8 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="FILE.ssp", help="the archive to write")
     p.add_argument("--cycles", type=int, default=2, metavar="N",
                    help="gait cycles of the default experiment (default: 2)")
-    p.add_argument("--base-step", type=float, default=1e-3, metavar="S",
-                   help="fixed macro step in s (default: 0.001)")
+    p.add_argument("--base-step", type=float, default=None, metavar="S",
+                   help="fixed macro step in s (default: dropfoot simulate's, 0.001)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="parameter override, as in 'dropfoot simulate' (repeatable)")
     p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
@@ -179,7 +177,7 @@ def add_parsers(subparsers) -> None:
         "run-ssp", help="run an SSP archive in this project's master; write timeseries.csv",
         description="Check the wiring of an .ssp archive (or .ssd) against its FMUs, listing "
                     "every problem, then co-simulate it and write DIR/timeseries.csv.")
-    p.add_argument("ssp", metavar="FILE.ssp")
+    p.add_argument("ssp", metavar="FILE.ssp", help="an .ssp archive, its extracted folder, or an .ssd")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--stop-time", type=float, default=None, metavar="S",
                    help="end time in s (default: the archive's DefaultExperiment stopTime)")

@@ -6,8 +6,9 @@
 1. **Parameters.** Read from an ``optimum_<controller>.csv`` written by ``dropfoot optimize``
    (``--params``); otherwise, by default, found by :func:`dropfoot.tuning.optimize` (on the
    monolithic reference, small settings: population 4, 4 generations, ``--optimize-cycles``
-   cycles per evaluation, seeded, started from the paper's Table 3); or, with ``--no-optimize``,
-   the paper's Table 3 values.
+   cycles per evaluation, seeded, started from the paper's Table 3; the hybrid also from the
+   FES and PAM settings, found first: :func:`dropfoot.tuning.hybrid_starts`); or, with
+   ``--no-optimize``, the paper's Table 3 values.
 2. **Co-simulation.** The full FMU co-simulation of ``--cycles`` gait cycles
    (:func:`dropfoot.simulate.run_simulation`, 1 ms Jacobi, the defaults of ``dropfoot
    simulate``), scored per cycle by :func:`dropfoot.simulate.cycle_metrics`.
@@ -82,6 +83,7 @@ __all__ = [
     "PARAMETER_COLUMNS",
     "PLATEAU_WINDOW",
     "PLATEAU_TOLERANCE",
+    "fitted_change",
     "STUDY_COLUMNS",
     "FIGURE_FILES",
     "StudyError",
@@ -338,7 +340,8 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
         ``optimum_<controller>.csv`` files of ``dropfoot optimize``; a controller given in
         none of them is optimised (``optimize``) or takes the paper's Table 3 values.
     optimize, optimize_cycles, popsize, maxiter, seed
-        Whether and how to run :func:`dropfoot.tuning.optimize` (started from Table 3).
+        Whether and how to run :func:`dropfoot.tuning.optimize` (started from Table 3; the
+        hybrid also from the FES and PAM settings, which are obtained first).
     executor
         Where the optimiser's generations are evaluated (``None``: in this process).
     progress_factory
@@ -364,9 +367,12 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
             bar = progress_factory(f"optimize {name}") if progress_factory else None
             try:
                 starts = [paper_parameters(name)]
-                if name == "hybrid":
+                seeds = [c for c in ("fes", "pam") if name == "hybrid" and c in settings]
+                if seeds:
                     starts += hybrid_starts(*(settings[c].parameters if c in settings else None
                                               for c in ("fes", "pam")))
+                started_from = "Table 3" + (f" and the {' and '.join(c.upper() for c in seeds)} "
+                                            f"settings" if seeds else "")
                 result = run_optimize(name, optimize_cycles, executor=executor,
                                       starts=starts, popsize=popsize,
                                       maxiter=maxiter, seed=seed, progress=bar)
@@ -376,8 +382,7 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
             settings[name] = ControllerSetting(
                 name, dict(result.parameters),
                 f"optimized (popsize {popsize}, maxiter {maxiter}, seed {seed}, "
-                f"{optimize_cycles} cycles, reference, started from Table 3"
-                f"{' and the FES/PAM optima' if name == 'hybrid' else ''})",
+                f"{optimize_cycles} cycles, reference, started from {started_from})",
                 J_tuning=result.J, tuning_cycles=optimize_cycles,
                 evaluations=result.evaluations)
     return {name: settings[name] for name in controllers}
@@ -431,6 +436,7 @@ class StudyResult:
 
 
 def fitted_change(values: pd.Series) -> float:
+    """Change from the first to the last value along a least-squares line (NaN-tolerant)."""
     y = values.to_numpy(dtype=float)
     ok = np.isfinite(y)
     if ok.sum() < 2:
@@ -744,16 +750,11 @@ examples:
 """
 
 
-def _one_line(exc: BaseException) -> str:
-    problems = getattr(exc, "problems", None)
-    if problems:
-        return "; ".join(problems)
-    return " ".join(str(exc).split())
 
 
 def _cmd_study(args) -> int:
     from cosim.errors import CosimError, WiringError
-    from dropfoot.cli import UserError
+    from dropfoot.cli import UserError, one_line
     from dropfoot.executor import EvaluationError, make_executor
     from dropfoot.parameters import ParameterError
     from dropfoot.simulate import SettingsError
@@ -772,11 +773,11 @@ def _cmd_study(args) -> int:
 
         prepare_output_dir(args.out)
     except (StudyError, SettingsError) as exc:
-        raise UserError(_one_line(exc)) from None
+        raise UserError(one_line(exc)) from None
     try:
         executor = make_executor(args.scheduler, args.workers)
     except (ValueError, OSError, ImportError) as exc:
-        raise UserError(_one_line(exc)) from None
+        raise UserError(one_line(exc)) from None
     progress = not args.no_progress and sys.stderr.isatty()
     with executor:
         try:
@@ -787,7 +788,7 @@ def _cmd_study(args) -> int:
                                fmu_dir=args.fmu_dir, progress=progress)
         except (StudyError, SettingsError, ParameterError, WiringError, CosimError,
                 EvaluationError) as exc:
-            raise UserError(_one_line(exc)) from None
+            raise UserError(one_line(exc)) from None
     shown = result.table[["controller", *PARAMETER_COLUMNS, "J", "accuracy_mean",
                           "accuracy_first", "accuracy_last", "fatigue_final",
                           "fatigue_plateau", "plateau_reached"]]

@@ -163,22 +163,24 @@ def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | No
 
 
 def _initial_population(names: Sequence[str], bounds: Sequence[tuple[float, float]],
-                        starts: Sequence[Mapping[str, float]], popsize: int,
-                        seed: int) -> np.ndarray:
+                        starts: Sequence[Mapping[str, float]], popsize: int, seed: int,
+                        fixed: Mapping[str, float]) -> np.ndarray:
     """A seeded Latin hypercube over ``bounds`` whose first rows are the ``starts``.
 
-    The starts are written in search coordinates (``t_pr`` as the inflation length) and
-    clipped into the bounds.
+    The starts are written in search coordinates (``t_pr`` as the inflation length from
+    ``t_pc``, searched or ``fixed``) and clipped into the bounds. A zero-width bound (``t_pc``
+    fixed at the cycle end) is filled with its one value.
     """
     from scipy.stats import qmc
 
     low, high = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
     size = max(popsize * len(names), len(starts), 5)  # scipy needs at least 5 members
-    population = qmc.scale(qmc.LatinHypercube(d=len(names), seed=seed).random(size), low, high)
+    unit = qmc.LatinHypercube(d=len(names), seed=seed).random(size)
+    population = low + unit * (high - low)  # qmc.scale refuses zero-width bounds
     for row, start in enumerate(starts):
         s = {n: float(start[n]) for n in names}
-        if "t_pr" in s and "t_pc" in s:
-            s["t_pr"] = max(0.0, s["t_pr"] - s["t_pc"])
+        if "t_pr" in s:
+            s["t_pr"] = max(0.0, s["t_pr"] - float(s.get("t_pc", fixed.get("t_pc", 0.0))))
         population[row] = np.clip([s[n] for n in names], low, high)
     return population
 
@@ -240,7 +242,7 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
     def mapper(func, zs):  # differential_evolution's `workers`: evaluate a generation at once
         return batch(list(zs))
 
-    init = _initial_population(names, bounds, starts, popsize, seed)
+    init = _initial_population(names, bounds, starts, popsize, seed, fixed)
     result = differential_evolution(lambda z: batch([z])[0], bounds, popsize=popsize,
                                     maxiter=maxiter, seed=seed, polish=False, init=init,
                                     workers=mapper, updating="deferred", tol=1e-3)

@@ -331,6 +331,8 @@ def test_sample_instants_tolerate_round_off():
     assert sample_at(sum([MS] * 25), H) == 1  # 0.025000000000000015
     assert sample_at(3 * H - 5e-10, H) == 3 and sample_at(3 * H + 5e-10, H) == 3
     assert sample_at(3 * H + 1e-6, H) is None
+    long_run = sum([MS] * 660_000)  # 660 s of 1 ms steps, summed: drifts by about 1e-8 s
+    assert abs(long_run - 660.0) > 1e-9 and sample_at(long_run, H) == 26_400
     assert first_sample_from(3 * H - 5e-10, H) == 3 and first_sample_from(3 * H + 5e-10, H) == 3
     assert first_sample_from(3 * H + 1e-6, H) == 4
     t = sum([MS] * 49)  # a step [t, t + 1 ms) ending at instant 2 (summed: 0.05000000000000003)

@@ -25,3 +25,11 @@ def test_unknown_engine_is_refused():
     """A mistyped engine is a clear error."""
     with pytest.raises(ValueError, match="engine"):
         evaluate("none", 1, engine="fast")
+
+
+def test_both_engines_refuse_exhaust_before_inflation():
+    """t_pc > t_pr is refused by the reference as by the controller FMU, naming both."""
+    from dropfoot.parameters import ParameterError
+
+    with pytest.raises(ParameterError, match="t_pc.*t_pr"):
+        evaluate("pam", 1, controller_params={"t_pc": 0.8, "t_pr": 0.3})

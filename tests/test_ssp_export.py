@@ -187,6 +187,9 @@ def test_one_fmu_used_twice_is_packed_once(fmu_dir, tmp_path):
     (["--out", "{tmp}/a.ssp", "--set", "muscle.tau_fat=-1"], "tau_fat"),
     (["--out", "{tmp}/a.ssp", "--base-step", "0.007"], "multiple"),
     (["--out", "{tmp}/a.ssp", "--controller", "/no/such.fmu"], "/no/such.fmu"),
+    (["--out", "{tmp}/a.ssp", "--set", "gait.cycle_period=1.10005"], "cycle_period"),
+    (["--out", "{tmp}/a.ssp", "--set", "controller.t_pc=0.8", "--set", "controller.t_pr=0.3"],
+     "t_pr"),
 ])
 def test_export_refuses_bad_input_in_one_line(argv, needle, fmu_dir, tmp_path, capsys):
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
@@ -195,3 +198,31 @@ def test_export_refuses_bad_input_in_one_line(argv, needle, fmu_dir, tmp_path, c
     assert rc == 2 and needle in err
     assert len([line for line in err.splitlines() if line.strip()]) == 1, err
     assert not (tmp_path / "a.ssp").exists()
+
+
+def test_export_onto_a_folder_fails_cleanly(fmu_dir, tmp_path, capsys):
+    """--out naming an existing folder: one line, exit 2, no staged file left behind."""
+    (tmp_path / "d.ssp").mkdir()
+    rc = main(["export-ssp", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "d.ssp")])
+    assert rc == 2 and "d.ssp" in _error_line(capsys)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.ssp"]
+
+
+def test_run_ssp_takes_an_extracted_folder(archive, tmp_path):
+    """The folder of an extracted archive runs as the archive does."""
+    extract_ssp(archive, tmp_path / "x")
+    assert main(["run-ssp", str(tmp_path / "x"), "--out", str(tmp_path / "a")]) == 0
+    assert main(["run-ssp", str(archive), "--out", str(tmp_path / "b")]) == 0
+    a, b = (read_csv(tmp_path / n / "timeseries.csv") for n in "ab")
+    assert a.equals(b)
+
+
+def test_run_ssp_refuses_a_start_time_it_cannot_honour(archive, tmp_path, capsys):
+    """startTime 1 s: refused in one line rather than silently run from 0."""
+    def late(root):
+        root.find("ssd:DefaultExperiment", NS).set("startTime", "1.0")
+
+    rc = main(["run-ssp", str(_broken_copy(archive, tmp_path, late)), "--out",
+               str(tmp_path / "out")])
+    err = _error_line(capsys)
+    assert rc == 2 and "startTime" in err

@@ -232,3 +232,29 @@ def test_linear_rise_cannot_be_extrapolated_and_short_runs_are_not_judged():
     short = fatigue_plateau([0.2] * PLATEAU_WINDOW)
     assert not short.reached and math.isnan(short.change_window)
     assert fatigue_plateau([0.2] * (PLATEAU_WINDOW + 1)).reached
+
+
+def test_hybrid_is_optimised_last_and_seeded_with_the_other_settings(monkeypatch):
+    """obtain_parameters runs FES and PAM first whatever the order asked, hands their settings
+    to the hybrid search as starts, says so in the source, and returns the order asked."""
+    import dropfoot.tuning as tuning
+    from dropfoot.study import obtain_parameters
+    from dropfoot.tuning import OptimizationResult
+
+    calls = []
+
+    def fake_optimize(name, cycles, *, starts, **_):
+        calls.append((name, [dict(s) for s in starts]))
+        found = {"fes": {"kp": 7.0, "ki": 1.0, "kd": 2.0}, "pam": {"t_pc": 0.8, "t_pr": 0.9},
+                 "hybrid": {"kp": 7.0, "ki": 1.0, "kd": 2.0, "t_pc": 0.8, "t_pr": 0.9}}[name]
+        return OptimizationResult(name, found, 1.0, 50.0, 1)
+
+    monkeypatch.setattr(tuning, "optimize", fake_optimize)
+    settings = obtain_parameters(("hybrid", "fes", "pam"), optimize_cycles=1)
+    assert list(settings) == ["hybrid", "fes", "pam"]
+    assert [name for name, _ in calls] == ["fes", "pam", "hybrid"]
+    hybrid_starts = calls[-1][1]
+    assert {"kp": 7.0, "ki": 1.0, "kd": 2.0, "t_pc": 0.8, "t_pr": 0.9} in hybrid_starts
+    assert "FES and PAM settings" in settings["hybrid"].source
+    alone = obtain_parameters(("hybrid",), optimize_cycles=1)
+    assert "settings" not in alone["hybrid"].source and len(calls[-1][1]) == 1

@@ -75,6 +75,21 @@ def test_optimizer_never_ends_worse_than_a_start(executor):
     assert result.J <= J_start * (1 + 1e-12)
 
 
+def test_a_start_with_t_pc_fixed_keeps_its_t_pr(executor):
+    """With t_pc fixed, a start's t_pr is measured from that t_pc: the start's J is kept."""
+    start = {"t_pc": 0.7, "t_pr": 0.9}
+    J_start = evaluate_task(Task("pam", 1, tuple(sorted(start.items()))))["J"]
+    result = optimize("pam", 1, executor=executor, starts=[start], fixed={"t_pc": 0.7},
+                      popsize=3, maxiter=0)
+    assert result.J <= J_start * (1 + 1e-12)
+
+
+def test_t_pc_fixed_at_the_cycle_end_is_no_inflation(executor):
+    """t_pc = T leaves no inflation to search: the optimiser still runs (zero-width bound)."""
+    result = optimize("pam", 1, executor=executor, fixed={"t_pc": 1.1}, popsize=2, maxiter=0)
+    assert result.parameters["t_pr"] == pytest.approx(1.1)
+
+
 def test_unknown_controller_is_refused():
     """'none' has nothing to tune."""
     with pytest.raises(ValueError, match="controller"):

@@ -195,6 +195,21 @@ def test_a_broken_archive_is_one_problem(tmp_path):
     assert [str(p) for p in validate_fmu(fake)] == ["fake.fmu: not an FMU: expected a zip archive"]
 
 
+def test_a_damaged_archive_is_one_problem(fmu_dir, tmp_path):
+    """A zip whose modelDescription.xml is corrupt: one problem, no traceback."""
+    import zipfile
+
+    data = bytearray((fmu_dir / "ankle.fmu").read_bytes())
+    with zipfile.ZipFile(fmu_dir / "ankle.fmu") as zf:
+        info = zf.getinfo("modelDescription.xml")
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+    data[start:start + 64] = bytes(64)  # zero the start of the compressed stream
+    damaged = tmp_path / "ankle.fmu"
+    damaged.write_bytes(bytes(data))
+    problems = [str(p) for p in validate_fmu(damaged)]
+    assert len(problems) == 1 and "damaged" in problems[0], problems
+
+
 # -- role inference ----------------------------------------------------------------------------
 def _strip_annotation(root: ET.Element) -> None:
     root.remove(root.find("VendorAnnotations"))

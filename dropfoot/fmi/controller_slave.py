@@ -1,34 +1,40 @@
 """FMU adapter of the controllers (:mod:`dropfoot.controllers`): a sampled, zero-order-hold
-controller whose outputs are right under any FMI master and any communication step that divides
-``sample_period``.
+controller.
 
 Samples are taken at the instants ``t_k = k * sample_period`` (``k`` an integer; a time within
-:data:`SAMPLE_TOLERANCE` of ``t_k`` is that instant, so ``t = 25 * 0.001`` summed step by step
-still hits it). Sample ``k`` computes its commands (:func:`~dropfoot.controllers.controller_sample`
-over ``[t_k, t_k + sample_period)``) from the inputs set at ``t_k`` and the PID state left by
-sample ``k - 1``, and advances the PID state by one sample period.
+:data:`SAMPLE_TOLERANCE`, a fraction of the period, of ``t_k`` is that instant, so 25 steps of
+0.001 s summed still hit it). Sample ``k`` computes its commands
+(:func:`~dropfoot.controllers.controller_sample` over ``[t_k, t_k + sample_period)``) from the
+inputs set at ``t_k`` and the PID state left by sample ``k - 1``, and advances the PID state by
+one sample period.
+
+What a master sees (``docs/cosimulation.md``):
+
+* a master that resolves direct feedthrough (``cosim.Master``), at any step that divides the
+  sample period: at ``t_k`` the commands of sample ``k`` from the inputs of ``t_k``, held until
+  ``t_k+1``;
+* a master that reads outputs only after ``fmi2DoStep`` (libcosim), at a step ``h`` smaller than
+  the sample period: the commands of sample ``k`` from the inputs it set at ``t_k``, from
+  ``t_k + h`` to ``t_k+1``; over ``[t_k, t_k + h)`` it sees the feedthrough value at ``t_k``
+  computed from the inputs it set at ``t_k - h`` (one step old);
+* a master that reads only after the step and steps at exactly the sample period sees, after
+  the step to ``t_k+1``, sample ``k + 1`` computed from the inputs of ``t_k``: it should step the
+  controller faster than it samples (the exported SSP steps every FMU at the base step).
+
+How:
 
 * **Outputs when read.** At a sample instant whose sample has not been taken yet, the commands
   are computed from the inputs currently set and the current PID state (direct feedthrough, as
-  declared in ``ModelStructure``): a master that resolves feedthrough (``cosim.Master``) sets the
-  inputs of ``t_k``, reads the commands of sample ``k`` and only then steps. At any other time
-  the held commands of the last sample taken are returned (before the first sample: the output
-  start values).
+  declared in ``ModelStructure``). At any other time the held commands of the last sample taken
+  are returned (before the first sample: the output start values).
 * **fmi2DoStep(t, h).** Takes, in order, every sample whose instant lies in ``[t, t + h)`` and
   has not been taken, each with the inputs currently set (inputs held over the step), and holds
   the commands of the last one.
 
-Why: a master without feedthrough resolution (libcosim, OMSimulator's fixed-step master) reads
-outputs only after ``fmi2DoStep``. Recomputing the commands then, from the inputs of the step
-that has just ended and a PID state already advanced over them, loses the derivative term,
-counts the integral twice and publishes the command a whole sample late. Held commands are what
-a sampled controller really outputs: stepped at any ``h`` dividing the sample period, sample
-``k`` is taken in the step that starts at ``t_k``, from the inputs of ``t_k``, with exactly the
-arithmetic of 25 ms steps; for ``h`` below the sample period, read after that step its commands
-are those a feedthrough-resolving master reads before it, and they hold until ``t_k+1``. (A
-master without feedthrough that steps at exactly the sample period reads, after the step to
-``t_k+1``, the feedthrough value of sample ``k + 1`` from the inputs it set at ``t_k``: such a
-master should step the controller faster than it samples.)
+Why: recomputing the commands after ``fmi2DoStep`` from the inputs of the step just ended and a
+PID state already advanced over them (this adapter's first design) loses the derivative term,
+counts the integral twice and publishes the command a sample late; libcosim then differed from
+our master by 28 deg over two cycles (0.24 deg now, ``docs/other-tools.md``).
 
 The PID state, the held commands, the FMU time and the index of the last sample taken are all
 ``state.*`` locals, so get/set FMU state (rollback) restores them.
@@ -44,9 +50,11 @@ from dropfoot.fmi.slave import TableSlave
 
 __all__ = ["ControllerSlave", "SAMPLE_TOLERANCE", "sample_at", "first_sample_from"]
 
-SAMPLE_TOLERANCE = 1e-9
-"""A time within this of ``k * sample_period`` [s] is that sample instant (round-off of masters
-that sum their steps; the gait environment reports cycle times to the same nanosecond)."""
+SAMPLE_TOLERANCE = 1e-6
+"""A time within this fraction of ``sample_period`` of ``k * sample_period`` is that sample
+instant (25 ns at 40 Hz). It absorbs the round-off of masters that sum their steps (1 ms steps
+summed drift by about 1e-8 s over 660 s, ten minutes of gait) and stays far below any step a
+master would take (a 1 us step is 40 times larger)."""
 
 _INTEGRAL, _PREVIOUS, _HAS_PREVIOUS, _TIME, _LAST, _HELD = 0, 1, 2, 3, 4, 5
 """Indices into the state vector (``ControllerSpec.states``); the held commands are the last
@@ -56,7 +64,7 @@ four, in the order of the outputs."""
 def sample_at(time: float, period: float) -> int | None:
     """Index ``k`` of the sample instant ``time`` is (within :data:`SAMPLE_TOLERANCE`), or None."""
     k = round(time / period)
-    return k if abs(time - k * period) <= SAMPLE_TOLERANCE else None
+    return k if abs(time - k * period) <= SAMPLE_TOLERANCE * period else None
 
 
 def first_sample_from(time: float, period: float) -> int:
@@ -66,7 +74,7 @@ def first_sample_from(time: float, period: float) -> int:
     The samples of a step ``[t, t + h)`` are ``range(first_sample_from(t), first_sample_from(t +
     h))``: an instant at the step's end belongs to the next step.
     """
-    return math.ceil((time - SAMPLE_TOLERANCE) / period)
+    return math.ceil(time / period - SAMPLE_TOLERANCE)
 
 
 class ControllerSlave(TableSlave):

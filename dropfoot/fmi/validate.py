@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import re
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator
@@ -223,11 +224,14 @@ def _open(path: Path) -> tuple[_Fmu | None, list[str]]:
     """Read the archive and its model description, or say why it cannot be read."""
     if not zipfile.is_zipfile(path):
         return None, ["not an FMU: expected a zip archive"]
-    with zipfile.ZipFile(path) as zf:
-        names = set(zf.namelist())
-        if "modelDescription.xml" not in names:
-            return None, ["the archive has no modelDescription.xml: expected one at its top"]
-        xml = zf.read("modelDescription.xml")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            if "modelDescription.xml" not in names:
+                return None, ["the archive has no modelDescription.xml: expected one at its top"]
+            xml = zf.read("modelDescription.xml")
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
+        return None, [f"the archive is damaged: cannot read modelDescription.xml ({exc})"]
     try:
         root = ET.fromstring(xml)
     except ET.ParseError as exc:
