@@ -26,7 +26,7 @@ from dropfoot.evaluation import evaluate
 from dropfoot.parameters import GAIT, make_params
 
 __all__ = ["TUNED", "SEARCH_BOUNDS", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
-           "OptimizationResult", "optimize", "hybrid_starts"]
+           "OptimizationResult", "optimize", "hybrid_starts", "STUDY_OPTIMA"]
 
 TUNED: dict[str, tuple[str, ...]] = {
     "hybrid": ("kp", "ki", "kd", "t_pc", "t_pr"),
@@ -43,6 +43,19 @@ SEARCH_BOUNDS: dict[str, tuple[float, float]] = {
 """Search ranges of the PID gains [us/deg, us/(deg.s), us.s/deg]: twice the largest value of the
 paper's Table 3/Table 4 grids (kp 1000, kd 500) and ten times its ki (5). The valve times range
 over the cycle, [0, cycle_period]."""
+
+STUDY_OPTIMA: dict[str, dict[str, float]] = {
+    "fes": {"kp": 1910.697029487869, "ki": 8.829248255327148, "kd": 506.2034668353318},
+    "pam": {"t_pc": 0.7794523552852957, "t_pr": 0.893780778664666},
+    "hybrid": {"kp": 0.000139433861797961, "ki": 8.106648126967938e-05,
+               "kd": 0.00015324739512368517, "t_pc": 0.7823892670231146,
+               "t_pr": 0.8906691283323007},
+}
+"""Each controller's optimum of J over the paper's 60-cycle horizon, from the documented run
+``dropfoot study --cycles 60 --optimize-cycles 60 --seed 1`` (popsize 4, 4 generations,
+monolithic reference, 2 workers, 96 min; started at commit dcabf58). Used by the tests of the
+paper's qualitative claims (``tests/test_paper_claims.py``) and reported in
+``docs/results.md``; rerun that command to refresh them after a model change."""
 
 TABLE4 = {"x": ("kp", (10.0, 100.0, 500.0, 1000.0)), "y": ("kd", (10.0, 100.0, 500.0)),
           "fixed": {"ki": 5.0}, "controller": "fes"}
