@@ -750,8 +750,6 @@ examples:
 """
 
 
-
-
 def _cmd_study(args) -> int:
     from cosim.errors import CosimError, WiringError
     from dropfoot.cli import UserError, one_line

@@ -101,19 +101,20 @@ class ControllerSlave(TableSlave):
     def _pid_of(x) -> PidState:
         return PidState(x[_INTEGRAL], x[_PREVIOUS] if x[_HAS_PREVIOUS] else None)
 
-    def _take_sample(self, pid: PidState):
-        """Commands of a sample from the inputs currently set, and the PID state after it."""
+    def _take_sample(self, pid: PidState) -> tuple[list[float], PidState]:
+        """Commands of a sample from the inputs currently set, in the order of the outputs, and
+        the PID state after it."""
         theta, _theta_dot, cycle_time, _pressure = self._u
-        return controller_sample(self.spec.law, self._p, pid, theta, cycle_time,
-                                 self._p.sample_period)
+        commands, pid = controller_sample(self.spec.law, self._p, pid, theta, cycle_time,
+                                          self._p.sample_period)
+        return [commands.pulse_width, commands.valve_inflate, commands.valve_exhaust,
+                commands.theta_ref], pid
 
     def _compute_outputs(self):
         x = self._x
         k = sample_at(x[_TIME], self._p.sample_period)
         if k is not None and k > x[_LAST]:  # a sample instant, sample not taken: feedthrough
-            commands, _ = self._take_sample(self._pid_of(x))
-            return [commands.pulse_width, commands.valve_inflate, commands.valve_exhaust,
-                    commands.theta_ref]
+            return self._take_sample(self._pid_of(x))[0]
         return x[_HELD:]
 
     def _advance(self, current_time, step_size):
@@ -121,10 +122,8 @@ class ControllerSlave(TableSlave):
         first = max(first_sample_from(current_time, period), int(x[_LAST]) + 1)
         pid = self._pid_of(x)
         for k in range(first, first_sample_from(current_time + step_size, period)):
-            commands, pid = self._take_sample(pid)
+            x[_HELD:], pid = self._take_sample(pid)
             x[_LAST] = float(k)
-            x[_HELD:] = [commands.pulse_width, commands.valve_inflate, commands.valve_exhaust,
-                         commands.theta_ref]
         has_previous = pid.previous_error is not None
         x[_INTEGRAL] = pid.integral
         x[_PREVIOUS] = pid.previous_error if has_previous else 0.0
