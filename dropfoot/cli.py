@@ -202,6 +202,20 @@ outputs (in --out DIR):
 exit codes: 0 done, 1 the simulation failed, 2 bad options, parameters or files."""
 
 
+def add_orthosis_options(p: argparse.ArgumentParser) -> None:
+    """``--controller``, ``--set`` and ``--fmu-dir``: the orthosis a command wires, as
+    ``dropfoot simulate`` runs it (also ``dropfoot export-ssp``)."""
+    p.add_argument("--controller", default="hybrid", metavar="NAME|PATH.fmu",
+                   help="hybrid, fes, pam or none (our controllers, Table 3 gains), or the path "
+                        "of any FMU with the controller interface (default: hybrid)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a parameter: component.parameter=value in SI units "
+                        "(repeatable; 'dropfoot params' lists them)")
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="folder of the FMUs, built there if missing or stale "
+                        "(default: build/fmus)")
+
+
 def _add_simulate(sub) -> None:
     p = sub.add_parser(
         "simulate", help="co-simulate the orthosis over gait cycles; write results and plots",
@@ -211,24 +225,16 @@ def _add_simulate(sub) -> None:
                     "and plot Figs. 7-9. The FMUs are (re)built into --fmu-dir when missing "
                     "or built from another commit.",
         epilog=_SIMULATE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--controller", default="hybrid", metavar="NAME|PATH.fmu",
-                   help="hybrid, fes, pam or none (our controllers, Table 3 gains), or the path "
-                        "of any FMU with the controller interface (default: hybrid)")
     p.add_argument("--cycles", type=int, default=60, metavar="N",
                    help="number of gait cycles to simulate, at least 1 (default: 60)")
+    add_orthosis_options(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output folder; created if needed, only our files in it are replaced")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a parameter: component.parameter=value in SI units "
-                        "(repeatable, see below)")
     p.add_argument("--base-step", type=float, default=1e-3, metavar="S",
                    help="macro step of the master in s; must divide the controller's sample "
                         "period (0.025 s) and the 0.005 s recording interval (default: 0.001)")
     p.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default="jacobi",
                    help="coupling scheme of the master (default: jacobi)")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="folder of the FMUs, built there if missing or stale "
-                        "(default: build/fmus)")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar (it is shown on stderr only when that is a terminal)")
     p.set_defaults(func=_cmd_simulate)

@@ -154,23 +154,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def add_parsers(subparsers) -> None:
     """Add ``export-ssp`` and ``run-ssp`` to the ``dropfoot`` subparsers."""
+    from dropfoot.cli import add_orthosis_options
+
     p = subparsers.add_parser(
         "export-ssp", help="write the wired orthosis as a self-contained SSP archive",
         description="Write the gait environment, a controller FMU and the plant FMUs, wired "
                     "and parameterised as 'dropfoot simulate' runs them, into one .ssp archive "
                     "(SystemStructure.ssd + resources/*.fmu) that libcosim and OMSimulator "
                     "load as it is. Non-Python hosts need 'dropfoot fmu-env'.")
-    p.add_argument("--controller", default="hybrid", metavar="NAME|PATH.fmu",
-                   help="hybrid, fes, pam or none, or any controller FMU (default: hybrid)")
     p.add_argument("--out", required=True, metavar="FILE.ssp", help="the archive to write")
     p.add_argument("--cycles", type=int, default=2, metavar="N",
                    help="gait cycles of the default experiment (default: 2)")
     p.add_argument("--base-step", type=float, default=None, metavar="S",
                    help="fixed macro step in s (default: dropfoot simulate's, 0.001)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="parameter override, as in 'dropfoot simulate' (repeatable)")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="folder of the FMUs, built there if missing or stale")
+    add_orthosis_options(p)
     p.set_defaults(func=_cmd_export)
 
     p = subparsers.add_parser(
