@@ -51,7 +51,6 @@ Experiment
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import unquote, urlparse
@@ -60,6 +59,7 @@ from lxml import etree
 
 from cosim.errors import WiringError
 from cosim.interface import Interface, read_interface
+from dropfoot.files import replaced_atomically
 
 __all__ = ["Connector", "Component", "Connection", "Experiment", "System", "write_ssd",
            "read_ssd", "SSD_NS", "SSC_NS", "SSV_NS", "OSP_NS", "OMS_NS", "FMU_TYPE"]
@@ -336,10 +336,9 @@ def write_ssd(system: System, path: Path | str) -> Path:
     if system.experiment is not None:  # schema order: System, Units, DefaultExperiment
         _write_experiment(root, sys_el, system.experiment)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    etree.ElementTree(root).write(str(tmp), xml_declaration=True, encoding="UTF-8",
-                                  pretty_print=True)
-    os.replace(tmp, path)
+    with replaced_atomically(path) as staged:
+        etree.ElementTree(root).write(str(staged), xml_declaration=True, encoding="UTF-8",
+                                      pretty_print=True)
     return path
 
 

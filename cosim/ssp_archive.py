@@ -9,7 +9,6 @@ name, and the only one libcosim looks for.
 from __future__ import annotations
 
 import contextlib
-import os
 import shutil
 import tempfile
 import zipfile
@@ -19,6 +18,7 @@ from typing import Iterator
 
 from cosim.errors import WiringError
 from cosim.ssp import System, read_ssd, write_ssd
+from dropfoot.files import replaced_atomically
 
 __all__ = ["SSD_NAME", "RESOURCES", "write_ssp", "extract_ssp", "open_ssp"]
 
@@ -74,7 +74,6 @@ def write_ssp(system: System, path: Path | str) -> Path:
     packed = replace(system, components={
         n: replace(c, source=names[n]) for n, c in system.components.items()})
     path.parent.mkdir(parents=True, exist_ok=True)
-    staged = path.with_name(f".{path.name}.partial")
     with tempfile.TemporaryDirectory(prefix="ssp_") as tmp:
         stage = Path(tmp)
         (stage / RESOURCES).mkdir()
@@ -84,15 +83,10 @@ def write_ssp(system: System, path: Path | str) -> Path:
                 shutil.copyfile(system.source_path(name), stage / resource)
                 copied.add(resource)
         write_ssd(packed, stage / SSD_NAME)  # after the copies: connectors come from the FMUs
-        try:
-            with zipfile.ZipFile(staged, "w") as zf:
-                zf.write(stage / SSD_NAME, SSD_NAME, compress_type=zipfile.ZIP_DEFLATED)
-                for resource in sorted(copied):  # an FMU is a zip already: store it as it is
-                    zf.write(stage / resource, resource, compress_type=zipfile.ZIP_STORED)
-            os.replace(staged, path)
-        except BaseException:
-            staged.unlink(missing_ok=True)  # nothing half-written
-            raise
+        with replaced_atomically(path) as staged, zipfile.ZipFile(staged, "w") as zf:
+            zf.write(stage / SSD_NAME, SSD_NAME, compress_type=zipfile.ZIP_DEFLATED)
+            for resource in sorted(copied):  # an FMU is a zip already: store it as it is
+                zf.write(stage / resource, resource, compress_type=zipfile.ZIP_STORED)
     return path
 
 

@@ -37,6 +37,7 @@ from xml.etree import ElementTree as ET
 
 import dropfoot
 from dropfoot._version import __version__
+from dropfoot.files import replaced_atomically
 from dropfoot.units import unit_def
 
 __all__ = ["FmuSource", "PLANT_FMUS", "ENVIRONMENT_FMUS", "CONTROLLER_FMUS", "ALL_FMUS",
@@ -316,9 +317,8 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
                                       experiment=experiment, role=source.role)
         _rewrite_zip_member(built, "modelDescription.xml", xml)
         target = out_dir / f"{source.name}.fmu"
-        staged = out_dir / f".{source.name}.fmu.partial"
-        shutil.copyfile(built, staged)
-        os.replace(staged, target)
+        with replaced_atomically(target) as staged:
+            shutil.copyfile(built, staged)
     # pythonfmu leaves the script's folder on sys.path; keep the caller's path clean.
     with contextlib.suppress(ValueError):
         sys.path.remove(str(script.parent))
