@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim import Master, controller_multiple, orthosis_system
-from dropfoot.closed_loop import reference_closed_loop
+from cosim import Master
 from dropfoot.fmi.build import build_all
+from dropfoot.sim.closed_loop import reference_closed_loop
+from dropfoot.system.orthosis import controller_multiple, orthosis_system
 
 RECORD = 5e-3
 TOLERANCE_DEG = 0.5
@@ -50,7 +51,7 @@ def profile_groups(fmu_dir: Path, cycles: int) -> None:
     groups: dict[str, float] = defaultdict(float)
     for (filename, _, _), (_, _, tottime, _, _) in stats.stats.items():
         if "/dropfoot/equations/" in filename or "/dropfoot/subsystems" in filename:
-            key = "model equations (dropfoot.equations, subsystems)"
+            key = "model equations (dropfoot.model.equations, subsystems)"
         elif "/dropfoot/fmi/" in filename or "/dropfoot/" in filename:
             key = "FMU adapters and RK4 (dropfoot.fmi, controllers, gait)"
         elif "pythonfmu" in filename:

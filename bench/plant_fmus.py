@@ -19,10 +19,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from dropfoot.fmi.build import build_all  # noqa: E402
-from dropfoot.reference import simulate_subsystem  # noqa: E402
-from dropfoot.subsystems import SUBSYSTEMS  # noqa: E402
 from fmu_harness import Driven, scenario  # noqa: E402
+
+from dropfoot.fmi.build import build_all  # noqa: E402
+from dropfoot.model.subsystems import SUBSYSTEMS  # noqa: E402
+from dropfoot.sim.reference import simulate_subsystem  # noqa: E402
 
 
 def main() -> None:

@@ -92,11 +92,10 @@ def run_libcosim(ssp: Path | str, stop_time: float, record: Sequence[str], *,
 
 # ---------------------------------------------------------------------- child process
 def _simulate(ssp: str, stop_time: float, record: Sequence[str]) -> pd.DataFrame:
+    from libcosimpy._internal import get_last_error_message
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
-
-    from libcosimpy._internal import get_last_error_message
 
     log_output_level(CosimLogLevel.WARNING)  # the default logs every call at debug level
     try:

@@ -4,7 +4,7 @@ Usage::
 
     with Master(system, base_step=1e-3, inputs={"ankle.torque_ext": 0.0}) as m:
         df = m.run(2.0)                  # pandas.DataFrame: time, <component>.<variable> ...
-        write_csv(df, "run.csv")         # headers "name [unit]", see cosim.results
+        write_csv(df, "run.csv")         # plain headers, units in run.units.json
 
 Schedule
     Macro steps of ``base_step``; component ``c`` has communication step ``H_c = multiples[c] *
@@ -71,7 +71,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from numbers import Real
 from pathlib import Path
-from typing import Callable, Literal, Mapping, Sequence, Union
+from typing import Any, Callable, Literal, Mapping, Sequence, Union, cast
 
 import pandas as pd
 
@@ -110,10 +110,12 @@ def _as_function(value: InputValue, name: str) -> Callable[[float], float]:
                      f"got {value!r}")
 
 
-def _topological(nodes: Sequence["_Slot"], after: Mapping[str, set[str]]) -> list | None:
+def _topological(nodes: Sequence["_Slot"],
+                 after: Mapping[str, set[str]]) -> list["_Slot"] | None:
     """Kahn's order of ``nodes`` with ``after[n]`` the names that must precede ``n``; None on
     a cycle."""
-    order, done = [], set()
+    order: list[_Slot] = []
+    done: set[str] = set()
     while len(order) < len(nodes):
         ready = [n for n in nodes if n.name not in done and after[n.name] <= done]
         if not ready:
@@ -147,7 +149,9 @@ class _Slot:
     latest: list[float] = field(default_factory=list)
     current: list[float] = field(default_factory=list)
     log: deque = field(default_factory=deque)
-    slave: object = None
+    # fmpy.fmi2.FMU2Slave once loaded, None before and after; fmpy ships no type information
+    # (no py.typed), so mypy would see FMU2Slave as Any anyway.
+    slave: Any = None
     callbacks: object = None
     instantiated: bool = False
     ready: bool = False
@@ -366,7 +370,7 @@ class Master:
         if order is None:
             order = _topological(ft, direct)
         if order is None:
-            done = set()
+            done: set[str] = set()
             while True:  # report the components left in cycles
                 ready = {n for n, deps in direct.items() if n not in done and deps <= done}
                 if not ready:
@@ -406,7 +410,11 @@ class Master:
             raise self._error(slot, t, function, exc) from exc
 
     def _make_callbacks(self, slot: _Slot):
-        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, defaultCallbacks
+        from fmpy.fmi2 import (
+            defaultCallbacks,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
 
         def logger(env, instance, status, category, message):
             text = message.decode("utf-8", errors="replace") if message else ""
@@ -424,7 +432,9 @@ class Master:
         iface = slot.interface
         call_logger = None
         if self.fmi_call_logger is not None:
-            call_logger = lambda message, name=slot.name: self.fmi_call_logger(name, message)
+            def call_logger(message: str, name: str = slot.name) -> None:
+                # looked up at call time, as before; set (not None) when this def is made
+                cast(CallLogger, self.fmi_call_logger)(name, message)
         unzip = self._call(slot, 0.0, "extract", self._unzip_dir, iface.path)
         slot.slave = self._call(slot, 0.0, "load", FMU2Slave, guid=iface.guid,
                                 unzipDirectory=unzip, modelIdentifier=iface.model_identifier,

@@ -58,8 +58,8 @@ from urllib.parse import unquote, urlparse
 from lxml import etree
 
 from cosim.errors import WiringError
+from cosim.files import replaced_atomically
 from cosim.interface import Interface, read_interface
-from dropfoot.files import replaced_atomically
 
 __all__ = ["Connector", "Component", "Connection", "Experiment", "System", "write_ssd",
            "read_ssd", "SSD_NS", "SSC_NS", "SSV_NS", "OSP_NS", "OMS_NS", "FMU_TYPE"]
@@ -210,7 +210,8 @@ def _connectors_from_interface(component: Component, interface: Interface) -> li
     chosen = [v for v in interface.variables.values() if v.causality in ("input", "output")]
     chosen += [interface.variables[p] for p in component.parameters
                if p in interface.variables and _kind(interface.variables[p].causality)]
-    return [Connector(v.name, _kind(v.causality), v.unit, v.type) for v in chosen]
+    # every chosen causality is a connector kind, so it is its own _kind()
+    return [Connector(v.name, v.causality, v.unit, v.type) for v in chosen]
 
 
 def _try_interface(path: Path) -> Interface | None:
@@ -328,10 +329,10 @@ def write_ssd(system: System, path: Path | str) -> Path:
                     used_units[c.unit] = interface.base_units[c.unit]
     if system.connections:
         box = etree.SubElement(sys_el, _q("ssd", "Connections"))
-        for c in system.connections:
-            etree.SubElement(box, _q("ssd", "Connection"), startElement=c.start_component,
-                             startConnector=c.start_connector, endElement=c.end_component,
-                             endConnector=c.end_connector)
+        for conn in system.connections:
+            etree.SubElement(box, _q("ssd", "Connection"), startElement=conn.start_component,
+                             startConnector=conn.start_connector, endElement=conn.end_component,
+                             endConnector=conn.end_connector)
     _write_units(root, used_units)
     if system.experiment is not None:  # schema order: System, Units, DefaultExperiment
         _write_experiment(root, sys_el, system.experiment)
@@ -582,4 +583,5 @@ def read_ssd(path: Path | str) -> System:
     if reader.problems:
         raise WiringError(reader.problems, origin=str(path),
                           system=system.name if system else None)
+    assert system is not None  # reader.system() returns None only after reporting a problem
     return system

@@ -17,8 +17,8 @@ from pathlib import Path, PurePosixPath
 from typing import Iterator
 
 from cosim.errors import WiringError
+from cosim.files import replaced_atomically
 from cosim.ssp import System, read_ssd, write_ssd
-from dropfoot.files import replaced_atomically
 
 __all__ = ["SSD_NAME", "RESOURCES", "write_ssp", "extract_ssp", "open_ssp"]
 

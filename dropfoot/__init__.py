@@ -1,9 +1,43 @@
-"""dropfoot: model, co-simulate and control a hybrid FES + PAM ankle-foot orthosis.
+"""dropfoot: simulate, identify, tune and deploy the control of a hybrid FES + PAM ankle-foot
+orthosis (Hodgins & Freeman).
 
-The model equations live once in :mod:`dropfoot.equations`; the FMUs under ``fmus/``, the
-monolithic reference simulator (:mod:`dropfoot.reference`) and, later, the optimiser and the MPC
-all evaluate those same functions.
+The public API (:mod:`dropfoot.api`)::
+
+    import dropfoot
+    run = dropfoot.simulate(dropfoot.Scenario("hybrid", cycles=2))
+    run.summary["J"]; run.cycles; run.timeseries; run.write("out/run")
+
+``simulate``, ``evaluate``, ``optimize``, ``build_fmus``, ``validate_fmu``, :class:`Scenario`
+and :class:`Run`. They are loaded on first use, so that the FMUs, which bundle only
+:mod:`dropfoot.model`, :mod:`dropfoot.control` and :mod:`dropfoot.fmi`, never import the rest.
+
+The layers, each importing only those below it (checked by import-linter in the tests):
+``cli`` > ``studies`` > ``sim`` > ``system`` | ``io`` > ``fmi`` > ``control`` > ``model``;
+``cosim``, the co-simulation master, imports nothing from ``dropfoot``.
 """
+from __future__ import annotations
+
+from typing import Any
+
 from dropfoot._version import __version__
 
-__all__ = ["__version__"]
+__all__ = ["__version__", "Scenario", "Run", "simulate", "evaluate", "optimize", "build_fmus",
+           "validate_fmu"]
+
+_API = {"Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu"}
+
+
+def __getattr__(name: str) -> Any:  # PEP 562: the API is imported on first use
+    if name == "Scenario":
+        from dropfoot.system.scenario import Scenario
+
+        return Scenario
+    if name in _API:
+        from dropfoot import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'dropfoot' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

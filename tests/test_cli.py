@@ -1,6 +1,6 @@
 """The ``dropfoot`` command line: exit codes, messages for user mistakes, generated output.
 
-Most tests call :func:`dropfoot.cli.main` in-process (fast, output through capsys); a few run the
+Most tests call :func:`dropfoot.cli.app.main` in-process (fast, output through capsys); a few run the
 installed console script as a subprocess, which is what users get (real exit codes, and a real
 traceback on stderr if an exception escapes).
 """
@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 from fmpy import read_model_description
 
-from dropfoot.cli import build_parser, main
-from dropfoot.parameters import ALL_TABLES, PAM_VALVE
-from dropfoot.statics import minimal_pam_radius
-from dropfoot.subsystems import SUBSYSTEMS
+from dropfoot.cli.app import build_parser, main
+from dropfoot.model.parameters import ALL_TABLES, PAM_VALVE
+from dropfoot.model.statics import minimal_pam_radius
+from dropfoot.model.subsystems import SUBSYSTEMS
 
 SCRIPT = Path(sys.executable).parent / "dropfoot"
 R0 = next(p for p in PAM_VALVE if p.name == "r0")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from dropfoot.cli import main
+from dropfoot.cli.app import main
 
 
 def test_sweep_writes_csv_grid_and_heat_map(tmp_path, capsys):

@@ -8,10 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import dropfoot.cohort as co
-from dropfoot.executor import LocalExecutor, SerialExecutor
-from dropfoot.parameters import ALL_TABLES
-from dropfoot.reference import plant_params
+import dropfoot.studies.cohort as co
+from dropfoot.cli.cohort import add_cohort_parser
+from dropfoot.model.parameters import ALL_TABLES
+from dropfoot.sim.reference import plant_params
+from dropfoot.studies.executor import LocalExecutor, SerialExecutor
 
 CONTROLLERS = ("fes", "hybrid")
 
@@ -23,7 +24,7 @@ def serial():
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dropfoot")
-    co.add_cohort_parser(parser.add_subparsers(dest="command"))
+    add_cohort_parser(parser.add_subparsers(dest="command"))
     return parser
 
 
@@ -98,8 +99,8 @@ def test_tables_and_summary(serial, tmp_path):
 def test_fatigue_fixed_point():
     """Constant full recruitment: the closed-form steady state of eq. (1); no stimulation: a
     rested muscle; a cycle repeated from its fixed point returns to it."""
-    from dropfoot.equations.muscle import fatigue_rate, fatigue_steady_state
-    from dropfoot.parameters import MUSCLE, make_params
+    from dropfoot.model.equations.muscle import fatigue_rate, fatigue_steady_state
+    from dropfoot.model.parameters import MUSCLE, make_params
 
     p = make_params(MUSCLE)
     steady = co.fatigue_fixed_point([0.5] * 4, [300.0] * 4)
@@ -138,7 +139,7 @@ def test_params_files(tmp_path):
 
 def test_command_line(tmp_path, capsys):
     """The subcommand writes its files; user mistakes are one UserError each."""
-    from dropfoot.cli import UserError
+    from dropfoot.errors import UserError
 
     out = tmp_path / "cohort"
     args = _parser().parse_args(["cohort", "--n", "2", "--cycles", "1", "--controllers",

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from dropfoot.control import PidGains, PidState, fes_active, pid_step, valve_duties
-from dropfoot.gait import normative_curve, reference_angle
+from dropfoot.control.pid import PidGains, PidState, fes_active, pid_step, valve_duties
+from dropfoot.model.gait import normative_curve, reference_angle
 
 
 def test_pid_proportional_part_and_no_derivative_kick():

@@ -6,13 +6,13 @@ import math
 import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
-
-from dropfoot.control import PidState
-from dropfoot.controllers import CONTROLLER_LAWS, controller_sample
-from dropfoot.environment import periodic_position
-from dropfoot.gait import reference_angle
-from dropfoot.parameters import make_params
 from fmu_harness import Driven
+
+from dropfoot.control.laws import CONTROLLER_LAWS, controller_sample
+from dropfoot.control.pid import PidState
+from dropfoot.model.gait import reference_angle
+from dropfoot.model.gait_environment import periodic_position
+from dropfoot.model.parameters import make_params
 
 INPUTS = ["theta", "theta_dot", "cycle_time", "pressure"]
 OUTPUTS = ["pulse_width", "valve_inflate", "valve_exhaust", "theta_ref"]

@@ -7,11 +7,12 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-
-from cosim import Master, WiringError, controller_multiple, orthosis_system
-from cosim.controller_interface import CONTROLLER_CONTRACT
-from dropfoot.closed_loop import reference_closed_loop
 from fmu_harness import build_foreign_controller
+
+from cosim import Master, WiringError
+from dropfoot.sim.closed_loop import reference_closed_loop
+from dropfoot.system.controller_interface import CONTROLLER_CONTRACT
+from dropfoot.system.orthosis import controller_multiple, orthosis_system
 
 CYCLES = 2
 RECORD = 5e-3

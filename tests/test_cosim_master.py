@@ -1,6 +1,8 @@
 """The master's mechanics: FMI call pattern, multi-rate schedule, errors, resources, CSV."""
 from __future__ import annotations
 
+import json
+
 import math
 import sys
 from collections import defaultdict
@@ -10,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cosim import ALGORITHMS, CosimError, Master, plant_system, read_csv, write_csv
-from cosim.plant import PLANT_COMMANDS
+from cosim import ALGORITHMS, CosimError, Master, read_csv, write_csv
+from dropfoot.system.plant import PLANT_COMMANDS, plant_system
 
 INPUTS = {"muscle.pulse_width": lambda t: 250.0 if t >= 0.02 - 1e-9 else 0.0,
           "pam_valve.valve_inflate": 1.0, "pam_valve.valve_exhaust": 0.0,
@@ -156,17 +158,30 @@ def test_temporary_folder_and_sys_path_are_cleaned_on_close(fmu_dir):
 
 
 def test_csv_round_trip_keeps_values_and_units(fmu_dir, tmp_path):
-    """write_csv writes 'name [unit]' headers; read_csv gives the same table and units back."""
+    """write_csv writes plain headers (df["time"] works with pandas alone) and the units in a
+    sidecar; read_csv gives the same table and units back."""
     with Master(plant_system(fmu_dir), 1e-3, inputs=INPUTS, record_interval=5e-3,
                 record=["ankle.theta", "pam_valve.pressure", "muscle.pulse_width",
                         "ankle.state.theta_dot"]) as master:
         df = master.run(0.05)
     path = write_csv(df, tmp_path / "run.csv")
     header = path.read_text().splitlines()[0]
-    assert header == ("time [s],ankle.theta [rad],pam_valve.pressure [Pa],"
-                      "muscle.pulse_width [us],ankle.state.theta_dot [rad/s]")
+    assert header == "time,ankle.theta,pam_valve.pressure,muscle.pulse_width,ankle.state.theta_dot"
+    assert json.loads((tmp_path / "run.units.json").read_text()) == {
+        "time": "s", "ankle.theta": "rad", "pam_valve.pressure": "Pa", "muscle.pulse_width": "us",
+        "ankle.state.theta_dot": "rad/s"}
+    assert pd.read_csv(path)["time"].iloc[-1] == df["time"].iloc[-1]
     back = read_csv(path)
     pd.testing.assert_frame_equal(back, df, check_exact=True)
     assert back.attrs["units"] == df.attrs["units"] == master.units()
     assert df["muscle.pulse_width"].iloc[-1] == 250.0
+
+
+def test_csv_of_the_older_format_is_still_read(tmp_path):
+    """Files written before the sidecar, with 'name [unit]' headers, keep their units."""
+    path = tmp_path / "old.csv"
+    path.write_text("time [s],ankle.theta [rad],gait.cycle_index\n0.0,0.5,0\n")
+    back = read_csv(path)
+    assert list(back.columns) == ["time", "ankle.theta", "gait.cycle_index"]
+    assert back.attrs["units"] == {"time": "s", "ankle.theta": "rad", "gait.cycle_index": None}
     assert set(PLANT_COMMANDS) == set(INPUTS)

@@ -20,8 +20,9 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from cosim import ALGORITHMS, Master, plant_system
-from dropfoot.reference import PlantControl, plant_params, simulate_plant
+from cosim import ALGORITHMS, Master
+from dropfoot.sim.reference import PlantControl, plant_params, simulate_plant
+from dropfoot.system.plant import plant_system
 
 T_END = 2.0
 RECORD = 0.02  # a multiple of every macro step used here

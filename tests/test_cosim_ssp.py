@@ -8,9 +8,18 @@ import fmpy
 import pytest
 from lxml import etree
 
-from cosim import (Component, Connection, Master, System, WiringError, check, plant_system,
-                   read_ssd, write_ssd)
+from cosim import (
+    Component,
+    Connection,
+    Master,
+    System,
+    WiringError,
+    check,
+    read_ssd,
+    write_ssd,
+)
 from cosim.ssp import NSMAP
+from dropfoot.system.plant import plant_system
 
 SCHEMA = Path(fmpy.__file__).parent / "ssp" / "schema" / "SystemStructureDescription.xsd"
 

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from dropfoot.docgen import PAGES
-from dropfoot.parameters import ALL_TABLES
+from dropfoot.io.docgen import PAGES
+from dropfoot.model.parameters import ALL_TABLES
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 

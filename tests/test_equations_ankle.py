@@ -1,4 +1,4 @@
-"""Property tests of the ankle rigid body (dropfoot.equations.ankle, eq. 9) and ANKLE_SUBSYSTEM."""
+"""Property tests of the ankle rigid body (dropfoot.model.equations.ankle, eq. 9) and ANKLE_SUBSYSTEM."""
 from __future__ import annotations
 
 import math
@@ -8,10 +8,10 @@ import pytest
 from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
-from dropfoot.backend import MATH, NUMPY
-from dropfoot.equations import ankle
-from dropfoot.parameters import ANKLE, make_params
-from dropfoot.subsystems import ANKLE_SUBSYSTEM
+from dropfoot.model.backend import MATH, NUMPY
+from dropfoot.model.equations import ankle
+from dropfoot.model.parameters import ANKLE, make_params
+from dropfoot.model.subsystems import ANKLE_SUBSYSTEM
 
 LIMIT = math.pi / 2 - 0.05
 """Bracket for equilibrium searches: just inside +-90 deg."""

@@ -1,4 +1,4 @@
-"""Property tests of the FES muscle model (dropfoot.equations.muscle): recruitment curve,
+"""Property tests of the FES muscle model (dropfoot.model.equations.muscle): recruitment curve,
 fatigue (eq. 1 with the recovery sign corrected), activation dynamics G(s), f_FL and f_FV."""
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from dropfoot.backend import MATH, NUMPY
-from dropfoot.equations import muscle
-from dropfoot.parameters import MUSCLE, make_params
+from dropfoot.model.backend import MATH, NUMPY
+from dropfoot.model.equations import muscle
+from dropfoot.model.parameters import MUSCLE, make_params
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Property tests of the PAM mechanics (dropfoot.equations.pam): eqs. (2)-(6), (10)-(11)."""
+"""Property tests of the PAM mechanics (dropfoot.model.equations.pam): eqs. (2)-(6), (10)-(11)."""
 from __future__ import annotations
 
 import math
@@ -7,9 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dropfoot.backend import MATH, NUMPY
-from dropfoot.equations import pam
-from dropfoot.parameters import PAM_VALVE, make_params
+from dropfoot.model.backend import MATH, NUMPY
+from dropfoot.model.equations import pam
+from dropfoot.model.parameters import PAM_VALVE, make_params
 
 DEG = math.pi / 180.0
 THETA = np.linspace(-40.0, 40.0, 81) * DEG

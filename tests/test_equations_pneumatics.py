@@ -1,4 +1,4 @@
-"""Property tests of the valve flow and PAM pressure dynamics (dropfoot.equations.pneumatics),
+"""Property tests of the valve flow and PAM pressure dynamics (dropfoot.model.equations.pneumatics),
 eqs. (7)-(8) with their corrections, and of the pam_valve subsystem built from them.
 
 Pressure is absolute (p_atm + gauge) inside these equations; the subsystem state is absolute.
@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from dropfoot.backend import MATH, NUMPY
-from dropfoot.equations import pam, pneumatics
-from dropfoot.parameters import PAM_VALVE, make_params
-from dropfoot.subsystems import PAM_VALVE_SUBSYSTEM
+from dropfoot.model.backend import MATH, NUMPY
+from dropfoot.model.equations import pam, pneumatics
+from dropfoot.model.parameters import PAM_VALVE, make_params
+from dropfoot.model.subsystems import PAM_VALVE_SUBSYSTEM
 
 DUTIES = (0.0, 0.1, 0.5, 0.9, 1.0)
 

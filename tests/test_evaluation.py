@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from dropfoot.evaluation import evaluate
+from dropfoot.sim.evaluation import evaluate
 
 
 @pytest.mark.parametrize("controller", ["hybrid", "fes", "pam", "none"])
@@ -29,7 +29,7 @@ def test_unknown_engine_is_refused():
 
 def test_both_engines_refuse_exhaust_before_inflation():
     """t_pc > t_pr is refused by the reference as by the controller FMU, naming both."""
-    from dropfoot.parameters import ParameterError
+    from dropfoot.model.parameters import ParameterError
 
     with pytest.raises(ParameterError, match="t_pc.*t_pr"):
         evaluate("pam", 1, controller_params={"t_pc": 0.8, "t_pr": 0.3})

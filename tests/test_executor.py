@@ -15,8 +15,16 @@ import time
 import numpy as np
 import pytest
 
-from dropfoot.executor import (DaskExecutor, EvaluationError, Executor, LocalExecutor,
-                               SerialExecutor, make_executor, seeds_for, tqdm_progress)
+from dropfoot.studies.executor import (
+    DaskExecutor,
+    EvaluationError,
+    Executor,
+    LocalExecutor,
+    SerialExecutor,
+    make_executor,
+    seeds_for,
+    tqdm_progress,
+)
 
 BASE_SEED = 20240611
 
@@ -304,7 +312,7 @@ def test_missing_dask_gives_a_clear_message(monkeypatch):
 
 def test_package_works_without_dask():
     code = ("import sys; sys.modules['dask'] = None; sys.modules['distributed'] = None\n"
-            "from dropfoot.executor import make_executor, seeds_for\n"
+            "from dropfoot.studies.executor import make_executor, seeds_for\n"
             "print(make_executor(None, 1).map(abs, [-1, -2]), len(seeds_for(1, 3)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True).stdout

@@ -8,9 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import dropfoot.experiments as ex
-from dropfoot.cohort import controller_parameters
-from dropfoot.parameters import GAIT, make_params
+import dropfoot.studies.experiments as ex
+from dropfoot.cli.experiment import add_experiment_parser
+from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.studies.cohort import controller_parameters
 
 CYCLES = 3
 G = make_params(GAIT, {"triggered": 1.0})
@@ -27,7 +28,7 @@ def sessions(fmu_dir):
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dropfoot")
-    ex.add_experiment_parser(parser.add_subparsers(dest="command"))
+    add_experiment_parser(parser.add_subparsers(dest="command"))
     return parser
 
 
@@ -114,7 +115,7 @@ def test_untriggerable_foot_is_refused():
 
 def test_command_line(fmu_dir, tmp_path, capsys):
     """The subcommand runs end to end, and a user mistake is a UserError naming it."""
-    from dropfoot.cli import UserError
+    from dropfoot.errors import UserError
 
     out = tmp_path / "exp"
     args = _parser().parse_args(["experiment", "--cycles", "1", "--controllers", "fes",

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from dropfoot.files import replaced_atomically
+from cosim.files import replaced_atomically
 
 
 def test_success_replaces_the_target(tmp_path):

@@ -6,9 +6,9 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from dropfoot._version import __version__
-from dropfoot.controllers import CONTROLLER_SPECS
-from dropfoot.environment import GAIT_SPEC
-from dropfoot.subsystems import SUBSYSTEMS
+from dropfoot.control.laws import CONTROLLER_SPECS
+from dropfoot.model.gait_environment import GAIT_SPEC
+from dropfoot.model.subsystems import SUBSYSTEMS
 
 SPECS = {**SUBSYSTEMS, "gait": GAIT_SPEC, **{s.name: s for s in CONTROLLER_SPECS.values()}}
 
@@ -121,8 +121,8 @@ def test_version_and_state_capabilities(fmu_dir, name):
 def test_default_experiment_is_one_gait_cycle_at_the_fmus_step(fmu_dir, name):
     """From t = 0 over one gait cycle; controllers at their sample period (40 Hz), the others at
     the master's default macro step."""
-    from dropfoot.parameters import GAIT
-    from dropfoot.simulate import SimulationSettings
+    from dropfoot.model.parameters import GAIT
+    from dropfoot.sim.cosimulation import SimulationSettings
 
     experiment = read_model_description(str(fmu_dir / f"{name}.fmu")).defaultExperiment
     own = {p.name: p.default for p in SPECS[name].parameters}

@@ -20,8 +20,9 @@ from pathlib import Path
 
 import pytest
 
-from dropfoot import fmu_env
-from dropfoot.cli import UserError
+from dropfoot.cli import fmu_env as fmu_env_command
+from dropfoot.errors import UserError
+from dropfoot.fmi import host_env as fmu_env
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="dropfoot fmu-env supports Linux only")
@@ -93,7 +94,7 @@ def test_host_steps_the_fmu_under_the_environment(host, ankle, fmu_dir, via):
                               env={**CLEAN_ENV, **fmu_env.fmu_environment(CLEAN_ENV)},
                               capture_output=True, text=True, timeout=120)
     else:  # what a user types: eval the printed lines, then run the host
-        script = (f'eval "$({shlex.quote(sys.executable)} -m dropfoot.fmu_env)" && '
+        script = (f'eval "$({shlex.quote(sys.executable)} -m dropfoot.cli.fmu_env)" && '
                   f'exec {shlex.join(_host_command(host, ankle))}')
         done = subprocess.run(["/bin/sh", "-c", script], env=CLEAN_ENV, capture_output=True,
                               text=True, timeout=120)
@@ -153,7 +154,7 @@ def test_a_static_interpreter_is_refused_with_what_to_do(monkeypatch):
     with pytest.raises(UserError, match="--enable-shared") as error:
         fmu_env.fmu_environment({})
     assert "pyenv install" in str(error.value)
-    assert fmu_env.main([]) == 2
+    assert fmu_env_command.main([]) == 2
 
 
 @pytest.mark.parametrize("platform_name, hint", [("win32", "PATH"),
@@ -166,7 +167,7 @@ def test_other_platforms_are_refused(monkeypatch, platform_name, hint):
 
 def test_shell_output_evals_to_the_environment(monkeypatch, capsys):
     monkeypatch.setenv("PYTHONPATH", "/tmp/a folder/it's")  # must survive quoting
-    assert fmu_env.main([]) == 0
+    assert fmu_env_command.main([]) == 0
     text = capsys.readouterr().out
     expected = fmu_env.fmu_environment()
     assert [shlex.split(line)[0] for line in text.splitlines()] == ["export"] * len(expected)
@@ -178,13 +179,13 @@ def test_shell_output_evals_to_the_environment(monkeypatch, capsys):
 
 
 def test_json_output(capsys):
-    assert fmu_env.main(["--format", "json"]) == 0
+    assert fmu_env_command.main(["--format", "json"]) == 0
     assert json.loads(capsys.readouterr().out) == fmu_env.fmu_environment()
 
 
 def test_the_cli_command_prints_the_same_environment(capsys):
     """``dropfoot fmu-env --format json`` is wired into the CLI and prints the function's dict."""
-    from dropfoot.cli import main
+    from dropfoot.cli.app import main
 
     assert main(["fmu-env", "--format", "json"]) == 0
     assert json.loads(capsys.readouterr().out) == fmu_env.fmu_environment()

@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
-
-from dropfoot.parameters import defaults
-from dropfoot.reference import simulate_subsystem
-from dropfoot.subsystems import SUBSYSTEMS
 from fmu_harness import Driven, scenario
+
+from dropfoot.model.parameters import defaults
+from dropfoot.model.subsystems import SUBSYSTEMS
+from dropfoot.sim.reference import simulate_subsystem
 
 NAMES = ["muscle", "pam_valve", "ankle"]
 
@@ -133,9 +133,9 @@ def test_fmu_matches_monolithic_reference_subsystem(fmu_dir, name):
 
 def test_outputs_follow_inputs_without_a_step(fmu_dir):
     """Direct feedthrough: PAM strain reflects a new theta as soon as it is set (no stale output)."""
-    from dropfoot.backend import MATH
-    from dropfoot.equations.pam import strain
-    from dropfoot.parameters import PAM_VALVE, make_params
+    from dropfoot.model.backend import MATH
+    from dropfoot.model.equations.pam import strain
+    from dropfoot.model.parameters import PAM_VALVE, make_params
 
     fmu = Driven(fmu_dir / "pam_valve.fmu").initialize()
     p = make_params(PAM_VALVE)

@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 import pytest
-
-from dropfoot.gait import contact_torque, reference_angle
-from dropfoot.parameters import GAIT, make_params
 from fmu_harness import Driven
+
+from dropfoot.model.gait import contact_torque, reference_angle
+from dropfoot.model.parameters import GAIT, make_params
 
 OUT = ["cycle_time", "theta_ref", "torque_ext", "theta_measured", "cycle_index", "in_swing"]
 P = make_params(GAIT)

@@ -21,7 +21,7 @@ import pytest
 from cosim.libcosim import LibcosimError, libcosim_available, run_libcosim
 from cosim.master import Master
 from cosim.ssp_archive import open_ssp
-from dropfoot.ssp_export import export_orthosis_ssp
+from dropfoot.sim.ssp_export import export_orthosis_ssp
 
 pytestmark = pytest.mark.skipif(
     not libcosim_available(),

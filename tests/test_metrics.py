@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dropfoot.metrics import W1, W2, cycle_cost, model_accuracy, tracking_accuracy
+from dropfoot.sim.metrics import W1, W2, cycle_cost, model_accuracy, tracking_accuracy
 
 
 def test_perfect_tracking_is_100_percent_and_baseline_is_0():

@@ -6,7 +6,7 @@ The claims, for each controller at its optimum:
 2. FES-only accuracy per cycle falls over the 60 cycles, more than the hybrid's does;
 3. the FES-only fatigue plateau is higher than the hybrid's (0.51 against 0.45).
 
-The parameters are :data:`dropfoot.tuning.STUDY_OPTIMA`, the optima of a documented run of
+The parameters are :data:`dropfoot.studies.tuning.STUDY_OPTIMA`, the optima of a documented run of
 ``dropfoot study`` (its docstring gives the command). The 60 cycles run on the monolithic
 reference, which agrees with the FMU co-simulation within 2 % on J (``test_evaluation.py``), so
 that the three runs fit in CI. A claim that does not hold in our model is marked ``xfail``
@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import pytest
 
-from dropfoot.evaluation import evaluate
-from dropfoot.executor import LocalExecutor
-from dropfoot.parameters import MUSCLE, make_params
-from dropfoot.study import fatigue_plateau, fitted_change
-from dropfoot.tuning import STUDY_OPTIMA
+from dropfoot.model.parameters import MUSCLE, make_params
+from dropfoot.sim.evaluation import evaluate
+from dropfoot.studies.executor import LocalExecutor
+from dropfoot.studies.study import fatigue_plateau, fitted_change
+from dropfoot.studies.tuning import STUDY_OPTIMA
 
 CYCLES = 60
 """The paper's horizon (Figs. 8-9)."""

@@ -1,6 +1,6 @@
 """Backend parity: every public equation and every subsystem agrees on MATH, NUMPY and casadi.
 
-The functions are discovered from each ``dropfoot.equations.*`` module's ``__all__`` (and a
+The functions are discovered from each ``dropfoot.model.equations.*`` module's ``__all__`` (and a
 guard test checks that no public function is missing from ``__all__``), so a new equation cannot
 skip this file: if its arguments have no sampler below, its parity case fails and says so.
 
@@ -26,10 +26,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-import dropfoot.equations as equations_pkg
-from dropfoot.backend import MATH, NUMPY, casadi_ops
-from dropfoot.parameters import ANKLE, MUSCLE, PAM_VALVE, make_params
-from dropfoot.subsystems import SUBSYSTEMS
+import dropfoot.model.equations as equations_pkg
+from dropfoot.model.backend import MATH, NUMPY, casadi_ops
+from dropfoot.model.parameters import ANKLE, MUSCLE, PAM_VALVE, make_params
+from dropfoot.model.subsystems import SUBSYSTEMS
 
 N_POINTS = 24
 RTOL = 1e-12
@@ -173,7 +173,7 @@ class _Case:
 
     def __init__(self, module_short, name):
         assert module_short in MODULE_TABLE, (
-            f"module dropfoot.equations.{module_short} has no entry in MODULE_TABLE of "
+            f"module dropfoot.model.equations.{module_short} has no entry in MODULE_TABLE of "
             f"tests/test_parity.py: say which parameter table its functions read")
         self.func = _function(module_short, name)
         self.variables, self.takes_p, self.takes_ops = _split_signature(self.func)

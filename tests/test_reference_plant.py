@@ -1,6 +1,6 @@
-"""The monolithic reference simulator of the coupled plant (dropfoot.reference.simulate_plant).
+"""The monolithic reference simulator of the coupled plant (dropfoot.sim.reference.simulate_plant).
 
-Steady states are compared with the static balance of dropfoot.statics and with closed forms of
+Steady states are compared with the static balance of dropfoot.model.statics and with closed forms of
 the equations, not with numbers taken from earlier runs.
 
 Tolerances of the runs: the default rtol = atol = 1e-10 makes the multi-second runs below take
@@ -16,11 +16,11 @@ import math
 import numpy as np
 import pytest
 
-from dropfoot.backend import MATH
-from dropfoot.equations import ankle, muscle, pam
-from dropfoot.parameters import ParameterError
-from dropfoot.reference import PlantControl, plant_params, simulate_plant
-from dropfoot.statics import pam_static_torque, static_equilibrium
+from dropfoot.model.backend import MATH
+from dropfoot.model.equations import ankle, muscle, pam
+from dropfoot.model.parameters import ParameterError
+from dropfoot.model.statics import pam_static_torque, static_equilibrium
+from dropfoot.sim.reference import PlantControl, plant_params, simulate_plant
 
 TOL = dict(rtol=1e-8, atol=1e-8)
 

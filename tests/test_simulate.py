@@ -17,17 +17,23 @@ import pandas as pd
 import pytest
 
 from cosim.results import read_csv
-from dropfoot import simulate
-from dropfoot.cli import build_parser, main
-from dropfoot.metrics import cycle_cost
-from dropfoot.parameters import GAIT, make_params
-from dropfoot.simulate import (SettingsError, SimulationSettings, parse_settings,
-                               run_simulation, write_outputs)
+from dropfoot.cli.app import build_parser, main
+from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.sim import cosimulation as simulate
+from dropfoot.sim.cosimulation import (
+    SettingsError,
+    SimulationSettings,
+    parse_settings,
+    run_simulation,
+    write_outputs,
+)
+from dropfoot.sim.metrics import cycle_cost
 
 SCRIPT = Path(sys.executable).parent / "dropfoot"
 GAIT_DEFAULTS = make_params(GAIT)
 CYCLES = 3
-DATA_FILES = ("timeseries.csv", "cycles.csv", "summary.json", "SystemStructure.ssd")
+DATA_FILES = ("timeseries.csv", "timeseries.units.json", "cycles.csv", "summary.json",
+              "SystemStructure.ssd")
 PNG_FILES = ("fig7_tracking.png", "fig8_accuracy.png", "fig9_fatigue.png", "actuation.png")
 SUMMARY_KEYS = {"J", "J_tracking", "J_fatigue", "J_pressure", "J_definition", "accuracy_mean",
                 "accuracy_first", "accuracy_last", "fatigue_final", "constraint_violations",
@@ -157,7 +163,7 @@ def test_summary_cost_agrees_with_cycle_cost_recomputed_from_the_csv(hybrid_cli)
 def test_accuracy_and_fatigue_follow_their_definitions(hybrid_cli):
     """Eq. (23) on a cycle's swing samples with theta_base the first of them; fatigue is
     1 - fitness at the cycle's end."""
-    from dropfoot.metrics import tracking_accuracy
+    from dropfoot.sim.metrics import tracking_accuracy
 
     folder = hybrid_cli[3]
     df = read_csv(folder / "timeseries.csv")
@@ -348,7 +354,7 @@ def test_write_outputs_replaces_only_its_own_files(runs, tmp_path):
 
 
 def test_a_failed_write_leaves_nothing_behind(runs, tmp_path, monkeypatch):
-    from dropfoot import plots
+    from dropfoot.io import plots
 
     def broken(*args, **kwargs):
         raise OSError(28, "No space left on device")

@@ -18,8 +18,8 @@ from cosim.master import Master
 from cosim.results import read_csv
 from cosim.ssp import ANNOTATION_NS, NSMAP, Experiment, read_ssd, write_ssd
 from cosim.ssp_archive import SSD_NAME, extract_ssp, open_ssp, write_ssp
-from dropfoot.cli import main
-from dropfoot.ssp_export import export_orthosis_ssp
+from dropfoot.cli.app import main
+from dropfoot.sim.ssp_export import export_orthosis_ssp
 
 SCHEMA = Path(fmpy.__file__).parent / "ssp" / "schema" / "SystemStructureDescription.xsd"
 NS = {**NSMAP, **ANNOTATION_NS}
@@ -93,7 +93,7 @@ def test_our_master_runs_the_archive_as_dropfoot_simulate_does(archive, fmu_dir,
     """The archive's system, at its own step and stop time, gives the ankle angle of the
     co-simulation that `dropfoot simulate` runs (controller at 40 Hz there, at the base step
     with its own zero-order hold here)."""
-    from dropfoot.simulate import SimulationSettings, run_simulation
+    from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
 
     rc = main(["run-ssp", str(archive), "--out", str(tmp_path / "run")])
     assert rc == 0

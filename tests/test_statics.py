@@ -1,4 +1,4 @@
-"""Static torque balance and the Section 4.1 PAM sizing check (dropfoot.statics).
+"""Static torque balance and the Section 4.1 PAM sizing check (dropfoot.model.statics).
 
 Numbers used here come from the paper (9 mm PAM diameter, the -15..5 deg band, 600 kPa) or from
 the parameter tables; every other expectation is a physical property (monotonicity, balance,
@@ -12,11 +12,25 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from dropfoot.backend import MATH
-from dropfoot.equations import ankle, pam
-from dropfoot.parameters import ANKLE, PAM_VALVE, ParameterError, defaults, make_params
-from dropfoot.statics import (BAND_HIGH, BAND_LOW, P_MAX, check_pam_size, equilibrium_curve,
-                              minimal_pam_radius, pam_static_torque, static_equilibrium)
+from dropfoot.model.backend import MATH
+from dropfoot.model.equations import ankle, pam
+from dropfoot.model.parameters import (
+    ANKLE,
+    PAM_VALVE,
+    ParameterError,
+    defaults,
+    make_params,
+)
+from dropfoot.model.statics import (
+    BAND_HIGH,
+    BAND_LOW,
+    P_MAX,
+    check_pam_size,
+    equilibrium_curve,
+    minimal_pam_radius,
+    pam_static_torque,
+    static_equilibrium,
+)
 
 BAND_ANGLES = np.radians(np.linspace(-15.0, 5.0, 41))
 

@@ -14,10 +14,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dropfoot import cli
-from dropfoot.parameters import GAIT, MUSCLE, make_params
-from dropfoot.study import (FIGURE_FILES, PARAMETER_COLUMNS, PLATEAU_WINDOW, STUDY_COLUMNS,
-                            add_study_parser, fatigue_plateau, paper_parameters)
+from dropfoot.cli import app as cli
+from dropfoot.cli.study import add_study_parser
+from dropfoot.model.parameters import GAIT, MUSCLE, make_params
+from dropfoot.studies.study import (
+    FIGURE_FILES,
+    PARAMETER_COLUMNS,
+    PLATEAU_WINDOW,
+    STUDY_COLUMNS,
+    fatigue_plateau,
+    paper_parameters,
+)
 
 F_MIN = next(p.default for p in MUSCLE if p.name == "f_min")
 REQUIRED = ("controller", "J", "accuracy_mean", "accuracy_first", "accuracy_last",
@@ -27,7 +34,7 @@ OWN = {"fes": ("kp", "ki", "kd"), "pam": ("t_pc", "t_pr"), "hybrid": PARAMETER_C
 
 def _with_study(original):
     """``build_parser`` with the ``study`` subcommand registered (whether or not the CLI wires
-    it in itself), so that the tests go through the real entry point ``dropfoot.cli.main``."""
+    it in itself), so that the tests go through the real entry point ``dropfoot.cli.app.main``."""
     def build_parser():
         parser = original()
         sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
@@ -237,9 +244,9 @@ def test_linear_rise_cannot_be_extrapolated_and_short_runs_are_not_judged():
 def test_hybrid_is_optimised_last_and_seeded_with_the_other_settings(monkeypatch):
     """obtain_parameters runs FES and PAM first whatever the order asked, hands their settings
     to the hybrid search as starts, says so in the source, and returns the order asked."""
-    import dropfoot.tuning as tuning
-    from dropfoot.study import obtain_parameters
-    from dropfoot.tuning import OptimizationResult
+    import dropfoot.studies.tuning as tuning
+    from dropfoot.studies.study import obtain_parameters
+    from dropfoot.studies.tuning import OptimizationResult
 
     calls = []
 

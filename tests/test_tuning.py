@@ -6,8 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from dropfoot.executor import LocalExecutor
-from dropfoot.tuning import TABLE5, Task, evaluate_task, hybrid_starts, optimize, sweep
+from dropfoot.studies.executor import LocalExecutor
+from dropfoot.studies.tuning import (
+    TABLE5,
+    Task,
+    evaluate_task,
+    hybrid_starts,
+    optimize,
+    sweep,
+)
 
 
 @pytest.fixture(scope="module")

@@ -15,9 +15,10 @@ from xml.etree import ElementTree as ET
 
 import pytest
 
-from cosim.contracts import CONTRACTS
+from dropfoot.cli.validate import add_parser
 from dropfoot.fmi.build import ALL_FMUS, FMU_RUNTIME_PACKAGES, REQUIREMENTS_FILE
-from dropfoot.fmi.validate import add_parser, validate, validate_fmu
+from dropfoot.system.contracts import CONTRACTS
+from dropfoot.system.validate import validate, validate_fmu
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = [s.name for s in ALL_FMUS]
@@ -278,7 +279,7 @@ def test_command_as_role(fmu_dir, capsys):
 
 def test_command_missing_file_is_a_user_error(tmp_path):
     """A path that is no file is the user's mistake (exit code 2 through the CLI)."""
-    from dropfoot.cli import UserError
+    from dropfoot.errors import UserError
 
     args = _args(str(tmp_path / "nowhere.fmu"))
     with pytest.raises(UserError, match="no such FMU file: .*nowhere.fmu"):
@@ -287,7 +288,7 @@ def test_command_missing_file_is_a_user_error(tmp_path):
 
 def test_registering_the_command_loads_no_fmpy():
     """Every `dropfoot` command builds the whole parser: `validate` must not make them load fmpy."""
-    code = ("import argparse, sys; from dropfoot.fmi.validate import add_parser; "
+    code = ("import argparse, sys; from dropfoot.cli.validate import add_parser; "
             "add_parser(argparse.ArgumentParser().add_subparsers()); "
             "print(sorted({'cosim', 'fmpy'} & set(sys.modules)))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
@@ -295,7 +296,7 @@ def test_registering_the_command_loads_no_fmpy():
 
 
 def test_unknown_role_is_refused():
-    """`--as` accepts the roles of cosim.contracts only."""
+    """`--as` accepts the roles of dropfoot.system.contracts only."""
     with pytest.raises(SystemExit):
         _args("x.fmu", "--as", "stimulator")
 
@@ -363,6 +364,17 @@ def test_bundled_code_imports_only_the_listed_packages(fmu_dir, name):
     distributions = packages_distributions()
     used = {d.lower() for module in json.loads(done.stdout) for d in distributions[module]}
     assert used == set(FMU_RUNTIME_PACKAGES)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_bundle_holds_only_the_fmu_layers(fmu_dir, name):
+    """An FMU bundles the model, the control laws and the slaves: no simulator, study or CLI."""
+    from dropfoot.fmi.build import FMU_PACKAGE_PARTS
+
+    with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as zf:
+        parts = {n.split("/")[2] for n in zf.namelist()
+                 if n.startswith("resources/dropfoot/") and n.count("/") >= 2 and n.split("/")[2]}
+    assert parts == set(FMU_PACKAGE_PARTS)
 
 
 def test_pip_accepts_the_requirements_file(fmu_dir, tmp_path):

@@ -36,9 +36,9 @@ from xml.dom import minidom
 from xml.etree import ElementTree as ET
 
 import dropfoot
+from cosim.files import replaced_atomically
 from dropfoot._version import __version__
-from dropfoot.files import replaced_atomically
-from dropfoot.units import unit_def
+from dropfoot.model.units import unit_def
 
 __all__ = ["FmuSource", "PLANT_FMUS", "ENVIRONMENT_FMUS", "CONTROLLER_FMUS", "ALL_FMUS",
            "build_fmu", "build_all", "patch_model_description", "project_root_fmus",
@@ -58,36 +58,53 @@ def project_root_fmus() -> Path:
 @dataclass(frozen=True)
 class FmuSource:
     """One FMU to build: output file stem, script path relative to ``fmus/``, its subsystem and
-    its role in the system (a key of :data:`cosim.contracts.CONTRACTS`)."""
+    its role in the system (a key of :data:`dropfoot.system.contracts.CONTRACTS`)."""
 
     name: str
     script: str
     subsystem: str
-    """``module:attribute`` of the :class:`~dropfoot.subsystems.Subsystem` (for the unit table)."""
+    """``module:attribute`` of the :class:`~dropfoot.model.subsystems.Subsystem` (for the unit table)."""
     role: str | None = None
     """``None`` for an FMU that fills no slot of the system (test FMUs)."""
 
 
 PLANT_FMUS: tuple[FmuSource, ...] = (
-    FmuSource("muscle", "muscle/dropfoot_muscle_fmu.py", "dropfoot.subsystems:MUSCLE_SUBSYSTEM",
+    FmuSource("muscle", "muscle/dropfoot_muscle_fmu.py", "dropfoot.model.subsystems:MUSCLE_SUBSYSTEM",
               "muscle"),
     FmuSource("pam_valve", "pam_valve/dropfoot_pam_valve_fmu.py",
-              "dropfoot.subsystems:PAM_VALVE_SUBSYSTEM", "pam_valve"),
-    FmuSource("ankle", "ankle/dropfoot_ankle_fmu.py", "dropfoot.subsystems:ANKLE_SUBSYSTEM",
+              "dropfoot.model.subsystems:PAM_VALVE_SUBSYSTEM", "pam_valve"),
+    FmuSource("ankle", "ankle/dropfoot_ankle_fmu.py", "dropfoot.model.subsystems:ANKLE_SUBSYSTEM",
               "ankle"),
 )
 ENVIRONMENT_FMUS: tuple[FmuSource, ...] = (
-    FmuSource("gait", "gait/dropfoot_gait_fmu.py", "dropfoot.environment:GAIT_SPEC", "gait"),
+    FmuSource("gait", "gait/dropfoot_gait_fmu.py", "dropfoot.model.gait_environment:GAIT_SPEC", "gait"),
 )
 CONTROLLER_FMUS: tuple[FmuSource, ...] = tuple(
     FmuSource(f"controller_{n}", f"controller/dropfoot_controller_{n}_fmu.py",
-              f"dropfoot.controllers:{n.upper()}_SPEC", "controller")
+              f"dropfoot.control.laws:{n.upper()}_SPEC", "controller")
     for n in ("hybrid", "fes", "pam", "none"))
 ALL_FMUS = PLANT_FMUS + ENVIRONMENT_FMUS + CONTROLLER_FMUS
 
 
+def code_hash() -> str:
+    """First 12 hex digits of the sha256 of the code an FMU bundles (every ``.py`` and data
+    file of the package, and the FMU scripts), in a fixed order: two trees with the same hash
+    build the same FMUs, whatever git says."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for root in (PACKAGE_DIR, project_root_fmus()):
+        for path in sorted(root.rglob("*")):
+            if path.is_file() and path.suffix in {".py", ".csv"} and "__pycache__" not in path.parts:
+                digest.update(str(path.relative_to(root.parent)).encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
 def source_commit() -> str:
-    """Git commit of the checkout being built (``unknown`` outside a git work tree)."""
+    """Git commit of the checkout being built (``unknown`` outside a git work tree) and, when
+    the tree has uncommitted changes, ``-dirty-<code hash>``: FMUs built from a dirty tree are
+    stale as soon as the code changes again (:func:`code_hash`)."""
     import subprocess
 
     def run(*args: str) -> str:
@@ -96,9 +113,10 @@ def source_commit() -> str:
 
     try:
         commit = run("rev-parse", "HEAD")
-        return commit + ("-dirty" if run("status", "--porcelain") else "")
+        dirty = bool(run("status", "--porcelain"))
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
+        return f"unknown-{code_hash()}"
+    return commit + (f"-dirty-{code_hash()}" if dirty else "")
 
 
 def _load(path: str):
@@ -124,23 +142,27 @@ def subsystem_starts(subsystem) -> dict[str, float]:
     return starts
 
 
+DEFAULT_MACRO_STEP = 1e-3
+"""The master's default macro step [s] (``dropfoot simulate --base-step``), which every FMU's
+``DefaultExperiment`` declares unless the FMU samples at a period of its own."""
+
+
 def default_experiment(subsystem) -> dict[str, float]:
     """``DefaultExperiment`` attributes of an FMU spec: one gait cycle from t = 0.
 
     The step is the one the FMU is meant to run at: a spec with a ``sample_period`` parameter
     (the controllers, 40 Hz) runs at that period, every other at the master's default macro step.
     """
-    from dropfoot.parameters import GAIT, defaults
-    from dropfoot.simulate import SimulationSettings
+    from dropfoot.model.parameters import GAIT, defaults
 
     own = defaults(subsystem.parameters)
-    step = own.get("sample_period", SimulationSettings.base_step)
+    step = own.get("sample_period", DEFAULT_MACRO_STEP)
     return {"startTime": 0.0, "stopTime": defaults(GAIT)["cycle_period"], "stepSize": step}
 
 
 FMU_RUNTIME_PACKAGES: tuple[str, ...] = ("numpy",)
-"""Distributions the code bundled in an FMU imports at run time (``dropfoot.backend`` and
-``dropfoot.gait`` import numpy); tests/test_validate.py runs every FMU's bundled code alone and
+"""Distributions the code bundled in an FMU imports at run time (``dropfoot.model.backend`` and
+``dropfoot.model.gait`` import numpy); tests/test_validate.py runs every FMU's bundled code alone and
 checks that it imports nothing else."""
 
 REQUIREMENTS_FILE = "requirements.txt"
@@ -285,6 +307,26 @@ def _rewrite_zip_member(fmu: Path, member: str, data: bytes) -> None:
     os.replace(tmp, fmu)
 
 
+FMU_PACKAGE_PARTS = ("__init__.py", "_version.py", "errors.py", "model", "control", "fmi")
+"""What of the package an FMU bundles: the layers its script imports (the model, the control
+laws, the slaves), never the simulators, studies or command line (tests check that the bundle
+runs alone)."""
+
+
+def _runtime_package(tmp: Path) -> Path:
+    """A copy of the package holding only :data:`FMU_PACKAGE_PARTS`, under ``tmp``."""
+    target = tmp / "bundle" / "dropfoot"
+    target.mkdir(parents=True)
+    skip = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for part in FMU_PACKAGE_PARTS:
+        source = PACKAGE_DIR / part
+        if source.is_dir():
+            shutil.copytree(source, target / part, ignore=skip)
+        else:
+            shutil.copy2(source, target / part)
+    return target
+
+
 def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, str | None]],
               extra_project_files: Iterable[Path] = (), commit: str | None = None,
               dependencies: Mapping[str, Sequence[str]] | None = None,
@@ -307,7 +349,8 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
         with contextlib.redirect_stdout(io.StringIO()):
             built = FmuBuilder.build_FMU(
                 script, dest=tmp,
-                project_files=[PACKAGE_DIR, requirements, *extra_project_files],
+                project_files=[_runtime_package(Path(tmp)), requirements,
+                               *extra_project_files],
                 canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         built = Path(built)
         with zipfile.ZipFile(built) as zf:

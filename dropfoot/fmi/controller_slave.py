@@ -1,10 +1,10 @@
-"""FMU adapter of the controllers (:mod:`dropfoot.controllers`): a sampled, zero-order-hold
+"""FMU adapter of the controllers (:mod:`dropfoot.control.laws`): a sampled, zero-order-hold
 controller.
 
 Samples are taken at the instants ``t_k = k * sample_period`` (``k`` an integer; a time within
 :data:`SAMPLE_TOLERANCE`, a fraction of the period, of ``t_k`` is that instant, so 25 steps of
 0.001 s summed still hit it). Sample ``k`` computes its commands
-(:func:`~dropfoot.controllers.controller_sample` over ``[t_k, t_k + sample_period)``) from the
+(:func:`~dropfoot.control.laws.controller_sample` over ``[t_k, t_k + sample_period)``) from the
 inputs set at ``t_k`` and the PID state left by sample ``k - 1``, and advances the PID state by
 one sample period.
 
@@ -44,8 +44,12 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
-from dropfoot.control import PidState
-from dropfoot.controllers import ControllerSpec, controller_consistency, controller_sample
+from dropfoot.control.laws import (
+    ControllerSpec,
+    controller_consistency,
+    controller_sample,
+)
+from dropfoot.control.pid import PidState
 from dropfoot.fmi.slave import TableSlave
 
 __all__ = ["ControllerSlave", "SAMPLE_TOLERANCE", "sample_at", "first_sample_from"]

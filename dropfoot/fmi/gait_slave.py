@@ -1,9 +1,14 @@
-"""FMU adapter of the gait environment (:mod:`dropfoot.environment`)."""
+"""FMU adapter of the gait environment (:mod:`dropfoot.model.gait_environment`)."""
 from __future__ import annotations
 
-from dropfoot.environment import (GAIT_SPEC, gait_advance, gait_consistency, gait_initial_state,
-                                  gait_outputs)
 from dropfoot.fmi.slave import TableSlave
+from dropfoot.model.gait_environment import (
+    GAIT_SPEC,
+    gait_advance,
+    gait_consistency,
+    gait_initial_state,
+    gait_outputs,
+)
 
 __all__ = ["GaitSlave"]
 

@@ -3,7 +3,7 @@
 :class:`TableSlave` holds what every FMU of the project shares. It
 
 * registers every parameter of the FMU's table (start = the default from
-  :mod:`dropfoot.parameters`), every input and output, and every internal state as a ``local``
+  :mod:`dropfoot.model.parameters`), every input and output, and every internal state as a ``local``
   variable (``state.<name>``), so that get/set FMU state saves and restores all of it;
 * evaluates outputs from the current state and inputs when they are read (direct feedthrough,
   declared in ``ModelStructure``), cached until an input or a state changes;
@@ -12,7 +12,7 @@
   Python exception as fmi2Fatal), so no NaN ever reaches an output;
 * discards a step (fmi2Discard, with a logged reason) whose inputs are not finite.
 
-:class:`SubsystemSlave` integrates a continuous :class:`~dropfoot.subsystems.Subsystem` with
+:class:`SubsystemSlave` integrates a continuous :class:`~dropfoot.model.subsystems.Subsystem` with
 classical RK4 in equal substeps no longer than its ``max_substep`` parameter, inputs held over
 the communication step. The gait environment and the controllers have slaves of their own in
 :mod:`dropfoot.fmi.gait_slave` and :mod:`dropfoot.fmi.controller_slave`.
@@ -27,10 +27,10 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
 from dropfoot._version import __version__
-from dropfoot.backend import MATH
 from dropfoot.fmi.integrate import rk4_step, substeps
-from dropfoot.parameters import check_ranges
-from dropfoot.subsystems import Subsystem
+from dropfoot.model.backend import MATH
+from dropfoot.model.parameters import check_ranges
+from dropfoot.model.subsystems import Subsystem
 
 __all__ = ["TableSlave", "SubsystemSlave", "STATE_PREFIX", "pin_script_namespace"]
 

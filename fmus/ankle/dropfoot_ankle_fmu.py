@@ -1,6 +1,6 @@
 """FMU script of the ankle-foot rigid body (built by ``dropfoot build``)."""
 from dropfoot.fmi.slave import SubsystemSlave, pin_script_namespace
-from dropfoot.subsystems import ANKLE_SUBSYSTEM
+from dropfoot.model.subsystems import ANKLE_SUBSYSTEM
 
 pin_script_namespace(globals())  # pythonfmu 0.7 workaround, see its docstring
 

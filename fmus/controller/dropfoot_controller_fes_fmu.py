@@ -1,5 +1,5 @@
 """FMU script of the 'fes' controller (built by ``dropfoot build``)."""
-from dropfoot.controllers import FES_SPEC
+from dropfoot.control.laws import FES_SPEC
 from dropfoot.fmi.controller_slave import ControllerSlave
 from dropfoot.fmi.slave import pin_script_namespace
 
@@ -7,6 +7,6 @@ pin_script_namespace(globals())  # pythonfmu 0.7 workaround, see its docstring
 
 
 class DropfootControllerFes(ControllerSlave):
-    """Controller FMU 'fes': see dropfoot.controllers."""
+    """Controller FMU 'fes': see dropfoot.control.laws."""
 
     spec = FES_SPEC

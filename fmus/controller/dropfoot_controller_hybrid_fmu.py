@@ -1,5 +1,5 @@
 """FMU script of the 'hybrid' controller (built by ``dropfoot build``)."""
-from dropfoot.controllers import HYBRID_SPEC
+from dropfoot.control.laws import HYBRID_SPEC
 from dropfoot.fmi.controller_slave import ControllerSlave
 from dropfoot.fmi.slave import pin_script_namespace
 
@@ -7,6 +7,6 @@ pin_script_namespace(globals())  # pythonfmu 0.7 workaround, see its docstring
 
 
 class DropfootControllerHybrid(ControllerSlave):
-    """Controller FMU 'hybrid': see dropfoot.controllers."""
+    """Controller FMU 'hybrid': see dropfoot.control.laws."""
 
     spec = HYBRID_SPEC

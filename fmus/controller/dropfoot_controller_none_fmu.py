@@ -1,5 +1,5 @@
 """FMU script of the 'none' controller (built by ``dropfoot build``)."""
-from dropfoot.controllers import NONE_SPEC
+from dropfoot.control.laws import NONE_SPEC
 from dropfoot.fmi.controller_slave import ControllerSlave
 from dropfoot.fmi.slave import pin_script_namespace
 
@@ -7,6 +7,6 @@ pin_script_namespace(globals())  # pythonfmu 0.7 workaround, see its docstring
 
 
 class DropfootControllerNone(ControllerSlave):
-    """Controller FMU 'none': see dropfoot.controllers."""
+    """Controller FMU 'none': see dropfoot.control.laws."""
 
     spec = NONE_SPEC

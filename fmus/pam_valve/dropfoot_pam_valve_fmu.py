@@ -1,6 +1,6 @@
 """FMU script of the pneumatic artificial muscle with its two valves (built by ``dropfoot build``)."""
 from dropfoot.fmi.slave import SubsystemSlave, pin_script_namespace
-from dropfoot.subsystems import PAM_VALVE_SUBSYSTEM
+from dropfoot.model.subsystems import PAM_VALVE_SUBSYSTEM
 
 pin_script_namespace(globals())  # pythonfmu 0.7 workaround, see its docstring
 

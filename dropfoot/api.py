@@ -1,0 +1,186 @@
+"""The Python API: what a notebook user calls. The command line is a thin layer over it.
+
+>>> import dropfoot
+>>> run = dropfoot.simulate(dropfoot.Scenario("hybrid", cycles=2))   # doctest: +SKIP
+>>> run.summary["J"], run.cycles["accuracy"].tolist()                  # doctest: +SKIP
+
+Every function takes a :class:`~dropfoot.system.scenario.Scenario` (or builds one from a
+controller name) and returns an object, never prints.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Literal, Mapping, Sequence
+
+import pandas as pd
+
+from dropfoot.system.scenario import Scenario
+
+__all__ = ["Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu"]
+
+DEFAULT_FMU_DIR = Path("build/fmus")
+
+
+@dataclass
+class Run:
+    """A co-simulated run: its time series, one row per gait cycle, and the summary.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        What ran.
+    timeseries : pandas.DataFrame
+        ``time`` and ``<instance>.<variable>`` columns (SI units, ``timeseries.attrs["units"]``).
+    cycles : pandas.DataFrame
+        Per cycle: ``accuracy`` (eq. 23, %), ``fatigue``, ``J`` and its three terms (eq. 20),
+        peaks and violations of eq. (18).
+    summary : dict
+        What ``summary.json`` holds: J (mean per cycle), accuracies, fatigue, timings, settings.
+    """
+
+    scenario: Scenario
+    timeseries: pd.DataFrame
+    cycles: pd.DataFrame
+    summary: dict[str, Any]
+    _run: Any = field(repr=False, default=None)
+
+    @property
+    def J(self) -> float:
+        """Mean per-cycle cost of eq. (20)."""
+        return float(self.summary["J"])
+
+    def write(self, out_dir: Path | str) -> list[Path]:
+        """Write ``timeseries.csv`` (+ ``timeseries.units.json``), ``cycles.csv``,
+        ``summary.json``, the figures and ``SystemStructure.ssd`` into ``out_dir``; staged,
+        so a failure leaves nothing half-written. Returns the files written."""
+        from dropfoot.sim.cosimulation import write_outputs
+
+        return write_outputs(self._run, out_dir)
+
+
+def _scenario(scenario: Scenario | str, cycles: int | None) -> Scenario:
+    if isinstance(scenario, str):
+        return Scenario(scenario, cycles=60 if cycles is None else cycles)
+    return scenario if cycles is None else scenario.with_cycles(cycles)
+
+
+def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
+             base_step: float | None = None, record_interval: float = 5e-3,
+             algorithm: Literal["jacobi", "gauss-seidel"] = "jacobi",
+             fmu_dir: Path | str = DEFAULT_FMU_DIR,
+             progress: Callable[[float], None] | None = None) -> Run:
+    """Co-simulate the orthosis of ``scenario`` with its FMUs and score every gait cycle.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        What to run; a controller name is ``Scenario(name)`` (Table 3 settings, 60 cycles).
+    cycles : int, optional
+        Override the scenario's number of gait cycles.
+    base_step : float, optional
+        Macro step of the master [s] (default: the FMUs' DefaultExperiment step, 1 ms).
+    record_interval : float
+        Recording interval [s], a multiple of ``base_step``.
+    algorithm : {"jacobi", "gauss-seidel"}
+        Master algorithm.
+    fmu_dir : path
+        Folder of the FMUs; they are built there if missing or built from other code.
+    progress : callable, optional
+        Called with the simulated time [s] after every recorded sample.
+
+    Returns
+    -------
+    Run
+
+    Raises
+    ------
+    dropfoot.errors.SettingsError, dropfoot.errors.ParameterError
+        Bad settings or parameters (each named, with the allowed range).
+    cosim.errors.CosimError
+        An FMU failed during the run.
+    """
+    from dropfoot.fmi.build import DEFAULT_MACRO_STEP
+    from dropfoot.sim.cosimulation import SimulationSettings, ensure_fmus, run_simulation
+
+    scenario = _scenario(scenario, cycles)
+    settings = SimulationSettings(
+        controller=scenario.controller, cycles=scenario.cycles,
+        base_step=DEFAULT_MACRO_STEP if base_step is None else base_step,
+        record_interval=record_interval, algorithm=algorithm, parameters=scenario.overrides())
+    ensure_fmus(fmu_dir)
+    result = run_simulation(settings, fmu_dir, progress=progress)
+    return Run(scenario, result.timeseries, result.cycles, result.summary, result)
+
+
+def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
+             engine: Literal["reference", "cosim"] = "reference",
+             fmu_dir: Path | str = DEFAULT_FMU_DIR) -> Any:
+    """Score a scenario's controller setting over its gait cycles on either engine.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        One of our controllers (``hybrid``, ``fes``, ``pam``, ``none``) with its overrides.
+    engine : {"reference", "cosim"}
+        The monolithic reference (scipy, tight tolerances) or the FMU co-simulation.
+
+    Returns
+    -------
+    dropfoot.sim.evaluation.Evaluation
+        ``.J``, ``.accuracy_mean`` and ``.cycles`` (one row per cycle).
+    """
+    from dropfoot.errors import SettingsError
+    from dropfoot.sim.evaluation import evaluate as run_evaluation
+
+    scenario = _scenario(scenario, cycles)
+    if scenario.controller_name is None:
+        raise SettingsError("evaluate scores our controllers only; co-simulate a third-party "
+                            "controller FMU with dropfoot.simulate")
+    overrides = scenario.overrides()
+    plant = {c: overrides[c] for c in ("muscle", "pam_valve", "ankle") if c in overrides}
+    return run_evaluation(scenario.controller_name, scenario.cycles,
+                          controller_params=overrides.get("controller"), plant=plant or None,
+                          gait=overrides.get("gait"), engine=engine, fmu_dir=fmu_dir)
+
+
+def optimize(controller: str = "hybrid", *, cycles: int = 3, popsize: int = 6,
+             maxiter: int = 8, seed: int = 1, starts: Sequence[Mapping[str, float]] = (),
+             fixed: Mapping[str, float] | None = None, executor: Any = None,
+             progress: Callable[[int, int], None] | None = None) -> Any:
+    """Minimise the mean per-cycle J of eq. (20) over a controller's tunable parameters.
+
+    Differential evolution (seeded) then a Nelder-Mead polish, on the monolithic reference;
+    see :func:`dropfoot.studies.tuning.optimize` for every setting.
+
+    Returns
+    -------
+    dropfoot.studies.tuning.OptimizationResult
+        ``.parameters``, ``.J``, ``.accuracy_mean``, ``.evaluations``.
+    """
+    from dropfoot.studies.tuning import optimize as run_optimize
+
+    return run_optimize(controller, cycles, executor=executor, starts=starts, popsize=popsize,
+                        maxiter=maxiter, seed=seed, fixed=fixed, progress=progress)
+
+
+def build_fmus(out_dir: Path | str = DEFAULT_FMU_DIR) -> list[Path]:
+    """Build every FMU of this checkout (plant, gait, the four controllers) into ``out_dir``;
+    returns their paths."""
+    from dropfoot.fmi.build import build_all
+
+    return build_all(out_dir)
+
+
+def validate_fmu(path: Path | str, role: str | None = None) -> Any:
+    """Check any FMU against the FMI 2.0 rules and, when its role is known (or given:
+    ``"controller"``, ``"muscle"``, ...), our interface contract.
+
+    Returns
+    -------
+    dropfoot.system.validate.Report
+        ``.ok``, ``.role`` and ``.problems`` (each with ``.check`` and ``.message``).
+    """
+    from dropfoot.system.validate import validate
+
+    return validate(path, role)

@@ -1,0 +1,27 @@
+"""How the command line reports an error: on one line."""
+from __future__ import annotations
+
+from dropfoot.errors import UserError
+
+__all__ = ["UserError", "one_line"]
+
+
+def one_line(exc: BaseException) -> str:
+    """An error message folded onto one line: wiring problems, the FMU log lines of a failed
+    co-simulation (the last three that are not ``[ok]``), or every problem of a
+    :class:`ParameterError`."""
+    from cosim.errors import (  # cosim imports nothing of dropfoot
+        CosimError,
+        WiringError,
+    )
+
+    if isinstance(exc, WiringError):
+        return f"{len(exc.problems)} wiring problem(s): " + "; ".join(exc.problems)
+    if isinstance(exc, CosimError):
+        head = str(exc).splitlines()[0]
+        errors = [line for line in exc.log if not line.startswith("[ok]")]
+        return head + (f"; FMU log: {' | '.join(errors[-3:])}" if errors else "")
+    problems = getattr(exc, "problems", None)
+    if problems:
+        return "; ".join(problems)
+    return " ".join(str(exc).split())

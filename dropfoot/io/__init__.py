@@ -1,0 +1,1 @@
+"""Outputs: run folders, CSV/JSON writers, figures, progress reporting and generated docs."""

@@ -1,0 +1,3 @@
+"""The model: numeric backends, units, parameters with provenance, the equations (written once),
+the subsystems assembled from them, the gait (normative curve, contact law, cycle timing) and the
+statics of the PAM sizing (§4.1). Imports nothing from the rest of the package."""

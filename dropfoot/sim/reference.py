@@ -1,0 +1,249 @@
+"""Monolithic reference simulator: the coupled plant as one ODE, solved by scipy at tight tolerance.
+
+It evaluates the same :mod:`dropfoot.model.subsystems` (hence the same equations) as the FMUs but with
+every state in a single ``solve_ivp`` call, so there is no co-simulation coupling error: it is the
+ground truth for the tests. Two entry points:
+
+* :func:`simulate_subsystem` drives one subsystem with inputs held piecewise constant over a time
+  grid, exactly the inputs a co-simulation master gives an FMU;
+* :func:`simulate_plant` couples muscle, PAM/valves and ankle (FES and PAM torques feed the
+  ankle; the ankle angle feeds both actuators) under a control law ``control(t, signals)``,
+  optionally sampled and held every ``control_period`` as a digital controller is.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from dropfoot.model.backend import MATH
+from dropfoot.model.parameters import ParameterError, make_params
+from dropfoot.model.subsystems import (
+    ANKLE_SUBSYSTEM,
+    MUSCLE_SUBSYSTEM,
+    PAM_VALVE_SUBSYSTEM,
+    Subsystem,
+)
+
+__all__ = ["SimulationResult", "simulate_subsystem", "PlantControl", "plant_params",
+           "simulate_plant", "DEFAULT_RTOL", "DEFAULT_ATOL"]
+
+DEFAULT_RTOL = 1e-10
+DEFAULT_ATOL = 1e-10
+"""Tight default tolerances: the reference must be far more accurate than what it checks."""
+
+
+@dataclass
+class SimulationResult:
+    """Time series of a reference run: ``time`` and ``signals[name]`` arrays of equal length.
+
+    Signal names follow the co-simulation's ``<instance>.<variable>`` convention, e.g.
+    ``ankle.theta``, ``muscle.torque``, ``pam_valve.pressure``.
+    """
+
+    time: np.ndarray
+    signals: dict[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
+
+
+def _solve(rhs, t0: float, t1: float, x0, rtol: float, atol: float, method: str) -> np.ndarray:
+    sol = solve_ivp(rhs, (t0, t1), x0, method=method, rtol=rtol, atol=atol)
+    if not sol.success:
+        raise RuntimeError(f"reference integration failed on [{t0:g}, {t1:g}] s: {sol.message}")
+    return sol.y[:, -1]
+
+
+def simulate_subsystem(subsystem: Subsystem, times: np.ndarray, inputs: np.ndarray,
+                       params: Mapping[str, float] | SimpleNamespace | None = None, *,
+                       rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+                       method: str = "LSODA") -> SimulationResult:
+    """Integrate one subsystem with inputs held constant on each interval of ``times``.
+
+    Parameters
+    ----------
+    subsystem
+        One of :data:`dropfoot.model.subsystems.SUBSYSTEMS`.
+    times
+        Increasing grid ``t_0 < t_1 < ... < t_n`` [s].
+    inputs
+        Array ``(n, n_inputs)``: row ``k`` is applied on ``[t_k, t_{k+1})``, in the order of
+        ``subsystem.inputs``.
+    params
+        Parameter overrides (dict) or a ready namespace; defaults otherwise.
+
+    Returns
+    -------
+    SimulationResult
+        Outputs (and states, as ``state.<name>``) at every grid time, outputs evaluated with the
+        inputs of the interval that ends there, as an FMU reports them after ``do_step``.
+    """
+    p = params if isinstance(params, SimpleNamespace) else make_params(subsystem.parameters,
+                                                                       params)
+    times = np.asarray(times, dtype=float)
+    inputs = np.atleast_2d(np.asarray(inputs, dtype=float))
+    x = np.array(subsystem.initial_state(p), dtype=float)
+    outs = np.empty((len(times), len(subsystem.outputs)))
+    states = np.empty((len(times), len(subsystem.states)))
+    outs[0] = subsystem.output(list(x), list(inputs[0]), p, MATH)
+    states[0] = x
+    for k in range(len(times) - 1):
+        u = [float(v) for v in inputs[k]]
+        x = _solve(lambda t, y: subsystem.derivatives(list(y), u, p, MATH), times[k],
+                   times[k + 1], x, rtol, atol, method)
+        outs[k + 1] = subsystem.output(list(x), u, p, MATH)
+        states[k + 1] = x
+    signals = {f"{subsystem.name}.{s.name}": outs[:, i] for i, s in enumerate(subsystem.outputs)}
+    signals.update({f"{subsystem.name}.state.{s.name}": states[:, i]
+                    for i, s in enumerate(subsystem.states)})
+    return SimulationResult(times, signals)
+
+
+@dataclass(frozen=True)
+class PlantControl:
+    """Commands to the plant: stimulator, valves, and the external torque on the foot."""
+
+    pulse_width: float = 0.0
+    valve_inflate: float = 0.0
+    valve_exhaust: float = 0.0
+    torque_ext: float = 0.0
+
+
+ControlLaw = Callable[[float, Mapping[str, float]], PlantControl]
+"""``control(t, signals) -> PlantControl``; ``signals`` holds the plant outputs at ``t``."""
+
+Environment = Callable[[float, float, float], float]
+"""``environment(t, theta, theta_dot) -> torque`` [N.m]: an external moment evaluated inside the
+ODE at every instant (ground contact), unlike the sampled commands of the control law."""
+
+_PLANT = (MUSCLE_SUBSYSTEM, PAM_VALVE_SUBSYSTEM, ANKLE_SUBSYSTEM)
+
+
+def plant_params(overrides: Mapping[str, Mapping[str, float]] | None = None
+                 ) -> dict[str, SimpleNamespace]:
+    """Parameter namespaces of the three subsystems, ``{"muscle": ..., "pam_valve": ..., ...}``."""
+    overrides = overrides or {}
+    unknown = set(overrides) - {s.name for s in _PLANT}
+    if unknown:
+        raise KeyError(f"unknown subsystem(s) {sorted(unknown)}; known: muscle, pam_valve, ankle")
+    params = {s.name: make_params(s.parameters, overrides.get(s.name)) for s in _PLANT}
+    problems = [msg for s in _PLANT for msg in s.consistency(params[s.name], MATH)]
+    if problems:  # the same checks the FMUs make at initialisation
+        raise ParameterError(problems)
+    return params
+
+
+def _plant_outputs(xm, xp, xa, c: PlantControl, params) -> dict[str, float]:
+    theta, theta_dot = xa
+    m_out = MUSCLE_SUBSYSTEM.output(xm, [c.pulse_width, theta, theta_dot], params["muscle"], MATH)
+    p_out = PAM_VALVE_SUBSYSTEM.output(xp, [c.valve_inflate, c.valve_exhaust, theta, theta_dot],
+                                       params["pam_valve"], MATH)
+    signals = {f"muscle.{s.name}": v for s, v in zip(MUSCLE_SUBSYSTEM.outputs, m_out)}
+    signals.update({f"pam_valve.{s.name}": v for s, v in zip(PAM_VALVE_SUBSYSTEM.outputs, p_out)})
+    signals.update({"ankle.theta": theta, "ankle.theta_dot": theta_dot})
+    return signals
+
+
+def _split(y):
+    return list(y[0:3]), list(y[3:4]), list(y[4:6])
+
+
+def _plant_rhs(y, c: PlantControl, params, t: float = 0.0,
+               environment: "Environment | None" = None) -> list:
+    xm, xp, xa = _split(y)
+    theta, theta_dot = xa
+    torque_ext = c.torque_ext + (environment(t, theta, theta_dot) if environment else 0.0)
+    pm, pp, pa = params["muscle"], params["pam_valve"], params["ankle"]
+    torque_fes = MUSCLE_SUBSYSTEM.output(xm, [c.pulse_width, theta, theta_dot], pm, MATH)[0]
+    u_pam = [c.valve_inflate, c.valve_exhaust, theta, theta_dot]
+    torque_pam = PAM_VALVE_SUBSYSTEM.output(xp, u_pam, pp, MATH)[2]
+    return (MUSCLE_SUBSYSTEM.derivatives(xm, [c.pulse_width, theta, theta_dot], pm, MATH)
+            + PAM_VALVE_SUBSYSTEM.derivatives(xp, u_pam, pp, MATH)
+            + ANKLE_SUBSYSTEM.derivatives(xa, [torque_fes, torque_pam, torque_ext], pa, MATH))
+
+
+def simulate_plant(t_end: float, control: ControlLaw, *,
+                   params: Mapping[str, SimpleNamespace] | None = None,
+                   control_period: float | None = None, output_interval: float = 1e-2,
+                   environment: Environment | None = None, breaks: Sequence[float] = (),
+                   rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+                   method: str = "LSODA") -> SimulationResult:
+    """Simulate the coupled plant from its initial state to ``t_end``.
+
+    Parameters
+    ----------
+    t_end
+        End time [s].
+    control
+        Control law; evaluated continuously inside the ODE when ``control_period`` is None,
+        otherwise sampled at ``k * control_period`` and held (a digital controller).
+    params
+        From :func:`plant_params`; defaults otherwise.
+    control_period
+        Sampling period of the control law [s], e.g. 1/40 s for the 40 Hz stimulator.
+    output_interval
+        Spacing of the returned samples [s].
+    environment
+        Continuous external moment added to the command's ``torque_ext`` (e.g. ground contact);
+        recorded as ``environment.torque_ext``.
+    breaks
+        Times at which the environment is discontinuous (toe-off): the integration restarts
+        there instead of stepping over the jump.
+
+    Returns
+    -------
+    SimulationResult
+        Every plant output plus the commands (``control.pulse_width`` ...) at each sample.
+    """
+    params = dict(params or plant_params())
+    y = np.array(MUSCLE_SUBSYSTEM.initial_state(params["muscle"])
+                 + PAM_VALVE_SUBSYSTEM.initial_state(params["pam_valve"])
+                 + ANKLE_SUBSYSTEM.initial_state(params["ankle"]), dtype=float)
+    n_out = int(round(t_end / output_interval))
+    sample_times = np.linspace(0.0, n_out * output_interval, n_out + 1)
+    grid = sample_times
+    if control_period is not None:
+        n_ctrl = int(round(t_end / control_period))
+        grid = np.union1d(grid, np.linspace(0.0, n_ctrl * control_period, n_ctrl + 1))
+    extra = np.asarray([b for b in breaks if 0.0 < b < sample_times[-1]], dtype=float)
+    grid = np.union1d(grid, extra)
+    # Grid points that coincide up to round-off would make zero-length intervals.
+    intervals = grid[np.concatenate(([True], np.diff(grid) > 1e-9))]
+    rows: dict[str, list[float]] = {}
+
+    def measured(yv) -> dict[str, float]:
+        # No plant output depends on the commands (no direct feedthrough), so the controller's
+        # view of the plant needs only the state.
+        return _plant_outputs(*_split(yv), PlantControl(), params)
+
+    def record(t: float, yv, c: PlantControl) -> None:
+        sig = _plant_outputs(*_split(yv), c, params)
+        sig.update({f"control.{k}": v for k, v in vars(c).items()})
+        if environment is not None:
+            sig["environment.torque_ext"] = environment(t, *_split(yv)[2])
+        for k, v in sig.items():
+            rows.setdefault(k, []).append(v)
+
+    def on_grid(t: float, period: float) -> bool:
+        return abs(t / period - round(t / period)) < 1e-9
+
+    held = control(0.0, measured(y))
+    record(0.0, y, held)
+    for t0, t1 in zip(intervals[:-1], intervals[1:]):
+        if control_period is None:
+            def rhs(t, yv):
+                return _plant_rhs(yv, control(t, measured(yv)), params, t, environment)
+        else:
+            if on_grid(t0, control_period):
+                held = control(t0, measured(y))
+
+            def rhs(t, yv, c_now=held):
+                return _plant_rhs(yv, c_now, params, t, environment)
+        y = _solve(rhs, t0, t1, y, rtol, atol, method)
+        if on_grid(t1, output_interval):
+            record(t1, y, held if control_period is not None else control(t1, measured(y)))
+    return SimulationResult(sample_times, {k: np.asarray(v) for k, v in rows.items()})

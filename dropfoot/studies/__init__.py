@@ -1,0 +1,2 @@
+"""Studies over many runs: tuning and sweeps, the paper's study, the triggered experiment, virtual
+cohorts, and the executor that spreads them over processes or a Dask cluster."""

@@ -1,0 +1,619 @@
+"""Virtual-patient cohorts: how robust is each controller to the spread between people?
+
+``dropfoot cohort --n 100`` samples ``n`` virtual patients from the distributions of
+:data:`DISTRIBUTIONS` (fatigue constants, recruitment curve, passive stiffness, foot mass and
+inertia), scores every patient with every controller on the fast monolithic reference (the
+run and per-cycle table of :func:`dropfoot.sim.evaluation.evaluate` with ``engine="reference"``)
+through a :mod:`dropfoot.studies.executor` executor, and reports per controller the distribution (mean, sd,
+5/50/95th percentiles) of the tracking accuracy of eq. (23), the cost J of eq. (20) and the
+fatigue ``1 - fitness``: the question a clinician asks before a trial.
+
+Sampling
+    Patient ``i`` draws one standard normal per distribution, in the order of
+    :data:`DISTRIBUTIONS`, from ``numpy.random.default_rng(seeds_for(seed, n)[i])``. Its values
+    depend on ``seed`` and ``i`` only: not on ``n`` (the first patients of ``--n 100`` are those
+    of ``--n 5``), nor on the executor or the number of workers. Sampling happens in the calling
+    process; the evaluations are deterministic, so the tables are identical whatever the
+    executor.
+
+Clipping
+    Each sampled value is clipped to the allowed range of the parameter it sets
+    (:mod:`dropfoot.model.parameters`; an open bound is replaced by the nearest float inside it).
+    A scale factor that sets several parameters is clipped so that every one of them stays in
+    range, and to the assumed bounds of its row. One joint constraint is kept by clipping too:
+    the muscle's ``u_saturation - u_threshold > 2 u_corner`` (checked by the muscle FMU).
+
+Fatigue fixed point
+    Besides the fatigue at the end of the last cycle (a few cycles are far from the plateau of
+    Fig. 9: eq. 1's time constants are tens of seconds), :func:`fatigue_fixed_point` gives the
+    level at which it would settle if every later cycle stimulated as the last simulated one
+    did. For a given recruitment ``w(t)`` eq. (1) is linear in the fitness, so one cycle maps
+    the fitness at its start affinely to the fitness at its end; the fixed point of that map,
+    computed exactly from the recorded pulse widths, is the periodic steady state ("where
+    fatigue during swing phase was balanced by recovery during stance", §4.3). The PID
+    stimulates a little more as the muscle tires, so this is an estimate of the plateau, not
+    a bound.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable, Literal, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from dropfoot.errors import ParamsFileError
+from dropfoot.model.parameters import ANKLE, CONTROLLERS, MUSCLE, Parameter
+
+__all__ = [
+    "Distribution",
+    "DISTRIBUTIONS",
+    "COHORT_CONTROLLERS",
+    "METRICS",
+    "ParamsFileError",
+    "read_params_csv",
+    "controller_parameters",
+    "fatigue_fixed_point",
+    "sample_patient",
+    "patient_overrides",
+    "sample_cohort",
+    "CohortTask",
+    "evaluate_patient",
+    "run_cohort",
+    "summarize",
+    "distributions_table",
+    "boxplots",
+    "write_cohort",
+]
+
+COHORT_CONTROLLERS = ("fes", "pam", "hybrid", "none")
+"""Controllers a cohort can be scored with (Table 3 parameters unless ``--params`` says)."""
+
+_TABLES: dict[str, tuple[Parameter, ...]] = {"muscle": MUSCLE, "ankle": ANKLE}
+Mode = Literal["set", "scale", "log_offset"]
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """How one patient property is sampled, what it sets, and where the numbers come from.
+
+    Attributes
+    ----------
+    name
+        Name of the sampled quantity (a column of the cohort tables).
+    kind
+        ``"normal"`` (``center + spread z``) or ``"lognormal"`` (``center exp(spread z)``,
+        ``center`` the median, ``spread`` the sd of the logarithm).
+    center, spread
+        See ``kind``.
+    unit
+        Unit of the sampled quantity.
+    targets
+        ``(component, parameter, mode)`` set from the sample: ``"set"`` the value itself,
+        ``"scale"`` the default times the value, ``"log_offset"`` the default plus ``ln(value)``
+        (multiplies an ``exp(a ...)`` term of the passive moment by the value).
+    source
+        Where centre and spread come from, or ``"assumed: why"``.
+    bounds
+        Extra (assumed) bounds of the sampled quantity, intersected with the allowed ranges of
+        the targets.
+    """
+
+    name: str
+    kind: Literal["normal", "lognormal"]
+    center: float
+    spread: float
+    unit: str
+    targets: tuple[tuple[str, str, Mode], ...]
+    source: str
+    bounds: tuple[float, float] = (-math.inf, math.inf)
+
+    def draw(self, z: float) -> float:
+        """The unclipped sample for a standard normal deviate ``z``."""
+        if self.kind == "normal":
+            return self.center + self.spread * z
+        return self.center * math.exp(self.spread * z)
+
+    def interval(self) -> tuple[float, float]:
+        """Closed interval the sample is clipped to: every target inside its allowed range."""
+        lo, hi = self.bounds
+        for component, name, mode in self.targets:
+            p = _parameter(component, name)
+            p_lo = math.nextafter(p.lower, math.inf) if p.lower_open else p.lower
+            p_hi = math.nextafter(p.upper, -math.inf) if p.upper_open else p.upper
+            if mode == "set":
+                lo, hi = max(lo, p_lo), min(hi, p_hi)
+            elif mode == "scale":  # default > 0 for every scaled parameter here
+                lo, hi = max(lo, p_lo / p.default), min(hi, p_hi / p.default)
+            else:  # log_offset: the value must be > 0, offsets of unbounded parameters
+                lo = max(lo, math.nextafter(0.0, 1.0))
+                if p.lower > -math.inf:
+                    lo = max(lo, math.exp(p_lo - p.default))
+                if p.upper < math.inf:
+                    hi = min(hi, math.exp(p_hi - p.default))
+        return lo, hi
+
+
+def _parameter(component: str, name: str) -> Parameter:
+    return next(p for p in _TABLES[component] if p.name == name)
+
+
+_RF = "Riener & Fuhr 1998 default in pyomeca/cocofest [checked] (shared/data/PARAMETERS.md)"
+_NO_SPREAD = ("no inter-subject spread found (PARAMETERS.md: Reid et al. 1993 numbers not "
+              "found)")
+
+DISTRIBUTIONS: tuple[Distribution, ...] = (
+    Distribution(
+        "f_min", "normal", 0.2, 0.05, "1", (("muscle", "f_min", "set"),),
+        f"centre: {_RF}; spread assumed: {_NO_SPREAD}, sd 0.05 puts 95 % of patients in "
+        f"0.1-0.3"),
+    Distribution(
+        "tau_fat", "lognormal", 30.0, 0.4, "s", (("muscle", "tau_fat", "set"),),
+        f"median: {_RF}; spread assumed: {_NO_SPREAD}; log-sd 0.4 (95 % in 14-66 s) reaches "
+        f"the faster fatigue that the paper's plateaus (0.51/0.45 within 60 cycles) imply "
+        f"(PARAMETERS.md note); lognormal because a time constant is positive"),
+    Distribution(
+        "tau_rec", "lognormal", 50.0, 0.4, "s", (("muscle", "tau_rec", "set"),),
+        f"median: {_RF}; spread assumed: {_NO_SPREAD}, log-sd 0.4 as tau_fat (95 % in "
+        f"23-110 s)"),
+    Distribution(
+        "u_threshold", "normal", 60.0, 10.0, "us", (("muscle", "u_threshold", "set"),),
+        "PARAMETERS.md: TA recruitment threshold about 40-80 us [assumed there]: mean at the "
+        "middle of that range, +-2 sd at its ends (the model's default is 50 us)"),
+    Distribution(
+        "u_saturation", "normal", 250.0, 25.0, "us", (("muscle", "u_saturation", "set"),),
+        "PARAMETERS.md: TA recruitment saturation about 200-300 us [assumed there]: mean at "
+        "the middle of that range, +-2 sd at its ends"),
+    Distribution(
+        "passive_stiffness_scale", "lognormal", 1.0, 0.3, "1",
+        (("ankle", "passive_a1", "log_offset"), ("ankle", "passive_a2", "log_offset")),
+        "assumed: both exponential terms of the Riener & Edrich passive moment "
+        "(exp(a1 - b1 theta) and exp(a2 + b2 theta)) times one factor per patient, i.e. a1 and "
+        "a2 offset by ln(factor); no inter-subject data in PARAMETERS.md; log-sd 0.3 (95 % in "
+        "x0.55-x1.8) as a plausible spread of passive ankle stiffness, bounded to x0.25-x4",
+        bounds=(0.25, 4.0)),
+    Distribution(
+        "foot_scale", "lognormal", 1.0, 0.2, "1",
+        (("ankle", "foot_mass", "scale"), ("ankle", "inertia", "scale")),
+        "foot mass 0.0145 x body mass (Winter, [checked] in PARAMETERS.md), so it scales with "
+        "body mass; body-mass spread assumed: log-sd 0.2 (about 80 +- 16 kg); inertia scaled by "
+        "the same factor (same foot length and radius of gyration, Winter); bounded to x0.5-x2",
+        bounds=(0.5, 2.0)),
+)
+"""The patient properties sampled, in drawing order (see the module docstring)."""
+
+METRICS = {"accuracy": "accuracy_mean", "J": "J", "fatigue": "fatigue_final",
+           "fatigue_fixed_point": "fatigue_fixed_point"}
+"""Summary label -> column of the per-patient table summarised by :func:`summarize`."""
+
+_U_SPAN_MARGIN = 1.0
+"""Extra us kept between u_threshold and u_saturation beyond the muscle's 2 u_corner."""
+
+
+# --------------------------------------------------------------------------------------------
+# Controller parameters from files
+# --------------------------------------------------------------------------------------------
+def _own_parameters(controller: str) -> list[str]:
+    return [p.name for p in CONTROLLERS[controller] if p.name not in ("cycle_period", "t_swing")]
+
+
+def read_params_csv(paths: Iterable[Path | str], controllers: Sequence[str]
+                    ) -> dict[str, dict[str, float]]:
+    """Controller parameters from CSV tables such as ``optimum_<controller>.csv`` or
+    ``study.csv``.
+
+    A file is a table with a ``controller`` column; the first row whose ``controller`` is
+    exactly one of ``controllers`` gives that controller's values: every column named after one
+    of its own parameters (``kp``, ``ki``, ``kd``, ``t_pc``, ``t_pr``, ...) with a number in it.
+    Rows such as ``hybrid (Table 3)`` are ignored. A later file overrides an earlier one.
+
+    Parameters
+    ----------
+    paths
+        CSV files.
+    controllers
+        The controllers wanted; the others in the files are ignored.
+
+    Returns
+    -------
+    dict
+        ``{controller: {parameter: value}}`` for the controllers found (others: Table 3).
+
+    Raises
+    ------
+    ParamsFileError
+        Unreadable file, no ``controller`` column, no row for any wanted controller, or values
+        outside the parameters' allowed ranges.
+    """
+    from dropfoot.model.parameters import ParameterError, make_params
+
+    found: dict[str, dict[str, float]] = {}
+    for path in paths:
+        path = Path(path)
+        try:
+            table = pd.read_csv(path)
+        except (OSError, ValueError) as exc:
+            raise ParamsFileError(f"cannot read --params file '{path}': "
+                                  f"{getattr(exc, 'strerror', None) or exc}") from None
+        if "controller" not in table.columns:
+            raise ParamsFileError(f"--params file '{path}' has no 'controller' column")
+        hits = 0
+        for controller in controllers:
+            rows = table[table["controller"].astype(str).str.strip() == controller]
+            if rows.empty:
+                continue
+            row = rows.iloc[0]
+            values = {}
+            for name in _own_parameters(controller):
+                if name in table.columns:
+                    value = pd.to_numeric(row[name], errors="coerce")
+                    if pd.notna(value):
+                        values[name] = float(value)
+            try:
+                make_params(CONTROLLERS[controller], values)
+            except ParameterError as exc:
+                raise ParamsFileError(f"--params file '{path}', controller {controller}: "
+                                      f"{exc}") from None
+            found[controller] = values
+            hits += 1
+        if not hits:
+            raise ParamsFileError(f"--params file '{path}' has no row for "
+                                  f"{', '.join(controllers)} in its 'controller' column")
+    return found
+
+
+def controller_parameters(controllers: Sequence[str],
+                          params_files: Sequence[Path | str] = ()) -> dict[str, dict[str, float]]:
+    """The parameters each controller runs with: from ``params_files`` where given, else the
+    paper's Table 3 (the defaults of :data:`dropfoot.model.parameters.CONTROLLERS`), as explicit
+    values so that the tables say what was used."""
+    chosen = {c: {p.name: p.default for p in CONTROLLERS[c] if p.name in _own_parameters(c)}
+              for c in controllers}
+    for controller, values in read_params_csv(params_files, controllers).items():
+        chosen[controller].update(values)
+    return chosen
+
+
+# --------------------------------------------------------------------------------------------
+# Fatigue fixed point
+# --------------------------------------------------------------------------------------------
+def fatigue_fixed_point(durations: Sequence[float], pulse_width_us: Sequence[float],
+                        muscle: Mapping[str, float] | None = None) -> float:
+    """Fatigue ``1 - f`` at the end of a cycle that repeats for ever (see the module docstring).
+
+    On each interval the pulse width, hence the recruitment ``w = h_IRC(u)``, is constant, and
+    eq. (1), ``df/dt = (f_min - f) lambda w / tau_fat + (1 - f)(1 - lambda w) / tau_rec``, is
+    solved exactly: ``f -> e f + (g / k)(1 - e)`` with ``k = lambda w / tau_fat + (1 - lambda
+    w) / tau_rec``, ``g = f_min lambda w / tau_fat + (1 - lambda w) / tau_rec``, ``e = exp(-k
+    h)``. Composing the intervals gives ``f_end = A f_start + B``, whose fixed point is
+    ``B / (1 - A)``.
+
+    Parameters
+    ----------
+    durations
+        Length of each interval of one cycle [s].
+    pulse_width_us
+        The pulse width applied over each interval [us] (same length).
+    muscle
+        Muscle parameter overrides (the patient's).
+
+    Returns
+    -------
+    float
+        The fatigue at the fixed point, in ``[0, 1 - f_min]``; 0 without stimulation.
+    """
+    from dropfoot.model.backend import MATH
+    from dropfoot.model.equations.muscle import recruitment
+    from dropfoot.model.parameters import make_params
+
+    p = make_params(MUSCLE, muscle)
+    durations = np.asarray(durations, float)
+    pulses = np.asarray(pulse_width_us, float)
+    if durations.shape != pulses.shape or durations.size == 0:
+        raise ValueError("durations and pulse widths must be non-empty and of one length")
+    a, b = 1.0, 0.0
+    for h, u in zip(durations, pulses):
+        drive = p.lambda_f * recruitment(float(u), p, MATH)
+        k = drive / p.tau_fat + (1.0 - drive) / p.tau_rec
+        g = p.f_min * drive / p.tau_fat + (1.0 - drive) / p.tau_rec
+        e = math.exp(-k * h)
+        a, b = a * e, b * e + g / k * (1.0 - e)
+    return float(min(max(1.0 - b / (1.0 - a), 0.0), 1.0 - p.f_min))  # round-off only
+
+
+# --------------------------------------------------------------------------------------------
+# Sampling
+# --------------------------------------------------------------------------------------------
+def sample_patient(seed: int) -> dict[str, float]:
+    """The sampled quantities of one patient (``{distribution name: value}``), clipped.
+
+    Parameters
+    ----------
+    seed
+        The patient's own seed (from :func:`dropfoot.studies.executor.seeds_for`).
+    """
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal(len(DISTRIBUTIONS))
+    values = {}
+    for d, zi in zip(DISTRIBUTIONS, z):
+        lo, hi = d.interval()
+        values[d.name] = float(min(max(d.draw(float(zi)), lo), hi))
+    corner = _parameter("muscle", "u_corner").default
+    sat = next(d for d in DISTRIBUTIONS if d.name == "u_saturation")
+    needed = values["u_threshold"] + 2.0 * corner + _U_SPAN_MARGIN
+    if values["u_saturation"] < needed:  # joint constraint of the muscle (see module doc)
+        values["u_saturation"] = float(min(needed, sat.interval()[1]))
+    return values
+
+
+def patient_overrides(values: Mapping[str, float]) -> dict[str, dict[str, float]]:
+    """Plant parameter overrides ``{component: {parameter: value}}`` of sampled quantities."""
+    overrides: dict[str, dict[str, float]] = {}
+    for d in DISTRIBUTIONS:
+        v = values[d.name]
+        for component, name, mode in d.targets:
+            default = _parameter(component, name).default
+            if mode == "set":
+                x = v
+            elif mode == "scale":
+                x = default * v
+            else:
+                x = default + math.log(v)
+            overrides.setdefault(component, {})[name] = float(x)
+    return overrides
+
+
+def sample_cohort(n: int, seed: int = 1) -> pd.DataFrame:
+    """``n`` patients: ``patient``, ``seed``, the sampled quantities and every parameter they
+    set (``muscle.f_min``, ``ankle.passive_a1``, ...).
+
+    Raises
+    ------
+    ValueError
+        ``n < 1`` or a negative seed.
+    """
+    from dropfoot.studies.executor import seeds_for
+
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"the number of patients must be a positive integer, got {n!r}")
+    rows = []
+    for i, s in enumerate(seeds_for(seed, int(n))):
+        values = sample_patient(s)
+        row = {"patient": i, "seed": str(s), **values}
+        for component, params in patient_overrides(values).items():
+            row.update({f"{component}.{k}": v for k, v in params.items()})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation
+# --------------------------------------------------------------------------------------------
+Frozen = tuple[tuple[str, float], ...]
+
+
+@dataclass(frozen=True)
+class CohortTask:
+    """One patient under one controller: picklable, for any executor."""
+
+    patient: int
+    controller: str
+    cycles: int
+    plant: tuple[tuple[str, Frozen], ...]
+    controller_params: Frozen
+
+
+def _freeze(mapping: Mapping[str, float]) -> Frozen:
+    return tuple(sorted((k, float(v)) for k, v in mapping.items()))
+
+
+def evaluate_patient(task: CohortTask) -> dict[str, float]:
+    """Score one task on the monolithic reference (periodic gait, ``task.cycles`` cycles).
+
+    The same run and per-cycle table as :func:`dropfoot.sim.evaluation.evaluate` with
+    ``engine="reference"``, keeping the time series for the fatigue fixed point.
+
+    Returns
+    -------
+    dict
+        ``J`` (mean per cycle, eq. 20) and its terms, ``accuracy_mean``/``_first``/``_last``
+        (eq. 23, %), ``fatigue_final`` (``1 - fitness`` at the end of the last cycle),
+        ``fatigue_fixed_point`` (:func:`fatigue_fixed_point` of the last cycle) and
+        ``violations`` (eq. 18).
+    """
+    from dropfoot.model.parameters import GAIT, make_params
+    from dropfoot.sim.closed_loop import reference_closed_loop
+    from dropfoot.sim.cosimulation import cycle_metrics, cycle_segments
+    from dropfoot.sim.evaluation import reference_table
+
+    plant = {component: dict(values) for component, values in task.plant}
+    result = reference_closed_loop(task.controller, task.cycles, plant=plant,
+                                   controller_params=dict(task.controller_params))
+    df = reference_table(result)
+    cycles = cycle_metrics(df, make_params(GAIT))
+    last = cycle_segments(df)[-1][1]
+    t = df["time"].to_numpy()[last]
+    # The reference records each command with the interval that ends at its sample.
+    pulses = df["controller.pulse_width"].to_numpy()[last][1:]
+    return {
+        "J": float(cycles["J"].mean()),
+        "J_tracking": float(cycles["J_tracking"].mean()),
+        "J_fatigue": float(cycles["J_fatigue"].mean()),
+        "J_pressure": float(cycles["J_pressure"].mean()),
+        "accuracy_mean": float(cycles["accuracy"].mean()),
+        "accuracy_first": float(cycles["accuracy"].iloc[0]),
+        "accuracy_last": float(cycles["accuracy"].iloc[-1]),
+        "fatigue_final": float(cycles["fatigue"].iloc[-1]),
+        "fatigue_fixed_point": fatigue_fixed_point(np.diff(t), pulses, plant.get("muscle")),
+        "violations": int(cycles["violations"].sum()),
+    }
+
+
+def run_cohort(n: int, seed: int = 1, cycles: int = 5,
+               controllers: Sequence[str] = ("fes", "pam", "hybrid"), *, executor=None,
+               params: Mapping[str, Mapping[str, float]] | None = None,
+               progress: Callable[[int, int], None] | None = None
+               ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Sample ``n`` patients and score each with each controller.
+
+    Parameters
+    ----------
+    n, seed
+        Cohort size and base seed (see :func:`sample_cohort`).
+    cycles
+        Periodic gait cycles per evaluation.
+    controllers
+        Names from :data:`COHORT_CONTROLLERS`.
+    executor
+        A :mod:`dropfoot.studies.executor` executor; ``None`` runs serially in this process.
+    params
+        ``{controller: {parameter: value}}`` (e.g. from :func:`controller_parameters`);
+        missing controllers or parameters take the Table 3 defaults.
+    progress
+        ``progress(done, total)`` per finished evaluation.
+
+    Returns
+    -------
+    (patients, results)
+        The sampled cohort (:func:`sample_cohort`) and one row per patient x controller:
+        ``patient``, ``seed``, the sampled quantities, ``controller``, the metrics of
+        :func:`evaluate_patient` and the controller parameters used (``controller.<name>``).
+
+    Raises
+    ------
+    ValueError
+        Bad ``cycles`` or controller name.
+    dropfoot.studies.executor.EvaluationError
+        An evaluation failed (the lowest-index one, whatever the executor).
+    """
+    from dropfoot.studies.executor import SerialExecutor
+
+    if isinstance(cycles, bool) or not isinstance(cycles, (int, np.integer)) or cycles < 1:
+        raise ValueError(f"cycles must be a positive integer, got {cycles!r}")
+    unknown = [c for c in controllers if c not in COHORT_CONTROLLERS]
+    if unknown or not controllers:
+        raise ValueError(f"unknown controller(s) {', '.join(unknown) or '(none given)'} "
+                         f"(known: {', '.join(COHORT_CONTROLLERS)})")
+    chosen = controller_parameters(controllers)
+    for c, values in (params or {}).items():
+        if c in chosen:
+            chosen[c].update(values)
+    patients = sample_cohort(n, seed)
+    names = [d.name for d in DISTRIBUTIONS]
+    tasks = []
+    for _, row in patients.iterrows():
+        plant = patient_overrides({k: float(row[k]) for k in names})
+        frozen_plant = tuple(sorted((c, _freeze(v)) for c, v in plant.items()))
+        for controller in controllers:
+            tasks.append(CohortTask(int(row["patient"]), controller, int(cycles), frozen_plant,
+                                    _freeze(chosen[controller])))
+    executor = executor if executor is not None else SerialExecutor()
+    metrics = executor.map(evaluate_patient, tasks, progress=progress, description="cohort")
+    rows = []
+    for task, values in zip(tasks, metrics):
+        patient = patients.iloc[task.patient]
+        rows.append({"patient": task.patient, "seed": patient["seed"],
+                     **{k: float(patient[k]) for k in names}, "controller": task.controller,
+                     **values,
+                     **{f"controller.{k}": v for k, v in task.controller_params}})
+    return patients, pd.DataFrame(rows)
+
+
+def _stats(values: np.ndarray) -> dict[str, float]:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return {"mean": math.nan, "sd": math.nan, "p5": math.nan, "p50": math.nan,
+                "p95": math.nan}
+    p5, p50, p95 = np.percentile(finite, [5.0, 50.0, 95.0])
+    return {"mean": float(finite.mean()),
+            "sd": float(finite.std(ddof=1)) if finite.size > 1 else math.nan,
+            "p5": float(p5), "p50": float(p50), "p95": float(p95)}
+
+
+def summarize(results: pd.DataFrame) -> pd.DataFrame:
+    """One row per controller (in order of appearance): ``n`` patients and, for each of
+    :data:`METRICS`, ``<label>_mean``, ``_sd`` (n - 1), ``_p5``, ``_p50``, ``_p95`` over the
+    patients (NaN values left out)."""
+    rows = []
+    for controller in dict.fromkeys(results["controller"]):
+        part = results[results["controller"] == controller]
+        row: dict[str, float | str | int] = {"controller": controller, "n": len(part)}
+        for label, column in METRICS.items():
+            for stat, value in _stats(part[column].to_numpy(float)).items():
+                row[f"{label}_{stat}"] = value
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# Outputs
+# --------------------------------------------------------------------------------------------
+COHORT_CSV = "cohort.csv"
+SUMMARY_CSV = "cohort_summary.csv"
+PATIENTS_CSV = "cohort_patients.csv"
+DISTRIBUTIONS_CSV = "cohort_distributions.csv"
+BOXPLOTS_PNG = "cohort_boxplots.png"
+
+
+def distributions_table() -> pd.DataFrame:
+    """:data:`DISTRIBUTIONS` as a table (what ``cohort_distributions.csv`` holds)."""
+    rows = []
+    for d in DISTRIBUTIONS:
+        lo, hi = d.interval()
+        rows.append({"name": d.name, "kind": d.kind, "center": d.center, "spread": d.spread,
+                     "unit": d.unit, "clip_low": lo, "clip_high": hi,
+                     "sets": "; ".join(f"{c}.{p} ({m})" for c, p, m in d.targets),
+                     "source": d.source})
+    return pd.DataFrame(rows)
+
+
+def boxplots(results: pd.DataFrame, path: Path | str, *, cycles: int | None = None) -> Path:
+    """Box plots of accuracy, J and fatigue per controller; whiskers at the 5th and 95th
+    percentiles (as in the summary), the patients as dots."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    controllers = list(dict.fromkeys(results["controller"]))
+    panels = (("accuracy_mean", "tracking accuracy (eq. 23) [%]"),
+              ("J", "J (eq. 20), mean per cycle"),
+              ("fatigue_final", "fatigue 1 - fitness, end of run"))
+    fig = Figure(figsize=(11.0, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for ax, (column, label) in zip(axes, panels):
+        data = [results.loc[results["controller"] == c, column].to_numpy(float)
+                for c in controllers]
+        data = [d[np.isfinite(d)] for d in data]
+        ax.boxplot(data, whis=(5, 95), showfliers=False)
+        ax.set_xticks(range(1, len(controllers) + 1), controllers)
+        for k, d in enumerate(data, start=1):
+            jitter = np.linspace(-0.12, 0.12, len(d)) if len(d) > 1 else np.zeros(len(d))
+            ax.plot(k + jitter, d, ".", ms=3, alpha=0.5, color="tab:blue")
+        finite = np.concatenate(data) if data else np.array([])
+        if column == "J" and finite.size and finite.min() > 0 and finite.max() > 100 * finite.min():
+            ax.set_yscale("log")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    n = results["patient"].nunique()
+    fig.suptitle(f"Virtual cohort: {n} patients"
+                 f"{f', {cycles} gait cycles each' if cycles else ''} (whiskers 5-95 %)")
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def write_cohort(patients: pd.DataFrame, results: pd.DataFrame, out_dir: Path | str, *,
+                 cycles: int | None = None) -> list[Path]:
+    """Write ``cohort.csv``, ``cohort_summary.csv``, ``cohort_patients.csv``,
+    ``cohort_distributions.csv`` and ``cohort_boxplots.png`` into ``out_dir`` (created)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, table in ((COHORT_CSV, results), (SUMMARY_CSV, summarize(results)),
+                        (PATIENTS_CSV, patients), (DISTRIBUTIONS_CSV, distributions_table())):
+        table.to_csv(out / name, index=False)
+        paths.append(out / name)
+    paths.append(boxplots(results, out / BOXPLOTS_PNG, cycles=cycles))
+    return paths

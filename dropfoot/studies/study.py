@@ -1,0 +1,732 @@
+"""The paper's long-run study (§4.3, Figs. 7-9): FES, PAM and hybrid over many gait cycles.
+
+``dropfoot study --cycles 60 --out DIR`` does, for each of the controllers ``fes``, ``pam`` and
+``hybrid``:
+
+1. **Parameters.** Read from an ``optimum_<controller>.csv`` written by ``dropfoot optimize``
+   (``--params``); otherwise, by default, found by :func:`dropfoot.studies.tuning.optimize` (on the
+   monolithic reference, small settings: population 4, 4 generations, ``--optimize-cycles``
+   cycles per evaluation, seeded, started from the paper's Table 3; the hybrid also from the
+   FES and PAM settings, found first: :func:`dropfoot.studies.tuning.hybrid_starts`); or, with
+   ``--no-optimize``, the paper's Table 3 values.
+2. **Co-simulation.** The full FMU co-simulation of ``--cycles`` gait cycles
+   (:func:`dropfoot.sim.cosimulation.run_simulation`, 1 ms Jacobi, the defaults of ``dropfoot
+   simulate``), scored per cycle by :func:`dropfoot.sim.cosimulation.cycle_metrics`.
+
+and writes into ``DIR``:
+
+* ``fig7_study.png``: ankle angle over the **last** cycle for the three controllers, with the
+  reference (as the paper's Fig. 7);
+* ``fig8_study.png``: tracking accuracy of eq. (23) per cycle, one line per controller (Fig. 8);
+* ``fig9_study.png``: fatigue ``1 - fitness`` per cycle for FES and hybrid, each one's plateau
+  marked, or, where there is none, its final value and the extrapolated asymptote (Fig. 9);
+* ``study.csv``: one row per controller (columns below); ``cycles_<controller>.csv``: the
+  per-cycle table of each run; ``study.json``: the settings and the definitions used.
+
+Columns of ``study.csv``
+------------------------
+``controller``, ``parameter_source``, the parameters ``kp``, ``ki``, ``kd``, ``t_pc``, ``t_pr``
+(NaN where the controller has no such parameter), ``J`` (mean per cycle of eq. (20) over the
+co-simulated cycles, as ``summary.json`` of ``dropfoot simulate``; deg, kPa, s), its terms
+``J_tracking``, ``J_fatigue``, ``J_pressure``, ``J_first`` and ``J_last`` (the first and the last
+cycle's J), ``accuracy_mean``, ``accuracy_first``, ``accuracy_last`` (eq. 23, %),
+``accuracy_change`` (the change from the first to the last cycle of a least-squares line through
+the per-cycle accuracies, in percentage points: less noisy than last minus first),
+``fatigue_final``, ``fatigue_plateau``, ``plateau_reached``, ``plateau_cycle``,
+``fatigue_change_window``, ``fatigue_extrapolated`` (below), ``violations`` (samples outside
+eq. 18), ``cycles``, ``J_tuning`` and ``tuning_cycles`` (the optimiser's J on the reference, where
+the parameters were optimised or read from a file that has it), ``evaluations`` and
+``wall_time_s`` of the co-simulation.
+
+Fatigue plateau
+---------------
+Fatigue is ``1 - fitness`` at the end of each cycle (:func:`dropfoot.sim.cosimulation.cycle_metrics`);
+it lies in ``[0, 1 - f_min]``. Let ``F_1 .. F_N`` be those values and ``w = 10`` cycles
+(:data:`PLATEAU_WINDOW`). The **change over the last w cycles** is
+``max(F_{N-w} .. F_N) - min(F_{N-w} .. F_N)`` (w + 1 values: the end of cycle ``N - w`` to the
+end of cycle ``N``), reported relative to ``F_N`` as ``fatigue_change_window``. The plateau is
+**reached** when that change is at most 2 % of ``F_N`` (:data:`PLATEAU_TOLERANCE`; a fatigue
+that stays exactly 0, as with no stimulation, is a plateau at 0). Then ``fatigue_plateau =
+F_N`` and ``plateau_cycle`` is its onset: the first cycle of the earliest window from which on
+every window of ``w`` cycles, up to the last, is flat by that criterion. Otherwise
+``plateau_reached`` is false and ``fatigue_plateau`` is NaN: the run is too short to show a
+plateau, and ``fatigue_final`` (always reported) is only a lower bound of it for a rising
+fatigue. With fewer than ``w + 1`` cycles the plateau cannot be judged and is never reported as
+reached.
+
+``fatigue_extrapolated`` estimates where a rising fatigue is heading: the last ``w`` increments
+``d_k = F_k - F_{k-1}`` (all of them in a shorter run; at least 3) are fitted by
+``d_k = c r^k`` (least squares on ``log d_k``, all of one sign); when ``0 < r < 1`` the
+asymptote is ``F_N + d_N r / (1 - r)``, else (and when that lies outside ``[0, 1 - f_min]``)
+NaN. Eq. (1) is linear in fitness for a given stimulation, so a cycle repeated identically
+approaches its periodic state geometrically and the estimate is exact; a controller that raises
+its stimulation as the muscle tires makes it an estimate only. It is **not** a plateau and is
+never reported as one.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time as _time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from dropfoot.errors import StudyError
+from dropfoot.io.plots import new_figure, save_figure
+
+__all__ = [
+    "STUDY_CONTROLLERS",
+    "PARAMETER_COLUMNS",
+    "PLATEAU_WINDOW",
+    "PLATEAU_TOLERANCE",
+    "fitted_change",
+    "STUDY_COLUMNS",
+    "FIGURE_FILES",
+    "StudyError",
+    "FatiguePlateau",
+    "fatigue_plateau",
+    "ControllerSetting",
+    "paper_parameters",
+    "read_optimum_csv",
+    "read_parameter_files",
+    "obtain_parameters",
+    "CosimTask",
+    "run_cosim_task",
+    "StudyResult",
+    "run_study",
+    "fig7_study",
+    "fig8_study",
+    "fig9_study",
+]
+
+STUDY_CONTROLLERS = ("fes", "pam", "hybrid")
+"""The controllers compared, in the order of the rows of ``study.csv``."""
+PARAMETER_COLUMNS = ("kp", "ki", "kd", "t_pc", "t_pr")
+"""Every tuned parameter (the union of :data:`dropfoot.studies.tuning.TUNED`)."""
+PLATEAU_WINDOW = 10
+"""Cycles over which fatigue must stay flat to count as a plateau."""
+PLATEAU_TOLERANCE = 0.02
+"""Largest change over :data:`PLATEAU_WINDOW` cycles, relative to the final fatigue."""
+FIGURE_FILES = ("fig7_study.png", "fig8_study.png", "fig9_study.png")
+STUDY_CSV = "study.csv"
+STUDY_JSON = "study.json"
+STUDY_COLUMNS = (
+    "controller", "parameter_source", *PARAMETER_COLUMNS,
+    "J", "J_tracking", "J_fatigue", "J_pressure", "J_first", "J_last",
+    "accuracy_mean", "accuracy_first", "accuracy_last", "accuracy_change",
+    "fatigue_final", "fatigue_plateau", "plateau_reached", "plateau_cycle",
+    "fatigue_change_window", "fatigue_extrapolated",
+    "violations", "cycles", "J_tuning", "tuning_cycles", "evaluations", "wall_time_s",
+)
+"""Columns of ``study.csv``, in order."""
+_COLOURS = {"fes": "tab:orange", "pam": "tab:blue", "hybrid": "tab:green"}
+_LABELS = {"fes": "FES only", "pam": "PAM only", "hybrid": "hybrid"}
+
+
+# ---------------------------------------------------------------------------------- plateau
+@dataclass(frozen=True)
+class FatiguePlateau:
+    """Where the per-cycle fatigue ends up (definitions in the module docstring)."""
+
+    final: float
+    """Fatigue at the end of the last cycle."""
+    plateau: float
+    """``final`` when the plateau is reached, else NaN."""
+    reached: bool
+    cycle: int | None
+    """Onset of the plateau: the first cycle (1-based) of the first of the flat windows that
+    run on to the end; None if not reached."""
+    change_window: float
+    """Change over the last window relative to ``final`` (NaN when it cannot be judged)."""
+    extrapolated: float
+    """Geometric extrapolation of the asymptote (NaN when the increments do not allow it)."""
+
+
+def _window_change(values: np.ndarray, end: int, window: int) -> float:
+    chunk = values[end - window:end + 1]
+    return float(chunk.max() - chunk.min())
+
+
+def _flat(values: np.ndarray, end: int, window: int, tolerance: float) -> bool:
+    return _window_change(values, end, window) <= tolerance * abs(float(values[end]))
+
+
+def _extrapolate(values: np.ndarray, window: int, limit: float | None) -> float:
+    if values.size < 4:
+        return math.nan
+    d = np.diff(values)[-window:]
+    if np.all(d == 0.0):
+        return float(values[-1])
+    if not (np.all(d > 0.0) or np.all(d < 0.0)):
+        return math.nan
+    k = np.arange(d.size, dtype=float)
+    slope, _ = np.polyfit(k, np.log(np.abs(d)), 1)
+    r = math.exp(slope)
+    if not 0.0 < r < 1.0 - 1e-6:  # r = 1 within round-off: a straight line, no asymptote
+        return math.nan
+    asymptote = float(values[-1] + d[-1] * r / (1.0 - r))
+    if limit is not None and not 0.0 <= asymptote <= limit:
+        return math.nan
+    return asymptote
+
+
+def fatigue_plateau(fatigue: Sequence[float], window: int = PLATEAU_WINDOW,
+                    tolerance: float = PLATEAU_TOLERANCE,
+                    limit: float | None = None) -> FatiguePlateau:
+    """Judge whether per-cycle fatigue has reached a plateau (see the module docstring).
+
+    Parameters
+    ----------
+    fatigue
+        Fatigue ``1 - fitness`` at the end of each cycle, in cycle order.
+    window
+        Cycles over which the change is measured (``window + 1`` values are needed).
+    tolerance
+        Largest change over the window, relative to the final fatigue.
+    limit
+        Largest possible fatigue (``1 - f_min``): an extrapolation beyond ``[0, limit]`` is
+        reported as NaN.
+
+    Returns
+    -------
+    FatiguePlateau
+    """
+    values = np.asarray(fatigue, dtype=float)
+    if values.size == 0:
+        return FatiguePlateau(math.nan, math.nan, False, None, math.nan, math.nan)
+    final = float(values[-1])
+    extrapolated = _extrapolate(values, window, limit)
+    if values.size < window + 1 or not np.all(np.isfinite(values)):
+        return FatiguePlateau(final, math.nan, False, None, math.nan, extrapolated)
+    last = values.size - 1
+    change = _window_change(values, last, window)
+    relative = change / abs(final) if final != 0.0 else (0.0 if change == 0.0 else math.inf)
+    if not _flat(values, last, window, tolerance):
+        return FatiguePlateau(final, math.nan, False, None, relative, extrapolated)
+    onset = last
+    while onset - 1 >= window and _flat(values, onset - 1, window, tolerance):
+        onset -= 1
+    return FatiguePlateau(final, final, True, onset - window + 1, relative, extrapolated)
+
+
+# ------------------------------------------------------------------------------- parameters
+@dataclass
+class ControllerSetting:
+    """The parameters one controller runs with, and where they came from."""
+
+    controller: str
+    parameters: dict[str, float]
+    source: str
+    """``paper Table 3``, ``optimized (...)`` or ``file <path>``."""
+    J_tuning: float = math.nan
+    tuning_cycles: float = math.nan
+    evaluations: float = math.nan
+
+
+def paper_parameters(controller: str) -> dict[str, float]:
+    """The paper's Table 3 values of ``controller``'s tuned parameters (our table defaults)."""
+    from dropfoot.model.parameters import CONTROLLERS
+    from dropfoot.studies.tuning import TUNED
+
+    return {p.name: float(p.default) for p in CONTROLLERS[controller]
+            if p.name in TUNED[controller]}
+
+
+def _check_values(controller: str, values: Mapping[str, float], where: str) -> None:
+    from dropfoot.model.parameters import ParameterError
+    from dropfoot.sim.cosimulation import validate_parameters
+
+    try:
+        validate_parameters({"controller": dict(values)}, controller)
+    except ParameterError as exc:
+        raise StudyError(f"{where}: " + "; ".join(exc.problems)) from None
+
+
+def read_optimum_csv(path: Path | str) -> dict[str, ControllerSetting]:
+    """The optimum rows of a table written by ``dropfoot optimize`` (``optimum_<c>.csv``).
+
+    Only rows whose ``controller`` is exactly ``fes``, ``pam`` or ``hybrid`` are read (the
+    ``"<c> (Table 3)"`` comparison row is skipped). Each must hold every tuned parameter of its
+    controller as a finite number.
+
+    Raises
+    ------
+    StudyError
+        Unreadable file, no optimum row, a controller twice, a missing or bad parameter.
+    """
+    from dropfoot.studies.tuning import TUNED
+
+    path = Path(path)
+    try:
+        table = pd.read_csv(path)
+    except FileNotFoundError:
+        raise StudyError(f"--params: file '{path}' does not exist") from None
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError,
+            pd.errors.EmptyDataError) as exc:
+        raise StudyError(f"--params: cannot read '{path}' as CSV: "
+                         f"{' '.join(str(exc).split())}") from None
+    if "controller" not in table.columns:
+        raise StudyError(f"--params: '{path}' has no 'controller' column (expected a file "
+                         f"written by 'dropfoot optimize')")
+    found: dict[str, ControllerSetting] = {}
+    for _, row in table.iterrows():
+        name = str(row["controller"]).strip()
+        if name not in STUDY_CONTROLLERS:
+            continue
+        if name in found:
+            raise StudyError(f"--params: '{path}' has more than one row for '{name}'")
+        values = {}
+        for parameter in TUNED[name]:
+            if parameter not in table.columns:
+                raise StudyError(f"--params: '{path}' has no column '{parameter}' for '{name}'")
+            try:
+                value = float(row[parameter])
+            except (TypeError, ValueError):
+                value = math.nan
+            if not math.isfinite(value):
+                raise StudyError(f"--params: '{path}', controller '{name}': '{parameter}' = "
+                                 f"'{row[parameter]}' is not a finite number")
+            values[parameter] = value
+        _check_values(name, values, f"--params '{path}', controller '{name}'")
+        J = float(row["J"]) if "J" in table.columns and pd.notna(row["J"]) else math.nan
+        found[name] = ControllerSetting(name, values, f"file {path}", J_tuning=J)
+    if not found:
+        raise StudyError(f"--params: '{path}' has no row for fes, pam or hybrid (expected the "
+                         f"optimum_<controller>.csv written by 'dropfoot optimize')")
+    return found
+
+
+def read_parameter_files(paths: Iterable[Path | str]) -> dict[str, ControllerSetting]:
+    """The optimum rows of several ``optimum_<controller>.csv`` files (:func:`read_optimum_csv`).
+
+    Raises
+    ------
+    StudyError
+        A bad file, or one controller in two files (naming both).
+    """
+    found: dict[str, ControllerSetting] = {}
+    origin: dict[str, Path] = {}
+    for path in paths:
+        for name, setting in read_optimum_csv(path).items():
+            if name in found:
+                raise StudyError(f"--params: controller '{name}' is in both "
+                                 f"'{origin[name]}' and '{path}'")
+            found[name], origin[name] = setting, Path(path)
+    return found
+
+
+def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
+                      params_files: Iterable[Path | str] = (), optimize: bool = True,
+                      optimize_cycles: int = 3, popsize: int = 4, maxiter: int = 4,
+                      seed: int = 1, executor=None,
+                      progress_factory: Callable[[str], Any] | None = None
+                      ) -> dict[str, ControllerSetting]:
+    """The parameters of each controller: from a file, else optimised, else Table 3.
+
+    Parameters
+    ----------
+    controllers
+        Which controllers (of :data:`STUDY_CONTROLLERS`).
+    params_files
+        ``optimum_<controller>.csv`` files of ``dropfoot optimize``; a controller given in
+        none of them is optimised (``optimize``) or takes the paper's Table 3 values.
+    optimize, optimize_cycles, popsize, maxiter, seed
+        Whether and how to run :func:`dropfoot.studies.tuning.optimize` (started from Table 3; the
+        hybrid also from the FES and PAM settings, which are obtained first).
+    executor
+        Where the optimiser's generations are evaluated (``None``: in this process).
+    progress_factory
+        ``progress_factory(description)`` returns a progress callback ``(done, total)`` with a
+        ``close()`` method, or None; called once per optimisation.
+
+    Raises
+    ------
+    StudyError
+        A bad parameter file, or one controller in two files.
+    """
+    from dropfoot.studies.tuning import hybrid_starts
+    from dropfoot.studies.tuning import optimize as run_optimize
+
+    from_files = read_parameter_files(params_files)
+    settings: dict[str, ControllerSetting] = {}
+    # Single-actuator controllers first: their optima seed the hybrid search.
+    for name in sorted(controllers, key=lambda c: c == "hybrid"):
+        if name in from_files:
+            settings[name] = from_files[name]
+        elif not optimize:
+            settings[name] = ControllerSetting(name, paper_parameters(name), "paper Table 3")
+        else:
+            bar = progress_factory(f"optimize {name}") if progress_factory else None
+            try:
+                starts = [paper_parameters(name)]
+                seeds = [c for c in ("fes", "pam") if name == "hybrid" and c in settings]
+                if seeds:
+                    starts += hybrid_starts(*(settings[c].parameters if c in settings else None
+                                              for c in ("fes", "pam")))
+                started_from = "Table 3" + (f" and the {' and '.join(c.upper() for c in seeds)} "
+                                            f"settings" if seeds else "")
+                result = run_optimize(name, optimize_cycles, executor=executor,
+                                      starts=starts, popsize=popsize,
+                                      maxiter=maxiter, seed=seed, progress=bar)
+            finally:
+                if bar is not None:
+                    bar.close()
+            settings[name] = ControllerSetting(
+                name, dict(result.parameters),
+                f"optimized (popsize {popsize}, maxiter {maxiter}, seed {seed}, "
+                f"{optimize_cycles} cycles, reference, started from {started_from})",
+                J_tuning=result.J, tuning_cycles=optimize_cycles,
+                evaluations=result.evaluations)
+    return {name: settings[name] for name in controllers}
+
+
+# ------------------------------------------------------------------------------ simulations
+_KEPT_COLUMNS = ("time", "gait.cycle_index", "gait.cycle_time", "gait.theta_ref",
+                 "ankle.theta", "muscle.fitness", "pam_valve.pressure",
+                 "controller.pulse_width")
+
+
+@dataclass(frozen=True)
+class CosimTask:
+    """One full FMU co-simulation: picklable, so that any executor can run it."""
+
+    controller: str
+    cycles: int
+    parameters: tuple[tuple[str, float], ...]
+    fmu_dir: str
+
+
+def run_cosim_task(task: CosimTask) -> dict[str, Any]:
+    """Co-simulate one controller; return its per-cycle table, its last cycle's samples (the
+    rows of the last cycle and the row closing it) and its summary."""
+    from dropfoot.sim.cosimulation import (
+        SimulationSettings,
+        cycle_segments,
+        run_simulation,
+    )
+
+    settings = SimulationSettings(task.controller, task.cycles,
+                                  parameters={"controller": dict(task.parameters)})
+    run = run_simulation(settings, task.fmu_dir)
+    segments = cycle_segments(run.timeseries)
+    rows = segments[-1][1] if segments else np.arange(0)
+    columns = [c for c in _KEPT_COLUMNS if c in run.timeseries.columns]
+    last = run.timeseries.iloc[rows][columns].reset_index(drop=True)
+    info = {k: v for k, v in run.summary.items() if k != "settings"}
+    return {"cycles": run.cycles, "last_cycle": last, "summary": info}
+
+
+@dataclass
+class StudyResult:
+    """What :func:`run_study` computed and wrote."""
+
+    table: pd.DataFrame
+    """``study.csv``: one row per controller."""
+    cycles: dict[str, pd.DataFrame]
+    """Per-cycle metrics of each controller's co-simulation."""
+    last_cycle: dict[str, pd.DataFrame]
+    settings: dict[str, ControllerSetting]
+    plateaus: dict[str, FatiguePlateau]
+    files: list[Path] = field(default_factory=list)
+    wall_time_s: float = 0.0
+
+
+def fitted_change(values: pd.Series) -> float:
+    """Change from the first to the last value along a least-squares line (NaN-tolerant)."""
+    y = values.to_numpy(dtype=float)
+    ok = np.isfinite(y)
+    if ok.sum() < 2:
+        return math.nan
+    x = np.arange(y.size, dtype=float)
+    slope, _ = np.polyfit(x[ok], y[ok], 1)
+    return float(slope * (y.size - 1))
+
+
+def _row(setting: ControllerSetting, outcome: Mapping[str, Any],
+         plateau: FatiguePlateau) -> dict[str, Any]:
+    cycles = outcome["cycles"]
+    summary = outcome["summary"]
+    accuracy = cycles["accuracy"]
+    return {
+        "controller": setting.controller,
+        "parameter_source": setting.source,
+        **{name: float(setting.parameters.get(name, math.nan)) for name in PARAMETER_COLUMNS},
+        "J": summary["J"],
+        "J_tracking": summary["J_tracking"],
+        "J_fatigue": summary["J_fatigue"],
+        "J_pressure": summary["J_pressure"],
+        "J_first": float(cycles["J"].iloc[0]),
+        "J_last": float(cycles["J"].iloc[-1]),
+        "accuracy_mean": summary["accuracy_mean"],
+        "accuracy_first": float(accuracy.iloc[0]),
+        "accuracy_last": float(accuracy.iloc[-1]),
+        "accuracy_change": fitted_change(accuracy),
+        "fatigue_final": plateau.final,
+        "fatigue_plateau": plateau.plateau,
+        "plateau_reached": plateau.reached,
+        "plateau_cycle": plateau.cycle if plateau.cycle is not None else math.nan,
+        "fatigue_change_window": plateau.change_window,
+        "fatigue_extrapolated": plateau.extrapolated,
+        "violations": int(cycles["violations"].sum()),
+        "cycles": len(cycles),
+        "J_tuning": setting.J_tuning,
+        "tuning_cycles": setting.tuning_cycles,
+        "evaluations": setting.evaluations,
+        "wall_time_s": summary["wall_time_s"],
+    }
+
+
+def run_study(out_dir: Path | str, cycles: int = 60, *,
+              controllers: Sequence[str] = STUDY_CONTROLLERS,
+              params_files: Iterable[Path | str] = (), optimize: bool = True,
+              optimize_cycles: int = 3, popsize: int = 4, maxiter: int = 4, seed: int = 1,
+              executor=None, fmu_dir: Path | str = Path("build/fmus"),
+              progress: bool | None = None) -> StudyResult:
+    """Obtain each controller's parameters, co-simulate ``cycles`` cycles, write the results.
+
+    Parameters
+    ----------
+    out_dir
+        Folder for the figures, ``study.csv``, ``cycles_<controller>.csv`` and ``study.json``
+        (created; our files in it are replaced).
+    cycles
+        Gait cycles of each co-simulation.
+    controllers
+        Which of :data:`STUDY_CONTROLLERS` (all three by default).
+    params_files, optimize, optimize_cycles, popsize, maxiter, seed
+        See :func:`obtain_parameters`.
+    executor
+        A :mod:`dropfoot.studies.executor` executor for the optimiser's evaluations and the
+        co-simulations (one task per controller); ``None`` runs everything in this process. On a
+        Dask cluster the workers must see ``fmu_dir`` (a shared file system).
+    fmu_dir
+        Folder of the FMUs; built there when missing or stale.
+    progress
+        Progress bars on stderr; by default only when stderr is a terminal.
+
+    Returns
+    -------
+    StudyResult
+
+    Raises
+    ------
+    StudyError
+        Bad inputs (before anything long runs).
+    dropfoot.studies.executor.EvaluationError, cosim.errors.CosimError, ...
+        A failed evaluation or co-simulation.
+    """
+    from dropfoot.model.parameters import GAIT, MUSCLE, make_params
+    from dropfoot.sim.cosimulation import ensure_fmus, prepare_output_dir
+    from dropfoot.studies.executor import SerialExecutor, tqdm_progress
+
+    started = _time.perf_counter()
+    unknown = [c for c in controllers if c not in STUDY_CONTROLLERS]
+    if unknown or not controllers:
+        raise StudyError(f"controllers must be among {', '.join(STUDY_CONTROLLERS)}, got "
+                         f"{', '.join(map(str, controllers)) or 'none'}")
+    for name, value, low in (("cycles", cycles, 1), ("optimize cycles", optimize_cycles, 1),
+                             ("popsize", popsize, 1), ("maxiter", maxiter, 1)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise StudyError(f"{name} must be a whole number of at least {low}, got {value!r}")
+    if progress is None:
+        progress = bool(sys.stderr is not None and hasattr(sys.stderr, "isatty")
+                        and sys.stderr.isatty())
+    try:
+        out = prepare_output_dir(out_dir)
+    except ValueError as exc:
+        raise StudyError(str(exc)) from None
+    executor = executor if executor is not None else SerialExecutor()
+    fmu_dir = ensure_fmus(fmu_dir, announce=lambda text: print(text, file=sys.stderr))
+
+    def bar_factory(description: str):
+        return _CountingBar(description) if progress else None
+
+    settings = obtain_parameters(controllers, params_files=params_files, optimize=optimize,
+                                 optimize_cycles=optimize_cycles, popsize=popsize,
+                                 maxiter=maxiter, seed=seed, executor=executor,
+                                 progress_factory=bar_factory)
+    tasks = [CosimTask(c, int(cycles), tuple(sorted(settings[c].parameters.items())),
+                       str(Path(fmu_dir).resolve())) for c in controllers]
+    callback, close = tqdm_progress(len(tasks), "co-simulations", enabled=progress)
+    try:
+        outcomes = executor.map(run_cosim_task, tasks, progress=callback,
+                                description="study co-simulation")
+    finally:
+        close()
+    results = dict(zip(controllers, outcomes))
+    limit = 1.0 - make_params(MUSCLE).f_min
+    plateaus = {c: fatigue_plateau(results[c]["cycles"]["fatigue"], limit=limit)
+                for c in controllers}
+    table = pd.DataFrame([_row(settings[c], results[c], plateaus[c]) for c in controllers],
+                         columns=list(STUDY_COLUMNS))
+    gait = make_params(GAIT)
+    result = StudyResult(table, {c: results[c]["cycles"] for c in controllers},
+                         {c: results[c]["last_cycle"] for c in controllers}, settings, plateaus)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [out / STUDY_CSV]
+    table.to_csv(files[0], index=False)
+    for c in controllers:
+        path = out / f"cycles_{c}.csv"
+        result.cycles[c].to_csv(path, index=False)
+        files.append(path)
+    files.append(fig7_study(result.last_cycle, out, cycle_period=gait.cycle_period,
+                            t_swing=gait.t_swing))
+    files.append(fig8_study(result.cycles, out))
+    files.append(fig9_study(result.cycles, plateaus, out))
+    result.wall_time_s = _time.perf_counter() - started
+    files.append(_write_json(result, out, cycles=cycles, optimize=optimize,
+                             optimize_cycles=optimize_cycles, popsize=popsize, maxiter=maxiter,
+                             seed=seed, executor=executor, fmu_dir=fmu_dir))
+    result.files = files
+    return result
+
+
+def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
+    from dropfoot._version import __version__
+    from dropfoot.fmi.build import source_commit
+    from dropfoot.sim.cosimulation import _json_safe
+
+    info = {
+        "cycles": options["cycles"],
+        "controllers": {c: asdict(s) for c, s in result.settings.items()},
+        "optimizer": {k: options[k] for k in ("optimize", "optimize_cycles", "popsize",
+                                              "maxiter", "seed")},
+        "executor": repr(options["executor"]),
+        "fmu_dir": str(options["fmu_dir"]),
+        "wall_time_s": result.wall_time_s,
+        "J_definition": "mean over the co-simulated gait cycles of the per-cycle cost of eq. "
+                        "(20) (deg, kPa, s), as summary.json of dropfoot simulate",
+        "plateau_definition": (f"plateau reached when max - min of the cycle-end fatigue over "
+                               f"the last {PLATEAU_WINDOW} cycles ({PLATEAU_WINDOW + 1} values) "
+                               f"is at most {PLATEAU_TOLERANCE:.0%} of the final fatigue; "
+                               f"fatigue_plateau is then the final fatigue, else NaN"),
+        "extrapolation_definition": (f"geometric fit d_k = c r^k of the last {PLATEAU_WINDOW} "
+                                     f"increments; F_N + d_N r / (1 - r) when 0 < r < 1"),
+        "commit": source_commit(),
+        "version": __version__,
+    }
+    path = out / STUDY_JSON
+    path.write_text(json.dumps(_json_safe(info), indent=2, allow_nan=False) + "\n",
+                    encoding="utf-8")
+    return path
+
+
+class _CountingBar:
+    """An open-ended tqdm counter fed by the optimiser's per-batch ``(done, total)`` calls."""
+
+    def __init__(self, description: str):
+        from tqdm import tqdm
+
+        self.bar = tqdm(desc=description, unit="eval", file=sys.stderr)
+        self.last = 0
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.update(done - self.last if done >= self.last else done)
+        self.last = done if done < total else 0
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+# ---------------------------------------------------------------------------------- figures
+_FIGSIZE = (7.5, 4.4)
+
+
+def fig7_study(last_cycle: Mapping[str, pd.DataFrame], out_dir: Path | str, *,
+               cycle_period: float | None = None, t_swing: float | None = None) -> Path:
+    """Ankle angle over the last cycle of each controller with the reference (as Fig. 7).
+
+    ``last_cycle[c]`` holds ``time``, ``gait.cycle_index``, ``ankle.theta`` and
+    ``gait.theta_ref`` of one cycle (with the row closing it). Writes ``fig7_study.png``.
+    """
+    fig, (ax,) = new_figure(figsize=_FIGSIZE)
+    drew_reference = False
+    cycle_number = None
+    for name, seg in last_cycle.items():
+        if seg.empty:
+            continue
+        t = seg["time"].to_numpy() - float(seg["time"].iloc[0])
+        cycle_number = int(round(float(seg["gait.cycle_index"].iloc[0]))) + 1
+        if not drew_reference:
+            ax.plot(t, np.degrees(seg["gait.theta_ref"].to_numpy()), "k--", lw=1.6,
+                    label=r"reference $\theta_{ref}$")
+            drew_reference = True
+        ax.plot(t, np.degrees(seg["ankle.theta"].to_numpy()), lw=1.4,
+                color=_COLOURS.get(name), label=_LABELS.get(name, name))
+    if t_swing is not None:
+        ax.axvspan(t_swing, cycle_period if cycle_period else ax.get_xlim()[1], color="0.92",
+                   zorder=0, label="swing phase")
+    ax.set_xlabel("time in gait cycle [s]")
+    ax.set_ylabel("ankle angle, dorsiflexion + [deg]")
+    which = f"cycle {cycle_number} (the last)" if cycle_number else "last cycle"
+    ax.set_title(f"Tracking over {which}: FES, PAM and hybrid")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return save_figure(fig, out_dir, FIGURE_FILES[0])
+
+
+def fig8_study(cycles: Mapping[str, pd.DataFrame], out_dir: Path | str) -> Path:
+    """Tracking accuracy of eq. (23) per cycle, one line per controller (as Fig. 8)."""
+    from matplotlib.ticker import MaxNLocator
+
+    fig, (ax,) = new_figure(figsize=_FIGSIZE)
+    for name, table in cycles.items():
+        ax.plot(table["cycle"] + 1, table["accuracy"], "o-", ms=2.5, lw=1.2,
+                color=_COLOURS.get(name), label=_LABELS.get(name, name))
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("gait cycle")
+    ax.set_ylabel("tracking accuracy (eq. 23) [%]")
+    ax.set_title("Tracking accuracy over gait cycles")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return save_figure(fig, out_dir, FIGURE_FILES[1])
+
+
+def fig9_study(cycles: Mapping[str, pd.DataFrame], plateaus: Mapping[str, FatiguePlateau],
+               out_dir: Path | str, controllers: Sequence[str] = ("fes", "hybrid")) -> Path:
+    """Fatigue per cycle of FES and hybrid, each plateau marked (as Fig. 9).
+
+    A reached plateau is drawn as a dashed line at its value from its onset cycle, with a
+    marker at the onset; a run without a plateau gets a cross at its final value and, where it
+    can be estimated, a dotted line at the extrapolated asymptote, labelled as such.
+    """
+    from matplotlib.ticker import MaxNLocator
+
+    fig, (ax,) = new_figure(figsize=_FIGSIZE)
+    for name in controllers:
+        if name not in cycles:
+            continue
+        table = cycles[name]
+        x = table["cycle"].to_numpy() + 1
+        colour = _COLOURS.get(name)
+        label = _LABELS.get(name, name)
+        ax.plot(x, table["fatigue"], "o-", ms=2.5, lw=1.2, color=colour, label=label)
+        plateau = plateaus.get(name)
+        if plateau is None or not math.isfinite(plateau.final):
+            continue
+        if plateau.reached:
+            ax.hlines(plateau.plateau, plateau.cycle, x[-1], colors=colour, linestyles="--",
+                      lw=1.2, label=f"{label}: plateau {plateau.plateau:.3f} from cycle "
+                                    f"{plateau.cycle}")
+            ax.plot([plateau.cycle], [plateau.plateau], "D", color=colour, ms=7)
+        else:
+            change = (f", {plateau.change_window:+.1%} over the last {PLATEAU_WINDOW} cycles"
+                      if math.isfinite(plateau.change_window) else "")
+            ax.plot([x[-1]], [plateau.final], "X", color=colour, ms=9,
+                    label=f"{label}: no plateau, final {plateau.final:.3f}{change}")
+            if math.isfinite(plateau.extrapolated):
+                ax.axhline(plateau.extrapolated, color=colour, ls=":", lw=1.2,
+                           label=f"{label}: extrapolated asymptote {plateau.extrapolated:.3f}")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlabel("gait cycle")
+    ax.set_ylabel("fatigue 1 - fitness (end of cycle) [1]")
+    ax.set_title("Muscle fatigue over gait cycles")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return save_figure(fig, out_dir, FIGURE_FILES[2])

@@ -1,0 +1,270 @@
+"""Controller tuning: eq. (20) minimised over the structured controllers of eq. (21).
+
+* :func:`optimize` minimises the mean per-cycle J over a controller's own parameters (hybrid:
+  kp, ki, kd, t_pc, t_pr; fes: kp, ki, kd; pam: t_pc, t_pr) with the constraints of eq. (18)
+  (the controllers clamp 0..300 us and the supply caps the pressure at 600 kPa by
+  construction) and ``t_pc <= t_pr``. The inner loop runs on the monolithic reference; the
+  answer is confirmed by a full FMU co-simulation and both values of J are reported.
+* :func:`sweep` evaluates J on a grid of two parameters (the paper's Tables 4 and 5).
+
+Every evaluation is an independent task mapped through a :mod:`dropfoot.studies.executor` (local
+processes or a Dask cluster): results do not depend on the executor.
+
+``t_pc <= t_pr`` is kept by searching over ``t_pc`` and the inflation length
+``t_pr - t_pc >= 0`` instead of ``t_pr``; ``t_pc = t_pr`` means no inflation (Table 5).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.sim.evaluation import evaluate
+
+__all__ = ["TUNED", "SEARCH_BOUNDS", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
+           "OptimizationResult", "optimize", "hybrid_starts", "STUDY_OPTIMA"]
+
+TUNED: dict[str, tuple[str, ...]] = {
+    "hybrid": ("kp", "ki", "kd", "t_pc", "t_pr"),
+    "fes": ("kp", "ki", "kd"),
+    "pam": ("t_pc", "t_pr"),
+}
+"""The parameters eq. (20) is minimised over, per controller (§3.2)."""
+
+SEARCH_BOUNDS: dict[str, tuple[float, float]] = {
+    "kp": (0.0, 2000.0),
+    "ki": (0.0, 50.0),
+    "kd": (0.0, 1000.0),
+}
+"""Search ranges of the PID gains [us/deg, us/(deg.s), us.s/deg]: twice the largest value of the
+paper's Table 3/Table 4 grids (kp 1000, kd 500) and ten times its ki (5). The valve times range
+over the cycle, [0, cycle_period]."""
+
+STUDY_OPTIMA: dict[str, dict[str, float]] = {
+    "fes": {"kp": 1910.697029487869, "ki": 8.829248255327148, "kd": 506.2034668353318},
+    "pam": {"t_pc": 0.7794523552852957, "t_pr": 0.893780778664666},
+    "hybrid": {"kp": 0.000139433861797961, "ki": 8.106648126967938e-05,
+               "kd": 0.00015324739512368517, "t_pc": 0.7823892670231146,
+               "t_pr": 0.8906691283323007},
+}
+"""Each controller's optimum of J over the paper's 60-cycle horizon, from the documented run
+``dropfoot study --cycles 60 --optimize-cycles 60 --seed 1`` (popsize 4, 4 generations,
+monolithic reference, 2 workers, 96 min; started at commit dcabf58). Used by the tests of the
+paper's qualitative claims (``tests/test_paper_claims.py``) and reported in
+``docs/results.md``; rerun that command to refresh them after a model change."""
+
+TABLE4 = {"x": ("kp", (10.0, 100.0, 500.0, 1000.0)), "y": ("kd", (10.0, 100.0, 500.0)),
+          "fixed": {"ki": 5.0}, "controller": "fes"}
+"""The paper's Table 4: FES-only J over kp x kd with ki = 5."""
+TABLE5 = {"x": ("t_pc", (0.0, 0.2, 0.4, 0.6)), "y": ("t_pr", (0.2, 0.4, 0.6, 0.8)),
+          "fixed": {}, "controller": "pam"}
+"""The paper's Table 5: PAM-only J over t_pc x t_pr (N/A where t_pc > t_pr)."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One evaluation: picklable, so that any executor can run it."""
+
+    controller: str
+    cycles: int
+    parameters: tuple[tuple[str, float], ...]
+    gait: tuple[tuple[str, float], ...] = ()
+
+
+def evaluate_task(task: Task) -> dict[str, float]:
+    """Run one task on the monolithic reference: mean J, its terms and mean accuracy."""
+    result = evaluate(task.controller, task.cycles, controller_params=dict(task.parameters),
+                      gait=dict(task.gait) or None)
+    cycles = result.cycles
+    return {"J": result.J, "J_tracking": float(cycles["J_tracking"].mean()),
+            "J_fatigue": float(cycles["J_fatigue"].mean()),
+            "J_pressure": float(cycles["J_pressure"].mean()),
+            "accuracy_mean": result.accuracy_mean}
+
+
+def _map(executor, tasks: Sequence[Task], progress, description: str) -> list[dict]:
+    if executor is None:
+        return [evaluate_task(t) for t in tasks]
+    return executor.map(evaluate_task, list(tasks), progress=progress, description=description)
+
+
+def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequence[float]],
+          fixed: Mapping[str, float] | None = None, cycles: int = 3, executor=None,
+          progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
+    """J on the grid ``x`` x ``y`` (one row per point, ``J`` NaN where ``t_pc > t_pr``).
+
+    Parameters
+    ----------
+    controller
+        ``fes``, ``pam`` or ``hybrid``.
+    x, y
+        ``(parameter, values)`` of the two swept parameters.
+    fixed
+        Other controller parameters held at these values.
+    cycles
+        Gait cycles per evaluation (J is the mean per cycle).
+    executor
+        A :mod:`dropfoot.studies.executor` executor; ``None`` runs in this process.
+    """
+    names = (x[0], y[0])
+    points, tasks = [], []
+    for vx in x[1]:
+        for vy in y[1]:
+            point = {**dict(fixed or {}), names[0]: float(vx), names[1]: float(vy)}
+            points.append(point)
+            if point.get("t_pc", -math.inf) > point.get("t_pr", math.inf):
+                continue  # N/A in Table 5: exhausting before inflating
+            tasks.append(Task(controller, cycles, tuple(sorted(point.items()))))
+    results = iter(_map(executor, tasks, progress, f"sweep {controller}"))
+    rows = []
+    for point in points:
+        na = point.get("t_pc", -math.inf) > point.get("t_pr", math.inf)
+        values = {"J": math.nan, "J_tracking": math.nan, "J_fatigue": math.nan,
+                  "J_pressure": math.nan, "accuracy_mean": math.nan} if na else next(results)
+        rows.append({names[0]: point[names[0]], names[1]: point[names[1]], **values})
+    return pd.DataFrame(rows)
+
+
+@dataclass
+class OptimizationResult:
+    """The optimum and how it was confirmed."""
+
+    controller: str
+    parameters: dict[str, float]
+    J: float
+    """Mean per-cycle J on the monolithic reference (the inner loop)."""
+    accuracy_mean: float
+    evaluations: int
+    J_cosim: float | None = None
+    """The same setting confirmed by the FMU co-simulation."""
+    accuracy_cosim: float | None = None
+
+    def row(self) -> dict[str, float | str | None]:
+        """One row of a Table-3-like table."""
+        return {"controller": self.controller, **self.parameters, "J": self.J,
+                "J_cosim": self.J_cosim, "accuracy_mean": self.accuracy_mean,
+                "accuracy_cosim": self.accuracy_cosim, "evaluations": self.evaluations}
+
+
+def _bounds(controller: str, period: float) -> list[tuple[float, float]]:
+    return [SEARCH_BOUNDS.get(n, (0.0, period)) for n in TUNED[controller]]
+
+
+def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | None
+                  ) -> list[dict[str, float]]:
+    """Hybrid starting points made of the FES-only and PAM-only optima.
+
+    The hybrid law (21) with no inflation (``t_pc = t_pr``) is the FES-only controller, and with
+    zero gains it is the PAM-only controller, so both optima are points of the hybrid search
+    space; so is their combination. Started from them, the hybrid optimum cannot be worse than
+    either single-actuator optimum (the paper's claim that hybrid J is lower is then a question
+    of whether the combination helps, not of the optimiser's luck).
+    """
+    period = make_params(GAIT).cycle_period
+    starts = []
+    if fes is not None:
+        starts.append({**{k: fes[k] for k in TUNED["fes"]}, "t_pc": period, "t_pr": period})
+    if pam is not None:
+        starts.append({"kp": 0.0, "ki": 0.0, "kd": 0.0, **{k: pam[k] for k in TUNED["pam"]}})
+    if fes is not None and pam is not None:
+        starts.append({**{k: fes[k] for k in TUNED["fes"]}, **{k: pam[k] for k in TUNED["pam"]}})
+    return starts
+
+
+def _initial_population(names: Sequence[str], bounds: Sequence[tuple[float, float]],
+                        starts: Sequence[Mapping[str, float]], popsize: int, seed: int,
+                        fixed: Mapping[str, float]) -> np.ndarray:
+    """A seeded Latin hypercube over ``bounds`` whose first rows are the ``starts``.
+
+    The starts are written in search coordinates (``t_pr`` as the inflation length from
+    ``t_pc``, searched or ``fixed``) and clipped into the bounds. A zero-width bound (``t_pc``
+    fixed at the cycle end) is filled with its one value.
+    """
+    from scipy.stats import qmc
+
+    low, high = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+    size = max(popsize * len(names), len(starts), 5)  # scipy needs at least 5 members
+    unit = qmc.LatinHypercube(d=len(names), seed=seed).random(size)
+    population = low + unit * (high - low)  # qmc.scale refuses zero-width bounds
+    for row, start in enumerate(starts):
+        s = {n: float(start[n]) for n in names}
+        if "t_pr" in s:
+            s["t_pr"] = max(0.0, s["t_pr"] - float(s.get("t_pc", fixed.get("t_pc", 0.0))))
+        population[row] = np.clip([s[n] for n in names], low, high)
+    return population
+
+
+def optimize(controller: str, cycles: int = 3, *, executor=None,
+             starts: Sequence[Mapping[str, float]] = (), popsize: int = 6, maxiter: int = 8,
+             seed: int = 1,
+             fixed: Mapping[str, float] | None = None,
+             progress: Callable[[int, int], None] | None = None) -> OptimizationResult:
+    """Minimise the mean per-cycle J of eq. (20) over the controller's parameters.
+
+    A global search (scipy's differential evolution, seeded, generations evaluated in parallel
+    through ``executor``) followed by a local polish (Nelder-Mead), both on the reference.
+
+    Parameters
+    ----------
+    controller
+        ``hybrid``, ``fes`` or ``pam``.
+    cycles
+        Gait cycles per evaluation.
+    executor
+        Where generations are evaluated; ``None`` in this process.
+    starts
+        Initial guesses placed in the first population (e.g. the paper's Table 3, or for the
+        hybrid controller the FES-only and PAM-only optima, which are points of its own search
+        space: with them the hybrid optimum can be no worse than either). The rest of the
+        population is a seeded Latin hypercube, as differential evolution's default.
+    popsize, maxiter, seed
+        Differential-evolution settings (population ``popsize`` x number of parameters).
+    fixed
+        Parameters of :data:`TUNED` held fixed (removed from the search).
+    """
+    from scipy.optimize import differential_evolution, minimize
+
+    if controller not in TUNED:
+        raise ValueError(f"controller must be one of {', '.join(TUNED)}, got '{controller}'")
+    period = make_params(GAIT).cycle_period
+    fixed = dict(fixed or {})
+    names = [n for n in TUNED[controller] if n not in fixed]
+    bounds = [b for n, b in zip(TUNED[controller], _bounds(controller, period)) if n in names]
+    if "t_pc" in fixed and "t_pr" in names:  # the inflation length can only reach the cycle end
+        bounds[names.index("t_pr")] = (0.0, period - float(fixed["t_pc"]))
+    counter = {"n": 0}
+
+    def params_of(z) -> dict[str, float]:
+        full = dict(fixed)
+        full.update({n: float(v) for n, v in zip(names, z)})
+        if "t_pc" in full and "t_pr" in full and "t_pr" in names:
+            full["t_pr"] = min(full["t_pc"] + full["t_pr"], period)  # search holds the length
+        return full
+
+    def tasks_of(zs) -> list[Task]:
+        return [Task(controller, cycles, tuple(sorted(params_of(z).items()))) for z in zs]
+
+    def batch(zs) -> list[float]:
+        counter["n"] += len(zs)
+        return [r["J"] for r in _map(executor, tasks_of(zs), progress, f"optimize {controller}")]
+
+    def mapper(func, zs):  # differential_evolution's `workers`: evaluate a generation at once
+        return batch(list(zs))
+
+    init = _initial_population(names, bounds, starts, popsize, seed, fixed)
+    result = differential_evolution(lambda z: batch([z])[0], bounds, popsize=popsize,
+                                    maxiter=maxiter, seed=seed, polish=False, init=init,
+                                    workers=mapper, updating="deferred", tol=1e-3)
+    local = minimize(lambda z: batch([np.clip(z, [b[0] for b in bounds],
+                                              [b[1] for b in bounds])])[0],
+                     result.x, method="Nelder-Mead",
+                     options={"maxfev": 10 * len(names), "xatol": 1e-3, "fatol": 1e-3})
+    best = local.x if local.fun < result.fun else result.x
+    best = np.clip(best, [b[0] for b in bounds], [b[1] for b in bounds])
+    final = evaluate_task(tasks_of([best])[0])
+    return OptimizationResult(controller, params_of(best), final["J"], final["accuracy_mean"],
+                              counter["n"] + 1)
