@@ -15,7 +15,7 @@ libcosim's fixed-step algorithm (as seen in its source and by experiment, libcos
   due FMUs step from the same exchanged values (Jacobi);
 * outputs are read after ``fmi2DoStep`` only: direct feedthrough is not resolved, so a value
   reaches the FMUs it drives one step later. :class:`cosim.master.Master` with
-  ``feedthrough=False`` is the same algorithm (``tests/test_libcosim.py``);
+  ``feedthrough=False`` is the same algorithm (``tests/integration/test_libcosim.py``);
 * units are not checked or converted; the step size is taken from the OSP annotation
   ``osp:FixedStepAlgorithm baseStepSize`` (without it libcosim 0.11.2 crashes);
 * the slaves' indices are not the order of the ``.ssd``: variables are looked up by name.

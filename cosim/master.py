@@ -206,7 +206,7 @@ class Master:
     feedthrough
         Resolve direct feedthrough at each communication point (default). ``False`` reads every
         output only after ``fmi2DoStep``, as libcosim's fixed-step algorithm does (tested,
-        ``tests/test_libcosim.py``): an output that depends directly on an input then reaches the
+        ``tests/integration/test_libcosim.py``): an output that depends directly on an input then reaches the
         components it drives one communication step later. It exists to compare with those
         masters step for step.
 

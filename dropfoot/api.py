@@ -54,7 +54,7 @@ class Run:
         """Write ``timeseries.csv`` (+ ``timeseries.units.json``), ``cycles.csv``,
         ``summary.json``, the figures and ``SystemStructure.ssd`` into ``out_dir``; staged,
         so a failure leaves nothing half-written. Returns the files written."""
-        from dropfoot.sim.cosimulation import write_outputs
+        from dropfoot.io.outputs import write_outputs
 
         return write_outputs(self._run, out_dir)
 
@@ -101,7 +101,8 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
         An FMU failed during the run.
     """
     from dropfoot.fmi.build import DEFAULT_MACRO_STEP
-    from dropfoot.sim.cosimulation import SimulationSettings, ensure_fmus, run_simulation
+    from dropfoot.fmi.library import ensure_fmus
+    from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
 
     scenario = _scenario(scenario, cycles)
     settings = SimulationSettings(

@@ -1,5 +1,9 @@
 #!/usr/bin/env bash
-# Install everything the tests need into .venv, then run the whole test suite.
+# Install everything the tests need into .venv, then lint, type-check and run the whole test
+# suite in parallel (what CI runs). Extra arguments go to pytest.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup-env.sh"
-exec .venv/bin/python -m pytest "$@"
+.venv/bin/ruff check dropfoot cosim fmus
+.venv/bin/mypy
+.venv/bin/lint-imports
+exec .venv/bin/python -m pytest -n "${PYTEST_WORKERS:-auto}" "$@"

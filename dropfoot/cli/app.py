@@ -126,7 +126,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from cosim.errors import CosimError, WiringError
     from dropfoot import api
     from dropfoot.errors import ParameterError, SettingsError
-    from dropfoot.sim.cosimulation import ensure_fmus, prepare_output_dir
+    from dropfoot.fmi.library import ensure_fmus
+    from dropfoot.io.outputs import prepare_output_dir
     from dropfoot.system.scenario import Scenario, parse_assignments
 
     if args.cycles < 1:

@@ -28,8 +28,9 @@ def _settings_from_args(args) -> list[ExperimentSettings]:
     """Validate the options into one :class:`ExperimentSettings` per controller (raises
     ValueError-derived errors with a user-facing message)."""
     from dropfoot.cli.cohort import _controllers_option
-    from dropfoot.sim.cosimulation import parse_settings, validate_parameters
     from dropfoot.studies.cohort import controller_parameters
+    from dropfoot.system.scenario import parse_assignments as parse_settings
+    from dropfoot.system.scenario import validate_parameters
 
     controllers = _controllers_option(args.controllers, EXPERIMENT_CONTROLLERS)
     overrides = parse_settings(args.set)
@@ -73,9 +74,10 @@ def _time_bar(enabled: bool, total: float, label: str):
 
 def _cmd_experiment(args) -> int:
     from cosim.errors import CosimError, WiringError
-    from dropfoot.errors import UserError
+    from dropfoot.errors import SettingsError, UserError
+    from dropfoot.fmi.library import ensure_fmus
+    from dropfoot.io.outputs import prepare_output_dir
     from dropfoot.model.parameters import ParameterError
-    from dropfoot.sim.cosimulation import SettingsError, ensure_fmus, prepare_output_dir
     from dropfoot.studies.executor import EvaluationError, make_executor, tqdm_progress
 
     if args.cycles < 1:

@@ -11,8 +11,9 @@ from dropfoot.sim.ssp_export import export_orthosis_ssp, run_ssp
 def _cmd_export(args: argparse.Namespace) -> int:
     from cosim.errors import WiringError
     from dropfoot.cli.errors import UserError, one_line
+    from dropfoot.errors import SettingsError
     from dropfoot.model.parameters import ParameterError
-    from dropfoot.sim.cosimulation import SettingsError, parse_settings
+    from dropfoot.system.scenario import parse_assignments as parse_settings
 
     if not str(args.out).lower().endswith(".ssp"):
         raise UserError(f"--out must name an .ssp file, got '{args.out}'")
@@ -30,7 +31,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from cosim.errors import CosimError, WiringError
     from dropfoot.cli.errors import UserError, one_line
-    from dropfoot.sim.cosimulation import SettingsError
+    from dropfoot.errors import SettingsError
 
     try:
         path = run_ssp(args.ssp, args.out, args.stop_time, args.base_step,

@@ -36,8 +36,8 @@ examples:
 def _cmd_study(args) -> int:
     from cosim.errors import CosimError, WiringError
     from dropfoot.cli.errors import UserError, one_line
+    from dropfoot.errors import SettingsError
     from dropfoot.model.parameters import ParameterError
-    from dropfoot.sim.cosimulation import SettingsError
     from dropfoot.studies.executor import EvaluationError, make_executor
 
     for option, value in (("--cycles", args.cycles), ("--optimize-cycles", args.optimize_cycles),
@@ -50,7 +50,7 @@ def _cmd_study(args) -> int:
         raise UserError("--out must name a folder")
     try:  # every file and value checked before anything long runs
         read_parameter_files(args.params)
-        from dropfoot.sim.cosimulation import prepare_output_dir
+        from dropfoot.io.outputs import prepare_output_dir
 
         prepare_output_dir(args.out)
     except (StudyError, SettingsError) as exc:

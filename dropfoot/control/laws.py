@@ -67,6 +67,11 @@ CONTROLLER_LAWS: dict[str, ControllerLaw] = {
 }
 
 
+CONTROLLER_NAMES: tuple[str, ...] = tuple(CONTROLLER_LAWS)
+"""Our controllers, in the one order every listing uses (hybrid, fes, pam, none); the FMU of
+each is ``controller_<name>.fmu``."""
+
+
 @dataclass(frozen=True)
 class Commands:
     """One sample's commands (the controller outputs)."""

@@ -35,7 +35,6 @@ from typing import Iterable, Mapping, Sequence
 from xml.dom import minidom
 from xml.etree import ElementTree as ET
 
-import dropfoot
 from cosim.files import replaced_atomically
 from dropfoot._version import __version__
 from dropfoot.model.units import unit_def
@@ -45,7 +44,7 @@ __all__ = ["FmuSource", "PLANT_FMUS", "ENVIRONMENT_FMUS", "CONTROLLER_FMUS", "AL
            "default_experiment", "runtime_requirements", "FMU_RUNTIME_PACKAGES",
            "REQUIREMENTS_FILE"]
 
-PACKAGE_DIR = Path(dropfoot.__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 
 def project_root_fmus() -> Path:
@@ -162,7 +161,7 @@ def default_experiment(subsystem) -> dict[str, float]:
 
 FMU_RUNTIME_PACKAGES: tuple[str, ...] = ("numpy",)
 """Distributions the code bundled in an FMU imports at run time (``dropfoot.model.backend`` and
-``dropfoot.model.gait`` import numpy); tests/test_validate.py runs every FMU's bundled code alone and
+``dropfoot.model.gait`` import numpy); tests/system/test_validate.py runs every FMU's bundled code alone and
 checks that it imports nothing else."""
 
 REQUIREMENTS_FILE = "requirements.txt"

@@ -127,7 +127,7 @@ MUSCLE: tuple[Parameter, ...] = (
     _p("fitness_start", 1.0, "1", "Fitness f_it at the start (1 = rested muscle)",
        "assumed: a rested muscle", **FRACTION),
     _p("max_substep", 5e-3, "s", "Largest internal integration substep (RK4)",
-       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
+       "assumed: halving it changes outputs by < 0.1 % (tests/fmi/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )
 
@@ -199,7 +199,7 @@ PAM_VALVE: tuple[Parameter, ...] = (
     _p("pressure_start", 0.0, "Pa", "Initial PAM pressure (gauge)", "assumed: deflated",
        lower=0.0, upper=800e3, display_unit="kPa"),
     _p("max_substep", 1e-3, "s", "Largest internal integration substep (RK4)",
-       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
+       "assumed: halving it changes outputs by < 0.1 % (tests/fmi/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )
 
@@ -237,7 +237,7 @@ ANKLE: tuple[Parameter, ...] = (
     _p("theta_dot_start", 0.0, "rad/s", "Initial ankle angular velocity", "assumed: at rest",
        lower=-50.0, upper=50.0, display_unit="deg/s"),
     _p("max_substep", 1e-3, "s", "Largest internal integration substep (RK4)",
-       "assumed: halving it changes outputs by < 0.1 % (tests/test_fmu_runtime.py)",
+       "assumed: halving it changes outputs by < 0.1 % (tests/fmi/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
 )
 

@@ -60,7 +60,7 @@ def reference_closed_loop(controller: str, cycles: float, *,
         Plant signals, ``control.*`` commands (also as ``controller.*``),
         ``environment.torque_ext`` (also as ``gait.torque_ext``), and ``gait.cycle_index``,
         ``gait.cycle_time``, ``gait.in_swing``, ``gait.theta_ref``: the co-simulation's column
-        names, so that :func:`dropfoot.sim.cosimulation.cycle_metrics` scores both alike.
+        names, so that :func:`dropfoot.sim.metrics.cycle_metrics` scores both alike.
     """
     if controller not in CONTROLLER_LAWS:
         raise KeyError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLER_LAWS)})")

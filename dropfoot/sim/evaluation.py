@@ -5,7 +5,7 @@
 * ``engine="cosim"``: the FMUs through the fmpy master (:mod:`dropfoot.sim.cosimulation`), which
   confirms an answer on the system a user actually deploys.
 
-Both return the same per-cycle table (:func:`dropfoot.sim.cosimulation.cycle_metrics`), so their numbers
+Both return the same per-cycle table (:func:`dropfoot.sim.metrics.cycle_metrics`), so their numbers
 are directly comparable.
 """
 from __future__ import annotations
@@ -73,7 +73,7 @@ def evaluate(controller: str, cycles: int, *,
     w1, w2
         Weights of eq. (20).
     """
-    from dropfoot.sim.cosimulation import cycle_metrics
+    from dropfoot.sim.metrics import cycle_metrics
 
     p_gait = make_params(GAIT, gait)
     if engine == "reference":
@@ -83,11 +83,8 @@ def evaluate(controller: str, cycles: int, *,
                                        controller_params=controller_params)
         table = cycle_metrics(reference_table(result), p_gait, w1, w2)
     elif engine == "cosim":
-        from dropfoot.sim.cosimulation import (
-            SimulationSettings,
-            ensure_fmus,
-            run_simulation,
-        )
+        from dropfoot.fmi.library import ensure_fmus
+        from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
 
         parameters = {k: dict(v) for k, v in (plant or {}).items()}
         if gait:

@@ -7,8 +7,10 @@ and pressure terms are of similar size, as the paper says they were chosen to be
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import pandas as pd
 
 __all__ = ["model_accuracy", "tracking_accuracy", "CostTerms", "cycle_cost", "W1", "W2"]
 
@@ -91,3 +93,138 @@ def cycle_cost(time: np.ndarray, theta: np.ndarray, theta_ref: np.ndarray, fitne
     fatigue = w1 * float(np.trapezoid((1.0 - np.asarray(fitness, float)) ** 2, time))
     p_kpa = np.asarray(pressure, float) / 1e3
     return CostTerms(tracking, fatigue, w2 * float(np.trapezoid(p_kpa ** 2, time)))
+
+
+PULSE_LIMITS_US = (0.0, 300.0)
+"""Eq. (18): allowed stimulation pulse width [us]."""
+PRESSURE_LIMITS_PA = (0.0, 600e3)
+"""Eq. (18): allowed PAM gauge pressure [Pa]."""
+_PULSE_TOL_US = 1e-9
+_PRESSURE_TOL_PA = 1e-3
+"""Round-off allowed at the bounds of eq. (18) before a sample counts as a violation."""
+def reference_column(df: pd.DataFrame) -> str:
+    """The reference used by the metrics: ``gait.theta_ref``, else ``controller.theta_ref``."""
+    for name in ("gait.theta_ref", "controller.theta_ref"):
+        if name in df.columns:
+            return name
+    raise KeyError("the table has neither gait.theta_ref nor controller.theta_ref")
+
+
+def cycle_segments(df: pd.DataFrame) -> list[tuple[int, np.ndarray]]:
+    """Row indices of each complete gait cycle, the row at the cycle's end included.
+
+    Cycle ``c`` is the rows with ``gait.cycle_index == c`` plus the first row of the next cycle
+    (time ``(c + 1) T`` when the cycle period is on the recording grid), which closes the
+    integrals at ``T``. A cycle without that end row (the row at ``t_end`` that opens a cycle
+    never simulated) is left out.
+
+    Returns
+    -------
+    list of (cycle, positional row indices)
+    """
+    index = df["gait.cycle_index"].to_numpy()
+    segments = []
+    for c in np.unique(index[index >= 0]):
+        rows = np.flatnonzero(index == c)
+        after = np.flatnonzero(index > c)
+        if after.size == 0:
+            continue
+        segments.append((int(round(c)), np.append(rows, after[0])))
+    return segments
+
+
+def swing_mask(segment: pd.DataFrame, cycle_period: float) -> np.ndarray:
+    """Swing samples of one cycle segment (as from :func:`cycle_segments`), end row excluded.
+
+    A sample is in swing when ``gait.in_swing == 1`` and ``gait.cycle_time < cycle_period``.
+    """
+    in_swing = segment["gait.in_swing"].to_numpy() == 1.0
+    inside = segment["gait.cycle_time"].to_numpy() < cycle_period
+    mask = in_swing & inside
+    mask[-1] = False
+    return mask
+
+
+def cost_swing_mask(segment: pd.DataFrame, cycle_period: float) -> np.ndarray:
+    """Swing mask for the tracking integral of eq. (20): :func:`swing_mask` plus the end row,
+    so that the integral over ``[t_swing, T]`` is closed at ``T``."""
+    mask = swing_mask(segment, cycle_period)
+    mask[-1] = bool(mask.any())
+    return mask
+
+
+def count_violations(pulse_width_us: np.ndarray, pressure_pa: np.ndarray) -> int:
+    """Samples outside the constraints of eq. (18) (pulse width 0..300 us, pressure 0..600 kPa
+    gauge), a round-off tolerance allowed at the bounds."""
+    u = np.asarray(pulse_width_us, float)
+    p = np.asarray(pressure_pa, float)
+    bad_u = (u < PULSE_LIMITS_US[0] - _PULSE_TOL_US) | (u > PULSE_LIMITS_US[1] + _PULSE_TOL_US)
+    bad_p = ((p < PRESSURE_LIMITS_PA[0] - _PRESSURE_TOL_PA)
+             | (p > PRESSURE_LIMITS_PA[1] + _PRESSURE_TOL_PA))
+    return int(np.count_nonzero(bad_u | bad_p | ~np.isfinite(u) | ~np.isfinite(p)))
+
+
+def _one_cycle(segment: pd.DataFrame, cycle: int, cycle_period: float, reference: str,
+               w1: float, w2: float, last_row_of_run: bool) -> dict[str, float]:
+    t = segment["time"].to_numpy()
+    theta = segment["ankle.theta"].to_numpy()
+    ref = segment[reference].to_numpy()
+    swing = swing_mask(segment, cycle_period)
+    if swing.any():
+        accuracy = tracking_accuracy(theta[swing], ref[swing], float(theta[swing][0]))
+    else:
+        accuracy = float("nan")
+    fitness = segment["muscle.fitness"].to_numpy()
+    pressure = segment["pam_valve.pressure"].to_numpy()
+    pulse = segment["controller.pulse_width"].to_numpy()
+    terms = cycle_cost(t, theta, ref, fitness, pressure, cost_swing_mask(segment, cycle_period),
+                       w1, w2)
+    own = slice(None) if last_row_of_run else slice(None, -1)  # every row counted once
+    return {
+        "cycle": cycle,
+        "t_start": float(t[0]),
+        "accuracy": accuracy,
+        "fatigue": float(1.0 - fitness[-1]),
+        "J": terms.total,
+        "J_tracking": terms.tracking,
+        "J_fatigue": terms.fatigue,
+        "J_pressure": terms.pressure,
+        "peak_pulse_width_us": float(np.max(pulse[own])),
+        "peak_pressure_kPa": float(np.max(pressure[own]) / 1e3),
+        "violations": count_violations(pulse[own], pressure[own]),
+    }
+
+
+CYCLE_COLUMNS = ("cycle", "t_start", "accuracy", "fatigue", "J", "J_tracking", "J_fatigue",
+                 "J_pressure", "peak_pulse_width_us", "peak_pressure_kPa", "violations")
+def cycle_metrics(df: pd.DataFrame, gait_params: Any, w1: float = W1, w2: float = W2
+                  ) -> pd.DataFrame:
+    """Per-cycle metrics of a closed-loop run.
+
+    Parameters
+    ----------
+    df
+        Result of the master (or :func:`cosim.results.read_csv` of it) with ``time``,
+        ``gait.cycle_index``, ``gait.cycle_time``, ``gait.in_swing``, ``gait.theta_ref``,
+        ``ankle.theta``, ``muscle.fitness``, ``pam_valve.pressure``, ``controller.pulse_width``.
+    gait_params
+        Gait parameters (``cycle_period``), e.g. ``make_params(GAIT, overrides)``.
+    w1, w2
+        Weights of eq. (20).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per complete cycle, columns :data:`CYCLE_COLUMNS`: ``accuracy`` [%] of eq. (23)
+        over the swing samples (``theta_base``: ankle angle at the first of them); ``fatigue``
+        ``1 - fitness`` at the cycle's end; ``J`` and its terms of eq. (20) (deg, kPa, s; the
+        tracking term over ``[t_swing, T]``); peaks of pulse width [us] and pressure [kPa];
+        ``violations``: samples outside eq. (18), each recorded sample counted in one cycle.
+    """
+    reference = reference_column(df)
+    segments = cycle_segments(df)
+    last = len(df) - 1
+    rows = [_one_cycle(df.iloc[rows].reset_index(drop=True), cycle, gait_params.cycle_period,
+                       reference, w1, w2, last_row_of_run=bool(rows[-1] == last))
+            for cycle, rows in segments]
+    return pd.DataFrame(rows, columns=list(CYCLE_COLUMNS))

@@ -46,17 +46,13 @@ def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int
 
     Raises
     ------
-    dropfoot.sim.cosimulation.SettingsError, dropfoot.model.parameters.ParameterError, cosim.errors.WiringError
+    dropfoot.errors.SettingsError, dropfoot.model.parameters.ParameterError, cosim.errors.WiringError
         Bad settings, parameters or controller FMU, before anything is written.
     """
     from cosim.ssp import Experiment
     from cosim.ssp_archive import write_ssp
-    from dropfoot.sim.cosimulation import (
-        SimulationSettings,
-        check_settings,
-        ensure_fmus,
-        prepare_run,
-    )
+    from dropfoot.fmi.library import ensure_fmus
+    from dropfoot.sim.cosimulation import SimulationSettings, check_settings, prepare_run
 
     if base_step is None:
         base_step = SimulationSettings.base_step
@@ -81,7 +77,7 @@ def run_ssp(ssp: Path | str, out_dir: Path | str, stop_time: float | None = None
     ------
     cosim.errors.WiringError
         The archive or its wiring is broken (every problem listed).
-    dropfoot.sim.cosimulation.SettingsError
+    dropfoot.errors.SettingsError
         No stop time or step given here or in the archive.
     cosim.errors.CosimError
         An FMU failed during the run.
@@ -89,11 +85,8 @@ def run_ssp(ssp: Path | str, out_dir: Path | str, stop_time: float | None = None
     from cosim.master import Master
     from cosim.results import write_csv
     from cosim.ssp_archive import open_ssp
-    from dropfoot.sim.cosimulation import (
-        TIMESERIES_CSV,
-        SettingsError,
-        prepare_output_dir,
-    )
+    from dropfoot.errors import SettingsError
+    from dropfoot.io.outputs import TIMESERIES_CSV, prepare_output_dir
 
     out = prepare_output_dir(out_dir)  # before a long run
     with open_ssp(ssp) as system:

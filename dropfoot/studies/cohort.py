@@ -425,8 +425,8 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
     """
     from dropfoot.model.parameters import GAIT, make_params
     from dropfoot.sim.closed_loop import reference_closed_loop
-    from dropfoot.sim.cosimulation import cycle_metrics, cycle_segments
     from dropfoot.sim.evaluation import reference_table
+    from dropfoot.sim.metrics import cycle_metrics, cycle_segments
 
     plant = {component: dict(values) for component, values in task.plant}
     result = reference_closed_loop(task.controller, task.cycles, plant=plant,

@@ -46,7 +46,7 @@ Run length
 Metrics per triggered cycle (:func:`triggered_cycle_metrics`)
     Eq. (23) over the cycle's swing samples (``t_swing <= cycle_time < cycle_period`` from the
     trigger on, ``theta_base`` the angle at swing onset), as
-    :func:`dropfoot.sim.cosimulation.cycle_metrics` does for periodic cycles. That function cannot be
+    :func:`dropfoot.sim.metrics.cycle_metrics` does for periodic cycles. That function cannot be
     used as it is: in triggered mode a cycle's end row is the next trigger, after the pause,
     which would extend its swing integral over the pause. Here the swing is closed by the row
     at which ``cycle_time`` reaches ``cycle_period``.
@@ -412,7 +412,7 @@ def triggered_cycle_metrics(df: pd.DataFrame, gait_params: Any,
         ``peak_pressure_kPa``, ``violations`` (eq. 18). A cycle without the row at which its
         swing ends is not completed.
     """
-    from dropfoot.sim.cosimulation import count_violations, reference_column
+    from dropfoot.sim.metrics import count_violations, reference_column
 
     T = gait_params.cycle_period
     t = df["time"].to_numpy()
@@ -572,7 +572,7 @@ def run_session(settings: ExperimentSettings, fmu_dir: Path | str,
     settings
         The session.
     fmu_dir
-        Folder with the plant, gait and controller FMUs (:func:`dropfoot.sim.cosimulation.ensure_fmus`).
+        Folder with the plant, gait and controller FMUs (:func:`dropfoot.fmi.library.ensure_fmus`).
     progress
         Called with the session's simulated time [s] (cumulative over the phases).
     """

@@ -11,7 +11,7 @@
    ``--no-optimize``, the paper's Table 3 values.
 2. **Co-simulation.** The full FMU co-simulation of ``--cycles`` gait cycles
    (:func:`dropfoot.sim.cosimulation.run_simulation`, 1 ms Jacobi, the defaults of ``dropfoot
-   simulate``), scored per cycle by :func:`dropfoot.sim.cosimulation.cycle_metrics`.
+   simulate``), scored per cycle by :func:`dropfoot.sim.metrics.cycle_metrics`.
 
 and writes into ``DIR``:
 
@@ -40,7 +40,7 @@ the parameters were optimised or read from a file that has it), ``evaluations`` 
 
 Fatigue plateau
 ---------------
-Fatigue is ``1 - fitness`` at the end of each cycle (:func:`dropfoot.sim.cosimulation.cycle_metrics`);
+Fatigue is ``1 - fitness`` at the end of each cycle (:func:`dropfoot.sim.metrics.cycle_metrics`);
 it lies in ``[0, 1 - f_min]``. Let ``F_1 .. F_N`` be those values and ``w = 10`` cycles
 (:data:`PLATEAU_WINDOW`). The **change over the last w cycles** is
 ``max(F_{N-w} .. F_N) - min(F_{N-w} .. F_N)`` (w + 1 values: the end of cycle ``N - w`` to the
@@ -239,7 +239,7 @@ def paper_parameters(controller: str) -> dict[str, float]:
 
 def _check_values(controller: str, values: Mapping[str, float], where: str) -> None:
     from dropfoot.model.parameters import ParameterError
-    from dropfoot.sim.cosimulation import validate_parameters
+    from dropfoot.system.scenario import validate_parameters
 
     try:
         validate_parameters({"controller": dict(values)}, controller)
@@ -404,11 +404,8 @@ class CosimTask:
 def run_cosim_task(task: CosimTask) -> dict[str, Any]:
     """Co-simulate one controller; return its per-cycle table, its last cycle's samples (the
     rows of the last cycle and the row closing it) and its summary."""
-    from dropfoot.sim.cosimulation import (
-        SimulationSettings,
-        cycle_segments,
-        run_simulation,
-    )
+    from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
+    from dropfoot.sim.metrics import cycle_segments
 
     settings = SimulationSettings(task.controller, task.cycles,
                                   parameters={"controller": dict(task.parameters)})
@@ -520,8 +517,9 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     dropfoot.studies.executor.EvaluationError, cosim.errors.CosimError, ...
         A failed evaluation or co-simulation.
     """
+    from dropfoot.fmi.library import ensure_fmus
+    from dropfoot.io.outputs import prepare_output_dir
     from dropfoot.model.parameters import GAIT, MUSCLE, make_params
-    from dropfoot.sim.cosimulation import ensure_fmus, prepare_output_dir
     from dropfoot.studies.executor import SerialExecutor, tqdm_progress
 
     started = _time.perf_counter()
@@ -589,7 +587,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
 def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
     from dropfoot._version import __version__
     from dropfoot.fmi.build import source_commit
-    from dropfoot.sim.cosimulation import _json_safe
+    from dropfoot.io.outputs import _json_safe
 
     info = {
         "cycles": options["cycles"],

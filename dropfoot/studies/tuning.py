@@ -54,7 +54,7 @@ STUDY_OPTIMA: dict[str, dict[str, float]] = {
 """Each controller's optimum of J over the paper's 60-cycle horizon, from the documented run
 ``dropfoot study --cycles 60 --optimize-cycles 60 --seed 1`` (popsize 4, 4 generations,
 monolithic reference, 2 workers, 96 min; started at commit dcabf58). Used by the tests of the
-paper's qualitative claims (``tests/test_paper_claims.py``) and reported in
+paper's qualitative claims (``tests/integration/test_paper_claims.py``) and reported in
 ``docs/results.md``; rerun that command to refresh them after a model change."""
 
 TABLE4 = {"x": ("kp", (10.0, 100.0, 500.0, 1000.0)), "y": ("kd", (10.0, 100.0, 500.0)),

@@ -18,7 +18,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Callable, Mapping, Sequence
 
-from dropfoot.control.laws import CONTROLLER_LAWS
+from dropfoot.control.laws import CONTROLLER_NAMES
 from dropfoot.errors import SettingsError
 from dropfoot.model.parameters import CONTROLLERS, GAIT, make_params
 
@@ -27,9 +27,6 @@ __all__ = ["Scenario", "COMPONENTS", "CONTROLLER_NAMES", "parse_assignments",
 
 COMPONENTS = ("gait", "controller", "muscle", "pam_valve", "ankle")
 """The components a parameter override may name (``component.parameter``)."""
-
-CONTROLLER_NAMES: tuple[str, ...] = tuple(CONTROLLER_LAWS)
-"""Our controllers, in the one order every listing uses (hybrid, fes, pam, none)."""
 
 BOUND_TO_GAIT = ("cycle_period", "t_swing")
 """Controller parameters that are the gait's (the controller inherits them)."""

@@ -8,7 +8,7 @@ import pytest
 from dropfoot.io.docgen import PAGES
 from dropfoot.model.parameters import ALL_TABLES
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 
 
 @pytest.mark.parametrize("filename", sorted(PAGES))

@@ -20,7 +20,7 @@ from dropfoot.fmi.build import ALL_FMUS, FMU_RUNTIME_PACKAGES, REQUIREMENTS_FILE
 from dropfoot.system.contracts import CONTRACTS
 from dropfoot.system.validate import validate, validate_fmu
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NAMES = [s.name for s in ALL_FMUS]
 ROLE = {s.name: s.role for s in ALL_FMUS}
 

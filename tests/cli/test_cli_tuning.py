@@ -1,5 +1,5 @@
 """dropfoot sweep / optimize: outputs and clean failures (the heavy lifting is tested in
-tests/test_tuning.py)."""
+tests/studies/test_tuning.py)."""
 from __future__ import annotations
 
 import pandas as pd

@@ -18,16 +18,14 @@ import pytest
 
 from cosim.results import read_csv
 from dropfoot.cli.app import build_parser, main
+from dropfoot.errors import SettingsError
+from dropfoot.fmi import library
+from dropfoot.io.outputs import write_outputs
 from dropfoot.model.parameters import GAIT, make_params
 from dropfoot.sim import cosimulation as simulate
-from dropfoot.sim.cosimulation import (
-    SettingsError,
-    SimulationSettings,
-    parse_settings,
-    run_simulation,
-    write_outputs,
-)
+from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
 from dropfoot.sim.metrics import cycle_cost
+from dropfoot.system.scenario import parse_assignments as parse_settings
 
 SCRIPT = Path(sys.executable).parent / "dropfoot"
 GAIT_DEFAULTS = make_params(GAIT)
@@ -377,28 +375,28 @@ def test_ensure_fmus_builds_only_when_missing_or_stale(fmu_dir, tmp_path, monkey
 
     copy = tmp_path / "fmus"
     copy.mkdir()
-    for name in simulate.REQUIRED_FMUS:
+    for name in library.REQUIRED_FMUS:
         shutil.copyfile(fmu_dir / f"{name}.fmu", copy / f"{name}.fmu")
     calls = []
     monkeypatch.setattr(build, "build_all", lambda out: calls.append(Path(out)) or [])
-    assert simulate.ensure_fmus(copy) == copy
+    assert library.ensure_fmus(copy) == copy
     assert calls == []  # all present, stamped with this checkout's commit
     (copy / "gait.fmu").unlink()
-    simulate.ensure_fmus(copy)
+    library.ensure_fmus(copy)
     assert calls == [copy]
     shutil.copyfile(fmu_dir / "gait.fmu", copy / "gait.fmu")
     monkeypatch.setattr(build, "source_commit", lambda: "0" * 40)
-    simulate.ensure_fmus(copy)
+    library.ensure_fmus(copy)
     assert calls == [copy, copy]
 
 
 def test_fmu_build_commit_reads_the_stamp(fmu_dir, tmp_path):
     from dropfoot.fmi.build import source_commit
 
-    assert simulate.fmu_build_commit(fmu_dir / "ankle.fmu") == source_commit()
+    assert library.fmu_build_commit(fmu_dir / "ankle.fmu") == source_commit()
     junk = tmp_path / "junk.fmu"
     junk.write_text("not a zip")
-    assert simulate.fmu_build_commit(junk) is None
+    assert library.fmu_build_commit(junk) is None
 
 
 # ------------------------------------------------------------------------- foreign controller

@@ -174,14 +174,14 @@ class _Case:
     def __init__(self, module_short, name):
         assert module_short in MODULE_TABLE, (
             f"module dropfoot.model.equations.{module_short} has no entry in MODULE_TABLE of "
-            f"tests/test_parity.py: say which parameter table its functions read")
+            f"tests/model/test_parity.py: say which parameter table its functions read")
         self.func = _function(module_short, name)
         self.variables, self.takes_p, self.takes_ops = _split_signature(self.func)
         self.table = MODULE_TABLE[module_short]
         self.p = PARAMS[self.table] if self.table else SimpleNamespace()
         missing = [v for v in self.variables if v not in SAMPLERS]
         assert not missing, (f"{module_short}.{name}: no sampler for argument(s) {missing} in "
-                             f"tests/test_parity.py SAMPLERS; add a physically valid range")
+                             f"tests/model/test_parity.py SAMPLERS; add a physically valid range")
         rng = np.random.default_rng(zlib.crc32(f"{module_short}.{name}".encode()))
         self.points = [SAMPLERS[v](rng, self.p, N_POINTS) for v in self.variables]
 

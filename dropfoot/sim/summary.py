@@ -1,0 +1,80 @@
+"""The scalar results of a run and the settings used: what summary.json holds."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dropfoot._version import __version__
+from dropfoot.fmi.library import fmu_build_commit
+
+
+def _mean(values: pd.Series) -> float:
+    values = values.to_numpy(float)
+    return float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
+
+
+def _source_commit() -> str:
+    from dropfoot.fmi.build import source_commit
+
+    return source_commit()
+
+
+def summary(cycles: pd.DataFrame, settings: Any, *, wall_time_s: float,
+            simulated_time_s: float, controller_fmu: Path | str | None = None,
+            sample_period: float | None = None, sample_period_source: str | None = None,
+            fmu_dir: Path | str | None = None) -> dict[str, Any]:
+    """Scalar results of a run and the settings used (what ``summary.json`` holds).
+
+    ``J`` and its terms are the **mean per cycle** of eq. (20) (``J_definition`` says so), and
+    ``J == J_tracking + J_fatigue + J_pressure``. ``real_time_factor`` is simulated time over
+    wall time (above 1: faster than real time).
+    """
+    terms = {k: _mean(cycles[k]) for k in ("J_tracking", "J_fatigue", "J_pressure")}
+    notes = []
+    if sample_period_source and sample_period_source.startswith("assumed"):
+        notes.append(f"controller sample period {sample_period_source}")
+    accuracy = cycles["accuracy"]
+    fmu_commit = fmu_build_commit(controller_fmu) if controller_fmu else None
+    return {
+        "J": terms["J_tracking"] + terms["J_fatigue"] + terms["J_pressure"],
+        **terms,
+        "J_definition": ("mean over the gait cycles of the per-cycle cost of eq. (20): "
+                         "integral over swing of (theta_ref - theta)^2 [deg^2 s] + w1 * "
+                         "integral of (1 - fitness)^2 [s] + w2 * integral of p^2 [kPa^2 s], "
+                         "trapezoidal rule on the recorded samples"),
+        "w1": settings.w1,
+        "w2": settings.w2,
+        "accuracy_mean": _mean(accuracy),
+        "accuracy_first": float(accuracy.iloc[0]) if len(accuracy) else float("nan"),
+        "accuracy_last": float(accuracy.iloc[-1]) if len(accuracy) else float("nan"),
+        "accuracy_definition": "eq. (23) over each cycle's swing samples [%], theta_base = "
+                               "ankle angle at the first swing sample, reference gait.theta_ref",
+        "fatigue_final": float(cycles["fatigue"].iloc[-1]) if len(cycles) else float("nan"),
+        "constraint_violations": int(cycles["violations"].sum()),
+        "constraint_definition": "recorded samples with pulse width outside 0..300 us or PAM "
+                                 "gauge pressure outside 0..600 kPa (eq. 18)",
+        "wall_time_s": wall_time_s,
+        "simulated_time_s": simulated_time_s,
+        "real_time_factor": simulated_time_s / wall_time_s if wall_time_s > 0 else float("inf"),
+        "cycles": len(cycles),
+        "controller": settings.controller,
+        "controller_fmu": str(controller_fmu) if controller_fmu else None,
+        "sample_period_s": sample_period,
+        "sample_period_source": sample_period_source,
+        "notes": notes,
+        "settings": {
+            "controller": settings.controller,
+            "cycles": settings.cycles,
+            "base_step": settings.base_step,
+            "record_interval": settings.record_interval,
+            "algorithm": settings.algorithm,
+            "parameters": settings.parameters,
+            "fmu_dir": str(fmu_dir) if fmu_dir is not None else None,
+            "commit": _source_commit(),
+            "fmu_commit": fmu_commit,
+            "version": __version__,
+        },
+    }
