@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from dropfoot.model.parameters import PULSE_WIDTH_LIMITS_US
+
 __all__ = ["PidGains", "PidState", "pid_step", "fes_active", "valve_duties"]
 
 
@@ -40,7 +42,8 @@ class PidState:
 
 
 def pid_step(error_deg: float, dt: float, gains: PidGains, state: PidState,
-             u_min: float = 0.0, u_max: float = 300.0) -> tuple[float, PidState]:
+             u_min: float = PULSE_WIDTH_LIMITS_US[0],
+             u_max: float = PULSE_WIDTH_LIMITS_US[1]) -> tuple[float, PidState]:
     """One sample of a clamped PID with conditional-integration anti-windup.
 
     Parameters

@@ -2,8 +2,8 @@
 controller.
 
 Samples are taken at the instants ``t_k = k * sample_period`` (``k`` an integer; a time within
-:data:`SAMPLE_TOLERANCE`, a fraction of the period, of ``t_k`` is that instant, so 25 steps of
-0.001 s summed still hit it). Sample ``k`` computes its commands
+:data:`~dropfoot.model.timegrid.SAMPLE_TOLERANCE`, a fraction of the period, of ``t_k`` is that
+instant, so 25 steps of 0.001 s summed still hit it). Sample ``k`` computes its commands
 (:func:`~dropfoot.control.laws.controller_sample` over ``[t_k, t_k + sample_period)``) from the
 inputs set at ``t_k`` and the PID state left by sample ``k - 1``, and advances the PID state by
 one sample period.
@@ -41,7 +41,6 @@ The PID state, the held commands, the FMU time and the index of the last sample 
 """
 from __future__ import annotations
 
-import math
 from typing import ClassVar
 
 from dropfoot.control.laws import (
@@ -51,34 +50,13 @@ from dropfoot.control.laws import (
 )
 from dropfoot.control.pid import PidState
 from dropfoot.fmi.slave import TableSlave
+from dropfoot.model.timegrid import first_sample_from, sample_at
 
-__all__ = ["ControllerSlave", "SAMPLE_TOLERANCE", "sample_at", "first_sample_from"]
-
-SAMPLE_TOLERANCE = 1e-6
-"""A time within this fraction of ``sample_period`` of ``k * sample_period`` is that sample
-instant (25 ns at 40 Hz). It absorbs the round-off of masters that sum their steps (1 ms steps
-summed drift by about 1e-8 s over 660 s, ten minutes of gait) and stays far below any step a
-master would take (a 1 us step is 40 times larger)."""
+__all__ = ["ControllerSlave"]
 
 _INTEGRAL, _PREVIOUS, _HAS_PREVIOUS, _TIME, _LAST, _HELD = 0, 1, 2, 3, 4, 5
 """Indices into the state vector (``ControllerSpec.states``); the held commands are the last
 four, in the order of the outputs."""
-
-
-def sample_at(time: float, period: float) -> int | None:
-    """Index ``k`` of the sample instant ``time`` is (within :data:`SAMPLE_TOLERANCE`), or None."""
-    k = round(time / period)
-    return k if abs(time - k * period) <= SAMPLE_TOLERANCE * period else None
-
-
-def first_sample_from(time: float, period: float) -> int:
-    """Index of the first sample instant at or after ``time`` (an instant within
-    :data:`SAMPLE_TOLERANCE` before ``time`` counts as at it).
-
-    The samples of a step ``[t, t + h)`` are ``range(first_sample_from(t), first_sample_from(t +
-    h))``: an instant at the step's end belongs to the next step.
-    """
-    return math.ceil(time / period - SAMPLE_TOLERANCE)
 
 
 class ControllerSlave(TableSlave):

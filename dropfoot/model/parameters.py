@@ -28,10 +28,23 @@ __all__ = [
     "make_params",
     "check_ranges",
     "markdown_table",
+    "tuned",
+    "PULSE_WIDTH_LIMITS_US",
+    "PRESSURE_LIMITS_PA",
+    "CYCLE",
+    "BOUND_TO_GAIT",
 ]
 
 DEG = math.pi / 180.0
 """One degree in radians (unit conversion, not a model parameter)."""
+
+PULSE_WIDTH_LIMITS_US = (0.0, 300.0)
+"""Eq. (18) and §2: the stimulator's pulse width range [µs] (40 Hz, 0-300 µs)."""
+PRESSURE_LIMITS_PA = (0.0, 600e3)
+"""Eq. (18) and §4.1: the PAM's gauge pressure range [Pa] (regulator set to 600 kPa)."""
+
+CYCLE = "cycle_period"
+"""Upper end of a search range that is the gait cycle period (valve times span the cycle)."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +64,21 @@ class Parameter:
     lower_open: bool = False
     upper_open: bool = False
     display_unit: str | None = None
+    search: tuple[float, float | str] | None = None
+    """Range the optimiser searches when this parameter is tuned (eq. 20); ``None`` when it is
+    not tuned. An upper end of :data:`CYCLE` is the gait's cycle period."""
+
+    @property
+    def tunable(self) -> bool:
+        """Whether the optimiser tunes this parameter."""
+        return self.search is not None
+
+    def search_range(self, cycle_period: float) -> tuple[float, float]:
+        """The search range in numbers, with :data:`CYCLE` replaced by ``cycle_period``."""
+        if self.search is None:
+            raise ValueError(f"parameter '{self.name}' is not tuned")
+        lower, upper = self.search
+        return float(lower), float(cycle_period if upper == CYCLE else upper)
 
     def allowed(self) -> str:
         """Human-readable allowed range, e.g. ``0 < r0 <= 0.05 m``."""
@@ -151,7 +179,7 @@ PAM_VALVE: tuple[Parameter, ...] = (
     _p("theta0", -20.0 * DEG, "rad", "Ankle angle at which the PAM is at its relaxed length l0",
        "assumed: fitted taut at the bottom of the swing range (toe-off, Schwartz 2008)",
        lower=-math.pi / 2, upper=math.pi / 2, display_unit="deg"),
-    _p("p_supply", 600e3, "Pa", "Supply pressure seen by the inflate valve (gauge)",
+    _p("p_supply", PRESSURE_LIMITS_PA[1], "Pa", "Supply pressure seen by the inflate valve (gauge)",
        "paper Section 2/eq. (18): 800 kPa compressor behind a regulator set to the 600 kPa limit",
        lower=0.0, upper=800e3, lower_open=True, display_unit="kPa"),
     _p("p_atm", 101325.0, "Pa", "Atmospheric pressure (absolute)", "ISO 2533 standard atmosphere",
@@ -274,6 +302,16 @@ GAIT: tuple[Parameter, ...] = (
 # --------------------------------------------------------------------------------------------
 # Controllers (eq. 21): shared timing parameters, then each controller's own.
 # --------------------------------------------------------------------------------------------
+GAIN_SEARCH: dict[str, tuple[float, float]] = {"kp": (0.0, 2000.0), "ki": (0.0, 50.0),
+                                              "kd": (0.0, 1000.0)}
+"""Search ranges of the PID gains [us/deg, us/(deg.s), us.s/deg]: twice the largest value of the
+paper's Table 3/Table 4 grids (kp 1000, kd 500) and ten times its ki (5). The valve times range
+over the cycle, [0, cycle_period]."""
+
+BOUND_TO_GAIT = ("cycle_period", "t_swing")
+"""The controller parameters that are the gait's: a controller inherits them from the gait
+environment and they are never set on the controller itself."""
+
 CONTROLLER_COMMON: tuple[Parameter, ...] = (
     _p("cycle_period", 1.1, "s", "Gait cycle period T (bound to the gait FMU's value)",
        "same as the gait environment", lower=0.2, upper=5.0),
@@ -283,32 +321,36 @@ CONTROLLER_COMMON: tuple[Parameter, ...] = (
        "paper §2: 40 Hz stimulation", lower=1e-4, upper=1.0),
     _p("fes_window", 0.5, "s", "FES is applied only in the first fes_window seconds of swing",
        "paper §3.2 (eq. 21 as printed starts at t = 0: misprint)", lower=0.0),
-    _p("u_max", 300.0, "us", "Largest pulse width the stimulator delivers",
+    _p("u_max", PULSE_WIDTH_LIMITS_US[1], "us", "Largest pulse width the stimulator delivers",
        "paper §2 and eq. (18): 0-300 us", **POSITIVE),
 )
 PID_GAINS_HYBRID: tuple[Parameter, ...] = (
     _p("kp", 10.0, "us/deg", "Proportional gain on the tracking error", "paper Table 3, hybrid",
-       lower=0.0),
-    _p("ki", 5.0, "us/(deg.s)", "Integral gain", "paper Table 3, hybrid", lower=0.0),
-    _p("kd", 500.0, "us.s/deg", "Derivative gain", "paper Table 3, hybrid", lower=0.0),
+       lower=0.0, search=GAIN_SEARCH["kp"]),
+    _p("ki", 5.0, "us/(deg.s)", "Integral gain", "paper Table 3, hybrid", lower=0.0,
+       search=GAIN_SEARCH["ki"]),
+    _p("kd", 500.0, "us.s/deg", "Derivative gain", "paper Table 3, hybrid",
+       lower=0.0, search=GAIN_SEARCH["kd"]),
 )
 PID_GAINS_FES: tuple[Parameter, ...] = (
     _p("kp", 1000.0, "us/deg", "Proportional gain on the tracking error", "paper Table 3, FES",
-       lower=0.0),
-    _p("ki", 5.0, "us/(deg.s)", "Integral gain", "paper Table 3, FES", lower=0.0),
-    _p("kd", 100.0, "us.s/deg", "Derivative gain", "paper Table 3, FES", lower=0.0),
+       lower=0.0, search=GAIN_SEARCH["kp"]),
+    _p("ki", 5.0, "us/(deg.s)", "Integral gain", "paper Table 3, FES", lower=0.0,
+       search=GAIN_SEARCH["ki"]),
+    _p("kd", 100.0, "us.s/deg", "Derivative gain", "paper Table 3, FES",
+       lower=0.0, search=GAIN_SEARCH["kd"]),
 )
 VALVE_TIMES_HYBRID: tuple[Parameter, ...] = (
     _p("t_pc", 0.06, "s", "PAM inflation (contraction) time from the start of the cycle",
-       "paper Table 3, hybrid", lower=0.0),
+       "paper Table 3, hybrid", lower=0.0, search=(0.0, CYCLE)),
     _p("t_pr", 0.69, "s", "PAM exhaust (relaxation) time from the start of the cycle",
-       "paper Table 3, hybrid", lower=0.0),
+       "paper Table 3, hybrid", lower=0.0, search=(0.0, CYCLE)),
 )
 VALVE_TIMES_PAM: tuple[Parameter, ...] = (
     _p("t_pc", 0.03, "s", "PAM inflation (contraction) time from the start of the cycle",
-       "paper Table 3, PAM", lower=0.0),
+       "paper Table 3, PAM", lower=0.0, search=(0.0, CYCLE)),
     _p("t_pr", 0.74, "s", "PAM exhaust (relaxation) time from the start of the cycle",
-       "paper Table 3, PAM", lower=0.0),
+       "paper Table 3, PAM", lower=0.0, search=(0.0, CYCLE)),
 )
 CONTROLLERS: dict[str, tuple[Parameter, ...]] = {
     "hybrid": CONTROLLER_COMMON + PID_GAINS_HYBRID + VALVE_TIMES_HYBRID,
@@ -324,6 +366,11 @@ ALL_TABLES: dict[str, tuple[Parameter, ...]] = {
     "gait": GAIT,
     **{f"controller_{name}": table for name, table in CONTROLLERS.items()},
 }
+
+
+def tuned(table: Iterable[Parameter]) -> tuple[Parameter, ...]:
+    """The parameters of ``table`` the optimiser tunes, in table order."""
+    return tuple(p for p in table if p.tunable)
 
 
 def defaults(table: Iterable[Parameter]) -> dict[str, float]:
@@ -373,11 +420,24 @@ def make_params(table: Iterable[Parameter], overrides: Mapping[str, float] | Non
     return SimpleNamespace(**values)
 
 
+def _search_text(p: Parameter) -> str:
+    assert p.search is not None
+    lower, upper = p.search
+    return f"{lower:g} .. {'T (cycle period)' if upper == CYCLE else format(upper, 'g')}"
+
+
 def markdown_table(name: str, table: Iterable[Parameter]) -> str:
     """Render a parameter table as Markdown (used to generate ``docs/parameters.md``)."""
-    lines = [f"## `{name}`", "", "| name | default | unit | allowed | description | source |",
-             "|---|---|---|---|---|---|"]
+    table = tuple(table)
+    tuned_here = any(p.tunable for p in table)
+    extra = (" tuned over |", "---|") if tuned_here else ("", "")
+    lines = [f"## `{name}`", "",
+             "| name | default | unit | allowed |" + extra[0] + " description | source |",
+             "|---|---|---|---|" + extra[1] + "---|---|"]
     for p in table:
-        lines.append(f"| `{p.name}` | {p.default:.6g} | {p.unit} | {p.allowed()} | "
+        searched = ""
+        if tuned_here:
+            searched = f" {_search_text(p)} |" if p.search else " |"
+        lines.append(f"| `{p.name}` | {p.default:.6g} | {p.unit} | {p.allowed()} |{searched} "
                      f"{p.description} | {p.source} |")
     return "\n".join(lines) + "\n"

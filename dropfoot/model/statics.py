@@ -24,7 +24,7 @@ from scipy.optimize import brentq
 
 from dropfoot.model.backend import MATH
 from dropfoot.model.equations import ankle, pam
-from dropfoot.model.parameters import ANKLE, PAM_VALVE, make_params
+from dropfoot.model.parameters import ANKLE, PAM_VALVE, PRESSURE_LIMITS_PA, make_params
 
 __all__ = ["static_equilibrium", "pam_static_torque", "SizingCheck", "check_pam_size",
            "minimal_pam_radius", "equilibrium_curve", "BAND_LOW", "BAND_HIGH", "P_MAX"]
@@ -33,7 +33,7 @@ BAND_LOW = math.radians(-15.0)
 """Lower edge of the §4.1 angle band [rad]."""
 BAND_HIGH = math.radians(5.0)
 """Upper edge of the §4.1 angle band [rad]."""
-P_MAX = 600e3
+P_MAX = PRESSURE_LIMITS_PA[1]
 """Pressure limit of eq. (18) and §4.1 [Pa, gauge]."""
 _SEARCH = (math.radians(-80.0), math.radians(60.0))
 """Bracket for equilibrium angles: well inside the anatomical range."""

@@ -39,6 +39,7 @@ from dropfoot.fmi.library import (
     controller_sample_period,
     resolve_controller,
 )
+from dropfoot.model.timegrid import steps_in
 from dropfoot.sim.metrics import W1, W2, cycle_metrics
 from dropfoot.sim.summary import summary
 from dropfoot.system.scenario import CONTROLLER_NAMES, validate_parameters
@@ -47,7 +48,6 @@ __all__ = ["SimulationSettings", "SimulationRun", "PreparedRun", "check_settings
            "prepare_run", "run_simulation"]
 
 
-_GRID_TOL = 1e-9
 
 
 
@@ -122,8 +122,8 @@ class SimulationRun:
 
 # ------------------------------------------------------------------------------------- run
 def _grid_multiple(value: float, step: float, what: str, step_what: str = "base step") -> int:
-    n = round(value / step)
-    if n < 1 or abs(n * step - value) > _GRID_TOL * max(1.0, abs(value)):
+    n = steps_in(value, step)
+    if n is None or n < 1:
         raise SettingsError(f"{what} {value:g} s is not a multiple of the {step_what} "
                             f"{step:g} s")
     return int(n)

@@ -12,7 +12,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-__all__ = ["model_accuracy", "tracking_accuracy", "CostTerms", "cycle_cost", "W1", "W2"]
+from dropfoot.model.parameters import PRESSURE_LIMITS_PA, PULSE_WIDTH_LIMITS_US
+
+__all__ = ["model_accuracy", "tracking_accuracy", "CostTerms", "cycle_cost", "W1", "W2",
+           "CYCLE_COLUMNS", "cycle_metrics", "cycle_segments", "swing_mask", "cost_swing_mask",
+           "count_violations", "reference_column"]
 
 W1 = 5.4e4
 """Fatigue weight of eq. (20) (§4.3)."""
@@ -95,13 +99,11 @@ def cycle_cost(time: np.ndarray, theta: np.ndarray, theta_ref: np.ndarray, fitne
     return CostTerms(tracking, fatigue, w2 * float(np.trapezoid(p_kpa ** 2, time)))
 
 
-PULSE_LIMITS_US = (0.0, 300.0)
-"""Eq. (18): allowed stimulation pulse width [us]."""
-PRESSURE_LIMITS_PA = (0.0, 600e3)
-"""Eq. (18): allowed PAM gauge pressure [Pa]."""
 _PULSE_TOL_US = 1e-9
 _PRESSURE_TOL_PA = 1e-3
 """Round-off allowed at the bounds of eq. (18) before a sample counts as a violation."""
+
+
 def reference_column(df: pd.DataFrame) -> str:
     """The reference used by the metrics: ``gait.theta_ref``, else ``controller.theta_ref``."""
     for name in ("gait.theta_ref", "controller.theta_ref"):
@@ -158,7 +160,8 @@ def count_violations(pulse_width_us: np.ndarray, pressure_pa: np.ndarray) -> int
     gauge), a round-off tolerance allowed at the bounds."""
     u = np.asarray(pulse_width_us, float)
     p = np.asarray(pressure_pa, float)
-    bad_u = (u < PULSE_LIMITS_US[0] - _PULSE_TOL_US) | (u > PULSE_LIMITS_US[1] + _PULSE_TOL_US)
+    u_min, u_max = PULSE_WIDTH_LIMITS_US
+    bad_u = (u < u_min - _PULSE_TOL_US) | (u > u_max + _PULSE_TOL_US)
     bad_p = ((p < PRESSURE_LIMITS_PA[0] - _PRESSURE_TOL_PA)
              | (p > PRESSURE_LIMITS_PA[1] + _PRESSURE_TOL_PA))
     return int(np.count_nonzero(bad_u | bad_p | ~np.isfinite(u) | ~np.isfinite(p)))

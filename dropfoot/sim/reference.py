@@ -27,6 +27,7 @@ from dropfoot.model.subsystems import (
     PAM_VALVE_SUBSYSTEM,
     Subsystem,
 )
+from dropfoot.model.timegrid import sample_at
 
 __all__ = ["SimulationResult", "simulate_subsystem", "PlantControl", "plant_params",
            "simulate_plant", "DEFAULT_RTOL", "DEFAULT_ATOL"]
@@ -228,9 +229,6 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
         for k, v in sig.items():
             rows.setdefault(k, []).append(v)
 
-    def on_grid(t: float, period: float) -> bool:
-        return abs(t / period - round(t / period)) < 1e-9
-
     held = control(0.0, measured(y))
     record(0.0, y, held)
     for t0, t1 in zip(intervals[:-1], intervals[1:]):
@@ -238,12 +236,12 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
             def rhs(t, yv):
                 return _plant_rhs(yv, control(t, measured(yv)), params, t, environment)
         else:
-            if on_grid(t0, control_period):
+            if sample_at(t0, control_period) is not None:
                 held = control(t0, measured(y))
 
             def rhs(t, yv, c_now=held):
                 return _plant_rhs(yv, c_now, params, t, environment)
         y = _solve(rhs, t0, t1, y, rtol, atol, method)
-        if on_grid(t1, output_interval):
+        if sample_at(t1, output_interval) is not None:
             record(t1, y, held if control_period is not None else control(t1, measured(y)))
     return SimulationResult(sample_times, {k: np.asarray(v) for k, v in rows.items()})

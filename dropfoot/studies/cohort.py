@@ -45,7 +45,7 @@ import numpy as np
 import pandas as pd
 
 from dropfoot.errors import ParamsFileError
-from dropfoot.model.parameters import ANKLE, CONTROLLERS, MUSCLE, Parameter
+from dropfoot.model.parameters import ANKLE, BOUND_TO_GAIT, CONTROLLERS, MUSCLE, Parameter
 
 __all__ = [
     "Distribution",
@@ -196,7 +196,7 @@ _U_SPAN_MARGIN = 1.0
 # Controller parameters from files
 # --------------------------------------------------------------------------------------------
 def _own_parameters(controller: str) -> list[str]:
-    return [p.name for p in CONTROLLERS[controller] if p.name not in ("cycle_period", "t_swing")]
+    return [p.name for p in CONTROLLERS[controller] if p.name not in BOUND_TO_GAIT]
 
 
 def read_params_csv(paths: Iterable[Path | str], controllers: Sequence[str]

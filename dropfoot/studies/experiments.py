@@ -73,6 +73,7 @@ import pandas as pd
 
 from dropfoot.errors import ExperimentError
 from dropfoot.io.plots import new_figure
+from dropfoot.model.timegrid import steps_in
 from dropfoot.sim.metrics import tracking_accuracy
 
 __all__ = [
@@ -223,8 +224,8 @@ class ProbeResult:
 
 
 def _on_grid(value: float, step: float, what: str) -> int:
-    n = round(value / step)
-    if n < 0 or abs(n * step - value) > 1e-9 * max(1.0, abs(value)):
+    n = steps_in(value, step)
+    if n is None or n < 0:
         raise ExperimentError(f"{what} = {value:g} s is not a multiple of the base step "
                               f"{step:g} s")
     return int(n)

@@ -78,6 +78,7 @@ import pandas as pd
 
 from dropfoot.errors import StudyError
 from dropfoot.io.plots import new_figure, save_figure
+from dropfoot.studies.tuning import TUNED
 
 __all__ = [
     "STUDY_CONTROLLERS",
@@ -106,8 +107,9 @@ __all__ = [
 
 STUDY_CONTROLLERS = ("fes", "pam", "hybrid")
 """The controllers compared, in the order of the rows of ``study.csv``."""
-PARAMETER_COLUMNS = ("kp", "ki", "kd", "t_pc", "t_pr")
-"""Every tuned parameter (the union of :data:`dropfoot.studies.tuning.TUNED`)."""
+PARAMETER_COLUMNS: tuple[str, ...] = tuple(dict.fromkeys(
+    name for names in TUNED.values() for name in names))
+"""Every tuned parameter (the union of :data:`dropfoot.studies.tuning.TUNED`, in table order)."""
 PLATEAU_WINDOW = 10
 """Cycles over which fatigue must stay flat to count as a plateau."""
 PLATEAU_TOLERANCE = 0.02
@@ -231,7 +233,6 @@ class ControllerSetting:
 def paper_parameters(controller: str) -> dict[str, float]:
     """The paper's Table 3 values of ``controller``'s tuned parameters (our table defaults)."""
     from dropfoot.model.parameters import CONTROLLERS
-    from dropfoot.studies.tuning import TUNED
 
     return {p.name: float(p.default) for p in CONTROLLERS[controller]
             if p.name in TUNED[controller]}
@@ -259,7 +260,6 @@ def read_optimum_csv(path: Path | str) -> dict[str, ControllerSetting]:
     StudyError
         Unreadable file, no optimum row, a controller twice, a missing or bad parameter.
     """
-    from dropfoot.studies.tuning import TUNED
 
     path = Path(path)
     try:

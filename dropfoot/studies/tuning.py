@@ -22,27 +22,17 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.model.parameters import CONTROLLERS, GAIT, make_params, tuned
 from dropfoot.sim.evaluation import evaluate
 
-__all__ = ["TUNED", "SEARCH_BOUNDS", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
+__all__ = ["TUNED", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
            "OptimizationResult", "optimize", "hybrid_starts", "STUDY_OPTIMA"]
 
 TUNED: dict[str, tuple[str, ...]] = {
-    "hybrid": ("kp", "ki", "kd", "t_pc", "t_pr"),
-    "fes": ("kp", "ki", "kd"),
-    "pam": ("t_pc", "t_pr"),
-}
-"""The parameters eq. (20) is minimised over, per controller (§3.2)."""
-
-SEARCH_BOUNDS: dict[str, tuple[float, float]] = {
-    "kp": (0.0, 2000.0),
-    "ki": (0.0, 50.0),
-    "kd": (0.0, 1000.0),
-}
-"""Search ranges of the PID gains [us/deg, us/(deg.s), us.s/deg]: twice the largest value of the
-paper's Table 3/Table 4 grids (kp 1000, kd 500) and ten times its ki (5). The valve times range
-over the cycle, [0, cycle_period]."""
+    name: tuple(p.name for p in tuned(table))
+    for name, table in CONTROLLERS.items() if tuned(table)}
+"""The parameters eq. (20) is minimised over, per controller (§3.2): those of the controller's
+parameter table that carry a search range."""
 
 STUDY_OPTIMA: dict[str, dict[str, float]] = {
     "fes": {"kp": 1910.697029487869, "ki": 8.829248255327148, "kd": 506.2034668353318},
@@ -151,7 +141,8 @@ class OptimizationResult:
 
 
 def _bounds(controller: str, period: float) -> list[tuple[float, float]]:
-    return [SEARCH_BOUNDS.get(n, (0.0, period)) for n in TUNED[controller]]
+    """Search range of each tuned parameter of ``controller``, valve times up to ``period``."""
+    return [p.search_range(period) for p in tuned(CONTROLLERS[controller])]
 
 
 def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | None

@@ -23,12 +23,11 @@ from typing import Iterable, Mapping
 from cosim.interface import Variable
 from dropfoot.control.laws import CONTROLLER_INPUTS, CONTROLLER_LAWS, CONTROLLER_OUTPUTS
 from dropfoot.model.gait_environment import GAIT_SPEC
-from dropfoot.model.parameters import Parameter
+from dropfoot.model.parameters import BOUND_TO_GAIT, Parameter
 from dropfoot.model.subsystems import SUBSYSTEMS, Signal
 
 __all__ = ["Contract", "CONTRACTS", "CONTROLLER_CONTRACT", "BOUND_TO_GAIT", "contract_problems"]
 
-BOUND_TO_GAIT = ("cycle_period", "t_swing")
 """Parameters the system binds from the gait environment to the controller (one gait timing)."""
 
 Terms = Mapping[str, tuple[str, str]]

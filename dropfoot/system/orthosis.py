@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Mapping
 
 from cosim.ssp import Component, Connection, System
-from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.model.parameters import BOUND_TO_GAIT, GAIT, make_params
+from dropfoot.model.timegrid import steps_in
 from dropfoot.system.controller_interface import check_controller
 from dropfoot.system.plant import PLANT_COMPONENTS, PLANT_CONNECTIONS
 
@@ -54,7 +55,7 @@ def orthosis_system(fmu_dir: Path | str, controller_fmu: Path | str,
     """
     check_controller(controller_fmu)
     parameters = {k: dict(v) for k, v in (parameters or {}).items()}
-    clash = {"cycle_period", "t_swing"} & set(parameters.get(CONTROLLER, {}))
+    clash = set(BOUND_TO_GAIT) & set(parameters.get(CONTROLLER, {}))
     if clash:
         raise ValueError(f"controller parameter(s) {sorted(clash)} are bound to the gait's: set "
                          f"gait.{sorted(clash)[0]} instead")
@@ -71,8 +72,8 @@ def orthosis_system(fmu_dir: Path | str, controller_fmu: Path | str,
 
 def controller_multiple(sample_period: float, base_step: float) -> int:
     """Controller communication step as a multiple of the base step (40 Hz at 1 ms: 25)."""
-    multiple = round(sample_period / base_step)
-    if multiple < 1 or abs(multiple * base_step - sample_period) > 1e-9 * sample_period:
+    multiple = steps_in(sample_period, base_step)
+    if multiple is None or multiple < 1:
         raise ValueError(f"the controller's sample period {sample_period:g} s is not a multiple "
                          f"of the base step {base_step:g} s")
     return multiple

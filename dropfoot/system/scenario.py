@@ -20,16 +20,13 @@ from typing import Any, Callable, Mapping, Sequence
 
 from dropfoot.control.laws import CONTROLLER_NAMES
 from dropfoot.errors import SettingsError
-from dropfoot.model.parameters import CONTROLLERS, GAIT, make_params
+from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, make_params
 
 __all__ = ["Scenario", "COMPONENTS", "CONTROLLER_NAMES", "parse_assignments",
            "validate_parameters"]
 
 COMPONENTS = ("gait", "controller", "muscle", "pam_valve", "ankle")
 """The components a parameter override may name (``component.parameter``)."""
-
-BOUND_TO_GAIT = ("cycle_period", "t_swing")
-"""Controller parameters that are the gait's (the controller inherits them)."""
 
 
 def _frozen(parameters: Mapping[str, Mapping[str, float]]) -> Mapping[str, Mapping[str, float]]:
@@ -114,7 +111,7 @@ def validate_parameters(parameters: Mapping[str, Mapping[str, float]],
     for component, (table, consistency) in tables.items():
         problems += _table_problems(component, table, parameters.get(component, {}), consistency)
     own = dict(parameters.get("controller", {}))
-    for bound in ("cycle_period", "t_swing"):
+    for bound in BOUND_TO_GAIT:
         if bound in own:
             problems.append(f"controller: parameter '{bound}' is bound to the gait's: set "
                             f"gait.{bound} instead")

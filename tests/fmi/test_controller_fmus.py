@@ -326,7 +326,7 @@ def test_sample_instants_are_multiples_of_the_period_from_any_start_time(fmu_dir
 def test_sample_instants_tolerate_round_off():
     """A time within 1e-9 s of k T is instant k; a step [t, t + h) holds the instants from t
     (within round-off) up to, not including, t + h (within round-off)."""
-    from dropfoot.fmi.controller_slave import first_sample_from, sample_at
+    from dropfoot.model.timegrid import first_sample_from, sample_at
 
     assert sample_at(sum([MS] * 25), H) == 1  # 0.025000000000000015
     assert sample_at(3 * H - 5e-10, H) == 3 and sample_at(3 * H + 5e-10, H) == 3
