@@ -21,10 +21,8 @@ from scipy.integrate import solve_ivp
 
 from dropfoot.model.backend import MATH
 from dropfoot.model.parameters import ParameterError, make_params
+from dropfoot.model.plant import PLANT_SUBSYSTEMS, CoupledPlant
 from dropfoot.model.subsystems import (
-    ANKLE_SUBSYSTEM,
-    MUSCLE_SUBSYSTEM,
-    PAM_VALVE_SUBSYSTEM,
     Subsystem,
 )
 from dropfoot.model.timegrid import sample_at
@@ -121,7 +119,7 @@ Environment = Callable[[float, float, float], float]
 """``environment(t, theta, theta_dot) -> torque`` [N.m]: an external moment evaluated inside the
 ODE at every instant (ground contact), unlike the sampled commands of the control law."""
 
-_PLANT = (MUSCLE_SUBSYSTEM, PAM_VALVE_SUBSYSTEM, ANKLE_SUBSYSTEM)
+_PLANT = PLANT_SUBSYSTEMS
 
 
 def plant_params(overrides: Mapping[str, Mapping[str, float]] | None = None
@@ -138,33 +136,16 @@ def plant_params(overrides: Mapping[str, Mapping[str, float]] | None = None
     return params
 
 
-def _plant_outputs(xm, xp, xa, c: PlantControl, params) -> dict[str, float]:
-    theta, theta_dot = xa
-    m_out = MUSCLE_SUBSYSTEM.output(xm, [c.pulse_width, theta, theta_dot], params["muscle"], MATH)
-    p_out = PAM_VALVE_SUBSYSTEM.output(xp, [c.valve_inflate, c.valve_exhaust, theta, theta_dot],
-                                       params["pam_valve"], MATH)
-    signals = {f"muscle.{s.name}": v for s, v in zip(MUSCLE_SUBSYSTEM.outputs, m_out)}
-    signals.update({f"pam_valve.{s.name}": v for s, v in zip(PAM_VALVE_SUBSYSTEM.outputs, p_out)})
-    signals.update({"ankle.theta": theta, "ankle.theta_dot": theta_dot})
-    return signals
+def _commands(c: PlantControl, torque_ext: float) -> tuple[float, float, float, float]:
+    """The commands in :data:`~dropfoot.model.plant.PLANT_COMMANDS` order."""
+    return (c.pulse_width, c.valve_inflate, c.valve_exhaust, torque_ext)
 
 
-def _split(y):
-    return list(y[0:3]), list(y[3:4]), list(y[4:6])
-
-
-def _plant_rhs(y, c: PlantControl, params, t: float = 0.0,
+def _plant_rhs(plant: CoupledPlant, y, c: PlantControl, t: float = 0.0,
                environment: "Environment | None" = None) -> list:
-    xm, xp, xa = _split(y)
-    theta, theta_dot = xa
+    theta, theta_dot = y[plant.slices["ankle"]]
     torque_ext = c.torque_ext + (environment(t, theta, theta_dot) if environment else 0.0)
-    pm, pp, pa = params["muscle"], params["pam_valve"], params["ankle"]
-    torque_fes = MUSCLE_SUBSYSTEM.output(xm, [c.pulse_width, theta, theta_dot], pm, MATH)[0]
-    u_pam = [c.valve_inflate, c.valve_exhaust, theta, theta_dot]
-    torque_pam = PAM_VALVE_SUBSYSTEM.output(xp, u_pam, pp, MATH)[2]
-    return (MUSCLE_SUBSYSTEM.derivatives(xm, [c.pulse_width, theta, theta_dot], pm, MATH)
-            + PAM_VALVE_SUBSYSTEM.derivatives(xp, u_pam, pp, MATH)
-            + ANKLE_SUBSYSTEM.derivatives(xa, [torque_fes, torque_pam, torque_ext], pa, MATH))
+    return plant.derivatives(y, _commands(c, torque_ext))
 
 
 def simulate_plant(t_end: float, control: ControlLaw, *,
@@ -201,9 +182,8 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
         Every plant output plus the commands (``control.pulse_width`` ...) at each sample.
     """
     params = dict(params or plant_params())
-    y = np.array(MUSCLE_SUBSYSTEM.initial_state(params["muscle"])
-                 + PAM_VALVE_SUBSYSTEM.initial_state(params["pam_valve"])
-                 + ANKLE_SUBSYSTEM.initial_state(params["ankle"]), dtype=float)
+    plant = CoupledPlant(params)
+    y = np.array(plant.initial_state(), dtype=float)
     n_out = int(round(t_end / output_interval))
     sample_times = np.linspace(0.0, n_out * output_interval, n_out + 1)
     grid = sample_times
@@ -219,13 +199,13 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
     def measured(yv) -> dict[str, float]:
         # No plant output depends on the commands (no direct feedthrough), so the controller's
         # view of the plant needs only the state.
-        return _plant_outputs(*_split(yv), PlantControl(), params)
+        return plant.outputs(yv, _commands(PlantControl(), 0.0))
 
     def record(t: float, yv, c: PlantControl) -> None:
-        sig = _plant_outputs(*_split(yv), c, params)
+        sig = plant.outputs(yv, _commands(c, c.torque_ext))
         sig.update({f"control.{k}": v for k, v in vars(c).items()})
         if environment is not None:
-            sig["environment.torque_ext"] = environment(t, *_split(yv)[2])
+            sig["environment.torque_ext"] = environment(t, *yv[plant.slices["ankle"]])
         for k, v in sig.items():
             rows.setdefault(k, []).append(v)
 
@@ -234,13 +214,13 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
     for t0, t1 in zip(intervals[:-1], intervals[1:]):
         if control_period is None:
             def rhs(t, yv):
-                return _plant_rhs(yv, control(t, measured(yv)), params, t, environment)
+                return _plant_rhs(plant, yv, control(t, measured(yv)), t, environment)
         else:
             if sample_at(t0, control_period) is not None:
                 held = control(t0, measured(y))
 
             def rhs(t, yv, c_now=held):
-                return _plant_rhs(yv, c_now, params, t, environment)
+                return _plant_rhs(plant, yv, c_now, t, environment)
         y = _solve(rhs, t0, t1, y, rtol, atol, method)
         if sample_at(t1, output_interval) is not None:
             record(t1, y, held if control_period is not None else control(t1, measured(y)))

@@ -11,24 +11,21 @@ from pathlib import Path
 from typing import Mapping
 
 from cosim.ssp import Component, Connection, System
+from dropfoot.model.plant import PLANT_COMMANDS, PLANT_SUBSYSTEMS, PLANT_WIRES
 
 __all__ = ["PLANT_COMPONENTS", "PLANT_CONNECTIONS", "PLANT_COMMANDS", "plant_system"]
 
-PLANT_COMPONENTS = ("muscle", "pam_valve", "ankle")
+PLANT_COMPONENTS = tuple(sub.name for sub in PLANT_SUBSYSTEMS)
 """Component names, which are also the FMU file stems (``<name>.fmu``)."""
 
-PLANT_CONNECTIONS = (
-    Connection("ankle", "theta", "muscle", "theta"),
-    Connection("ankle", "theta_dot", "muscle", "theta_dot"),
-    Connection("ankle", "theta", "pam_valve", "theta"),
-    Connection("ankle", "theta_dot", "pam_valve", "theta_dot"),
-    Connection("muscle", "torque", "ankle", "torque_fes"),
-    Connection("pam_valve", "torque", "ankle", "torque_pam"),
-)
 
-PLANT_COMMANDS = ("muscle.pulse_width", "pam_valve.valve_inflate", "pam_valve.valve_exhaust",
-                  "ankle.torque_ext")
-"""The plant inputs no connection drives."""
+def _connection(source: str, target: str) -> Connection:
+    (out_component, output), (in_component, input_) = (n.split(".", 1) for n in (source, target))
+    return Connection(out_component, output, in_component, input_)
+
+
+PLANT_CONNECTIONS = tuple(_connection(source, target) for source, target in PLANT_WIRES)
+"""The wires of :data:`dropfoot.model.plant.PLANT_WIRES` as SSP connections (the one list)."""
 
 
 def plant_system(fmu_dir: Path | str,
