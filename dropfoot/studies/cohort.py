@@ -25,7 +25,8 @@ Clipping
 
 Fatigue fixed point
     Besides the fatigue at the end of the last cycle (a few cycles are far from the plateau of
-    Fig. 9: eq. 1's time constants are tens of seconds), :func:`fatigue_fixed_point` gives the
+    Fig. 9: eq. 1's time constants are tens of seconds),
+    :func:`dropfoot.model.fatigue.fatigue_fixed_point` gives the
     level at which it would settle if every later cycle stimulated as the last simulated one
     did. For a given recruitment ``w(t)`` eq. (1) is linear in the fitness, so one cycle maps
     the fitness at its start affinely to the fitness at its end; the fixed point of that map,
@@ -45,6 +46,7 @@ import numpy as np
 import pandas as pd
 
 from dropfoot.errors import ParamsFileError
+from dropfoot.model.fatigue import fatigue_fixed_point
 from dropfoot.model.parameters import ANKLE, BOUND_TO_GAIT, CONTROLLERS, MUSCLE, Parameter
 
 __all__ = [
@@ -55,7 +57,6 @@ __all__ = [
     "ParamsFileError",
     "read_params_csv",
     "controller_parameters",
-    "fatigue_fixed_point",
     "sample_patient",
     "patient_overrides",
     "sample_cohort",
@@ -279,48 +280,6 @@ def controller_parameters(controllers: Sequence[str],
 # --------------------------------------------------------------------------------------------
 # Fatigue fixed point
 # --------------------------------------------------------------------------------------------
-def fatigue_fixed_point(durations: Sequence[float], pulse_width_us: Sequence[float],
-                        muscle: Mapping[str, float] | None = None) -> float:
-    """Fatigue ``1 - f`` at the end of a cycle that repeats for ever (see the module docstring).
-
-    On each interval the pulse width, hence the recruitment ``w = h_IRC(u)``, is constant, and
-    eq. (1), ``df/dt = (f_min - f) lambda w / tau_fat + (1 - f)(1 - lambda w) / tau_rec``, is
-    solved exactly: ``f -> e f + (g / k)(1 - e)`` with ``k = lambda w / tau_fat + (1 - lambda
-    w) / tau_rec``, ``g = f_min lambda w / tau_fat + (1 - lambda w) / tau_rec``, ``e = exp(-k
-    h)``. Composing the intervals gives ``f_end = A f_start + B``, whose fixed point is
-    ``B / (1 - A)``.
-
-    Parameters
-    ----------
-    durations
-        Length of each interval of one cycle [s].
-    pulse_width_us
-        The pulse width applied over each interval [us] (same length).
-    muscle
-        Muscle parameter overrides (the patient's).
-
-    Returns
-    -------
-    float
-        The fatigue at the fixed point, in ``[0, 1 - f_min]``; 0 without stimulation.
-    """
-    from dropfoot.model.backend import MATH
-    from dropfoot.model.equations.muscle import recruitment
-    from dropfoot.model.parameters import make_params
-
-    p = make_params(MUSCLE, muscle)
-    durations = np.asarray(durations, float)
-    pulses = np.asarray(pulse_width_us, float)
-    if durations.shape != pulses.shape or durations.size == 0:
-        raise ValueError("durations and pulse widths must be non-empty and of one length")
-    a, b = 1.0, 0.0
-    for h, u in zip(durations, pulses):
-        drive = p.lambda_f * recruitment(float(u), p, MATH)
-        k = drive / p.tau_fat + (1.0 - drive) / p.tau_rec
-        g = p.f_min * drive / p.tau_fat + (1.0 - drive) / p.tau_rec
-        e = math.exp(-k * h)
-        a, b = a * e, b * e + g / k * (1.0 - e)
-    return float(min(max(1.0 - b / (1.0 - a), 0.0), 1.0 - p.f_min))  # round-off only
 
 
 # --------------------------------------------------------------------------------------------
@@ -420,7 +379,7 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
     dict
         ``J`` (mean per cycle, eq. 20) and its terms, ``accuracy_mean``/``_first``/``_last``
         (eq. 23, %), ``fatigue_final`` (``1 - fitness`` at the end of the last cycle),
-        ``fatigue_fixed_point`` (:func:`fatigue_fixed_point` of the last cycle) and
+        ``fatigue_fixed_point`` (:func:`~dropfoot.model.fatigue.fatigue_fixed_point` of the last cycle) and
         ``violations`` (eq. 18).
     """
     from dropfoot.model.parameters import GAIT, make_params

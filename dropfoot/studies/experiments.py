@@ -614,9 +614,9 @@ def experiment_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
     """Table 6 analogue: one row per controller, the tracking accuracy of eq. (23) over the
     swing of the triggered cycles (mean, sd, first, last, min, max), the fatigue at the end of
     the run and its fixed point under the last cycle's stimulation
-    (:func:`dropfoot.studies.cohort.fatigue_fixed_point`), peaks, and the parameters used
+    (:func:`dropfoot.model.fatigue.fatigue_fixed_point`), peaks, and the parameters used
     (``controller.<name>``)."""
-    from dropfoot.studies.cohort import fatigue_fixed_point
+    from dropfoot.model.fatigue import fatigue_fixed_point
 
     rows = []
     for s in sessions:

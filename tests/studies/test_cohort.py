@@ -96,27 +96,6 @@ def test_tables_and_summary(serial, tmp_path):
     assert len(pd.read_csv(tmp_path / "cohort_summary.csv")) == len(CONTROLLERS)
 
 
-def test_fatigue_fixed_point():
-    """Constant full recruitment: the closed-form steady state of eq. (1); no stimulation: a
-    rested muscle; a cycle repeated from its fixed point returns to it."""
-    from dropfoot.model.equations.muscle import fatigue_rate, fatigue_steady_state
-    from dropfoot.model.parameters import MUSCLE, make_params
-
-    p = make_params(MUSCLE)
-    steady = co.fatigue_fixed_point([0.5] * 4, [300.0] * 4)
-    assert steady == pytest.approx(1.0 - fatigue_steady_state(1.0, p), rel=1e-12)
-    assert co.fatigue_fixed_point([0.1] * 10, [0.0] * 10) == 0.0
-    # A swing-like cycle: 0.5 s at 300 us, 0.6 s without; integrate eq. (1) from the fixed
-    # point over one cycle with small Euler steps and come back to it.
-    fixed = co.fatigue_fixed_point([0.5, 0.6], [300.0, 0.0])
-    f, h = 1.0 - fixed, 1e-5
-    for w, span in ((1.0, 0.5), (0.0, 0.6)):
-        for _ in range(round(span / h)):
-            f += h * fatigue_rate(f, w, p)
-    assert 1.0 - f == pytest.approx(fixed, rel=1e-4)
-    slower = co.fatigue_fixed_point([0.5, 0.6], [300.0, 0.0], {"tau_fat": 60.0})
-    assert 0.0 < slower < fixed
-
 
 def test_params_files(tmp_path):
     """An optimum CSV (as dropfoot optimize writes) sets its controller's parameters; rows such

@@ -46,11 +46,25 @@ def fatigue_rate(fitness: Any, w: Any, p: Any) -> Any:
     return (p.f_min - fitness) * drive / p.tau_fat + (1.0 - fitness) * (1.0 - drive) / p.tau_rec
 
 
-def fatigue_steady_state(w: Any, p: Any) -> Any:
-    """Fitness at which eq. (1) is stationary under constant recruitment ``w`` (closed form)."""
+def fatigue_coefficients(w: Any, p: Any) -> tuple[Any, Any]:
+    """Eq. (1) under constant recruitment ``w`` is linear in the fitness: ``df/dt = g - k f``.
+
+    Returns
+    -------
+    (k, g)
+        ``k = lambda w / tau_fat + (1 - lambda w) / tau_rec`` [1/s] and
+        ``g = f_min lambda w / tau_fat + (1 - lambda w) / tau_rec`` [1/s], the same terms as
+        :func:`fatigue_rate`.
+    """
     a = p.lambda_f * w / p.tau_fat
     b = (1.0 - p.lambda_f * w) / p.tau_rec
-    return (p.f_min * a + b) / (a + b)
+    return a + b, p.f_min * a + b
+
+
+def fatigue_steady_state(w: Any, p: Any) -> Any:
+    """Fitness at which eq. (1) is stationary under constant recruitment ``w`` (closed form)."""
+    k, g = fatigue_coefficients(w, p)
+    return g / k
 
 
 def activation_acceleration(a: Any, a_rate: Any, w_f: Any, p: Any) -> Any:
