@@ -5,12 +5,15 @@
   before any FMU is instantiated; the message lists every problem found, one per line.
 * :class:`CosimError`: an FMU call failed while the system was running. The message names the
   FMU instance, the simulation time, the FMI function and the FMU's own log lines.
+* :class:`NonFiniteError`: a :class:`CosimError` raised when an FMU output about to be passed on
+  to another FMU is NaN or infinite; it names the instance and variable that produced it.
 """
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
-__all__ = ["WiringError", "CosimError"]
+__all__ = ["WiringError", "CosimError", "NonFiniteError"]
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 
@@ -68,19 +71,55 @@ class CosimError(RuntimeError):
         The FMU's log lines, oldest first.
     detail
         Extra text (e.g. the Python exception raised by fmpy when there is no status).
+    head
+        First line of the message, replacing the default ``FMU instance '...' failed in ...``.
     """
 
     def __init__(self, instance: str, time: float, function: str, status: int | None,
-                 log: Sequence[str] = (), detail: str = ""):
+                 log: Sequence[str] = (), detail: str = "", *, head: str | None = None):
         self.instance = instance
         self.time = time
         self.function = function
         self.status = status
         self.log = list(log)
-        head = f"FMU instance '{instance}' failed in {function} at t = {time:g} s"
-        if status is not None:
-            head += f" (status {status}, {status_label(status)})"
-        if detail:
-            head += f": {detail}"
+        if head is None:
+            head = f"FMU instance '{instance}' failed in {function} at t = {time:g} s"
+            if status is not None:
+                head += f" (status {status}, {status_label(status)})"
+            if detail:
+                head += f": {detail}"
         body = "\n".join(f"  {line}" for line in self.log) if self.log else "  (no log lines)"
         super().__init__(f"{head}\nFMU log of '{instance}':\n{body}")
+
+
+class NonFiniteError(CosimError):
+    """An FMU output that the master was about to set on an input is NaN or infinite.
+
+    The run stops before the value reaches the driven FMU, so the error names the FMU that
+    produced it (:attr:`instance`, with its log), not the one that would have refused it.
+
+    Parameters
+    ----------
+    instance
+        The FMU instance whose output it is.
+    variable
+        The output variable.
+    value
+        The non-finite value.
+    time
+        Master time at which it was to be passed on [s].
+    target
+        The input it was to be set on, ``"<component>.<input>"``.
+    log
+        The producing FMU's log lines, oldest first.
+    """
+
+    def __init__(self, instance: str, variable: str, value: float, time: float, target: str,
+                 log: Sequence[str] = ()):
+        self.variable = variable
+        self.value = value
+        self.target = target
+        label = "NaN" if math.isnan(value) else f"{value:+}"
+        head = (f"{instance}.{variable} is {label} at t = {time:g} s (output of instance "
+                f"'{instance}', input of {target})")
+        super().__init__(instance, time, "fmi2GetReal", None, log, head=head)

@@ -6,6 +6,10 @@ Usage::
         df = m.run(2.0)                  # pandas.DataFrame: time, <component>.<variable> ...
         write_csv(df, "run.csv")         # plain headers, units in run.units.json
 
+    # a long run, streamed to the same file format without keeping the table in memory
+    with Master(system, base_step=1e-3) as m, CsvWriter("run.csv", m.units()) as writer:
+        m.run(600.0, sink=writer.append)
+
 Schedule
     Macro steps of ``base_step``; component ``c`` has communication step ``H_c = multiples[c] *
     base_step`` (default multiple 1) and steps at every master time ``t = k * base_step`` with
@@ -46,7 +50,26 @@ Initialisation
 
 Recording
     Every ``record_interval`` (a multiple of ``base_step``), from the exchange table after the
-    feedthrough pass at that time; the default records every output.
+    feedthrough pass at that time; the default records every output. The rows are kept and
+    returned as one table, or, given a ``sink``, handed to it in chunks of ``chunk_rows`` rows
+    and not kept (:meth:`Master.run`).
+
+Non-finite values
+    Before each ``fmi2SetReal`` the connected values (outputs of other FMUs) are checked with
+    one ``numpy.isfinite`` over the batch: a NaN or infinity ends the run with
+    :class:`~cosim.errors.NonFiniteError` naming the instance and output that produced it and
+    the time, instead of a failure of the FMU it drives. Values of ``inputs=`` are passed on as
+    given, and recorded outputs that drive nothing are not checked.
+
+Ctrl-C
+    pythonfmu FMUs run their Python code in the master's interpreter, so a ``KeyboardInterrupt``
+    raised there by the default SIGINT handler would surface as a failed FMI call (fmi2Error or
+    fmi2Fatal). In the main thread, while Python's own handler (or another Python callable) is
+    installed, :meth:`Master.run` holds SIGINT back: its handler only notes the signal, the
+    master delivers it to the previous handler between macro steps (normally raising
+    ``KeyboardInterrupt`` in the master's own code) after the instances are freed as usual, and
+    a :class:`~cosim.errors.CosimError` that happens while a SIGINT is pending gives way to it.
+    A second SIGINT while one is pending is delivered at once (an FMU may be stuck in a step).
 
 Errors and resources
     The wiring is checked before anything is extracted or instantiated
@@ -64,29 +87,37 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import sys
 import tempfile
+import threading
 import warnings
 from collections import deque
 from dataclasses import dataclass, field
 from numbers import Real
 from pathlib import Path
-from typing import Any, Callable, Literal, Mapping, Sequence, Union, cast
+from types import FrameType, TracebackType
+from typing import Any, Callable, Literal, Mapping, Sequence, Union, cast, overload
 
+import numpy as np
 import pandas as pd
 
-from cosim.errors import CosimError, WiringError, status_label
+from cosim.errors import CosimError, NonFiniteError, WiringError, status_label
 from cosim.interface import Interface
-from cosim.results import read_csv, write_csv
+from cosim.results import CsvWriter, read_csv, write_csv
 from cosim.ssp import System, read_ssd
 from cosim.wiring import check as check_wiring
 from cosim.wiring import split_name
 
-__all__ = ["Master", "ALGORITHMS", "write_csv", "read_csv"]
+__all__ = ["Master", "ALGORITHMS", "CHUNK_ROWS", "write_csv", "read_csv", "CsvWriter"]
 
 ALGORITHMS = ("jacobi", "gauss-seidel")
+CHUNK_ROWS = 2000
+"""Default number of rows per chunk handed to the ``sink`` of :meth:`Master.run`."""
 InputValue = Union[float, Callable[[float], float]]
 CallLogger = Callable[[str, str], None]
+Progress = Callable[[float], None]
+Sink = Callable[[pd.DataFrame], object]
 _GRID_TOL = 1e-9
 _DISCARD = 2
 _FATAL = 4
@@ -126,6 +157,75 @@ def _topological(nodes: Sequence["_Slot"],
     return order
 
 
+class _DeferredSigint:
+    """Context manager holding SIGINT back while FMU code may run (see the module docstring).
+
+    Python runs signal handlers in the main thread at the next bytecode, which during a step is
+    the FMU's Python code; a handler that only sets :attr:`pending` raises nothing there.
+    """
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._previous: Callable[[int, FrameType | None], Any] | None = None
+
+    def __enter__(self) -> "_DeferredSigint":
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.getsignal(signal.SIGINT)
+            # SIG_IGN and SIG_DFL raise nothing inside FMU code: leave them alone
+            if callable(previous):
+                self._previous = previous
+                signal.signal(signal.SIGINT, self._note)
+        return self
+
+    def _note(self, signum: int, frame: FrameType | None) -> None:
+        if self.pending and self._previous is not None:
+            self._previous(signum, frame)  # a second Ctrl-C: do not wait for a stuck step
+        self.pending = True
+
+    def deliver(self) -> None:
+        """Hand a pending SIGINT to the previous handler (normally: raise KeyboardInterrupt)."""
+        if self.pending and self._previous is not None:
+            self.pending = False
+            self._previous(signal.SIGINT, None)
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._previous is None:
+            return
+        signal.signal(signal.SIGINT, self._previous)
+        # a SIGINT noted during the freeing, or the cause of an FMU's failure: it comes first
+        if exc_type is None or issubclass(exc_type, CosimError):
+            self.deliver()
+
+
+class _Recorder:
+    """The recorded rows: kept for one table, or handed to a sink in chunks and dropped."""
+
+    def __init__(self, frame: Callable[[list[int], list[list[float]], int], pd.DataFrame],
+                 sink: Sink | None, chunk_rows: int):
+        self.frame = frame
+        self.sink = sink
+        self.chunk_rows = chunk_rows
+        self.steps: list[int] = []
+        self.rows: list[list[float]] = []
+        self.start = 0  # index of the first kept row in the whole table
+
+    def add(self, k: int, row: list[float]) -> None:
+        self.steps.append(k)
+        self.rows.append(row)
+        if self.sink is not None and len(self.rows) >= self.chunk_rows:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.sink is not None and self.rows:
+            self.sink(self.frame(self.steps, self.rows, self.start))
+            self.start += len(self.rows)
+            self.steps, self.rows = [], []
+
+    def table(self) -> pd.DataFrame | None:
+        return None if self.sink is not None else self.frame(self.steps, self.rows, 0)
+
+
 @dataclass
 class _Slot:
     """One component at run time: its schedule, value references, values and FMU instance."""
@@ -138,6 +238,7 @@ class _Slot:
     param_values: list[float]
     out_vrs: list[int] = field(default_factory=list)
     out_index: dict[str, int] = field(default_factory=dict)
+    out_names: list[str] = field(default_factory=list)
     in_vrs: list[int] = field(default_factory=list)
     in_names: list[str] = field(default_factory=list)
     links: list[tuple["_Slot", int]] = field(default_factory=list)
@@ -163,6 +264,7 @@ class _Slot:
         if variable not in self.out_index:
             self.out_index[variable] = len(self.out_vrs)
             self.out_vrs.append(self.interface.variables[variable].value_reference)
+            self.out_names.append(variable)
         return self.out_index[variable]
 
     def input_values(self, t: float, latest: bool) -> list[float]:
@@ -206,9 +308,9 @@ class Master:
     feedthrough
         Resolve direct feedthrough at each communication point (default). ``False`` reads every
         output only after ``fmi2DoStep``, as libcosim's fixed-step algorithm does (tested,
-        ``tests/integration/test_libcosim.py``): an output that depends directly on an input then reaches the
-        components it drives one communication step later. It exists to compare with those
-        masters step for step.
+        ``tests/integration/test_libcosim.py``): an output that depends directly on an input
+        then reaches the components it drives one communication step later. It exists to
+        compare with those masters step for step.
 
     Attributes
     ----------
@@ -494,7 +596,22 @@ class Master:
 
     def _write(self, slot: _Slot, t: float, values: list[float]) -> None:
         if slot.in_vrs:
+            if slot.links:
+                self._check_finite(slot, t, values)
             self._call(slot, t, "fmi2SetReal", slot.slave.setReal, slot.in_vrs, values)
+
+    @staticmethod
+    def _check_finite(slot: _Slot, t: float, values: list[float]) -> None:
+        """Refuse a non-finite connected value before it is set: the FMU it drives would only
+        discard its step, and the error would blame that FMU instead of the producer."""
+        linked = np.asarray(values[:len(slot.links)])  # the external inputs come after
+        finite = np.isfinite(linked)
+        if finite.all():
+            return
+        i = int(np.argmin(finite))
+        src, index = slot.links[i]
+        raise NonFiniteError(src.name, src.out_names[index], float(linked[i]), t,
+                             f"{slot.name}.{slot.in_names[i]}", list(src.log))
 
     def _initial_exchange(self, slots: Sequence[_Slot]) -> None:
         for slot in slots:
@@ -571,8 +688,16 @@ class Master:
     def _row(self) -> list[float]:
         return [slot.current[i] for slot, i in self._record_map]
 
-    def run(self, t_end: float, progress: Callable[[float], None] | None = None
-            ) -> pd.DataFrame:
+    @overload
+    def run(self, t_end: float, progress: Progress | None = None, *, sink: None = None,
+            chunk_rows: int = CHUNK_ROWS) -> pd.DataFrame: ...
+
+    @overload
+    def run(self, t_end: float, progress: Progress | None = None, *, sink: Sink,
+            chunk_rows: int = CHUNK_ROWS) -> None: ...
+
+    def run(self, t_end: float, progress: Progress | None = None, *, sink: Sink | None = None,
+            chunk_rows: int = CHUNK_ROWS) -> pd.DataFrame | None:
         """Instantiate, initialise and co-simulate from 0 to ``t_end``, then free the FMUs.
 
         Parameters
@@ -581,44 +706,70 @@ class Master:
             End time [s], a multiple of ``base_step``.
         progress
             Called with the simulation time after every recorded row (for a progress bar).
+        sink
+            ``callable(chunk)``, e.g. :meth:`cosim.results.CsvWriter.append`: receives the
+            recorded rows as DataFrames of at most ``chunk_rows`` rows, in order, each with the
+            columns and ``attrs["units"]`` of the table returned without a sink and the row
+            numbers of that table as index (``pandas.concat`` of the chunks is that table, value
+            for value). The last chunk is handed over before the instances are freed; the rows
+            of an unfinished chunk are dropped when the run fails or is interrupted. Without a
+            sink every row is kept in memory.
+        chunk_rows
+            Rows per chunk handed to ``sink`` (>= 1).
 
         Returns
         -------
-        pandas.DataFrame
-            ``time`` and one column per recorded variable, a row every ``record_interval``;
-            ``attrs["units"]`` is :meth:`units`.
+        pandas.DataFrame or None
+            Without a sink: ``time`` and one column per recorded variable, a row every
+            ``record_interval``; ``attrs["units"]`` is :meth:`units`. With a sink: None.
 
         Raises
         ------
         CosimError
-            When an FMI call fails; every instance is freed first.
+            When an FMI call fails (:class:`~cosim.errors.NonFiniteError` when an FMU output
+            to be passed on is not finite); every instance is freed first.
+        KeyboardInterrupt
+            On Ctrl-C (see the module docstring), after every instance is freed as usual.
         """
         n_steps = _grid_count(float(t_end), self.base_step, "t_end")
         if n_steps < 0:
             raise ValueError(f"t_end must be >= 0, got {t_end!r}")
+        if int(chunk_rows) < 1:
+            raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows!r}")
         slots = self._slots()
-        steps, rows = [0], []
-        try:
-            for slot in slots:
-                self._load(slot)
-                self._initialize(slot)
-            self._initial_exchange(slots)
-            for k in range(n_steps + 1):
-                already_set = self._feedthrough_pass(k)
-                if k % self._record_every == 0:
-                    if k:
-                        steps.append(k)
-                    rows.append(self._row())
-                    if progress is not None:
-                        progress(k * self.base_step)
-                if k < n_steps:
-                    self._macro_step(slots, k, already_set)
-        finally:
-            self._free(slots)
-        return self._frame(steps, rows)
+        recorder = _Recorder(self._frame, sink, int(chunk_rows))
+        with _DeferredSigint() as sigint:
+            try:
+                for slot in slots:
+                    self._load(slot)
+                    self._initialize(slot)
+                    sigint.deliver()
+                self._initial_exchange(slots)
+                self._simulate(slots, n_steps, recorder, progress, sigint)
+                recorder.flush()
+            finally:
+                self._free(slots)
+        return recorder.table()
 
-    def _frame(self, steps: list[int], rows: list[list[float]]) -> pd.DataFrame:
+    def _simulate(self, slots: Sequence[_Slot], n_steps: int, recorder: _Recorder,
+                  progress: Progress | None, sigint: _DeferredSigint) -> None:
+        """The macro steps 0 .. ``n_steps`` of initialised ``slots``, recording into
+        ``recorder``; a pending SIGINT is delivered before each."""
+        for k in range(n_steps + 1):
+            sigint.deliver()
+            already_set = self._feedthrough_pass(k)
+            if k % self._record_every == 0:
+                recorder.add(k, self._row())
+                if progress is not None:
+                    progress(k * self.base_step)
+            if k < n_steps:
+                self._macro_step(slots, k, already_set)
+
+    def _frame(self, steps: list[int], rows: list[list[float]], start: int = 0) -> pd.DataFrame:
+        """Table of ``rows`` recorded at macro steps ``steps``; row index from ``start``."""
         df = pd.DataFrame(rows, columns=self.record)
+        if start:
+            df.index = pd.RangeIndex(start, start + len(rows))
         df.insert(0, "time", [k * self.base_step for k in steps])
         df.attrs["units"] = self.units()
         return df

@@ -10,7 +10,8 @@
 * refuses bad parameters in ``exit_initialization_mode``: every problem is logged at fmi2Error
   level naming the parameter and its allowed range, then the call fails (pythonfmu reports any
   Python exception as fmi2Fatal), so no NaN ever reaches an output;
-* discards a step (fmi2Discard, with a logged reason) whose inputs are not finite.
+* discards a step (fmi2Discard, with a logged reason) whose inputs are not finite, or that a
+  KeyboardInterrupt of the host (Ctrl-C) cut short (logged as a warning: no model failure).
 
 :class:`SubsystemSlave` integrates a continuous :class:`~dropfoot.model.subsystems.Subsystem` with
 classical RK4 in equal substeps no longer than its ``max_substep`` parameter, inputs held over
@@ -135,6 +136,18 @@ class TableSlave(Fmi2Slave):
         self.log(f"{self.instance_name} at t = {current_time:g} s: {message}", Fmi2Status.error)
         return False
 
+    def _interrupted(self, current_time: float) -> bool:
+        """Refuse a step cut short by Ctrl-C, the state untouched.
+
+        pythonfmu runs this code in the host's interpreter, so the host's KeyboardInterrupt can
+        be raised here. It is no model failure: logged as a warning, not an error, and the step
+        is discarded rather than failed (pythonfmu would report the exception as fmi2Fatal,
+        after which the host may not even free the instance).
+        """
+        self.log(f"{self.instance_name} at t = {current_time:g} s: interrupted "
+                 f"(KeyboardInterrupt in the host); step not taken", Fmi2Status.warning)
+        return False
+
     def exit_initialization_mode(self):
         values = {par.name: getattr(self, par.name) for par in self.spec.parameters}
         problems = check_ranges(self.spec.parameters, values)
@@ -153,7 +166,10 @@ class TableSlave(Fmi2Slave):
         for sig, value in zip(self.spec.inputs, self._u):
             if not math.isfinite(value):
                 return self._discard(current_time, f"input '{sig.name}' = {value!r} is not finite")
-        result = self._advance(current_time, step_size)
+        try:
+            result = self._advance(current_time, step_size)
+        except KeyboardInterrupt:
+            return self._interrupted(current_time)
         if isinstance(result, str):
             return self._discard(current_time, result)
         self._x = result
