@@ -48,12 +48,12 @@ def fatigue_fixed_point(durations: Sequence[float], pulse_width_us: Sequence[flo
         The fatigue at the fixed point, in ``[0, 1 - f_min]``; 0 without stimulation.
     """
     p = make_params(MUSCLE, muscle)
-    durations = np.asarray(durations, float)
+    spans = np.asarray(durations, float)
     pulses = np.asarray(pulse_width_us, float)
-    if durations.shape != pulses.shape or durations.size == 0:
+    if spans.shape != pulses.shape or spans.size == 0:
         raise ValueError("durations and pulse widths must be non-empty and of one length")
     a, b = 1.0, 0.0
-    for h, u in zip(durations, pulses):
+    for h, u in zip(spans, pulses):
         k, g = fatigue_coefficients(recruitment(float(u), p, MATH), p)
         e = math.exp(-k * h)
         a, b = a * e, b * e + g / k * (1.0 - e)

@@ -64,489 +64,70 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
 
 from dropfoot.errors import ExperimentError
 from dropfoot.io.plots import new_figure
-from dropfoot.model.timegrid import steps_in
-from dropfoot.sim.metrics import tracking_accuracy
+from dropfoot.studies.probe import (
+    ProbeResult,
+    rest_state,
+    run_probe,
+)
+from dropfoot.studies.triggered import ExperimentSettings, TriggeredRun, run_triggered
 
-__all__ = [
-    "EXPERIMENT_CONTROLLERS",
-    "MAX_ATTEMPTS",
-    "ExperimentError",
-    "ProbeSettings",
-    "PlantState",
-    "ProbeResult",
-    "TriggeredRun",
-    "ExperimentSettings",
-    "ControllerSession",
-    "rest_state",
-    "run_probe",
-    "drop_time",
-    "estimate_run_time",
-    "triggered_cycle_metrics",
-    "run_triggered",
-    "run_session",
-    "experiment_table",
-    "probe_table",
-    "cycles_table",
-    "accuracy_figure",
-    "probe_figure",
-    "write_experiment",
-]
+__all__ = ["EXPERIMENT_CONTROLLERS", "ControllerSession", "run_session", "experiment_table",
+           "probe_table", "cycles_table", "accuracy_figure", "probe_figure", "write_experiment"]
 
 EXPERIMENT_CONTROLLERS = ("fes", "hybrid", "pam", "none")
 """Controllers an experiment can run (the paper's §4.4 used FES only and hybrid)."""
-MAX_ATTEMPTS = 3
-"""Runs tried before giving up when the estimated run was too short for the cycles asked."""
 
 
 # --------------------------------------------------------------------------------------------
 # The state handed from one phase to the next
 # --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PlantState:
-    """Plant state at a hand-over between phases.
-
-    Attributes
-    ----------
-    fitness
-        Muscle fitness f_it of eq. (1) [1].
-    theta, theta_dot
-        Ankle angle [rad] and velocity [rad/s].
-    pressure
-        PAM gauge pressure [Pa].
-    activation
-        Muscle activation [1]: not transferable (no start parameter), recorded to show that it
-        has decayed at the hand-over.
-    """
-
-    fitness: float
-    theta: float
-    theta_dot: float = 0.0
-    pressure: float = 0.0
-    activation: float = 0.0
-
-    def overrides(self) -> dict[str, dict[str, float]]:
-        """The FMU start parameters that resume this state, clipped to their allowed ranges
-        (round-off can put a pressure a few mPa below 0)."""
-        from dropfoot.model.parameters import PAM_VALVE, make_params
-
-        supply = make_params(PAM_VALVE).p_supply
-        return {"muscle": {"fitness_start": min(max(self.fitness, 0.0), 1.0)},
-                "ankle": {"theta_start": self.theta,
-                          "theta_dot_start": min(max(self.theta_dot, -50.0), 50.0)},
-                "pam_valve": {"pressure_start": min(max(self.pressure, 0.0), supply)}}
-
-    @classmethod
-    def from_row(cls, row: Mapping[str, float]) -> "PlantState":
-        """The state in one recorded row of the master's table."""
-        return cls(float(row["muscle.fitness"]), float(row["ankle.theta"]),
-                   float(row["ankle.theta_dot"]), float(row["pam_valve.pressure"]),
-                   float(row["muscle.activation"]))
 
 
-def _merge(*layers: Mapping[str, Mapping[str, float]] | None) -> dict[str, dict[str, float]]:
-    merged: dict[str, dict[str, float]] = {}
-    for layer in layers:
-        for component, values in (layer or {}).items():
-            merged.setdefault(component, {}).update(values)
-    return merged
 
 
-def _plant_namespaces(plant: Mapping[str, Mapping[str, float]] | None):
-    from dropfoot.sim.reference import plant_params
-
-    return plant_params({k: v for k, v in (plant or {}).items()
-                         if k in ("muscle", "pam_valve", "ankle")})
 
 
-def rest_state(plant: Mapping[str, Mapping[str, float]] | None = None) -> PlantState:
-    """A rested muscle (``fitness_start`` of the plant, 1 by default) and the foot hanging at its
-    static equilibrium with the PAM vented (passive moment + gravity + PAM at 0 kPa)."""
-    from dropfoot.model.statics import pam_static_torque, static_equilibrium
-
-    p = _plant_namespaces(plant)
-    theta = static_equilibrium(p["ankle"],
-                               lambda th: pam_static_torque(th, 0.0, p["pam_valve"]))
-    return PlantState(p["muscle"].fitness_start, theta)
 
 
 # --------------------------------------------------------------------------------------------
 # The probe of §4.5
 # --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ProbeSettings:
-    """The fatigue probe: ``rest_before`` s at rest, ``pulse_width`` us for ``duration`` s,
-    then ``rest_after`` s at rest; PAM vented, no ground contact (§4.5)."""
-
-    pulse_width: float = 300.0
-    duration: float = 1.0
-    rest_before: float = 2.0
-    rest_after: float = 1.0
 
 
-@dataclass
-class ProbeResult:
-    """One probe.
-
-    Attributes
-    ----------
-    dtheta_deg
-        Peak angle during the pulse minus the angle just before it [deg].
-    theta_before_deg, theta_peak_deg
-        Those two angles [deg].
-    fitness_at_pulse
-        Muscle fitness when the pulse starts.
-    start, end
-        State the probe started from and ended in.
-    timeseries
-        The master's table (time from 0 at the probe's start).
-    t_on, t_off
-        Pulse start and end [s].
-    """
-
-    dtheta_deg: float
-    theta_before_deg: float
-    theta_peak_deg: float
-    fitness_at_pulse: float
-    start: PlantState
-    end: PlantState
-    timeseries: pd.DataFrame
-    t_on: float
-    t_off: float
 
 
-def _on_grid(value: float, step: float, what: str) -> int:
-    n = steps_in(value, step)
-    if n is None or n < 0:
-        raise ExperimentError(f"{what} = {value:g} s is not a multiple of the base step "
-                              f"{step:g} s")
-    return int(n)
 
 
-def run_probe(fmu_dir: Path | str, start: PlantState, *,
-              plant: Mapping[str, Mapping[str, float]] | None = None,
-              probe: ProbeSettings = ProbeSettings(), base_step: float = 1e-3,
-              progress: Callable[[float], None] | None = None) -> ProbeResult:
-    """Co-simulate the probe on the plant FMUs from ``start``.
-
-    Parameters
-    ----------
-    fmu_dir
-        Folder with ``muscle.fmu``, ``pam_valve.fmu``, ``ankle.fmu``.
-    start
-        State to start from (e.g. :func:`rest_state`, or the end of a run).
-    plant
-        The patient's plant parameter overrides (start parameters are set from ``start``).
-    probe
-        Pulse and rests.
-    base_step
-        Macro step [s]; the rests and the pulse must be multiples of it.
-    progress
-        Called with the simulated time after every recorded row.
-    """
-    from cosim.master import Master
-    from dropfoot.system.plant import plant_system
-
-    n_on = _on_grid(probe.rest_before, base_step, "the probe's rest before the pulse")
-    n_off = n_on + _on_grid(probe.duration, base_step, "the probe's duration")
-    if n_off == n_on:
-        raise ExperimentError("the probe's duration must be positive")
-    n_end = n_off + _on_grid(probe.rest_after, base_step, "the probe's rest after the pulse")
-    t_on, t_off, t_end = n_on * base_step, n_off * base_step, n_end * base_step
-    width = float(probe.pulse_width)
-
-    def pulse(t: float) -> float:  # evaluated at the start of each step, held over it
-        k = round(t / base_step)
-        return width if n_on <= k < n_off else 0.0
-
-    system = plant_system(fmu_dir, _merge(plant, start.overrides()), name="probe")
-    inputs = {"muscle.pulse_width": pulse, "pam_valve.valve_inflate": 0.0,
-              "pam_valve.valve_exhaust": 1.0, "ankle.torque_ext": 0.0}
-    with Master(system, base_step, inputs=inputs) as master:
-        df = master.run(t_end, progress=progress)
-    step = np.rint(df["time"].to_numpy() / base_step).astype(int)
-    theta = df["ankle.theta"].to_numpy()
-    before = int(np.flatnonzero(step == n_on)[0])
-    during = (step > n_on) & (step <= n_off)
-    peak = float(theta[during].max())
-    return ProbeResult(math.degrees(peak - theta[before]), math.degrees(theta[before]),
-                       math.degrees(peak), float(df["muscle.fitness"].iloc[before]), start,
-                       PlantState.from_row(df.iloc[-1]), df, t_on, t_off)
 
 
 # --------------------------------------------------------------------------------------------
 # Triggered cycles
 # --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ExperimentSettings:
-    """One controller's session.
-
-    Attributes
-    ----------
-    controller
-        ``fes``, ``hybrid``, ``pam`` or ``none`` (the FMU ``controller_<name>.fmu``).
-    cycles
-        Triggered cycles to complete.
-    controller_params
-        The controller's own parameters (Table 3 by default); not ``cycle_period``/``t_swing``.
-    plant
-        ``{"muscle"|"pam_valve"|"ankle": {parameter: value}}`` (a patient); the start
-        parameters are set by the hand-overs.
-    gait
-        Gait parameters; ``triggered`` is always 1.
-    base_step
-        Macro step [s]; the controller steps every ``sample_period``.
-    probe
-        The §4.5 probe.
-    """
-
-    controller: str
-    cycles: int = 60
-    controller_params: Mapping[str, float] = field(default_factory=dict)
-    plant: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
-    gait: Mapping[str, float] = field(default_factory=dict)
-    base_step: float = 1e-3
-    probe: ProbeSettings = ProbeSettings()
-
-    def gait_parameters(self) -> dict[str, float]:
-        """The gait overrides with ``triggered = 1``."""
-        return {**dict(self.gait), "triggered": 1.0}
 
 
-def _gait_params(settings: ExperimentSettings):
-    from dropfoot.model.parameters import GAIT, make_params
-
-    return make_params(GAIT, settings.gait_parameters())
 
 
-def drop_time(theta_from: float, theta_to: float,
-              plant: Mapping[str, Mapping[str, float]] | None = None,
-              horizon: float = 8.0) -> float:
-    """Time [s] the unassisted foot (no FES, PAM vented, no ground) takes to fall from
-    ``theta_from`` (at rest) to ``theta_to`` [rad], on the monolithic reference at a 10 ms
-    resolution (an estimate); 0 when it is already there, ``inf`` when it does not get there
-    within ``horizon`` s."""
-    from dropfoot.sim.reference import PlantControl, simulate_plant
-
-    if theta_from <= theta_to:
-        return 0.0
-    p = _plant_namespaces(_merge(plant, {"ankle": {"theta_start": theta_from,
-                                                   "theta_dot_start": 0.0},
-                                         "pam_valve": {"pressure_start": 0.0}}))
-    span = 0.5
-    while True:  # a short look first: the foot usually falls within a few tenths of a second
-        span = min(span, horizon)
-        result = simulate_plant(span, lambda t, s: PlantControl(0.0, 0.0, 1.0), params=p,
-                                output_interval=1e-2, rtol=1e-6, atol=1e-8)
-        below = np.flatnonzero(result["ankle.theta"] <= theta_to)
-        if below.size:
-            return float(result.time[below[0]])
-        if span >= horizon:
-            return math.inf
-        span *= 4.0
 
 
-def estimate_run_time(settings: ExperimentSettings, start: PlantState) -> float:
-    """Estimated time [s] for ``settings.cycles`` triggered cycles and the pause after the last
-    (see the module docstring), with a 5 % + 0.2 s margin, on the recording grid.
-
-    Raises
-    ------
-    ExperimentError
-        When the foot at rest hangs above the trigger angle: no cycle would ever start.
-    """
-    from dropfoot.model.gait import reference_angle
-
-    g = _gait_params(settings)
-    rest = rest_state(settings.plant)
-    if rest.theta > g.trigger_angle:
-        raise ExperimentError(
-            f"the unassisted foot rests at {math.degrees(rest.theta):.2f} deg, above the "
-            f"trigger angle {math.degrees(g.trigger_angle):.2f} deg (gait.trigger_angle): no "
-            f"triggered cycle would ever start")
-    fall = drop_time(reference_angle(g.cycle_period, g.cycle_period), g.trigger_angle,
-                     settings.plant)
-    first = drop_time(start.theta, g.trigger_angle, settings.plant)
-    if not (math.isfinite(fall) and math.isfinite(first)):
-        raise ExperimentError("the unassisted foot does not fall to the trigger angle within "
-                              "5 s: no triggered cycle would start")
-    per_cycle = (g.cycle_period - g.t_swing) + g.pause + max(0.0, fall - g.pause)
-    estimate = first + settings.cycles * per_cycle
-    estimate = 1.05 * estimate + 0.2
-    n = math.ceil(estimate / settings.base_step - 1e-9)
-    return n * settings.base_step
 
 
-_EDGE = 1e-9
-"""Round-off tolerance on cycle_time at swing onset [s]."""
 
 
-def triggered_cycle_metrics(df: pd.DataFrame, gait_params: Any,
-                            cycles: int | None = None) -> pd.DataFrame:
-    """Per-cycle metrics of a triggered run (see the module docstring).
-
-    Parameters
-    ----------
-    df
-        Master table of the run (``gait.*``, ``ankle.theta``, ``muscle.fitness``,
-        ``pam_valve.pressure``, ``controller.pulse_width``), recorded at every base step.
-    gait_params
-        Gait parameters (``cycle_period``).
-    cycles
-        Keep at most this many completed cycles.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per completed cycle: ``cycle``, ``t_start`` (trigger), ``t_swing_end``,
-        ``t_next`` (next trigger or the table's end), ``theta_onset_deg``, ``accuracy`` (eq. 23,
-        %), ``J_tracking`` (integral over the swing of the error squared, deg² s),
-        ``fatigue`` (``1 - fitness`` at ``t_next``), ``peak_pulse_width_us``,
-        ``peak_pressure_kPa``, ``violations`` (eq. 18). A cycle without the row at which its
-        swing ends is not completed.
-    """
-    from dropfoot.sim.metrics import count_violations, reference_column
-
-    T = gait_params.cycle_period
-    t = df["time"].to_numpy()
-    index = df["gait.cycle_index"].to_numpy()
-    ct = df["gait.cycle_time"].to_numpy()
-    # The gait FMU's in_swing can miss the trigger instant itself: there cycle_time is
-    # t - (t - t_swing), which round-off may put just below t_swing. A cycle is running from
-    # t_swing (within round-off) to cycle_period; between cycles cycle_time rests at T.
-    swing = (ct >= gait_params.t_swing - _EDGE) & (ct < T) & (index >= 0)
-    theta = df["ankle.theta"].to_numpy()
-    ref = df[reference_column(df)].to_numpy()
-    fitness = df["muscle.fitness"].to_numpy()
-    pressure = df["pam_valve.pressure"].to_numpy()
-    pulse = df["controller.pulse_width"].to_numpy()
-    rows = []
-    for c in range(int(max(index.max(), -1)) + 1):
-        own = np.flatnonzero(index == c)
-        run = own[swing[own]]
-        if run.size == 0:
-            break
-        ended = own[(own > run[-1]) & (ct[own] >= T)]
-        if ended.size == 0:
-            break
-        closed = np.append(run, ended[0])
-        last = own[-1]
-        nxt = last + 1 if last + 1 < len(t) else last
-        error_deg = np.degrees(ref[closed] - theta[closed])
-        rows.append({
-            "cycle": c,
-            "t_start": float(t[run[0]]),
-            "t_swing_end": float(t[ended[0]]),
-            "t_next": float(t[nxt]),
-            "theta_onset_deg": math.degrees(theta[run[0]]),
-            "accuracy": tracking_accuracy(theta[run], ref[run], float(theta[run[0]])),
-            "J_tracking": float(np.trapezoid(error_deg ** 2, t[closed])),
-            "fatigue": float(1.0 - fitness[nxt]),
-            "peak_pulse_width_us": float(np.max(pulse[own])),
-            "peak_pressure_kPa": float(np.max(pressure[own]) / 1e3),
-            "violations": count_violations(pulse[own], pressure[own]),
-        })
-        if cycles is not None and len(rows) >= cycles:
-            break
-    return pd.DataFrame(rows, columns=["cycle", "t_start", "t_swing_end", "t_next",
-                                       "theta_onset_deg", "accuracy", "J_tracking", "fatigue",
-                                       "peak_pulse_width_us", "peak_pressure_kPa",
-                                       "violations"])
 
 
-@dataclass
-class TriggeredRun:
-    """The run of one session, cut at the hand-over.
-
-    Attributes
-    ----------
-    timeseries
-        The master's table up to the hand-over, the end of the pause after cycle ``N``. Its
-        last row may already show cycle ``N + 1`` triggered (``cycle_index == N``): when the
-        foot hangs below the trigger angle, the next cycle starts the instant the pause ends;
-        nothing of it has acted on the plant at that instant.
-    cycles
-        :func:`triggered_cycle_metrics` of the ``N`` cycles.
-    start, end
-        State the run started from and the state handed to the post probe.
-    simulated
-        End time of the (last) run [s]; ``attempts`` runs were needed.
-    """
-
-    timeseries: pd.DataFrame
-    cycles: pd.DataFrame
-    start: PlantState
-    end: PlantState
-    simulated: float
-    attempts: int
 
 
-def _controller_fmu(fmu_dir: Path | str, controller: str) -> Path:
-    path = Path(fmu_dir) / f"controller_{controller}.fmu"
-    if not path.is_file():
-        raise ExperimentError(f"controller FMU '{path}' does not exist")
-    return path
 
 
-def run_triggered(fmu_dir: Path | str, settings: ExperimentSettings, start: PlantState,
-                  progress: Callable[[float], None] | None = None) -> TriggeredRun:
-    """Co-simulate ``settings.cycles`` threshold-triggered cycles from ``start``.
-
-    Raises
-    ------
-    ExperimentError
-        No trigger possible, or fewer cycles than asked after :data:`MAX_ATTEMPTS` runs.
-    """
-    from cosim.master import Master
-    from dropfoot.control.laws import CONTROLLER_LAWS
-    from dropfoot.model.parameters import make_params
-    from dropfoot.system.orthosis import controller_multiple, orthosis_system
-
-    g = _gait_params(settings)
-    law = CONTROLLER_LAWS[settings.controller]
-    own = make_params(law.parameters, {**dict(settings.controller_params),
-                                       "cycle_period": g.cycle_period, "t_swing": g.t_swing})
-    try:
-        multiple = controller_multiple(own.sample_period, settings.base_step)
-    except ValueError as exc:
-        raise ExperimentError(str(exc)) from None
-    parameters = _merge(settings.plant, start.overrides(), {"gait": settings.gait_parameters()},
-                        {"controller": dict(settings.controller_params)})
-    system = orthosis_system(fmu_dir, _controller_fmu(fmu_dir, settings.controller), parameters)
-    t_end = estimate_run_time(settings, start)
-    pause_steps = round(g.pause / settings.base_step)
-    for attempt in range(1, MAX_ATTEMPTS + 1):
-        with Master(system, settings.base_step, multiples={"controller": multiple}) as master:
-            df = master.run(t_end, progress=progress)
-        cycles = triggered_cycle_metrics(df, g, settings.cycles)
-        if len(cycles) == settings.cycles:
-            k_end = int(np.flatnonzero(df["time"].to_numpy()
-                                       >= cycles["t_swing_end"].iloc[-1] - 1e-12)[0])
-            k_hand = k_end + pause_steps
-            if k_hand < len(df):
-                df = df.iloc[: k_hand + 1].reset_index(drop=True)
-                cycles = triggered_cycle_metrics(df, g, settings.cycles)
-                return TriggeredRun(df, cycles, start, PlantState.from_row(df.iloc[-1]),
-                                    t_end, attempt)
-        if len(cycles) == 0:
-            raise ExperimentError(f"no triggered cycle completed in {t_end:.2f} s: the foot "
-                                  f"did not fall to the trigger angle "
-                                  f"{math.degrees(g.trigger_angle):.2f} deg")
-        per_cycle = (cycles["t_swing_end"].iloc[-1] - cycles["t_start"].iloc[0]
-                     + g.pause) / len(cycles)
-        needed = cycles["t_start"].iloc[0] + settings.cycles * per_cycle + g.pause
-        t_end = math.ceil(max(1.25 * needed, t_end * 1.25) / settings.base_step) \
-            * settings.base_step
-    raise ExperimentError(f"only {len(cycles)} of {settings.cycles} triggered cycles completed "
-                          f"in {t_end:.2f} s after {MAX_ATTEMPTS} runs")
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,8 +8,13 @@ from dataclasses import replace
 import pytest
 
 from dropfoot.model.backend import MATH
-from dropfoot.model.plant import PLANT_COMMANDS, PLANT_SUBSYSTEMS, PLANT_WIRES, CoupledPlant
-from dropfoot.model.plant import _evaluation_order
+from dropfoot.model.plant import (
+    PLANT_COMMANDS,
+    PLANT_SUBSYSTEMS,
+    PLANT_WIRES,
+    CoupledPlant,
+    _evaluation_order,
+)
 from dropfoot.model.subsystems import ANKLE_SUBSYSTEM, MUSCLE_SUBSYSTEM, PAM_VALVE_SUBSYSTEM
 from dropfoot.sim.reference import plant_params
 from dropfoot.system.plant import PLANT_CONNECTIONS
