@@ -1,17 +1,21 @@
 """Check any FMU, ours or another tool's, before it goes into the system: ``dropfoot validate``.
 
-:func:`validate` runs every check and collects every problem (it never stops at the first):
+:func:`validate` runs every check and collects every problem (it never stops at the first). Each
+:class:`Problem` has a severity, decided by what the problem means:
 
-* ``fmpy``: fmpy's own validation (XML schema, variable names, model structure, start values,
-  causality/variability combinations), its messages kept verbatim;
-* the FMI rules the master relies on: FMI 2.0, a co-simulation interface, a binary for this
-  platform, a ``version``, a ``DefaultExperiment`` with a ``stepSize``;
-* the project's documentation rules: every variable has a description, every Real variable a
-  unit that ``UnitDefinitions`` defines (display units too);
-* the contract of the FMU's role (:data:`dropfoot.system.contracts.CONTRACTS`): given with ``--as``, else
-  read from our build annotation, from the file name (the system loads ``muscle.fmu`` into the
-  muscle slot) or from the variables (the one role whose required names are all there). When no
-  role can be told, only the rules above are checked and the report says so.
+* ``error``: the FMI 2.0 standard requires it, or the master cannot run the FMU without it. A
+  zip archive with a ``modelDescription.xml``; fmpy's own validation (XML schema, variable
+  names, model structure, start values, causality/variability combinations), its messages kept
+  verbatim; FMI 2.0; a co-simulation interface; a binary for this platform; every unit and
+  display unit a variable names defined in ``UnitDefinitions``;
+* ``warning``: what the standard leaves optional and this project asks of its own FMUs: a
+  ``version``, a ``DefaultExperiment`` with a ``stepSize``, a description on every variable, a
+  unit on every Real variable; and a role that can be told;
+* the contract of the FMU's role (:data:`dropfoot.system.contracts.CONTRACTS`): its problems are
+  errors when the role is given with ``--as``, warnings when the role is only inferred: from our
+  build annotation, from the file name (the system loads ``muscle.fmu`` into the muscle slot) or
+  from the variables (the one role whose required names are all there). When no role can be
+  told, the contract is not checked and a warning says so.
 
 Every :class:`Problem` names the FMU file and, where there is one, the variable, and says what is
 expected. See ``docs/validation.md``.
@@ -29,13 +33,38 @@ from xml.etree import ElementTree as ET
 if TYPE_CHECKING:
     from dropfoot.system.contracts import Contract
 
-__all__ = ["Problem", "Report", "validate", "validate_fmu", "infer_role"]
+__all__ = ["ERROR", "WARNING", "SEVERITY", "Problem", "Report", "validate", "validate_fmu",
+           "infer_role", "path_problem"]
+
+ERROR = "error"
+"""The FMU breaks a rule of the FMI 2.0 standard, or the master cannot run it."""
+WARNING = "warning"
+"""The FMU lacks what the standard recommends or leaves optional and this project asks for."""
+
+# Section numbers are those of the FMI 2.0 standard (2.0.x editions).
+SEVERITY: dict[str, str] = {
+    "archive": ERROR,             # 2.3: an FMU is a zip file with modelDescription.xml at its top
+    "fmpy": ERROR,                # 2.2: the schema; 2.2.7 names, start values, causality/
+                                  # variability/initial; 2.2.8 Outputs and InitialUnknowns
+    "fmi_version": ERROR,         # 2.2.1: fmiVersion="2.0"; the master runs FMI 2.0 only
+    "cosimulation": ERROR,        # 4.3.1: model exchange alone cannot be stepped by the master
+    "binary": ERROR,              # 2.3 allows sources only; the master needs this platform's binary
+    "unit_definition": ERROR,     # 2.2.3: unit/displayUnit name a UnitDefinitions entry (2.2.2)
+    "version": WARNING,           # 2.2.1: version is optional
+    "default_experiment": WARNING,  # 2.2.5: DefaultExperiment and its stepSize are optional
+    "description": WARNING,       # 2.2.7: description is optional
+    "unit": WARNING,              # 2.2.3: unit is optional; many tools omit it
+    "role": WARNING,              # ours: no role could be told, so no contract was checked
+    "contract": WARNING,          # ours, role inferred; an error when the role is given (--as)
+}
+"""Severity of each check's problems (``contract``: see :func:`_severity`)."""
 
 _TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
 # fmpy reports undefined units too, but only when the XML schema holds; ours run always and name
 # the expected fix, so fmpy's versions would only repeat them. (If fmpy rewords them, the
 # worst case is a repeated line.)
 _SUPERSEDED_BY_OURS = re.compile(r'^The (display )?unit "[^"]*" of (the )?variable')
+_GIVEN = "given with --as"
 
 
 @dataclass(frozen=True)
@@ -47,19 +76,21 @@ class Problem:
     fmu
         File name of the FMU.
     check
-        Which check found it: ``archive``, ``fmpy``, ``fmi_version``, ``cosimulation``,
-        ``binary``, ``version``, ``default_experiment``, ``description``, ``unit`` or
-        ``contract``.
+        Which check found it: a key of :data:`SEVERITY` (``archive``, ``fmpy``, ``unit``,
+        ``contract``, ...).
     message
         What is wrong and what is expected, naming the variable concerned.
+    severity
+        :data:`ERROR` or :data:`WARNING`.
     """
 
     fmu: str
     check: str
     message: str
+    severity: str = ERROR
 
     def __str__(self) -> str:
-        return f"{self.fmu}: {self.message}"
+        return f"{self.fmu}: {self.severity}: {self.message}"
 
 
 @dataclass
@@ -74,8 +105,23 @@ class Report:
     problems: list[Problem] = field(default_factory=list)
 
     @property
+    def errors(self) -> list[Problem]:
+        """The problems of severity :data:`ERROR`."""
+        return [p for p in self.problems if p.severity == ERROR]
+
+    @property
+    def warnings(self) -> list[Problem]:
+        """The problems of severity :data:`WARNING`."""
+        return [p for p in self.problems if p.severity == WARNING]
+
+    @property
     def ok(self) -> bool:
-        return not self.problems
+        """No errors (warnings allowed)."""
+        return not self.errors
+
+    def passes(self, strict: bool = False) -> bool:
+        """No errors; with ``strict``, no warnings either."""
+        return not (self.problems if strict else self.errors)
 
 
 @dataclass
@@ -107,12 +153,22 @@ class _Fmu:
                 return simple.find(typed.tag)
         return None
 
+    def units(self, typed: ET.Element) -> tuple[str | None, str | None]:
+        """``(unit, displayUnit)`` of a variable: its own, else its declared type's."""
+        inherited = self.declared_type(typed)
+
+        def attribute(key: str) -> str | None:
+            return typed.get(key) or (inherited.get(key) if inherited is not None else None)
+
+        return attribute("unit"), attribute("displayUnit")
+
 
 # -- the checks: each returns (check, message) pairs ---------------------------------------------
 Found = list[tuple[str, str]]
 
 
-def _fmi_rules(fmu: _Fmu) -> Found:
+def _interface_rules(fmu: _Fmu) -> Found:
+    """FMI 2.0, a co-simulation interface and a binary for this platform: what the master needs."""
     root, found = fmu.root, []
     version = root.get("fmiVersion")
     if version != "2.0":
@@ -131,6 +187,12 @@ def _fmi_rules(fmu: _Fmu) -> Found:
         if binary not in fmu.names:
             found.append(("binary", f"no binary for this platform ({fmpy.platform}): expected "
                                     f"{binary} in the archive"))
+    return found
+
+
+def _recommended_rules(fmu: _Fmu) -> Found:
+    """A version and a DefaultExperiment with a stepSize: optional in FMI 2.0, asked for here."""
+    root, found = fmu.root, []
     if not (root.get("version") or "").strip():
         found.append(("version", "the model description has no version attribute: expected the "
                                  "model's version (fmiModelDescription/@version)"))
@@ -145,31 +207,42 @@ def _fmi_rules(fmu: _Fmu) -> Found:
     return found
 
 
-def _documentation_rules(fmu: _Fmu, contract: Contract | None) -> Found:
+def _contract_unit(name: str, contract: Contract | None) -> str:
+    """`` ('N.m' in the muscle contract)`` when the contract names the variable, else ``""``."""
+    expected = contract.expected(name) if contract is not None else None
+    if contract is None or expected is None:
+        return ""
+    return f" ('{expected[1]}' in the {contract.role} contract)"
+
+
+def _unit_rules(fmu: _Fmu, name: str, typed: ET.Element, contract: Contract | None) -> Found:
+    """A unit on a Real variable (recommended), defined in UnitDefinitions (required)."""
     defined = {u.get("name"): {d.get("name") for d in u.findall("DisplayUnit")}
                for u in fmu.root.findall("UnitDefinitions/Unit")}
+    unit, display = fmu.units(typed)
+    if not unit:
+        return [("unit", f"variable '{name}' has no unit: expected a unit attribute"
+                         f"{_contract_unit(name, contract)} defined in UnitDefinitions")]
+    if unit not in defined:
+        return [("unit_definition", f"variable '{name}' has unit '{unit}', which "
+                                    f"UnitDefinitions does not define: expected <Unit "
+                                    f"name=\"{unit}\"> there")]
+    if display and display not in defined[unit]:
+        return [("unit_definition", f"variable '{name}' has display unit '{display}', which "
+                                    f"unit '{unit}' does not define: expected <DisplayUnit "
+                                    f"name=\"{display}\"> in <Unit name=\"{unit}\">")]
+    return []
+
+
+def _variable_rules(fmu: _Fmu, contract: Contract | None) -> Found:
+    """A description on every variable; the unit rules on every Real one."""
     found = []
     for name, sv, typed in fmu.variables():
         if not (sv.get("description") or "").strip():
             found.append(("description", f"variable '{name}' has no description: expected a "
                                          f"description attribute saying what it is"))
-        if typed is None or typed.tag != "Real":
-            continue
-        inherited = fmu.declared_type(typed)
-        unit, display = (typed.get(key) or (inherited.get(key) if inherited is not None else None)
-                         for key in ("unit", "displayUnit"))
-        expected = contract.expected(name) if contract else None
-        if not unit:
-            hint = f" ('{expected[1]}' in the {contract.role} contract)" if expected else ""
-            found.append(("unit", f"variable '{name}' has no unit: expected a unit attribute"
-                                  f"{hint} defined in UnitDefinitions"))
-        elif unit not in defined:
-            found.append(("unit", f"variable '{name}' has unit '{unit}', which UnitDefinitions "
-                                  f"does not define: expected <Unit name=\"{unit}\"> there"))
-        elif display and display not in defined[unit]:
-            found.append(("unit", f"variable '{name}' has display unit '{display}', which unit "
-                                  f"'{unit}' does not define: expected <DisplayUnit "
-                                  f"name=\"{display}\"> in <Unit name=\"{unit}\">"))
+        if typed is not None and typed.tag == "Real":
+            found += _unit_rules(fmu, name, typed, contract)
     return found
 
 
@@ -189,6 +262,18 @@ def _contract_rules(fmu: _Fmu, contract: Contract) -> Found:
             for msg in contract_problems(variables, contract)]
 
 
+def _severity(check: str, role_origin: str) -> str:
+    """:data:`SEVERITY` of ``check``; contract problems are errors when the role was given.
+
+    A role given with ``--as`` is the user's claim that the FMU fills that slot, so a broken
+    contract is a failure. An inferred role is a guess (a file name, a set of variable names):
+    its contract problems are reported, as warnings (see ``docs/validation.md``).
+    """
+    if check == "contract" and role_origin == _GIVEN:
+        return ERROR
+    return SEVERITY[check]
+
+
 # -- role -----------------------------------------------------------------------------------------
 def _annotated_role(root: ET.Element) -> str | None:
     build = root.find("VendorAnnotations/Tool[@name='dropfoot']/Build")
@@ -202,6 +287,15 @@ def infer_role(path: Path, variable_names: set[str], annotated: str | None = Non
     In order: our build annotation; the file name (``muscle.fmu``, ``controller_*.fmu``), since
     the system loads plant FMUs by file name; the one role whose required variables are all
     present.
+
+    Parameters
+    ----------
+    path
+        The FMU file (only its name is read).
+    variable_names
+        The names of the FMU's variables.
+    annotated
+        The role of our build annotation, if the FMU has one.
     """
     from dropfoot.system.contracts import CONTRACTS
 
@@ -220,6 +314,23 @@ def infer_role(path: Path, variable_names: set[str], annotated: str | None = Non
 
 
 # -- entry points ---------------------------------------------------------------------------------
+def path_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be checked at all (a usage mistake), ``None`` when it is a file.
+
+    Parameters
+    ----------
+    path
+        What the user gave as the FMU.
+    """
+    if path.is_dir():
+        hint = ("; it holds a modelDescription.xml: zip its contents (modelDescription.xml at the "
+                "top) into an .fmu file" if (path / "modelDescription.xml").is_file() else "")
+        return f"{path} is a folder, not an FMU file (an .fmu is a zip archive){hint}"
+    if not path.is_file():
+        return f"no such FMU file: {path}"
+    return None
+
+
 def _open(path: Path) -> tuple[_Fmu | None, list[str]]:
     """Read the archive and its model description, or say why it cannot be read."""
     if not zipfile.is_zipfile(path):
@@ -239,6 +350,32 @@ def _open(path: Path) -> tuple[_Fmu | None, list[str]]:
     return _Fmu(path, names, root), []
 
 
+def _fmpy_rules(fmu: _Fmu) -> Found:
+    """fmpy's validation, less what the unit rules report better.
+
+    fmpy 0.3 stops with a ``KeyError`` on the display unit of a variable whose unit is not
+    defined: its message is then the bare unit name in quotes, which ``unit_definition`` reports.
+    """
+    from fmpy.validation import validate_fmu as fmpy_validate
+
+    defined = {u.get("name") for u in fmu.root.findall("UnitDefinitions/Unit")}
+    used = {fmu.units(typed)[0] for _, _, typed in fmu.variables() if typed is not None}
+    crashes = {f"'{unit}'" for unit in used - defined - {None}}
+    return [("fmpy", f"fmpy: {msg}") for msg in fmpy_validate(str(fmu.path))
+            if not _SUPERSEDED_BY_OURS.match(msg) and msg not in crashes]
+
+
+def _check(fmu: _Fmu, contract: Contract | None, role_origin: str) -> Found:
+    """Every check on a readable FMU, in the order they are reported."""
+    found = _fmpy_rules(fmu) + _interface_rules(fmu) + _recommended_rules(fmu)
+    found += _variable_rules(fmu, contract)
+    if contract is not None:
+        found += _contract_rules(fmu, contract)
+    else:
+        found.append(("role", f"no contract checked: role {role_origin}"))
+    return found
+
+
 def validate(path: Path | str, role: str | None = None) -> Report:
     """Check one FMU against the FMI rules and, when its role is known, that role's contract.
 
@@ -247,42 +384,54 @@ def validate(path: Path | str, role: str | None = None) -> Report:
     path
         The ``.fmu`` file.
     role
-        A key of :data:`dropfoot.system.contracts.CONTRACTS`; ``None`` infers it (:func:`infer_role`).
+        A key of :data:`dropfoot.system.contracts.CONTRACTS`; ``None`` infers it
+        (:func:`infer_role`).
+
+    Returns
+    -------
+    Report
+        Every problem, each with its severity; ``.ok`` when none is an error.
 
     Raises
     ------
+    IsADirectoryError
+        If ``path`` is a folder.
     FileNotFoundError
-        If ``path`` is not a file.
+        If ``path`` does not exist.
     ValueError
         If ``role`` is not a known role.
     """
-    from fmpy.validation import validate_fmu as fmpy_validate
-
     from dropfoot.system.contracts import CONTRACTS
 
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(path_problem(path))
     if not path.is_file():
-        raise FileNotFoundError(f"no such FMU file: {path}")
+        raise FileNotFoundError(path_problem(path))
     if role is not None and role not in CONTRACTS:
         raise ValueError(f"unknown role '{role}': expected one of {', '.join(CONTRACTS)}")
     fmu, unreadable = _open(path)
     if fmu is None:
-        origin = "given with --as" if role else "unknown: the FMU cannot be read"
+        origin = _GIVEN if role else "unknown: the FMU cannot be read"
         return Report(path, role, origin,
-                      [Problem(path.name, "archive", msg) for msg in unreadable])
-    origin = "given with --as"
+                      [Problem(path.name, "archive", msg, ERROR) for msg in unreadable])
+    origin = _GIVEN
     if role is None:
         role, origin = infer_role(path, {name for name, _, _ in fmu.variables()},
                                   _annotated_role(fmu.root))
-    contract = CONTRACTS.get(role) if role else None
-    found: Found = [("fmpy", f"fmpy: {msg}") for msg in fmpy_validate(str(path))
-                    if not _SUPERSEDED_BY_OURS.match(msg)]
-    found += _fmi_rules(fmu) + _documentation_rules(fmu, contract)
-    if contract is not None:
-        found += _contract_rules(fmu, contract)
-    return Report(path, role, origin, [Problem(path.name, check, msg) for check, msg in found])
+    found = _check(fmu, CONTRACTS.get(role) if role else None, origin)
+    return Report(path, role, origin, [Problem(path.name, check, msg, _severity(check, origin))
+                                       for check, msg in found])
 
 
 def validate_fmu(path: Path | str, role: str | None = None) -> list[Problem]:
-    """Every problem :func:`validate` finds in one FMU (empty: it passes)."""
+    """Every problem :func:`validate` finds in one FMU, errors and warnings (empty: it passes).
+
+    Parameters
+    ----------
+    path
+        The ``.fmu`` file.
+    role
+        As for :func:`validate`.
+    """
     return validate(path, role).problems

@@ -1,5 +1,7 @@
-"""`dropfoot validate`: our FMUs pass for their roles, broken copies fail with the expected message,
-and every FMU carries the requirements its bundled code needs."""
+"""`dropfoot validate`: our FMUs pass for their roles with no problem at all, broken copies get the
+expected message with the expected severity (error: FMI 2.0 or the master; warning: recommended,
+or the contract of an inferred role), and every FMU carries the requirements its bundled code
+needs."""
 from __future__ import annotations
 
 import argparse
@@ -18,7 +20,7 @@ import pytest
 from dropfoot.cli.validate import add_parser
 from dropfoot.fmi.build import ALL_FMUS, FMU_RUNTIME_PACKAGES, REQUIREMENTS_FILE
 from dropfoot.system.contracts import CONTRACTS
-from dropfoot.system.validate import validate, validate_fmu
+from dropfoot.system.validate import ERROR, WARNING, validate, validate_fmu
 
 ROOT = Path(__file__).resolve().parents[2]
 NAMES = [s.name for s in ALL_FMUS]
@@ -98,31 +100,39 @@ def _set_unit(name: str, unit: str) -> Callable[[ET.Element], None]:
     return lambda root: _variable(root, name).find("Real").set("unit", unit)
 
 
-# (case, FMU, edit, dropped members, expected [(check, words every message must contain)])
+# (case, FMU, edit, dropped members, expected [(check, severity, words every message must contain)])
+# The role is the one of the build annotation, so contract problems are warnings (inferred role).
 BROKEN = [
     ("missing unit", "muscle", _remove_unit("torque"), None,
-     [("unit", ["variable 'torque' has no unit", "'N.m' in the muscle contract"])]),
+     [("unit", WARNING, ["variable 'torque' has no unit", "'N.m' in the muscle contract"])]),
     ("missing output", "muscle", lambda root: _remove_variable(root, "fitness"), None,
-     [("contract", ["muscle contract: missing output 'fitness' [1]"])]),
+     [("contract", WARNING, ["muscle contract: missing output 'fitness' [1]"])]),
     ("input made a parameter", "muscle",
      _set("pulse_width", causality="parameter", variability="tunable"), None,
-     [("contract", ["variable 'pulse_width' has causality 'parameter'",
-                    "the contract needs 'input'"])]),
+     [("contract", WARNING, ["variable 'pulse_width' has causality 'parameter'",
+                             "the contract needs 'input'"])]),
     ("missing description", "ankle", _drop_attribute("ModelVariables/ScalarVariable",
                                                       "description"), None,
-     [("description", ["variable 'inertia' has no description"])]),
+     [("description", WARNING, ["variable 'inertia' has no description"])]),
     ("no default experiment", "gait", _remove_element("DefaultExperiment"), None,
-     [("default_experiment", ["no DefaultExperiment", "stepSize"])]),
+     [("default_experiment", WARNING, ["no DefaultExperiment", "stepSize"])]),
     ("no step size", "controller_hybrid", _drop_attribute("DefaultExperiment", "stepSize"), None,
-     [("default_experiment", ["DefaultExperiment has no stepSize"])]),
+     [("default_experiment", WARNING, ["DefaultExperiment has no stepSize"])]),
     ("no version", "pam_valve", _drop_attribute(".", "version"), None,
-     [("version", ["no version attribute"])]),
+     [("version", WARNING, ["no version attribute"])]),
     ("undefined unit", "pam_valve", _set_unit("force", "newton"), None,
-     [("unit", ["variable 'force' has unit 'newton'", "<Unit name=\"newton\">"]),
-      ("contract", ["variable 'force' has unit 'newton', the contract needs 'N'"])]),
+     [("unit_definition", ERROR, ["variable 'force' has unit 'newton'",
+                                  "<Unit name=\"newton\">"]),
+      ("contract", WARNING, ["variable 'force' has unit 'newton', the contract needs 'N'"])]),
+    ("undefined display unit", "pam_valve",
+     lambda root: _variable(root, "pressure").find("Real").set("displayUnit", "psi"), None,
+     [("unit_definition", ERROR, ["variable 'pressure' has display unit 'psi'",
+                                  "<DisplayUnit name=\"psi\"> in <Unit name=\"Pa\">"])]),
     ("no binary for this platform", "controller_fes", lambda root: None,
      lambda member: member.startswith("binaries/") and not member.startswith("binaries/win"),
-     [("binary", ["no binary for this platform", "DropfootControllerFes"])]),
+     [("binary", ERROR, ["no binary for this platform", "DropfootControllerFes"])]),
+    ("not co-simulation", "ankle", _remove_element("CoSimulation"), None,
+     [("cosimulation", ERROR, ["no CoSimulation element"])]),
 ]
 
 
@@ -130,7 +140,8 @@ BROKEN = [
 def test_our_fmus_pass_for_their_role(fmu_dir, name):
     """Every FMU we build has no problem, checked as the role its build annotation names."""
     report = validate(fmu_dir / f"{name}.fmu")
-    assert [str(p) for p in report.problems] == []
+    assert [str(p) for p in report.problems] == []  # no error, and no warning either
+    assert report.ok and report.passes(strict=True)
     assert report.role == ROLE[name] and report.role in CONTRACTS
     assert report.role_origin == "from its dropfoot build annotation"
 
@@ -138,17 +149,19 @@ def test_our_fmus_pass_for_their_role(fmu_dir, name):
 @pytest.mark.parametrize("case, name, edit, drop, expected", BROKEN, ids=[b[0] for b in BROKEN])
 def test_broken_fmu_gets_exactly_the_expected_problem(fmu_dir, tmp_path, case, name, edit, drop,
                                                       expected):
-    """One defect, exactly its message(s): naming the file, the variable and what is expected."""
+    """One defect, exactly its message(s), each of the expected severity: naming the file, the
+    variable and what is expected."""
     fmu = broken_copy(fmu_dir / f"{name}.fmu", tmp_path / "broken.fmu", edit,
                       drop or (lambda member: False))
     problems = validate_fmu(fmu)
     listed = [str(p) for p in problems]
-    assert [p.check for p in problems] == [check for check, _ in expected], listed
-    for problem, (_, words) in zip(problems, expected):
+    assert [(p.check, p.severity) for p in problems] == [e[:2] for e in expected], listed
+    for problem, (_, severity, words) in zip(problems, expected):
         text = str(problem)
-        assert text.startswith("broken.fmu: ")
+        assert text.startswith(f"broken.fmu: {severity}: ")
         for word in words:
             assert word in text
+    assert validate(fmu).ok == all(severity == WARNING for _, severity, _ in expected)
 
 
 def test_several_defects_are_all_listed(fmu_dir, tmp_path):
@@ -162,6 +175,17 @@ def test_several_defects_are_all_listed(fmu_dir, tmp_path):
     assert sorted(p.check for p in problems) == ["default_experiment", "description", "unit"]
 
 
+def test_another_fmi_version_is_an_error(fmu_dir, tmp_path):
+    """fmiVersion 1.0: fmpy reads the file against the FMI 1.0 schema (and reports its own
+    errors); our check says the master runs FMI 2.0."""
+    fmu = broken_copy(fmu_dir / "ankle.fmu", tmp_path / "old.fmu",
+                      lambda root: root.set("fmiVersion", "1.0"))
+    report = validate(fmu)
+    assert not report.ok
+    assert [p.message for p in report.errors if p.check == "fmi_version"] == [
+        "fmiVersion is '1.0': expected '2.0' (the master runs FMI 2.0 co-simulation FMUs)"]
+
+
 def test_a_description_fmpy_cannot_read_still_gets_every_other_check(fmu_dir, tmp_path):
     """An input turned parameter with its continuous variability kept: fmpy refuses the model
     (and says why, naming the variable); the rules that read the XML still run."""
@@ -171,6 +195,7 @@ def test_a_description_fmpy_cannot_read_still_gets_every_other_check(fmu_dir, tm
 
     problems = validate_fmu(broken_copy(fmu_dir / "muscle.fmu", tmp_path / "m.fmu", edit))
     assert [p.check for p in problems] == ["fmpy", "unit", "contract"]
+    assert [p.severity for p in problems] == [ERROR, WARNING, WARNING]
     assert 'Variable "pulse_width"' in problems[0].message
     assert "illegal combination" in problems[0].message
     assert "variable 'torque' has no unit" in problems[1].message
@@ -179,9 +204,9 @@ def test_a_description_fmpy_cannot_read_still_gets_every_other_check(fmu_dir, tm
 
 def test_controller_checked_as_muscle_fails_the_muscle_contract(fmu_dir):
     """`--as muscle` on a controller: the muscle's outputs are missing and its pulse width is an
-    output, not an input; the FMI rules still hold."""
+    output, not an input; the FMI rules still hold. A role given is a claim: errors."""
     problems = validate_fmu(fmu_dir / "controller_hybrid.fmu", role="muscle")
-    assert {p.check for p in problems} == {"contract"}
+    assert {(p.check, p.severity) for p in problems} == {("contract", ERROR)}
     text = [p.message for p in problems]
     for output, unit in (("torque", "N.m"), ("activation", "1"), ("fitness", "1")):
         assert f"muscle contract: missing output '{output}' [{unit}]" in text
@@ -193,7 +218,8 @@ def test_a_broken_archive_is_one_problem(tmp_path):
     """A file that is no zip archive cannot be checked further: one problem says so."""
     fake = tmp_path / "fake.fmu"
     fake.write_text("not a zip")
-    assert [str(p) for p in validate_fmu(fake)] == ["fake.fmu: not an FMU: expected a zip archive"]
+    assert [str(p) for p in validate_fmu(fake)] == [
+        "fake.fmu: error: not an FMU: expected a zip archive"]
 
 
 def test_a_damaged_archive_is_one_problem(fmu_dir, tmp_path):
@@ -209,6 +235,14 @@ def test_a_damaged_archive_is_one_problem(fmu_dir, tmp_path):
     damaged.write_bytes(bytes(data))
     problems = [str(p) for p in validate_fmu(damaged)]
     assert len(problems) == 1 and "damaged" in problems[0], problems
+    assert problems[0].startswith("ankle.fmu: error: ")
+
+
+def test_an_archive_without_model_description_is_one_error(fmu_dir, tmp_path):
+    fmu = broken_copy(fmu_dir / "ankle.fmu", tmp_path / "ankle.fmu",
+                      drop=lambda member: member == "modelDescription.xml")
+    assert [str(p) for p in validate_fmu(fmu)] == [
+        "ankle.fmu: error: the archive has no modelDescription.xml: expected one at its top"]
 
 
 # -- role inference ----------------------------------------------------------------------------
@@ -227,11 +261,11 @@ def test_role_of_a_foreign_fmu_is_inferred(fmu_dir, tmp_path, stem, source, role
     fmu = broken_copy(fmu_dir / f"{source}.fmu", tmp_path / f"{stem}.fmu", _strip_annotation)
     report = validate(fmu)
     assert (report.role, report.role_origin) == (role, origin)
-    assert report.ok
+    assert report.problems == []
 
 
 def test_unknown_role_checks_the_fmi_rules_only(fmu_dir, tmp_path):
-    """An FMU that matches no contract is still checked against the FMI rules, and the report
+    """An FMU that matches no contract is still checked against the FMI rules, and a warning
     says how to check a contract."""
     def edit(root):
         _strip_annotation(root)
@@ -240,7 +274,29 @@ def test_unknown_role_checks_the_fmi_rules_only(fmu_dir, tmp_path):
 
     report = validate(broken_copy(fmu_dir / "muscle.fmu", tmp_path / "other.fmu", edit))
     assert report.role is None and "pass --as" in report.role_origin
-    assert [p.check for p in report.problems] == ["default_experiment"]
+    assert [p.check for p in report.problems] == ["default_experiment", "role"]
+    assert report.ok and not report.errors
+    assert "no contract checked" in report.warnings[1].message
+    assert "pass --as" in report.warnings[1].message
+
+
+def test_contract_of_an_inferred_role_warns_of_a_given_role_fails(fmu_dir, tmp_path):
+    """The same wrong unit (one that UnitDefinitions defines, so only the contract objects): a
+    warning while the role is inferred, an error once `--as` claims it."""
+    fmu = broken_copy(fmu_dir / "pam_valve.fmu", tmp_path / "pam_valve.fmu",
+                      _set_unit("force", "Pa"))
+    inferred, given = validate(fmu), validate(fmu, role="pam_valve")
+    message = "pam_valve contract: variable 'force' has unit 'Pa', the contract needs 'N'"
+    assert [(p.severity, p.message) for p in inferred.problems] == [(WARNING, message)]
+    assert [(p.severity, p.message) for p in given.problems] == [(ERROR, message)]
+    assert inferred.ok and not inferred.passes(strict=True) and not given.ok
+
+
+def test_validate_refuses_a_folder_and_a_missing_file(tmp_path):
+    with pytest.raises(IsADirectoryError, match="is a folder, not an FMU file"):
+        validate(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no such FMU file"):
+        validate(tmp_path / "nowhere.fmu")
 
 
 # -- the command -------------------------------------------------------------------------------
@@ -251,29 +307,55 @@ def _args(*argv: str) -> argparse.Namespace:
 
 
 def test_command_exit_codes_and_one_line_per_problem(fmu_dir, tmp_path, capsys):
-    """0 when every FMU passes; 1 and one line per problem otherwise."""
+    """0 when no FMU has an error (warnings printed); 1 when one has; one line per problem,
+    errors first, then a summary line per FMU."""
     ours = [str(fmu_dir / f"{n}.fmu") for n in NAMES]
     args = _args(*ours)
     assert args.func(args) == 0
     out = capsys.readouterr().out.splitlines()
     assert len(out) == len(NAMES) and all(": OK: " in line for line in out)
 
-    broken = broken_copy(fmu_dir / "muscle.fmu", tmp_path / "broken.fmu", _remove_unit("torque"))
-    args = _args(str(broken), ours[0])
+    warned = broken_copy(fmu_dir / "muscle.fmu", tmp_path / "warned.fmu", _remove_unit("torque"))
+    args = _args(str(warned), ours[0])
+    assert args.func(args) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("warned.fmu: warning: variable 'torque' has no unit")
+    assert out[1].startswith("warned.fmu: OK with 1 warning(s): checked the FMI rules and the "
+                             "muscle contract")
+    assert ": OK: " in out[2]
+
+    def edit(root):
+        _remove_unit("torque")(root)
+        _set_unit("theta", "radian")(root)
+
+    broken = broken_copy(fmu_dir / "muscle.fmu", tmp_path / "broken.fmu", edit)
+    args = _args(str(broken))
     assert args.func(args) == 1
     out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith("broken.fmu: variable 'torque' has no unit")
-    assert out[1].startswith("broken.fmu: 1 problem(s): checked the FMI rules and the muscle "
-                             "contract")
-    assert ": OK: " in out[2]
+    assert out[0].startswith("broken.fmu: error: variable 'theta' has unit 'radian'")
+    assert out[1].startswith("broken.fmu: warning: variable 'torque' has no unit")
+    assert out[2].startswith("broken.fmu: warning: muscle contract: variable 'theta' has unit")
+    assert out[3].startswith("broken.fmu: FAILED, 1 error(s), 2 warning(s): checked the FMI "
+                             "rules and the muscle contract")
+
+
+def test_command_strict_fails_on_warnings(fmu_dir, tmp_path, capsys):
+    """`--strict`: a warning fails too (exit 1); our own FMUs still pass."""
+    warned = broken_copy(fmu_dir / "muscle.fmu", tmp_path / "warned.fmu", _remove_unit("torque"))
+    args = _args(str(warned), "--strict")
+    assert args.func(args) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[-1].startswith("warned.fmu: FAILED, 0 error(s), 1 warning(s) (--strict): ")
+    args = _args(*(str(fmu_dir / f"{n}.fmu") for n in NAMES), "--strict")
+    assert args.func(args) == 0
 
 
 def test_command_as_role(fmu_dir, capsys):
-    """`--as muscle` on a controller exits 1 with the contract messages."""
+    """`--as muscle` on a controller exits 1 with the contract messages, as errors."""
     args = _args(str(fmu_dir / "controller_fes.fmu"), "--as", "muscle")
     assert args.func(args) == 1
     out = capsys.readouterr().out
-    assert "controller_fes.fmu: muscle contract: missing output 'torque' [N.m]" in out
+    assert "controller_fes.fmu: error: muscle contract: missing output 'torque' [N.m]" in out
     assert "role muscle, given with --as" in out
 
 
@@ -284,6 +366,23 @@ def test_command_missing_file_is_a_user_error(tmp_path):
     args = _args(str(tmp_path / "nowhere.fmu"))
     with pytest.raises(UserError, match="no such FMU file: .*nowhere.fmu"):
         args.func(args)
+
+
+def test_command_folder_is_a_user_error(fmu_dir, tmp_path, capsys):
+    """A folder (`validate DIR.fmu`, an extracted FMU) is named as a folder, not as missing;
+    nothing is checked (exit code 2 through the CLI)."""
+    from dropfoot.errors import UserError
+
+    folder = tmp_path / "ankle.fmu"
+    with zipfile.ZipFile(fmu_dir / "ankle.fmu") as zf:
+        zf.extractall(folder)
+    args = _args(str(fmu_dir / "muscle.fmu"), str(folder))
+    with pytest.raises(UserError) as raised:
+        args.func(args)
+    message = str(raised.value)
+    assert message.startswith(f"{folder} is a folder, not an FMU file (an .fmu is a zip archive)")
+    assert "zip its contents (modelDescription.xml at the top)" in message
+    assert capsys.readouterr().out == ""
 
 
 def test_registering_the_command_loads_no_fmpy():
