@@ -72,7 +72,7 @@ import numpy as np
 import pandas as pd
 
 from dropfoot.errors import ExperimentError
-from dropfoot.io.plots import new_figure
+from dropfoot.io.plots import new_figure, per_cycle_figure, place_legend, save_figure
 from dropfoot.studies.probe import (
     ProbeResult,
     rest_state,
@@ -262,23 +262,13 @@ def cycles_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
 
 def accuracy_figure(sessions: Sequence[ControllerSession], path: Path | str) -> Path:
     """Tracking accuracy per triggered cycle, one line per controller (as the paper's Fig. 10)."""
-    from matplotlib.ticker import MaxNLocator
-
-    fig, (ax,) = new_figure(1, (7.0, 4.2))
-    for s in sessions:
-        c = s.run.cycles
-        ax.plot(c["cycle"] + 1, c["accuracy"], "o-", ms=3, lw=1.2,
-                label=f"{s.settings.controller} (mean {c['accuracy'].mean():.1f} %)")
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel("triggered gait cycle")
-    ax.set_ylabel("tracking accuracy (eq. 23) [%]")
-    ax.set_title("Triggered cycles (§4.4 in simulation): accuracy per cycle")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    series = {f"{s.settings.controller} (mean {s.run.cycles['accuracy'].mean():.1f} %)":
+              s.run.cycles.set_index("cycle")["accuracy"] for s in sessions}
+    fig = per_cycle_figure(series, "tracking accuracy (eq. 23) [%]",
+                           title="Triggered cycles (§4.4 in simulation): accuracy per cycle",
+                           xlabel="triggered gait cycle (0 = first)")
     path = Path(path)
-    fig.savefig(path, dpi=120)
-    return path
-
+    return save_figure(fig, path.parent, path.name)
 
 def probe_figure(sessions: Sequence[ControllerSession], path: Path | str) -> Path:
     """Ankle angle during the pre and post probes of each controller (§4.5)."""
@@ -290,15 +280,14 @@ def probe_figure(sessions: Sequence[ControllerSession], path: Path | str) -> Pat
                     label=f"{label}: dtheta {probe.dtheta_deg:.2f} deg "
                           f"(fitness {probe.fitness_at_pulse:.3f})")
         ax.axvspan(0.0, s.pre.t_off - s.pre.t_on, color="0.9", zorder=0,
-                   label=f"{s.settings.probe.pulse_width:g} us pulse")
+                   label=f"{s.settings.probe.pulse_width:g} µs pulse")
         ax.set_title(f"Probe before and after the run: {s.settings.controller}")
         ax.set_ylabel("ankle angle [deg]")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
+        place_legend(ax)
     axes[-1].set_xlabel("time from the pulse onset [s]")
     path = Path(path)
-    fig.savefig(path, dpi=120)
-    return path
+    return save_figure(fig, path.parent, path.name)
 
 
 EXPERIMENT_CSV = "experiment.csv"

@@ -48,7 +48,8 @@ end of cycle ``N``), reported relative to ``F_N`` as ``fatigue_change_window``. 
 **reached** when that change is at most 2 % of ``F_N`` (:data:`PLATEAU_TOLERANCE`; a fatigue
 that stays exactly 0, as with no stimulation, is a plateau at 0). Then ``fatigue_plateau =
 F_N`` and ``plateau_cycle`` is its onset: the first cycle of the earliest window from which on
-every window of ``w`` cycles, up to the last, is flat by that criterion. Otherwise
+every window of ``w`` cycles, up to the last, is flat by that criterion (counted from 0, as
+``cycles.csv`` and the figures count cycles). Otherwise
 ``plateau_reached`` is false and ``fatigue_plateau`` is NaN: the run is too short to show a
 plateau, and ``fatigue_final`` (always reported) is only a lower bound of it for a rising
 fatigue. With fewer than ``w + 1`` cycles the plateau cannot be judged and is never reported as
@@ -77,7 +78,7 @@ import numpy as np
 import pandas as pd
 
 from dropfoot.errors import StudyError
-from dropfoot.io.plots import new_figure, save_figure
+from dropfoot.io.plots import HLine, new_figure, per_cycle_figure, place_legend, save_figure
 from dropfoot.studies.tuning import TUNED
 
 __all__ = [
@@ -141,8 +142,8 @@ class FatiguePlateau:
     """``final`` when the plateau is reached, else NaN."""
     reached: bool
     cycle: int | None
-    """Onset of the plateau: the first cycle (1-based) of the first of the flat windows that
-    run on to the end; None if not reached."""
+    """Onset of the plateau: the first cycle (0-based, as ``cycles.csv``) of the first of the
+    flat windows that run on to the end; None if not reached."""
     change_window: float
     """Change over the last window relative to ``final`` (NaN when it cannot be judged)."""
     extrapolated: float
@@ -213,7 +214,7 @@ def fatigue_plateau(fatigue: Sequence[float], window: int = PLATEAU_WINDOW,
     onset = last
     while onset - 1 >= window and _flat(values, onset - 1, window, tolerance):
         onset -= 1
-    return FatiguePlateau(final, final, True, onset - window + 1, relative, extrapolated)
+    return FatiguePlateau(final, final, True, onset - window, relative, extrapolated)
 
 
 # ------------------------------------------------------------------------------- parameters
@@ -635,6 +636,15 @@ class _CountingBar:
 _FIGSIZE = (7.5, 4.4)
 
 
+def _per_cycle(cycles: Mapping[str, pd.DataFrame], column: str) -> dict[str, pd.Series]:
+    return {_LABELS.get(name, name): table.set_index("cycle")[column]
+            for name, table in cycles.items()}
+
+
+def _colours(cycles: Mapping[str, pd.DataFrame]) -> dict[str, str]:
+    return {_LABELS.get(name, name): _COLOURS[name] for name in cycles if name in _COLOURS}
+
+
 def fig7_study(last_cycle: Mapping[str, pd.DataFrame], out_dir: Path | str, *,
                cycle_period: float | None = None, t_swing: float | None = None) -> Path:
     """Ankle angle over the last cycle of each controller with the reference (as Fig. 7).
@@ -649,7 +659,7 @@ def fig7_study(last_cycle: Mapping[str, pd.DataFrame], out_dir: Path | str, *,
         if seg.empty:
             continue
         t = seg["time"].to_numpy() - float(seg["time"].iloc[0])
-        cycle_number = int(round(float(seg["gait.cycle_index"].iloc[0]))) + 1
+        cycle_number = int(round(float(seg["gait.cycle_index"].iloc[0])))
         if not drew_reference:
             ax.plot(t, np.degrees(seg["gait.theta_ref"].to_numpy()), "k--", lw=1.6,
                     label=r"reference $\theta_{ref}$")
@@ -661,28 +671,35 @@ def fig7_study(last_cycle: Mapping[str, pd.DataFrame], out_dir: Path | str, *,
                    zorder=0, label="swing phase")
     ax.set_xlabel("time in gait cycle [s]")
     ax.set_ylabel("ankle angle, dorsiflexion + [deg]")
-    which = f"cycle {cycle_number} (the last)" if cycle_number else "last cycle"
+    which = f"cycle {cycle_number} (the last)" if cycle_number is not None else "last cycle"
     ax.set_title(f"Tracking over {which}: FES, PAM and hybrid")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    place_legend(ax)
     return save_figure(fig, out_dir, FIGURE_FILES[0])
 
 
 def fig8_study(cycles: Mapping[str, pd.DataFrame], out_dir: Path | str) -> Path:
     """Tracking accuracy of eq. (23) per cycle, one line per controller (as Fig. 8)."""
-    from matplotlib.ticker import MaxNLocator
-
-    fig, (ax,) = new_figure(figsize=_FIGSIZE)
-    for name, table in cycles.items():
-        ax.plot(table["cycle"] + 1, table["accuracy"], "o-", ms=2.5, lw=1.2,
-                color=_COLOURS.get(name), label=_LABELS.get(name, name))
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel("gait cycle")
-    ax.set_ylabel("tracking accuracy (eq. 23) [%]")
-    ax.set_title("Tracking accuracy over gait cycles")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    fig = per_cycle_figure(_per_cycle(cycles, "accuracy"), "tracking accuracy (eq. 23) [%]",
+                           title="Tracking accuracy over gait cycles", colours=_colours(cycles),
+                           figsize=_FIGSIZE)
     return save_figure(fig, out_dir, FIGURE_FILES[1])
+
+def _plateau_marks(plateau: FatiguePlateau, label: str, colour: str | None, last: int):
+    """The reference lines and the marker of one controller's plateau (see :func:`fig9_study`)."""
+    if plateau.reached:
+        line = HLine(plateau.plateau, f"{label}: plateau {plateau.plateau:.3f} from cycle "
+                                      f"{plateau.cycle}", start=plateau.cycle, colour=colour)
+        return [line], (plateau.cycle, plateau.plateau, "D", 7, None)
+    change = (f", {plateau.change_window:+.1%} over the last {PLATEAU_WINDOW} cycles"
+              if math.isfinite(plateau.change_window) else "")
+    lines = []
+    if math.isfinite(plateau.extrapolated):
+        lines.append(HLine(plateau.extrapolated, f"{label}: extrapolated asymptote "
+                                                 f"{plateau.extrapolated:.3f}", colour=colour,
+                           style=":"))
+    return lines, (last, plateau.final, "X", 9,
+                   f"{label}: no plateau, final {plateau.final:.3f}{change}")
 
 
 def fig9_study(cycles: Mapping[str, pd.DataFrame], plateaus: Mapping[str, FatiguePlateau],
@@ -693,38 +710,22 @@ def fig9_study(cycles: Mapping[str, pd.DataFrame], plateaus: Mapping[str, Fatigu
     marker at the onset; a run without a plateau gets a cross at its final value and, where it
     can be estimated, a dotted line at the extrapolated asymptote, labelled as such.
     """
-    from matplotlib.ticker import MaxNLocator
-
-    fig, (ax,) = new_figure(figsize=_FIGSIZE)
-    for name in controllers:
-        if name not in cycles:
-            continue
-        table = cycles[name]
-        x = table["cycle"].to_numpy() + 1
-        colour = _COLOURS.get(name)
-        label = _LABELS.get(name, name)
-        ax.plot(x, table["fatigue"], "o-", ms=2.5, lw=1.2, color=colour, label=label)
+    shown = {name: cycles[name] for name in controllers if name in cycles}
+    hlines, marks = [], []
+    for name, table in shown.items():
         plateau = plateaus.get(name)
-        if plateau is None or not math.isfinite(plateau.final):
+        if plateau is None or not math.isfinite(plateau.final) or table.empty:
             continue
-        if plateau.reached:
-            ax.hlines(plateau.plateau, plateau.cycle, x[-1], colors=colour, linestyles="--",
-                      lw=1.2, label=f"{label}: plateau {plateau.plateau:.3f} from cycle "
-                                    f"{plateau.cycle}")
-            ax.plot([plateau.cycle], [plateau.plateau], "D", color=colour, ms=7)
-        else:
-            change = (f", {plateau.change_window:+.1%} over the last {PLATEAU_WINDOW} cycles"
-                      if math.isfinite(plateau.change_window) else "")
-            ax.plot([x[-1]], [plateau.final], "X", color=colour, ms=9,
-                    label=f"{label}: no plateau, final {plateau.final:.3f}{change}")
-            if math.isfinite(plateau.extrapolated):
-                ax.axhline(plateau.extrapolated, color=colour, ls=":", lw=1.2,
-                           label=f"{label}: extrapolated asymptote {plateau.extrapolated:.3f}")
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        lines, mark = _plateau_marks(plateau, _LABELS.get(name, name), _COLOURS.get(name),
+                                     int(table["cycle"].iloc[-1]))
+        hlines += lines
+        marks.append((mark, _COLOURS.get(name)))
+    fig = per_cycle_figure(_per_cycle(shown, "fatigue"), "fatigue 1 - fitness (end of cycle) [1]",
+                           title="Muscle fatigue over gait cycles", hlines=hlines,
+                           colours=_colours(shown), figsize=_FIGSIZE, legend_below=True)
+    ax = fig.axes[0]
+    for (x, y, marker, size, label), colour in marks:
+        ax.plot([x], [y], marker, color=colour, ms=size, label=label)
     ax.set_ylim(bottom=0.0)
-    ax.set_xlabel("gait cycle")
-    ax.set_ylabel("fatigue 1 - fitness (end of cycle) [1]")
-    ax.set_title("Muscle fatigue over gait cycles")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    place_legend(ax, below=True)
     return save_figure(fig, out_dir, FIGURE_FILES[2])

@@ -214,7 +214,7 @@ def test_plateau_of_a_flat_sequence_and_its_onset():
     values = [0.1, 0.2, 0.3] + [0.4] * 20
     result = fatigue_plateau(values)
     assert result.reached and result.plateau == 0.4 and result.final == 0.4
-    assert result.cycle == 4  # fatigue is 0.4 from the end of cycle 4 on
+    assert result.cycle == 3  # fatigue is 0.4 from the end of cycle 3 (0-based) on
 
 
 def test_no_stimulation_is_a_plateau_at_zero():
