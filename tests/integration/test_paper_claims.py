@@ -21,7 +21,7 @@ import pytest
 from dropfoot.model.parameters import MUSCLE, make_params
 from dropfoot.sim.evaluation import evaluate
 from dropfoot.studies.executor import LocalExecutor
-from dropfoot.studies.study import fatigue_plateau, fitted_change
+from dropfoot.studies.plateau import fatigue_plateau, fitted_change
 from dropfoot.studies.tuning import STUDY_OPTIMA
 
 CYCLES = 60

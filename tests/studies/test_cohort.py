@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 import dropfoot.studies.cohort as co
+from dropfoot.studies import population
 from dropfoot.cli.cohort import add_cohort_parser
 from dropfoot.model.parameters import ALL_TABLES
 from dropfoot.sim.reference import plant_params
@@ -31,34 +32,34 @@ def _parser() -> argparse.ArgumentParser:
 def test_sampling_is_seeded_and_prefix_stable():
     """Same seed, same patients; another seed, other patients; the first patients of a larger
     cohort are those of a smaller one (seeds_for depends on the index only)."""
-    a, b, other = co.sample_cohort(5, 1), co.sample_cohort(5, 1), co.sample_cohort(5, 2)
+    a, b, other = population.sample_cohort(5, 1), population.sample_cohort(5, 1), population.sample_cohort(5, 2)
     pd.testing.assert_frame_equal(a, b)
-    names = [d.name for d in co.DISTRIBUTIONS]
+    names = [d.name for d in population.DISTRIBUTIONS]
     assert not np.any(np.isclose(a[names].to_numpy(), other[names].to_numpy()))
-    pd.testing.assert_frame_equal(co.sample_cohort(3, 1), a.iloc[:3])
+    pd.testing.assert_frame_equal(population.sample_cohort(3, 1), a.iloc[:3])
 
 
 def test_every_sampled_value_is_allowed():
     """Over many patients every value set is inside its parameter's allowed range, the
     muscle's and ankle's consistency checks pass, and each sampled quantity stays in its clip
     interval; the spread is the documented one (clipping is rare)."""
-    cohort = co.sample_cohort(300, 7)
+    cohort = population.sample_cohort(300, 7)
     tables = {"muscle": ALL_TABLES["muscle"], "ankle": ALL_TABLES["ankle"]}
     for _, row in cohort.iterrows():
-        values = {d.name: float(row[d.name]) for d in co.DISTRIBUTIONS}
-        overrides = co.patient_overrides(values)
+        values = {d.name: float(row[d.name]) for d in population.DISTRIBUTIONS}
+        overrides = population.patient_overrides(values)
         for component, params in overrides.items():
             for p in tables[component]:
                 if p.name in params:
                     assert p.problem(params[p.name]) is None, (component, p.name)
         plant_params(overrides)  # raises on an inconsistent patient
-    for d in co.DISTRIBUTIONS:
+    for d in population.DISTRIBUTIONS:
         lo, hi = d.interval()
         assert cohort[d.name].between(lo, hi).all(), d.name
         x = cohort[d.name].to_numpy()
         observed = np.std(np.log(x / d.center)) if d.kind == "lognormal" else np.std(x)
         assert 0.8 * d.spread < observed < 1.2 * d.spread, d.name
-    assert all(d.source for d in co.DISTRIBUTIONS)
+    assert all(d.source for d in population.DISTRIBUTIONS)
 
 
 def test_serial_and_local_executors_give_identical_tables(serial):

@@ -17,12 +17,11 @@ import pytest
 from dropfoot.cli import app as cli
 from dropfoot.cli.study import add_study_parser
 from dropfoot.model.parameters import GAIT, MUSCLE, make_params
+from dropfoot.studies.plateau import PLATEAU_WINDOW, fatigue_plateau
 from dropfoot.studies.study import (
     FIGURE_FILES,
     PARAMETER_COLUMNS,
-    PLATEAU_WINDOW,
     STUDY_COLUMNS,
-    fatigue_plateau,
     paper_parameters,
 )
 
