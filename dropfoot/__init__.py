@@ -17,8 +17,6 @@ The layers, each importing only those below it (checked by import-linter in the 
 """
 from __future__ import annotations
 
-from typing import Any
-
 from dropfoot._version import __version__
 
 __all__ = ["__version__", "Scenario", "Run", "simulate", "evaluate", "optimize", "build_fmus",
@@ -27,7 +25,8 @@ __all__ = ["__version__", "Scenario", "Run", "simulate", "evaluate", "optimize",
 _API = {"Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu"}
 
 
-def __getattr__(name: str) -> Any:  # PEP 562: the API is imported on first use
+def __getattr__(name: str) -> object:  # PEP 562: the API is imported on first use
+    # (no typing import here: nothing may delay the CLI's entry point, see dropfoot.cli)
     if name == "Scenario":
         from dropfoot.system.scenario import Scenario
 

@@ -31,7 +31,8 @@ class Run:
     scenario : Scenario
         What ran.
     timeseries : pandas.DataFrame
-        ``time`` and ``<instance>.<variable>`` columns (SI units, ``timeseries.attrs["units"]``).
+        ``time`` and ``<instance>.<variable>`` columns (SI units, ``timeseries.attrs["units"]``);
+        a run streamed to disk (``simulate(stream_to=...)``) reads its file at each access.
     cycles : pandas.DataFrame
         Per cycle: ``accuracy`` (eq. 23, %), ``fatigue``, ``J`` and its three terms (eq. 20),
         peaks and violations of eq. (18).
@@ -40,10 +41,13 @@ class Run:
     """
 
     scenario: Scenario
-    timeseries: pd.DataFrame
     cycles: pd.DataFrame
     summary: dict[str, Any]
     _run: Any = field(repr=False, default=None)
+
+    @property
+    def timeseries(self) -> pd.DataFrame:
+        return self._run.timeseries
 
     @property
     def J(self) -> float:
@@ -58,6 +62,13 @@ class Run:
 
         return write_outputs(self._run, out_dir)
 
+    def write_into(self, folder: Path | str) -> list[Path]:
+        """Write the same files straight into ``folder``, with no staging of its own (for a
+        folder that is itself a staging folder, as the command line uses)."""
+        from dropfoot.io.outputs import write_run_files
+
+        return write_run_files(self._run, Path(folder))
+
 
 def _scenario(scenario: Scenario | str, cycles: int | None) -> Scenario:
     if isinstance(scenario, str):
@@ -69,7 +80,8 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
              base_step: float | None = None, record_interval: float = 5e-3,
              algorithm: Literal["jacobi", "gauss-seidel"] = "jacobi",
              fmu_dir: Path | str = DEFAULT_FMU_DIR,
-             progress: Callable[[float], None] | None = None) -> Run:
+             progress: Callable[[float], None] | None = None,
+             stream_to: Path | str | None = None) -> Run:
     """Co-simulate the orthosis of ``scenario`` with its FMUs and score every gait cycle.
 
     Parameters
@@ -88,6 +100,9 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
         Folder of the FMUs; they are built there if missing or built from other code.
     progress : callable, optional
         Called with the simulated time [s] after every recorded sample.
+    stream_to : path, optional
+        A folder to write ``timeseries.csv`` into while the run goes on: memory stays bounded
+        for runs of thousands of cycles (``Run.timeseries`` then reads the file).
 
     Returns
     -------
@@ -105,13 +120,12 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
     from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
 
     scenario = _scenario(scenario, cycles)
-    settings = SimulationSettings(
-        controller=scenario.controller, cycles=scenario.cycles,
-        base_step=DEFAULT_MACRO_STEP if base_step is None else base_step,
-        record_interval=record_interval, algorithm=algorithm, parameters=scenario.overrides())
+    settings = SimulationSettings.from_scenario(
+        scenario, base_step=DEFAULT_MACRO_STEP if base_step is None else base_step,
+        record_interval=record_interval, algorithm=algorithm)
     ensure_fmus(fmu_dir)
-    result = run_simulation(settings, fmu_dir, progress=progress)
-    return Run(scenario, result.timeseries, result.cycles, result.summary, result)
+    result = run_simulation(settings, fmu_dir, progress=progress, stream_to=stream_to)
+    return Run(scenario, result.cycles, result.summary, result)
 
 
 def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
@@ -138,11 +152,7 @@ def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
     if scenario.controller_name is None:
         raise SettingsError("evaluate scores our controllers only; co-simulate a third-party "
                             "controller FMU with dropfoot.simulate")
-    overrides = scenario.overrides()
-    plant = {c: overrides[c] for c in ("muscle", "pam_valve", "ankle") if c in overrides}
-    return run_evaluation(scenario.controller_name, scenario.cycles,
-                          controller_params=overrides.get("controller"), plant=plant or None,
-                          gait=overrides.get("gait"), engine=engine, fmu_dir=fmu_dir)
+    return run_evaluation(scenario, engine=engine, fmu_dir=fmu_dir)
 
 
 def optimize(controller: str = "hybrid", *, cycles: int = 3, popsize: int = 6,

@@ -58,6 +58,15 @@ class Driven:
         self.slave.doStep(currentCommunicationPoint=self.time, communicationStepSize=h)
         self.time += h
 
+    def save(self) -> tuple:
+        """The FMU state and the time, as a master saves them before a step it may roll back."""
+        return self.slave.getFMUstate(), self.time
+
+    def restore(self, saved: tuple) -> None:
+        """Roll the FMU and the time back to what :meth:`save` returned."""
+        state, self.time = saved
+        self.slave.setFMUstate(state)
+
     def run(self, inputs: np.ndarray, input_names, output_names, h: float) -> np.ndarray:
         """Apply row k of ``inputs`` over step k; return outputs at t=0 and after every step.
 

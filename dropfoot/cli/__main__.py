@@ -1,6 +1,6 @@
 """``python -m dropfoot.cli COMMAND ...``: the same as the ``dropfoot`` console script."""
 import sys
 
-from dropfoot.cli.app import main
+from dropfoot.cli import main
 
 sys.exit(main())

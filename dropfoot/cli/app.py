@@ -1,45 +1,66 @@
 """Command-line interface: ``dropfoot <command> ...``.
 
 User mistakes (bad options, unknown parameters, out-of-range values, unwritable folders) end with
-one clear message on stderr and a non-zero exit code, never a traceback.
+one clear message on stderr and exit code 2, never a traceback; a failed simulation exits with 1
+and Ctrl-C with 130. Progress goes to stderr (:mod:`dropfoot.io.progress`), results to stdout.
 """
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 from dropfoot._version import __version__
+from dropfoot.cli import interrupted
 from dropfoot.cli.errors import UserError, one_line
-from dropfoot.cli.options import add_orthosis_options
+from dropfoot.cli.options import (
+    BASE_STEP,
+    EVALUATION_CYCLES,
+    MAXITER,
+    POPSIZE,
+    SEED,
+    SIMULATED_CYCLES,
+    ArgumentParser,
+    Bounds,
+    add_executor_options,
+    add_fmu_dir_option,
+    add_number,
+    add_orthosis_options,
+    add_progress_option,
+    check_macro_steps,
+    component_assignments,
+    make_executor,
+    output_folder,
+    set_command,
+)
 
-__all__ = ["main", "UserError"]
+__all__ = ["main", "build_parser", "UserError"]
 
-
-def _parse_assignments(items: Sequence[str], option: str) -> dict[str, float]:
-    values = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        if not sep or not name:
-            raise UserError(f"{option} expects NAME=VALUE, got '{item}'")
-        try:
-            values[name.strip()] = float(text)
-        except ValueError:
-            raise UserError(f"{option} {name}: '{text}' is not a number") from None
-    return values
+MAX_AXIS_VALUES = 100
+"""Values per axis of a sweep: a grid of at most 100 x 100 evaluations."""
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
+    """``dropfoot build``: every FMU into a staging folder, then the complete set into place."""
+    from dropfoot.errors import SettingsError
     from dropfoot.fmi.build import build_all
+    from dropfoot.io.outputs import staged_output
+    from dropfoot.io.progress import Progress
 
     out = Path(args.out)
+    progress = Progress(enabled=not args.no_progress)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        with progress, staged_output(out) as staging:
+            progress.stage(f"building the FMUs into {out}")
+            names = [path.name for path in build_all(staging)]
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
     except OSError as exc:
-        raise UserError(f"cannot create output folder '{out}': {exc.strerror}") from None
-    for path in build_all(out):
-        print(f"built {path}")
+        raise UserError(f"cannot write into '{out}': {exc.strerror or exc}") from None
+    progress.done()
+    for name in names:
+        print(f"built {out / name}")
     return 0
 
 
@@ -69,8 +90,8 @@ def _cmd_size_pam(args: argparse.Namespace) -> int:
     from dropfoot.model.parameters import ParameterError
     from dropfoot.model.statics import check_pam_size, minimal_pam_radius
 
-    pam = _parse_assignments(args.pam, "--pam")
-    ankle = _parse_assignments(args.ankle, "--ankle")
+    pam = component_assignments(args.pam, "--pam", "pam_valve")
+    ankle = component_assignments(args.ankle, "--ankle", "ankle")
     try:
         check = check_pam_size(None if args.r0_mm is None else args.r0_mm * 1e-3, pam, ankle)
     except (ParameterError, ValueError, ArithmeticError) as exc:  # bad values, no equilibrium
@@ -81,28 +102,6 @@ def _cmd_size_pam(args: argparse.Namespace) -> int:
     except (ValueError, ArithmeticError) as exc:
         print(f"no radius satisfies it: {exc}")
     return 0 if check.satisfied else 1
-
-
-def _progress_bar(enabled: bool, total: float
-                  ) -> tuple[Callable[[float], None] | None, Callable[[], None]]:
-    """A tqdm bar over simulated time [s] on stderr: ``(update(t), close())``; when disabled,
-    ``(None, no-op)``."""
-    if not enabled:
-        return None, lambda: None
-    from tqdm import tqdm
-
-    total = round(total, 6)
-    bar = tqdm(total=total, unit="s", file=sys.stderr, desc="simulating",
-               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s simulated "
-                          "[{elapsed}<{remaining}]")
-    done = [0.0]
-
-    def update(t: float) -> None:
-        t = min(t, total)  # k * base_step may exceed the rounded total by round-off
-        bar.update(t - done[0])
-        done[0] = t
-
-    return update, bar.close
 
 
 def _print_summary(summary: dict, out: Path) -> None:
@@ -127,38 +126,47 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from dropfoot import api
     from dropfoot.errors import ParameterError, SettingsError
     from dropfoot.fmi.library import ensure_fmus
-    from dropfoot.io.outputs import prepare_output_dir
+    from dropfoot.io.outputs import staged_output
+    from dropfoot.io.progress import Progress, count
     from dropfoot.system.scenario import Scenario, parse_assignments
 
-    if args.cycles < 1:
-        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
-    if not args.base_step > 0:
-        raise UserError(f"--base-step must be a positive number of seconds, got {args.base_step}")
-    if not args.out.strip():
-        raise UserError("--out must name a folder")
     try:
         scenario = Scenario(args.controller, parse_assignments(args.set), args.cycles)
-        out = prepare_output_dir(args.out)
-        fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda text: print(text, file=sys.stderr))
     except (SettingsError, ParameterError) as exc:
         raise UserError(one_line(exc)) from None
-    update, close = _progress_bar(not args.no_progress and sys.stderr.isatty(),
-                                  scenario.duration)
+    check_macro_steps(scenario.duration, args.base_step,
+                      f"--cycles {args.cycles} at --base-step {args.base_step:g}")
+    out = output_folder(args.out)
     try:
-        run = api.simulate(scenario, base_step=args.base_step, algorithm=args.algorithm,
-                           fmu_dir=fmu_dir, progress=update)
-    except (SettingsError, ParameterError, WiringError) as exc:
+        fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda text: print(text, file=sys.stderr))
+    except SettingsError as exc:
         raise UserError(one_line(exc)) from None
-    except CosimError as exc:
-        print(f"dropfoot simulate: error: simulation failed: {one_line(exc)}", file=sys.stderr)
-        return 1
-    finally:
-        close()
-    try:
-        run.write(out)
-    except (OSError, SettingsError) as exc:
-        raise UserError(f"cannot write results into '{out}': "
-                        f"{getattr(exc, 'strerror', None) or exc}") from None
+    progress = Progress(enabled=not args.no_progress)
+    with progress:
+        # Shown at the master's first step, after every check: a refused run prints one line.
+        simulating = progress.stage(f"simulating {count(args.cycles, 'gait cycle')}",
+                                    total=round(scenario.duration, 6), unit="s", lazy=True,
+                                    then="scoring")
+        try:
+            # The time series streams into the staging folder while the run goes on, so
+            # memory stays bounded; a failed or interrupted run leaves --out as it was.
+            with staged_output(out) as staging:
+                run = api.simulate(scenario, base_step=args.base_step,
+                                   algorithm=args.algorithm, fmu_dir=fmu_dir,
+                                   progress=simulating.advance_to, stream_to=staging)
+                progress.stage("writing results")
+                run.write_into(staging)
+        except (SettingsError, ParameterError, WiringError) as exc:
+            raise UserError(one_line(exc)) from None
+        except CosimError as exc:
+            progress.close()
+            print(f"dropfoot simulate: error: simulation failed: {one_line(exc)}",
+                  file=sys.stderr)
+            return 1
+        except OSError as exc:
+            raise UserError(f"cannot write results into '{out}': "
+                            f"{getattr(exc, 'strerror', None) or exc}") from None
+        progress.done()
     _print_summary(run.summary, out)
     return 0
 
@@ -191,19 +199,18 @@ def _add_simulate(sub) -> None:
                     "and plot Figs. 7-9. The FMUs are (re)built into --fmu-dir when missing "
                     "or built from another commit.",
         epilog=_SIMULATE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--cycles", type=int, default=60, metavar="N",
-                   help="number of gait cycles to simulate, at least 1 (default: 60)")
+    add_number(p, "--cycles", SIMULATED_CYCLES, default=60, metavar="N",
+               help="number of gait cycles to simulate (default: 60)")
     add_orthosis_options(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output folder; created if needed, only our files in it are replaced")
-    p.add_argument("--base-step", type=float, default=1e-3, metavar="S",
-                   help="macro step of the master in s; must divide the controller's sample "
-                        "period (0.025 s) and the 0.005 s recording interval (default: 0.001)")
+    add_number(p, "--base-step", BASE_STEP, default=1e-3, metavar="S",
+               help="macro step of the master in s; must divide the controller's sample "
+                    "period (0.025 s) and the 0.005 s recording interval (default: 0.001)")
     p.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default="jacobi",
                    help="coupling scheme of the master (default: jacobi)")
-    p.add_argument("--no-progress", action="store_true",
-                   help="no progress bar (it is shown on stderr only when that is a terminal)")
-    p.set_defaults(func=_cmd_simulate)
+    add_progress_option(p)
+    set_command(p, _cmd_simulate)
 
 
 def _value_list(text: str, option: str) -> tuple[str, tuple[float, ...]]:
@@ -218,39 +225,9 @@ def _value_list(text: str, option: str) -> tuple[str, tuple[float, ...]]:
                         f"numbers") from None
     if not numbers:
         raise UserError(f"{option} {name}: no values given")
+    if len(numbers) > MAX_AXIS_VALUES:
+        raise UserError(f"{option} {name}: {len(numbers)} values: at most {MAX_AXIS_VALUES}")
     return name.strip(), numbers
-
-
-def _executor(args: argparse.Namespace):
-    from dropfoot.studies.executor import make_executor
-
-    if args.workers is not None and args.workers < 1:
-        raise UserError(f"--workers must be at least 1, got {args.workers}")
-    try:
-        return make_executor(args.scheduler, args.workers)
-    except (ValueError, OSError, ImportError) as exc:
-        raise UserError(str(exc)) from None
-
-
-class _CountingBar:
-    """An open-ended tqdm counter fed by per-batch ``progress(done, total)`` callbacks."""
-
-    def __init__(self, enabled: bool, description: str):
-        self.bar = None
-        if enabled:
-            from tqdm import tqdm
-
-            self.bar = tqdm(desc=description, unit="eval", file=sys.stderr)
-        self.last = 0
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.bar is not None:
-            self.bar.update(done - self.last if done >= self.last else done)
-        self.last = done if done < total else 0
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def _check_tuned_values(controller: str, values: dict) -> None:
@@ -263,22 +240,12 @@ def _check_tuned_values(controller: str, values: dict) -> None:
         raise UserError(str(exc)) from None
 
 
-def _cycles_and_output_folder(args: argparse.Namespace) -> Path:
-    """Check ``--cycles`` and create ``--out`` (sweep, optimize)."""
-    if args.cycles < 1:
-        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create output folder '{out}': {exc.strerror}") from None
-    return out
-
-
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from dropfoot.io import plots
+    from dropfoot.io.outputs import staged_output
+    from dropfoot.io.progress import Progress
     from dropfoot.studies.executor import EvaluationError
     from dropfoot.studies.tuning import TABLE4, TABLE5, sweep
 
@@ -286,27 +253,30 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     x = _value_list(args.x, "--x") if args.x else spec["x"]
     y = _value_list(args.y, "--y") if args.y else spec["y"]
     fixed = dict(spec["fixed"])
-    fixed.update(_parse_assignments(args.fixed, "--fixed"))
+    fixed.update(component_assignments(args.fixed, "--fixed", "controller"))
     controller = spec["controller"]
     for vx in x[1]:
         for vy in y[1]:
             _check_tuned_values(controller, {**fixed, x[0]: vx, y[0]: vy})
-    out = _cycles_and_output_folder(args)
-    bar = _CountingBar(not args.no_progress and sys.stderr.isatty(), f"table {args.table}")
-    with _executor(args) as executor:
+    out = output_folder(args.out)
+    progress = Progress(enabled=not args.no_progress)
+    with progress, make_executor(args) as executor:
+        evaluating = progress.stage(f"table {args.table}: evaluating {len(x[1]) * len(y[1])} "
+                                    f"grid points", total=len(x[1]) * len(y[1]), unit="eval")
         try:
-            grid = sweep(controller, x, y, fixed, args.cycles, executor, progress=bar)
+            grid = sweep(controller, x, y, fixed, args.cycles, executor, progress=evaluating)
         except EvaluationError as exc:
             raise UserError(str(exc)) from None
-        finally:
-            bar.close()
-    stem = f"table{args.table}"
-    grid.to_csv(out / f"{stem}.csv", index=False)
-    pivot = grid.pivot(index=x[0], columns=y[0], values="J")
-    pivot.to_csv(out / f"{stem}_J.csv")
-    plots.sweep_heatmap(grid, x[0], y[0], out, f"{stem}.png",
-                        title=f"Table {args.table} analogue: {controller}, mean J per cycle "
-                              f"over {args.cycles} cycle(s)")
+        progress.stage("writing results")
+        stem = f"table{args.table}"
+        pivot = grid.pivot(index=x[0], columns=y[0], values="J")
+        with staged_output(out) as staging:
+            grid.to_csv(staging / f"{stem}.csv", index=False)
+            pivot.to_csv(staging / f"{stem}_J.csv")
+            plots.sweep_heatmap(grid, x[0], y[0], staging, f"{stem}.png",
+                                title=f"Table {args.table} analogue: {controller}, mean J per "
+                                      f"cycle over {args.cycles} cycle(s)")
+        progress.done()
     with pd.option_context("display.float_format", "{:.1f}".format):
         print(f"J (eq. 20, mean per cycle over {args.cycles} cycle(s)), {controller}, "
               f"rows {x[0]}, columns {y[0]} (NaN: N/A, t_pc > t_pr):")
@@ -318,53 +288,54 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _cmd_optimize(args: argparse.Namespace) -> int:
     import pandas as pd
 
+    from dropfoot.io.outputs import staged_output
+    from dropfoot.io.progress import Progress
     from dropfoot.model.parameters import CONTROLLERS
     from dropfoot.sim.evaluation import evaluate
     from dropfoot.studies.executor import EvaluationError
     from dropfoot.studies.tuning import TUNED, optimize
+    from dropfoot.system.scenario import Scenario
 
-    out = _cycles_and_output_folder(args)
+    out = output_folder(args.out)
     table3 = {p.name: p.default for p in CONTROLLERS[args.controller] if p.name in
               TUNED[args.controller]}
-    bar = _CountingBar(not args.no_progress and sys.stderr.isatty(), "evaluations")
-    with _executor(args) as executor:
+    progress = Progress(enabled=not args.no_progress)
+    with progress, make_executor(args) as executor:
+        searching = progress.stage(f"optimizing {args.controller}", unit="eval")
         try:
             result = optimize(args.controller, args.cycles, executor=executor, starts=[table3],
                               popsize=args.popsize, maxiter=args.maxiter, seed=args.seed,
-                              progress=bar)
+                              progress=searching.add_batch)
         except EvaluationError as exc:
             raise UserError(str(exc)) from None
-        finally:
-            bar.close()
-    if not args.no_confirm:
-        confirmed = evaluate(args.controller, args.cycles, controller_params=result.parameters,
-                             engine="cosim", fmu_dir=args.fmu_dir)
-        result.J_cosim, result.accuracy_cosim = confirmed.J, confirmed.accuracy_mean
-    paper = evaluate(args.controller, args.cycles, controller_params=table3)
-    rows = pd.DataFrame([result.row(), {"controller": f"{args.controller} (Table 3)", **table3,
-                                        "J": paper.J, "accuracy_mean": paper.accuracy_mean}])
-    path = out / f"optimum_{args.controller}.csv"
-    rows.to_csv(path, index=False)
+        if not args.no_confirm:
+            progress.stage("confirming the optimum by FMU co-simulation")
+            optimum = Scenario(args.controller, {"controller": result.parameters}, args.cycles)
+            confirmed = evaluate(optimum, engine="cosim", fmu_dir=args.fmu_dir)
+            result.J_cosim, result.accuracy_cosim = confirmed.J, confirmed.accuracy_mean
+        progress.stage("scoring the paper's Table 3 values")
+        paper = evaluate(Scenario(args.controller, {"controller": table3}, args.cycles))
+        progress.stage("writing results")
+        rows = pd.DataFrame([result.row(),
+                             {"controller": f"{args.controller} (Table 3)", **table3,
+                              "J": paper.J, "accuracy_mean": paper.accuracy_mean}])
+        name = f"optimum_{args.controller}.csv"
+        with staged_output(out) as staging:
+            rows.to_csv(staging / name, index=False)
+        progress.done()
     with pd.option_context("display.float_format", "{:.4g}".format):
         print(rows.to_string(index=False))
     print(f"J: mean per cycle of eq. (20) over {args.cycles} cycles; J on the monolithic "
           f"reference{', J_cosim confirmed by FMU co-simulation' if not args.no_confirm else ''}"
-          f"; {result.evaluations} evaluations. Saved {path}")
+          f"; {result.evaluations} evaluations. Saved {out / name}")
     return 0
-
-
-def _add_executor_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the evaluations on a Dask cluster, e.g. tcp://host:8786 "
-                        "(default: local worker processes)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="local worker processes (default: one per core; 1 runs in-process)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
-    parser = argparse.ArgumentParser(
+    from dropfoot.model.parameters import ALL_TABLES, PAM_VALVE
+
+    parser = ArgumentParser(
         prog="dropfoot",
         description="Hybrid FES + pneumatic-muscle ankle-foot orthosis: FMUs, simulation, sizing.")
     parser.add_argument("--version", action="version", version=f"dropfoot {__version__}")
@@ -374,25 +345,26 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Build the plant (muscle, pam_valve, ankle), the gait "
                                    "environment (gait) and the controllers "
                                    "(controller_hybrid/fes/pam/none) as FMI 2.0 co-simulation "
-                                   "FMUs with pythonfmu, all from this checkout.")
+                                   "FMUs with pythonfmu, all from this checkout. They are "
+                                   "built beside the folder and moved into it together: an "
+                                   "interrupted build leaves the folder as it was.")
     p.add_argument("--out", default="build/fmus", metavar="DIR",
                    help="output folder (default: build/fmus)")
-    p.set_defaults(func=_cmd_build)
+    add_progress_option(p)
+    set_command(p, _cmd_build)
 
     p = sub.add_parser("params", help="print the parameter tables with units and sources",
                        description="Print every model parameter with default, unit, allowed "
                                    "range and source as Markdown.")
-    from dropfoot.model.parameters import ALL_TABLES
-
     p.add_argument("subsystem", nargs="?", choices=list(ALL_TABLES),
                    help="only this table")
-    p.set_defaults(func=_cmd_params)
+    set_command(p, _cmd_params)
 
     p = sub.add_parser("docs", help="regenerate docs/interface.md and docs/parameters.md",
                        description="Write the FMU interface contract and the parameter tables "
                                    "(generated from the code) as Markdown.")
     p.add_argument("--out", default="docs", metavar="DIR", help="output folder (default: docs)")
-    p.set_defaults(func=_cmd_docs)
+    set_command(p, _cmd_docs)
 
     p = sub.add_parser("sweep", help="cost J over a grid of two controller parameters",
                        description="The sensitivity grids of the paper's Table 4 (FES: kp x kd, "
@@ -403,16 +375,18 @@ def build_parser() -> argparse.ArgumentParser:
                                    "grid) and tableN.png (heat map).")
     p.add_argument("--table", choices=["4", "5"], required=True, help="which grid")
     p.add_argument("--x", default=None, metavar="NAME=v1,v2,...",
-                   help="rows: parameter and values (default: the paper's)")
+                   help=f"rows: parameter and values, at most {MAX_AXIS_VALUES} (default: the "
+                        f"paper's)")
     p.add_argument("--y", default=None, metavar="NAME=v1,v2,...",
-                   help="columns: parameter and values (default: the paper's)")
+                   help=f"columns: parameter and values, at most {MAX_AXIS_VALUES} (default: "
+                        f"the paper's)")
     p.add_argument("--fixed", action="append", default=[], metavar="NAME=VALUE",
                    help="hold another controller parameter (default for Table 4: ki=5)")
-    p.add_argument("--cycles", type=int, default=3,
-                   help="gait cycles per evaluation; J is the mean per cycle (default: 3)")
+    add_number(p, "--cycles", EVALUATION_CYCLES, default=3, metavar="N",
+               help="gait cycles per evaluation; J is the mean per cycle (default: 3)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    _add_executor_options(p)
-    p.set_defaults(func=_cmd_sweep)
+    add_executor_options(p)
+    set_command(p, _cmd_sweep)
 
     p = sub.add_parser("optimize", help="minimise J of eq. (20) over a controller's parameters",
                        description="Minimise the mean per-cycle J of eq. (20) (hybrid: kp, ki, "
@@ -422,20 +396,19 @@ def build_parser() -> argparse.ArgumentParser:
                                    "FMU co-simulation. Prints and saves a row like Table 3, "
                                    "beside the paper's Table 3 values scored in our model.")
     p.add_argument("--controller", choices=["hybrid", "fes", "pam"], required=True)
-    p.add_argument("--cycles", type=int, default=3,
-                   help="gait cycles per evaluation (default: 3)")
-    p.add_argument("--popsize", type=int, default=6,
-                   help="population per parameter of the global search (default: 6)")
-    p.add_argument("--maxiter", type=int, default=8,
-                   help="generations of the global search (default: 8)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the global search")
+    add_number(p, "--cycles", EVALUATION_CYCLES, default=3, metavar="N",
+               help="gait cycles per evaluation (default: 3)")
+    add_number(p, "--popsize", POPSIZE, default=6, metavar="N",
+               help="population per parameter of the global search (default: 6)")
+    add_number(p, "--maxiter", MAXITER, default=8, metavar="N",
+               help="generations of the global search (default: 8)")
+    add_number(p, "--seed", SEED, default=1, help="seed of the global search (default: 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="FMUs for the confirming co-simulation (built if needed)")
+    add_fmu_dir_option(p, help="FMUs for the confirming co-simulation, built there if needed")
     p.add_argument("--no-confirm", action="store_true",
                    help="skip the confirming FMU co-simulation")
-    _add_executor_options(p)
-    p.set_defaults(func=_cmd_optimize)
+    add_executor_options(p)
+    set_command(p, _cmd_optimize)
 
     from dropfoot.cli.cohort import add_cohort_parser
     from dropfoot.cli.experiment import add_experiment_parser
@@ -455,30 +428,37 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Check by static torque balance (eqs. 2, 3, 10 with passive "
                                    "and gravity moments) that every angle in -15..5 deg is "
                                    "reachable with 0..600 kPa; exit code 1 if not.")
-    p.add_argument("--r0-mm", type=float, default=None, metavar="MM",
-                   help="PAM radius to check in mm (default: the parameter table's r0)")
+    r0 = next(q for q in PAM_VALVE if q.name == "r0")  # the parameter table's range, in mm
+    add_number(p, "--r0-mm", Bounds(r0.lower * 1e3, r0.upper * 1e3, open_lower=r0.lower_open),
+               metavar="MM", help="PAM radius to check in mm (default: the parameter table's r0)")
     p.add_argument("--pam", action="append", default=[], metavar="NAME=VALUE",
                    help="override a pam_valve parameter (SI units), repeatable")
     p.add_argument("--ankle", action="append", default=[], metavar="NAME=VALUE",
                    help="override an ankle parameter (SI units), repeatable")
-    p.set_defaults(func=_cmd_size_pam)
+    set_command(p, _cmd_size_pam)
 
     _add_simulate(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``dropfoot`` console script; returns the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run ``dropfoot`` with ``argv`` (default: the command line); return the exit code.
+
+    Argument errors exit through ``SystemExit`` (code 2, one line); a :class:`UserError` prints
+    one line and returns 2; Ctrl-C at any moment prints ``dropfoot: interrupted`` and returns
+    130. The console script's entry point is :func:`dropfoot.cli.main`, which also covers the
+    imports before this function exists.
+    """
     try:
-        return args.func(args)
-    except UserError as exc:
-        print(f"dropfoot {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        try:
+            return args.func(args)
+        except UserError as exc:
+            print(f"dropfoot {args.command}: error: {exc}", file=sys.stderr)
+            return 2
     except KeyboardInterrupt:
-        print("dropfoot: interrupted", file=sys.stderr)
-        return 130
+        return interrupted()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,18 +1,21 @@
 """``dropfoot cohort``: every controller across a cohort of virtual patients."""
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Sequence
 
-import pandas as pd
-
-from dropfoot.studies.cohort import (
-    COHORT_CONTROLLERS,
-    controller_parameters,
-    run_cohort,
-    summarize,
-    write_cohort,
+from dropfoot.cli.options import (
+    EVALUATION_CYCLES,
+    SEED,
+    Bounds,
+    add_executor_options,
+    add_number,
+    make_executor,
+    output_folder,
+    set_command,
 )
+
+PATIENTS = Bounds(1, 100_000, integer=True)
+"""Virtual patients: 100000 x 3 controllers x 5 cycles is already some 10 CPU-hours."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -31,52 +34,47 @@ def _controllers_option(text: str, allowed: Sequence[str]) -> list[str]:
 def _cmd_cohort(args) -> int:
     import time
 
-    from dropfoot.errors import UserError
-    from dropfoot.studies.executor import EvaluationError, make_executor, tqdm_progress
+    import pandas as pd
 
-    if args.n < 1:
-        raise UserError(f"--n must be at least 1, got {args.n}")
-    if args.cycles < 1:
-        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
-    if args.seed < 0:
-        raise UserError(f"--seed must be non-negative, got {args.seed}")
-    if args.workers is not None and args.workers < 1:
-        raise UserError(f"--workers must be at least 1, got {args.workers}")
-    if not args.out.strip():
-        raise UserError("--out must name a folder")
+    from dropfoot.errors import SettingsError, UserError
+    from dropfoot.io.outputs import staged_output
+    from dropfoot.io.progress import Progress
+    from dropfoot.studies.cohort import (
+        COHORT_CONTROLLERS,
+        controller_parameters,
+        run_cohort,
+        summarize,
+        write_cohort,
+    )
+    from dropfoot.studies.executor import EvaluationError
+
     try:
         controllers = _controllers_option(args.controllers, COHORT_CONTROLLERS)
         params = controller_parameters(controllers, args.params)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    out = Path(args.out)
-    try:
-        if out.exists() and not out.is_dir():
-            raise UserError(f"output path '{out}' exists and is not a folder")
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create output folder '{out}': {exc.strerror}") from None
-    try:
-        executor = make_executor(args.scheduler, args.workers)
-    except (ValueError, OSError, ImportError) as exc:
-        raise UserError(" ".join(str(exc).split())) from None
-    total = args.n * len(controllers)
-    bar, close_bar = tqdm_progress(total, "cohort",
-                                   enabled=False if args.no_progress else None)
-    started = time.perf_counter()
-    with executor:
+    out = output_folder(args.out)
+    progress = Progress(enabled=not args.no_progress)
+    with progress, make_executor(args) as executor:
+        total = args.n * len(controllers)
+        evaluating = progress.stage(f"evaluating {args.n} patients x {len(controllers)} "
+                                    f"controllers", total=total, unit="eval")
+        started = time.perf_counter()
         try:
             patients, results = run_cohort(args.n, args.seed, args.cycles, controllers,
-                                           executor=executor, params=params, progress=bar)
+                                           executor=executor, params=params,
+                                           progress=evaluating)
         except EvaluationError as exc:
             raise UserError(" ".join(str(exc).split())) from None
-        finally:
-            close_bar()
-    wall = time.perf_counter() - started
-    try:
-        write_cohort(patients, results, out, cycles=args.cycles)
-    except OSError as exc:
-        raise UserError(f"cannot write results into '{out}': {exc.strerror or exc}") from None
+        wall = time.perf_counter() - started
+        progress.stage("writing results")
+        try:
+            with staged_output(out) as staging:
+                write_cohort(patients, results, staging, cycles=args.cycles)
+        except (OSError, SettingsError) as exc:
+            raise UserError(f"cannot write results into '{out}': "
+                            f"{getattr(exc, 'strerror', None) or exc}") from None
+        progress.done()
     summary = summarize(results)
     with pd.option_context("display.float_format", "{:.4g}".format, "display.width", 200):
         cols = ["controller", "n"] + [f"{m}_{s}" for m in ("accuracy", "J", "fatigue")
@@ -117,22 +115,17 @@ def add_cohort_parser(subparsers) -> None:
                     "cycles, and report per controller the distribution of accuracy (eq. 23), "
                     "J (eq. 20) and fatigue.",
         epilog=_COHORT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--n", type=int, default=100, metavar="N",
-                   help="number of patients (default: 100)")
+    add_number(p, "--n", PATIENTS, default=100, metavar="N",
+               help="number of patients (default: 100)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--seed", type=int, default=1, help="base seed of the cohort (default: 1)")
-    p.add_argument("--cycles", type=int, default=5, metavar="N",
-                   help="gait cycles per evaluation (default: 5)")
+    add_number(p, "--seed", SEED, default=1, help="base seed of the cohort (default: 1)")
+    add_number(p, "--cycles", EVALUATION_CYCLES, default=5, metavar="N",
+               help="gait cycles per evaluation (default: 5)")
     p.add_argument("--controllers", default="fes,pam,hybrid", metavar="LIST",
                    help="comma-separated, from fes, pam, hybrid, none (default: fes,pam,hybrid)")
     p.add_argument("--params", action="append", default=[], metavar="CSV",
                    help="controller parameters from a CSV with a 'controller' column, e.g. "
                         "optimum_hybrid.csv of dropfoot optimize (repeatable; default: the "
                         "paper's Table 3)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the evaluations on a Dask cluster, e.g. tcp://host:8786 "
-                        "(default: local worker processes)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="local worker processes (default: one per core; 1 runs in-process)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_cohort)
+    add_executor_options(p)
+    set_command(p, _cmd_cohort)

@@ -16,7 +16,9 @@ def one_line(exc: BaseException) -> str:
     )
 
     if isinstance(exc, WiringError):
-        return f"{len(exc.problems)} wiring problem(s): " + "; ".join(exc.problems)
+        if len(exc.problems) == 1:
+            return f"wiring problem: {exc.problems[0]}"
+        return f"{len(exc.problems)} wiring problems: " + "; ".join(exc.problems)
     if isinstance(exc, CosimError):
         head = str(exc).splitlines()[0]
         errors = [line for line in exc.log if not line.startswith("[ok]")]

@@ -3,32 +3,39 @@ from __future__ import annotations
 
 import sys
 
-import pandas as pd
-
-from dropfoot.errors import ExperimentError
-from dropfoot.studies.experiments import (
-    EXPERIMENT_CONTROLLERS,
-    ControllerSession,
-    ExperimentSettings,
-    ProbeSettings,
-    _session_task,
-    estimate_run_time,
-    experiment_table,
-    probe_table,
-    rest_state,
-    run_session,
-    write_experiment,
+from dropfoot.cli.options import (
+    BASE_STEP,
+    SIMULATED_CYCLES,
+    Bounds,
+    add_executor_options,
+    add_fmu_dir_option,
+    add_number,
+    check_macro_steps,
+    make_executor,
+    output_folder,
+    set_command,
 )
+
+PROBE_US = Bounds(0.0, 300.0)
+"""Probe pulse width [us]: the stimulator's range (eq. 18)."""
+
+PROBE_S = Bounds(0.0, 60.0, open_lower=True)
+"""Probe duration [s]: a probe is a twitch test of seconds (the paper's is 1 s); a minute is
+already a fatiguing contraction."""
 
 
 # --------------------------------------------------------------------------------------------
 # Command line
 # --------------------------------------------------------------------------------------------
-def _settings_from_args(args) -> list[ExperimentSettings]:
+def _settings_from_args(args) -> list:
     """Validate the options into one :class:`ExperimentSettings` per controller (raises
     ValueError-derived errors with a user-facing message)."""
     from dropfoot.cli.cohort import _controllers_option
+    from dropfoot.errors import ExperimentError
     from dropfoot.studies.cohort import controller_parameters
+    from dropfoot.studies.experiments import EXPERIMENT_CONTROLLERS
+    from dropfoot.studies.probe import ProbeSettings
+    from dropfoot.studies.triggered import ExperimentSettings
     from dropfoot.system.scenario import parse_assignments as parse_settings
     from dropfoot.system.scenario import validate_parameters
 
@@ -44,90 +51,85 @@ def _settings_from_args(args) -> list[ExperimentSettings]:
     for controller in controllers:
         validate_parameters({**overrides, "controller": params[controller]}, controller)
     probe = ProbeSettings(pulse_width=args.probe_us, duration=args.probe_s)
-    if not 0.0 <= probe.pulse_width <= 300.0:
-        raise ExperimentError(f"--probe-us must be within 0..300 us (eq. 18), got "
-                              f"{probe.pulse_width:g}")
     return [ExperimentSettings(c, args.cycles, params[c],
                                {k: v for k, v in overrides.items() if k != "gait"},
                                overrides.get("gait", {}), args.base_step, probe)
             for c in controllers]
 
 
-def _time_bar(enabled: bool, total: float, label: str):
-    if not enabled:
-        return None, lambda: None
-    from tqdm import tqdm
+def _session_time(s) -> float:
+    """Simulated time [s] of one session: the probes and the estimated triggered run."""
+    from dropfoot.studies.probe import rest_state
+    from dropfoot.studies.triggered import estimate_run_time
 
-    bar = tqdm(total=round(total, 3), unit="s", file=sys.stderr, desc=label,
-               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
-                          "[{elapsed}<{remaining}]")
-    done = [0.0]
-
-    def update(t: float) -> None:
-        t = min(t, bar.total)
-        if t > done[0]:
-            bar.update(t - done[0])
-            done[0] = t
-
-    return update, bar.close
+    return (estimate_run_time(s, rest_state(s.plant))
+            + 2 * (s.probe.rest_before + s.probe.duration + s.probe.rest_after))
 
 
 def _cmd_experiment(args) -> int:
-    from cosim.errors import CosimError, WiringError
-    from dropfoot.errors import SettingsError, UserError
-    from dropfoot.fmi.library import ensure_fmus
-    from dropfoot.io.outputs import prepare_output_dir
-    from dropfoot.model.parameters import ParameterError
-    from dropfoot.studies.executor import EvaluationError, make_executor, tqdm_progress
+    import pandas as pd
 
-    if args.cycles < 1:
-        raise UserError(f"--cycles must be at least 1, got {args.cycles}")
-    if not args.base_step > 0:
-        raise UserError(f"--base-step must be a positive number of seconds, got {args.base_step}")
-    if args.workers < 1:
-        raise UserError(f"--workers must be at least 1, got {args.workers}")
-    if not args.out.strip():
-        raise UserError("--out must name a folder")
+    from cosim.errors import CosimError, WiringError
+    from dropfoot.errors import ExperimentError, SettingsError, UserError
+    from dropfoot.fmi.library import ensure_fmus
+    from dropfoot.io.outputs import staged_output
+    from dropfoot.io.progress import Progress, count
+    from dropfoot.model.parameters import ParameterError
+    from dropfoot.studies.executor import EvaluationError
+    from dropfoot.studies.experiments import (
+        _session_task,
+        experiment_table,
+        probe_table,
+        run_session,
+        write_experiment,
+    )
+
     try:
         sessions_settings = _settings_from_args(args)
-        for s in sessions_settings:  # refuse an untriggerable foot before anything runs
-            estimate_run_time(s, rest_state(s.plant))
-        out = prepare_output_dir(args.out)
-        fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda text: print(text, file=sys.stderr))
+        # refuses an untriggerable foot before anything runs
+        times = {s.controller: _session_time(s) for s in sessions_settings}
     except (ExperimentError, SettingsError, ParameterError, ValueError) as exc:
         raise UserError(" ".join(str(exc).split())) from None
-    show = not args.no_progress and sys.stderr.isatty()
-    sessions: list[ControllerSession] = []
+    check_macro_steps(max(times.values()), args.base_step,
+                      f"--cycles {args.cycles} at --base-step {args.base_step:g}")
+    out = output_folder(args.out)
     try:
-        if args.workers == 1:
-            for s in sessions_settings:
-                total = (estimate_run_time(s, rest_state(s.plant))
-                         + 2 * (s.probe.rest_before + s.probe.duration + s.probe.rest_after))
-                update, close = _time_bar(show, total, s.controller)
-                try:
-                    sessions.append(run_session(s, fmu_dir, progress=update))
-                finally:
-                    close()
-        else:
-            bar, close_bar = tqdm_progress(len(sessions_settings), "experiment",
-                                           enabled=show)
-            try:
-                with make_executor(None, args.workers) as executor:
+        fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda text: print(text, file=sys.stderr))
+    except SettingsError as exc:
+        raise UserError(" ".join(str(exc).split())) from None
+    progress = Progress(enabled=not args.no_progress)
+    with progress:
+        try:
+            if args.workers == 1:
+                sessions = []
+                for s in sessions_settings:
+                    stage = progress.stage(f"{s.controller}: simulating the probes and "
+                                           f"{count(s.cycles, 'triggered cycle')}",
+                                           total=round(times[s.controller], 3), unit="s",
+                                           lazy=True)
+                    sessions.append(run_session(s, fmu_dir, progress=stage.advance_to))
+            else:
+                with make_executor(args) as executor:
+                    stage = progress.stage(f"simulating {len(sessions_settings)} sessions",
+                                           total=len(sessions_settings), unit="session")
                     sessions = executor.map(_session_task,
                                             [(s, str(fmu_dir)) for s in sessions_settings],
-                                            progress=bar, description="experiment")
-            finally:
-                close_bar()
-    except (ExperimentError, ParameterError, WiringError) as exc:
-        raise UserError(" ".join(str(exc).split())) from None
-    except (CosimError, EvaluationError) as exc:
-        print(f"dropfoot experiment: error: simulation failed: {' '.join(str(exc).split())}",
-              file=sys.stderr)
-        return 1
-    try:
-        write_experiment(sessions, out)
-    except OSError as exc:
-        raise UserError(f"cannot write results into '{out}': {exc.strerror or exc}") from None
+                                            progress=stage, description="experiment")
+        except (ExperimentError, ParameterError, WiringError) as exc:
+            raise UserError(" ".join(str(exc).split())) from None
+        except (CosimError, EvaluationError) as exc:
+            progress.close()
+            print(f"dropfoot experiment: error: simulation failed: "
+                  f"{' '.join(str(exc).split())}", file=sys.stderr)
+            return 1
+        progress.stage("writing results")
+        try:
+            with staged_output(out) as staging:
+                write_experiment(sessions, staging)
+        except (OSError, SettingsError) as exc:
+            raise UserError(f"cannot write results into '{out}': "
+                            f"{getattr(exc, 'strerror', None) or exc}") from None
+        progress.done()
     table6, table7 = experiment_table(sessions), probe_table(sessions)
     with pd.option_context("display.float_format", "{:.2f}".format, "display.width", 200):
         print(f"Table 6 analogue: tracking accuracy (eq. 23) over {args.cycles} triggered "
@@ -173,8 +175,8 @@ def add_experiment_parser(subparsers) -> None:
                     "analogues of Table 6 (tracking accuracy) and Table 7 (change in ankle "
                     "angle before and after).",
         epilog=_EXPERIMENT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--cycles", type=int, default=60, metavar="N",
-                   help="triggered cycles per controller (default: 60)")
+    add_number(p, "--cycles", SIMULATED_CYCLES, default=60, metavar="N",
+               help="triggered cycles per controller (default: 60)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--controllers", default="fes,hybrid", metavar="LIST",
                    help="comma-separated, from fes, hybrid, pam, none (default: fes,hybrid)")
@@ -184,17 +186,15 @@ def add_experiment_parser(subparsers) -> None:
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a gait, muscle, pam_valve or ankle parameter in SI units, "
                         "e.g. gait.pause=1.0 (repeatable)")
-    p.add_argument("--probe-us", type=float, default=300.0, metavar="US",
-                   help="probe pulse width (default: 300, §4.5)")
-    p.add_argument("--probe-s", type=float, default=1.0, metavar="S",
-                   help="probe duration (default: 1, §4.5)")
-    p.add_argument("--base-step", type=float, default=1e-3, metavar="S",
-                   help="macro step of the master in s (default: 0.001)")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="folder of the FMUs, built there if missing or stale "
-                        "(default: build/fmus)")
-    p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="run the controllers' sessions in N local processes (default: 1, "
-                        "in-process with a progress bar over simulated time)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_experiment)
+    add_number(p, "--probe-us", PROBE_US, default=300.0, metavar="US",
+               help="probe pulse width (default: 300, §4.5)")
+    add_number(p, "--probe-s", PROBE_S, default=1.0, metavar="S",
+               help="probe duration in s, a multiple of the base step (default: 1, §4.5)")
+    add_number(p, "--base-step", BASE_STEP, default=1e-3, metavar="S",
+               help="macro step of the master in s (default: 0.001)")
+    add_fmu_dir_option(p)
+    add_executor_options(p, scheduler=False, default_workers=1,
+                         workers_help="run the controllers' sessions in N local processes "
+                                      "(default: 1, in-process with progress over simulated "
+                                      "time)")
+    set_command(p, _cmd_experiment)

@@ -6,6 +6,7 @@ import json
 import sys
 from typing import Sequence
 
+from dropfoot.cli.options import ArgumentParser, set_command
 from dropfoot.fmi.host_env import FORMATS, fmu_environment, shell_lines
 
 
@@ -20,7 +21,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "See docs/hosts.md.")
     p.add_argument("--format", choices=FORMATS, default="shell",
                    help="shell: 'export NAME=value' lines (default); json: one object")
-    p.set_defaults(func=run)
+    set_command(p, run)
     return p
 
 
@@ -38,7 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m dropfoot.fmi.host_env [--format ...]``, errors handled as ``dropfoot`` does."""
     from dropfoot.errors import UserError
 
-    parser = argparse.ArgumentParser(prog="dropfoot")
+    parser = ArgumentParser(prog="dropfoot")
     sub = parser.add_subparsers(dest="command")
     add_parser(sub)
     args = parser.parse_args(["fmu-env", *(sys.argv[1:] if argv is None else argv)])

@@ -1,17 +1,18 @@
 """``dropfoot study``: FES, PAM and hybrid with their optimal parameters over many cycles."""
 from __future__ import annotations
 
-import sys
-
-import pandas as pd
-
-from dropfoot.errors import StudyError
-from dropfoot.studies.study import (
-    PARAMETER_COLUMNS,
-    PLATEAU_TOLERANCE,
-    PLATEAU_WINDOW,
-    read_parameter_files,
-    run_study,
+from dropfoot.cli.options import (
+    EVALUATION_CYCLES,
+    MAXITER,
+    POPSIZE,
+    SEED,
+    SIMULATED_CYCLES,
+    add_executor_options,
+    add_fmu_dir_option,
+    add_number,
+    make_executor,
+    output_folder,
+    set_command,
 )
 
 # -------------------------------------------------------------------------------------- CLI
@@ -34,42 +35,44 @@ examples:
 
 
 def _cmd_study(args) -> int:
+    import pandas as pd
+
     from cosim.errors import CosimError, WiringError
     from dropfoot.cli.errors import UserError, one_line
-    from dropfoot.errors import SettingsError
+    from dropfoot.errors import SettingsError, StudyError
+    from dropfoot.io.outputs import staged_output
+    from dropfoot.io.progress import Progress
     from dropfoot.model.parameters import ParameterError
-    from dropfoot.studies.executor import EvaluationError, make_executor
+    from dropfoot.studies.executor import EvaluationError
+    from dropfoot.studies.study import (
+        PARAMETER_COLUMNS,
+        PLATEAU_TOLERANCE,
+        PLATEAU_WINDOW,
+        read_parameter_files,
+        run_study,
+    )
 
-    for option, value in (("--cycles", args.cycles), ("--optimize-cycles", args.optimize_cycles),
-                          ("--popsize", args.popsize), ("--maxiter", args.maxiter)):
-        if value < 1:
-            raise UserError(f"{option} must be at least 1, got {value}")
-    if args.workers is not None and args.workers < 1:
-        raise UserError(f"--workers must be at least 1, got {args.workers}")
-    if not args.out.strip():
-        raise UserError("--out must name a folder")
     try:  # every file and value checked before anything long runs
         read_parameter_files(args.params)
-        from dropfoot.io.outputs import prepare_output_dir
-
-        prepare_output_dir(args.out)
     except (StudyError, SettingsError) as exc:
         raise UserError(one_line(exc)) from None
-    try:
-        executor = make_executor(args.scheduler, args.workers)
-    except (ValueError, OSError, ImportError) as exc:
-        raise UserError(one_line(exc)) from None
-    progress = not args.no_progress and sys.stderr.isatty()
-    with executor:
+    out = output_folder(args.out)
+    progress = Progress(enabled=not args.no_progress)
+    with progress, make_executor(args) as executor:
         try:
-            result = run_study(args.out, args.cycles, params_files=args.params,
-                               optimize=not args.no_optimize,
-                               optimize_cycles=args.optimize_cycles, popsize=args.popsize,
-                               maxiter=args.maxiter, seed=args.seed, executor=executor,
-                               fmu_dir=args.fmu_dir, progress=progress)
+            with staged_output(out) as staging:  # an interrupted study writes nothing
+                result = run_study(staging, args.cycles, params_files=args.params,
+                                   optimize=not args.no_optimize,
+                                   optimize_cycles=args.optimize_cycles, popsize=args.popsize,
+                                   maxiter=args.maxiter, seed=args.seed, executor=executor,
+                                   fmu_dir=args.fmu_dir, progress=progress)
         except (StudyError, SettingsError, ParameterError, WiringError, CosimError,
                 EvaluationError) as exc:
             raise UserError(one_line(exc)) from None
+        except OSError as exc:
+            raise UserError(f"cannot write results into '{out}': "
+                            f"{exc.strerror or exc}") from None
+        progress.done()
     shown = result.table[["controller", *PARAMETER_COLUMNS, "J", "accuracy_mean",
                           "accuracy_first", "accuracy_last", "fatigue_final",
                           "fatigue_plateau", "plateau_reached"]]
@@ -94,32 +97,21 @@ def add_study_parser(subparsers) -> None:
                     "fes, pam and hybrid controllers, co-simulate each with the FMUs over "
                     "--cycles gait cycles, and write Figs. 7-9 and study.csv.",
         epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--cycles", type=int, default=60, metavar="N",
-                   help="gait cycles of each co-simulation (default: 60)")
+    add_number(p, "--cycles", SIMULATED_CYCLES, default=60, metavar="N",
+               help="gait cycles of each co-simulation (default: 60)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--params", action="extend", nargs="+", default=[], metavar="FILE.csv",
                    help="optimum_<controller>.csv files written by 'dropfoot optimize' "
                         "(repeatable); their controllers are not optimised again")
     p.add_argument("--no-optimize", action="store_true",
                    help="use the paper's Table 3 values for controllers without --params")
-    p.add_argument("--optimize-cycles", type=int, default=3, metavar="N",
-                   help="gait cycles per evaluation of the optimiser (default: 3)")
-    p.add_argument("--popsize", type=int, default=4,
-                   help="population per parameter of the optimiser's global search "
-                        "(default: 4)")
-    p.add_argument("--maxiter", type=int, default=4,
-                   help="generations of the optimiser's global search (default: 4)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the optimiser (default: 1)")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="folder of the FMUs, built there if missing or stale "
-                        "(default: build/fmus)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the evaluations and co-simulations on a Dask cluster, e.g. "
-                        "tcp://host:8786; its workers must see --fmu-dir (default: local "
-                        "worker processes)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="local worker processes (default: one per core; 1 runs in-process)")
-    p.add_argument("--no-progress", action="store_true",
-                   help="no progress bars (they are shown on stderr only when it is a "
-                        "terminal)")
-    p.set_defaults(func=_cmd_study)
+    add_number(p, "--optimize-cycles", EVALUATION_CYCLES, default=3, metavar="N",
+               help="gait cycles per evaluation of the optimiser (default: 3)")
+    add_number(p, "--popsize", POPSIZE, default=4, metavar="N",
+               help="population per parameter of the optimiser's global search (default: 4)")
+    add_number(p, "--maxiter", MAXITER, default=4, metavar="N",
+               help="generations of the optimiser's global search (default: 4)")
+    add_number(p, "--seed", SEED, default=1, help="seed of the optimiser (default: 1)")
+    add_fmu_dir_option(p)
+    add_executor_options(p)
+    set_command(p, _cmd_study)

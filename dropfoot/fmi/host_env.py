@@ -25,6 +25,7 @@ at all. Both are refused with a message saying so. See ``docs/hosts.md``.
 """
 from __future__ import annotations
 
+import json
 import os
 import platform
 import shlex
@@ -175,3 +176,25 @@ def fmu_environment(environ: Mapping[str, str] | None = None) -> dict[str, str]:
 def shell_lines(env: Mapping[str, str]) -> str:
     """``export NAME=value`` lines, quoted for ``eval "$(dropfoot fmu-env)"`` in a POSIX shell."""
     return "".join(f"export {name}={shlex.quote(value)}\n" for name, value in env.items())
+
+
+def _main(argv: Sequence[str]) -> int:
+    """``python -m dropfoot.fmi.host_env [--format json]``: what ``dropfoot fmu-env`` prints,
+    runnable from an unzipped FMU's ``resources/`` (which bundles this module, not the CLI)."""
+    from dropfoot.errors import DropfootError
+
+    if list(argv) not in ([], ["--format", "shell"], ["--format", "json"]):
+        print("usage: python -m dropfoot.fmi.host_env [--format shell|json]", file=sys.stderr)
+        return 2
+    try:
+        env = fmu_environment()
+    except DropfootError as exc:
+        print(f"dropfoot fmu-env: error: {exc}", file=sys.stderr)
+        return 2
+    text = json.dumps(env, indent=2) + "\n" if "json" in argv else shell_lines(env)
+    sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - exercised by tests/fmi/test_fmu_env.py
+    sys.exit(_main(sys.argv[1:]))

@@ -2,6 +2,9 @@
 name or path means."""
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 import zipfile
 from pathlib import Path
 from typing import Callable
@@ -65,7 +68,7 @@ def ensure_fmus(fmu_dir: Path | str, announce: Callable[[str], None] | None = No
     Path
         ``fmu_dir``.
     """
-    from dropfoot.fmi.build import build_all, source_commit
+    from dropfoot.fmi.build import source_commit
 
     fmu_dir = Path(fmu_dir)
     commit = source_commit()
@@ -79,8 +82,23 @@ def ensure_fmus(fmu_dir: Path | str, announce: Callable[[str], None] | None = No
         if announce is not None:
             announce(f"building the FMUs into {fmu_dir} ({', '.join(stale)} missing or built "
                      f"from another commit than {commit})")
-        build_all(fmu_dir)
+        _build_complete_set(fmu_dir)
     return fmu_dir
+
+
+def _build_complete_set(fmu_dir: Path) -> None:
+    """Build every FMU into a staging sibling of ``fmu_dir``, then move them in: an interrupted
+    build leaves the folder as it was (each FMU is moved atomically, the set within
+    milliseconds)."""
+    from dropfoot.fmi.build import build_all
+
+    staging = Path(tempfile.mkdtemp(prefix=f".{fmu_dir.name}.build-{os.getpid()}-",
+                                    dir=fmu_dir.parent))
+    try:
+        for built in build_all(staging):
+            os.replace(built, fmu_dir / built.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def resolve_controller(controller: str, fmu_dir: Path | str) -> Path:

@@ -1,18 +1,26 @@
-"""The files of a run: their names, strict JSON, an output folder checked early, and staged
-writes that leave nothing half-written.
+"""The files of a run: their names, strict JSON, an output folder checked and claimed early, and
+staged writes that leave nothing half-written.
 
 A run is anything with ``timeseries``, ``cycles``, ``summary``, ``settings`` (``controller``,
 ``parameters``) and ``system`` attributes, e.g. :class:`dropfoot.sim.cosimulation.SimulationRun`.
 """
 from __future__ import annotations
 
+import atexit
+import glob
 import json
 import math
 import os
+import secrets
 import shutil
-import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no locking
+    fcntl = None  # type: ignore[assignment]
 
 import numpy as np
 
@@ -39,13 +47,28 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def _write_all(run: Any, folder: Path) -> list[Path]:
+def _timeseries_files(run: Any, folder: Path) -> list[Path]:
+    """``timeseries.csv`` and its units in ``folder``: written from memory, or the files a
+    streamed run wrote (moved there unless it streamed into ``folder`` itself)."""
     from cosim.results import units_path, write_csv
+
+    streamed = getattr(run, "timeseries_file", None)
+    target = folder / TIMESERIES_CSV
+    if streamed is None:
+        write_csv(run.timeseries, target)
+    elif Path(streamed).resolve() != target.resolve():
+        shutil.copyfile(streamed, target)
+        shutil.copyfile(units_path(streamed), units_path(target))
+    return [target, units_path(target)]
+
+
+def write_run_files(run: Any, folder: Path) -> list[Path]:
+    """Write every file of a run into ``folder`` as it is (no staging: see
+    :func:`write_outputs`); returns them."""
     from cosim.ssp import write_ssd
     from dropfoot.io import plots
 
-    timeseries = write_csv(run.timeseries, folder / TIMESERIES_CSV)
-    paths = [timeseries, units_path(timeseries)]
+    paths = _timeseries_files(run, folder)
     if run.system is not None:
         paths.append(write_ssd(run.system, folder / SYSTEM_SSD))
     run.cycles.to_csv(folder / CYCLES_CSV, index=False)
@@ -54,7 +77,8 @@ def _write_all(run: Any, folder: Path) -> list[Path]:
     (folder / SUMMARY_JSON).write_text(text, encoding="utf-8")
     paths.append(folder / SUMMARY_JSON)
     gait = _gait(run.settings)
-    paths += plots.all_figures(run.timeseries, run.cycles, folder,
+    drawn = getattr(run, "preview", None)
+    paths += plots.all_figures(run.timeseries if drawn is None else drawn, run.cycles, folder,
                                label=_controller_label(run.settings.controller),
                                cycle_period=gait.cycle_period, t_swing=gait.t_swing)
     return paths
@@ -70,35 +94,205 @@ def _gait(settings: Any) -> Any:
     return make_params(GAIT, settings.parameters.get("gait"))
 
 
-def prepare_output_dir(out_dir: Path | str) -> Path:
-    """Check early that results can be written to ``out_dir`` (before a long run).
+# ------------------------------------------------------------------------ the output folder
+# A run claims its output folder with an exclusive lock, ``<parent>/.<name>.lock``, from
+# prepare_output_dir (before the long part) to the end of the write. A second run into the same
+# folder fails at once, naming the first one: waiting instead could block for hours behind a
+# long run, and two runs into one folder are a mistake (the second would overwrite the first's
+# files). The kernel drops the lock when its process ends, even by kill -9.
+#
+# Files are written into ``<parent>/.<name>.staging-<pid>-<random>`` and then moved into place.
+# Under the lock, a staging folder whose process is dead was left by a killed run: removed.
 
-    Creates the parent folder if needed and a scratch folder beside ``out_dir`` (removed).
+_LOCKS: dict[Path, int] = {}
+"""The lock files this process holds, and their descriptors."""
+
+_STAGING: set[Path] = set()
+"""The staging folders of this process: covered by their output folder's lock (a function that
+claims the folder it is given, e.g. run_study, may be given one)."""
+
+
+def _target(out_dir: Path) -> Path:
+    """The folder's absolute path, through symbolic links (two spellings, one lock)."""
+    return Path(os.path.realpath(out_dir))
+
+
+def _lock_path(target: Path) -> Path:
+    return target.parent / f".{target.name}.lock"
+
+
+def _staging_prefix(target: Path) -> str:
+    return f".{target.name}.staging-"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def _lock(target: Path, out_dir: Path) -> None:
+    """Take the lock of ``target`` (or keep it, when this process holds it).
 
     Raises
     ------
     SettingsError
-        When ``out_dir`` is a file or its parent cannot be created or written.
+        Another process holds it.
+    OSError
+        The lock file cannot be created.
+    """
+    path = _lock_path(target)
+    if path in _LOCKS or target in _STAGING or fcntl is None:  # no fcntl (Windows): no lock
+        return
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip()
+            os.close(fd)
+            pid = f" (pid {holder})" if holder.isdigit() else ""
+            raise SettingsError(f"'{out_dir}' is being written by another dropfoot run{pid}; "
+                                f"wait for it or choose another --out") from None
+        try:  # the previous holder may have removed the file between our open and flock
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    _LOCKS[path] = fd
+
+
+def _unlock(path: Path) -> None:
+    fd = _LOCKS.pop(path, None)
+    if fd is not None:
+        try:
+            path.unlink()  # while still locked: a run that opened this file then retries
+        except OSError:
+            pass
+        os.close(fd)
+
+
+def release_output_dir(out_dir: Path | str) -> None:
+    """Release the lock :func:`prepare_output_dir` took on ``out_dir`` (no-op if not held)."""
+    _unlock(_lock_path(_target(Path(out_dir))))
+
+
+@atexit.register
+def release_output_dirs() -> None:
+    """Release every output folder this process holds (also run at exit)."""
+    for path in list(_LOCKS):
+        _unlock(path)
+
+
+def _remove_stale_staging(target: Path) -> None:
+    """Remove the staging folders of ``target`` whose run is dead (killed while writing)."""
+    prefix = _staging_prefix(target)
+    for entry in target.parent.glob(glob.escape(prefix) + "*"):
+        pid = entry.name[len(prefix):].partition("-")[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            shutil.rmtree(entry, ignore_errors=True)
+
+
+def prepare_output_dir(out_dir: Path | str) -> Path:
+    """Check early that results can be written to ``out_dir`` (before a long run), and claim it.
+
+    Creates the parent folder if needed, takes the folder's lock (held until
+    :func:`release_output_dir`, the end of :func:`staged_output`, or the end of the process) and
+    removes what killed runs left behind.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+
+    Raises
+    ------
+    SettingsError
+        When ``out_dir`` is a file, its parent cannot be created or written, or another
+        dropfoot run is writing it.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise SettingsError(f"output path '{out_dir}' exists and is not a folder")
+    target = _target(out_dir)
     try:
-        out_dir.parent.mkdir(parents=True, exist_ok=True)
-        Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent)).rmdir()
+        target.parent.mkdir(parents=True, exist_ok=True)
+        _lock(target, out_dir)
     except OSError as exc:
-        raise SettingsError(f"cannot write into '{out_dir.parent}': "
+        raise SettingsError(f"cannot write output folder '{out_dir}': "
                             f"{exc.strerror or exc}") from None
+    if target.exists() and not os.access(target, os.W_OK | os.X_OK):
+        release_output_dir(out_dir)
+        raise SettingsError(f"cannot write into '{out_dir}': permission denied")
+    _remove_stale_staging(target)
     return out_dir
+
+
+def _move_into_place(staging: Path, target: Path) -> None:
+    """The files of ``staging`` into ``target``: the whole folder when ``target`` is new (its
+    mode then follows the umask, as ``mkdir``'s), else file by file, replacing only those."""
+    if not target.exists():
+        os.rename(staging, target)
+        return
+    names = sorted(p.name for p in staging.iterdir())
+    blocked = [target / n for n in names if (target / n).is_dir()]
+    if blocked:  # checked before anything is replaced
+        raise SettingsError(f"cannot replace '{blocked[0]}': it is a folder")
+    for name in names:
+        os.replace(staging / name, target / name)
+    staging.rmdir()
+
+
+@contextmanager
+def staged_output(out_dir: Path | str) -> Iterator[Path]:
+    """A fresh folder to write into; when the block ends without error its files are moved
+    into ``out_dir``, and on any error (or Ctrl-C) it is removed: nothing is half-written.
+
+    ``out_dir`` is claimed as by :func:`prepare_output_dir` for the block, and released after.
+    An existing ``out_dir`` keeps its other files; only the files written here replace theirs.
+
+    Yields
+    ------
+    Path
+        The staging folder, a hidden sibling of ``out_dir``.
+
+    Raises
+    ------
+    SettingsError
+        See :func:`prepare_output_dir`; or a file would replace a folder.
+    OSError
+        When the files cannot be written or moved.
+    """
+    out_dir = prepare_output_dir(out_dir)
+    target = _target(out_dir)
+    staging = target.parent / f"{_staging_prefix(target)}{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        os.mkdir(staging)  # mode 0o777 & ~umask, like the folder it becomes
+        _STAGING.add(staging)
+        yield staging
+        _move_into_place(staging, target)
+    finally:
+        _STAGING.discard(staging)
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
+        release_output_dir(out_dir)
 
 
 def write_outputs(run: Any, out_dir: Path | str) -> list[Path]:
     """Write ``timeseries.csv``, ``cycles.csv``, ``summary.json``, the figures and the wiring
     (``SystemStructure.ssd``).
 
-    Everything is first written into a temporary sibling folder and then moved into place, so
-    a failure leaves nothing half-written. An existing ``out_dir`` keeps its other files; only
-    the files written here are replaced.
+    Everything is first written into a staging sibling folder and then moved into place
+    (:func:`staged_output`), so a failure leaves nothing half-written. An existing ``out_dir``
+    keeps its other files; only the files written here are replaced.
 
     Parameters
     ----------
@@ -116,21 +310,10 @@ def write_outputs(run: Any, out_dir: Path | str) -> list[Path]:
     ------
     OSError
         When the folder cannot be written (nothing is left behind but what was there before).
+    SettingsError
+        When another dropfoot run is writing ``out_dir``, or a file would replace a folder.
     """
-    out_dir = prepare_output_dir(out_dir)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
-        written = _write_all(run, staging)
-        if not out_dir.exists():
-            os.rename(staging, out_dir)
-        else:
-            blocked = [out_dir / p.name for p in written if (out_dir / p.name).is_dir()]
-            if blocked:  # checked before anything is replaced
-                raise SettingsError(f"cannot replace '{blocked[0]}': it is a folder")
-            for path in written:
-                os.replace(path, out_dir / path.name)
-            staging.rmdir()
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
+    out_dir = Path(out_dir)
+    with staged_output(out_dir) as staging:
+        written = write_run_files(run, staging)
     return [out_dir / p.name for p in written]

@@ -338,7 +338,8 @@ def fig9_fatigue(cycles: pd.DataFrame, out_dir: Path | str, *, label: str = "") 
 
 
 # ---------------------------------------------------------------------------- actuation
-def actuation_figure(timeseries: pd.DataFrame, *, label: str = "", count: int = 3):
+def actuation_figure(timeseries: pd.DataFrame, *, label: str = "", count: int = 3,
+                     total: int | None = None):
     """PAM pressure [kPa] and stimulation pulse width [µs] against time, stacked axes.
 
     Parameters
@@ -351,6 +352,9 @@ def actuation_figure(timeseries: pd.DataFrame, *, label: str = "", count: int = 
     count
         Number of cycles drawn: the last ``count`` complete ones (:func:`last_cycles`), all
         when the run has fewer. The title names them.
+    total
+        Complete cycles of the whole run, for the title (default: those in ``timeseries``,
+        which may hold only some of them for a run streamed to disk).
 
     Returns
     -------
@@ -376,7 +380,8 @@ def actuation_figure(timeseries: pd.DataFrame, *, label: str = "", count: int = 
     elif shown.size == numbers.size:
         which = f": cycles {shown[0]}-{shown[-1]} (all)"
     else:
-        which = f": cycles {shown[0]}-{shown[-1]} (last {shown.size} of {numbers.size})"
+        which = (f": cycles {shown[0]}-{shown[-1]} (last {shown.size} of "
+                 f"{numbers.size if total is None else total})")
     top.set_title(f"Actuation{_suffix(label)}{which}")
     for ax in (top, bottom):
         ax.grid(True, alpha=0.3)
@@ -385,10 +390,10 @@ def actuation_figure(timeseries: pd.DataFrame, *, label: str = "", count: int = 
 
 
 def actuation(timeseries: pd.DataFrame, out_dir: Path | str, *, label: str = "",
-              count: int = 3) -> Path:
+              count: int = 3, total: int | None = None) -> Path:
     """Write :func:`actuation_figure` as ``out_dir/actuation.png``; return the path."""
-    return save_figure(actuation_figure(timeseries, label=label, count=count), out_dir,
-                       FIGURE_FILES[3])
+    figure = actuation_figure(timeseries, label=label, count=count, total=total)
+    return save_figure(figure, out_dir, FIGURE_FILES[3])
 
 
 def all_figures(timeseries: pd.DataFrame, cycles: pd.DataFrame, out_dir: Path | str, *,
@@ -416,7 +421,7 @@ def all_figures(timeseries: pd.DataFrame, cycles: pd.DataFrame, out_dir: Path | 
                           t_swing=t_swing),
             fig8_accuracy(cycles, out_dir, label=label),
             fig9_fatigue(cycles, out_dir, label=label),
-            actuation(timeseries, out_dir, label=label)]
+            actuation(timeseries, out_dir, label=label, total=len(cycles))]
 
 
 def sweep_heatmap(grid: pd.DataFrame, x: str, y: str, out_dir: Path | str, name: str, *,

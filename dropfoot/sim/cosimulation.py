@@ -32,6 +32,8 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 
+from cosim.master import ALGORITHMS, Master
+from cosim.results import CsvWriter, read_csv
 from dropfoot.errors import SettingsError
 from dropfoot.fmi.build import DEFAULT_MACRO_STEP
 from dropfoot.fmi.library import (
@@ -39,10 +41,13 @@ from dropfoot.fmi.library import (
     controller_sample_period,
     resolve_controller,
 )
+from dropfoot.io.outputs import TIMESERIES_CSV
+from dropfoot.model.parameters import GAIT, make_params
 from dropfoot.model.timegrid import steps_in
-from dropfoot.sim.metrics import W1, W2, cycle_metrics
+from dropfoot.sim.metrics import W1, W2, CycleScorer, cycle_metrics
 from dropfoot.sim.summary import summary
-from dropfoot.system.scenario import CONTROLLER_NAMES, validate_parameters
+from dropfoot.system.orthosis import orthosis_system
+from dropfoot.system.scenario import CONTROLLER_NAMES, Scenario, validate_parameters
 
 __all__ = ["SimulationSettings", "SimulationRun", "PreparedRun", "check_settings",
            "prepare_run", "run_simulation"]
@@ -94,6 +99,13 @@ class SimulationSettings:
     w1: float = W1
     w2: float = W2
 
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, **numerics: Any) -> "SimulationSettings":
+        """The settings that run ``scenario``; ``numerics`` are the engine's own (``base_step``,
+        ``record_interval``, ``algorithm``, ``w1``, ``w2``)."""
+        return cls(scenario.controller, scenario.cycles, parameters=scenario.overrides(),
+                   **numerics)
+
 
 @dataclass
 class SimulationRun:
@@ -101,23 +113,46 @@ class SimulationRun:
 
     Attributes
     ----------
-    timeseries
-        ``time`` and ``<component>.<variable>`` columns; ``attrs["units"]`` holds the units.
+    frame
+        The recorded time series in memory, or None when it was streamed to
+        :attr:`timeseries_file`.
     cycles
-        One row per gait cycle (:func:`cycle_metrics`).
+        One row per gait cycle (:func:`~dropfoot.sim.metrics.cycle_metrics`).
     summary
-        Scalar results and the settings used (:func:`summary`).
+        Scalar results and the settings used (:func:`~dropfoot.sim.summary.summary`).
     settings
         The settings of the run.
     system
         The wired system that ran (written as ``SystemStructure.ssd``).
+    timeseries_file
+        Where a streamed run wrote its time series (``timeseries.csv`` and its units sidecar).
+    preview_frame
+        Of a streamed run: the rows of its first and last cycles, what the figures draw.
     """
 
-    timeseries: pd.DataFrame
+    frame: pd.DataFrame | None
     cycles: pd.DataFrame
     summary: dict[str, Any]
     settings: SimulationSettings
     system: Any = None
+    timeseries_file: Path | None = None
+    preview_frame: pd.DataFrame | None = None
+
+    @property
+    def timeseries(self) -> pd.DataFrame:
+        """``time`` and ``<component>.<variable>`` columns; ``attrs["units"]`` holds the
+        units. A streamed run reads its file at each access (it is not kept in memory)."""
+        if self.frame is not None:
+            return self.frame
+        assert self.timeseries_file is not None
+        return read_csv(self.timeseries_file)
+
+    @property
+    def preview(self) -> pd.DataFrame:
+        """The rows the figures draw: the whole time series, or a streamed run's first and
+        last cycles."""
+        return self.preview_frame if self.frame is None and self.preview_frame is not None \
+            else self.timeseries
 
 
 # ------------------------------------------------------------------------------------- run
@@ -131,7 +166,6 @@ def _grid_multiple(value: float, step: float, what: str, step_what: str = "base 
 
 def check_settings(settings: SimulationSettings) -> None:
     """Refuse bad cycles, steps, algorithm or recording grid (:class:`SettingsError`)."""
-    from cosim.master import ALGORITHMS
 
     cycles = settings.cycles
     if isinstance(cycles, bool) or not isinstance(cycles, (int, np.integer)) or cycles < 1:
@@ -188,8 +222,6 @@ def prepare_run(settings: SimulationSettings, fmu_dir: Path | str) -> PreparedRu
     SettingsError, dropfoot.model.parameters.ParameterError, cosim.errors.WiringError
         As :func:`run_simulation`.
     """
-    from dropfoot.model.parameters import GAIT, make_params
-    from dropfoot.system.orthosis import orthosis_system
 
     check_settings(settings)
     fmu = resolve_controller(settings.controller, fmu_dir)
@@ -208,7 +240,8 @@ def prepare_run(settings: SimulationSettings, fmu_dir: Path | str) -> PreparedRu
 
 
 def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
-                   progress: Callable[[float], None] | None = None) -> SimulationRun:
+                   progress: Callable[[float], None] | None = None, *,
+                   stream_to: Path | str | None = None) -> SimulationRun:
     """Co-simulate ``settings.cycles`` gait cycles of the orthosis and score them.
 
     Parameters
@@ -219,6 +252,10 @@ def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
         Folder with the plant, gait and controller FMUs (see :func:`ensure_fmus`).
     progress
         Called with the simulated time [s] after every recorded sample.
+    stream_to
+        A folder: the time series is written there (``timeseries.csv`` and its units) while
+        the run goes on, and the cycles are scored as they complete, so memory stays bounded
+        however many cycles run. None keeps the time series in memory.
 
     Returns
     -------
@@ -236,54 +273,28 @@ def run_simulation(settings: SimulationSettings, fmu_dir: Path | str,
     cosim.errors.CosimError
         An FMU call failed during the run.
     """
-    from cosim.master import Master
 
     run = prepare_run(settings, fmu_dir)
     started = _time.perf_counter()
     with Master(run.system, settings.base_step,
                 multiples={"controller": run.controller_multiple},
                 algorithm=settings.algorithm, record_interval=settings.record_interval) as master:
-        df = master.run(run.t_end, progress=progress)
+        if stream_to is None:
+            df = master.run(run.t_end, progress=progress)
+            cycles = cycle_metrics(df, run.gait, settings.w1, settings.w2)
+            streamed = preview = None
+        else:
+            streamed = Path(stream_to) / TIMESERIES_CSV
+            scorer = CycleScorer(run.gait, settings.w1, settings.w2)
+            with CsvWriter(streamed, master.units()) as writer:
+                def sink(chunk: pd.DataFrame) -> None:
+                    writer.append(chunk)
+                    scorer.feed(chunk)
+
+                master.run(run.t_end, progress=progress, sink=sink)
+            df, cycles, preview = None, scorer.finish(), scorer.preview
     wall = _time.perf_counter() - started
-    cycles = cycle_metrics(df, run.gait, settings.w1, settings.w2)
     info = summary(cycles, settings, wall_time_s=wall, simulated_time_s=run.t_end,
                    controller_fmu=run.controller_fmu, sample_period=run.sample_period,
                    sample_period_source=run.sample_period_source, fmu_dir=fmu_dir)
-    return SimulationRun(df, cycles, info, settings, run.system)
-
-
-# --------------------------------------------------------------------------------- metrics
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-# --------------------------------------------------------------------------------- summary
-
-
-
-
-
-
-# --------------------------------------------------------------------------------- outputs
-
-
-
-
-
-
-
-
-
-
+    return SimulationRun(df, cycles, info, settings, run.system, streamed, preview)

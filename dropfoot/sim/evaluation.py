@@ -12,12 +12,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Mapping
+from typing import Literal
 
 import pandas as pd
 
-from dropfoot.model.parameters import GAIT, make_params
-from dropfoot.sim.metrics import W1, W2
+from dropfoot.fmi.library import ensure_fmus
+from dropfoot.sim.closed_loop import reference_closed_loop
+from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
+from dropfoot.sim.metrics import W1, W2, cycle_metrics
+from dropfoot.system.scenario import Scenario
 
 __all__ = ["Evaluation", "evaluate", "reference_table"]
 
@@ -50,50 +53,40 @@ def reference_table(result) -> pd.DataFrame:
     return frame
 
 
-def evaluate(controller: str, cycles: int, *,
-             controller_params: Mapping[str, float] | None = None,
-             plant: Mapping[str, Mapping[str, float]] | None = None,
-             gait: Mapping[str, float] | None = None,
-             engine: Literal["reference", "cosim"] = "reference",
+def evaluate(scenario: Scenario, *, engine: Literal["reference", "cosim"] = "reference",
              fmu_dir: Path | str = Path("build/fmus"), w1: float = W1,
              w2: float = W2) -> Evaluation:
-    """Score ``controller`` with ``controller_params`` over ``cycles`` periodic gait cycles.
+    """Score one of our controllers over the scenario's periodic gait cycles.
 
     Parameters
     ----------
-    controller
-        ``hybrid``, ``fes``, ``pam`` or ``none``.
-    cycles
-        Whole gait cycles to simulate.
-    controller_params, plant, gait
-        Overrides of the controller's own parameters, of the plant subsystems
-        (``{"muscle": {...}, ...}``) and of the gait environment.
+    scenario
+        ``hybrid``, ``fes``, ``pam`` or ``none`` with its overrides (controller, plant, gait)
+        and number of cycles.
     engine
         ``"reference"`` (monolithic) or ``"cosim"`` (FMUs; built into ``fmu_dir`` if needed).
     w1, w2
         Weights of eq. (20).
+
+    Raises
+    ------
+    ValueError
+        An unknown engine, or a scenario whose controller is not one of ours.
     """
-    from dropfoot.sim.metrics import cycle_metrics
 
-    p_gait = make_params(GAIT, gait)
+    if scenario.controller_name is None:
+        raise ValueError(f"evaluate scores our controllers only, not '{scenario.controller}'")
     if engine == "reference":
-        from dropfoot.sim.closed_loop import reference_closed_loop
 
-        result = reference_closed_loop(controller, cycles, plant=plant, gait=gait,
-                                       controller_params=controller_params)
-        table = cycle_metrics(reference_table(result), p_gait, w1, w2)
+        result = reference_closed_loop(scenario.controller, scenario.cycles,
+                                       plant=scenario.plant() or None,
+                                       gait=scenario.component("gait") or None,
+                                       controller_params=scenario.component("controller"))
+        table = cycle_metrics(reference_table(result), scenario.gait, w1, w2)
     elif engine == "cosim":
-        from dropfoot.fmi.library import ensure_fmus
-        from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
 
-        parameters = {k: dict(v) for k, v in (plant or {}).items()}
-        if gait:
-            parameters["gait"] = dict(gait)
-        if controller_params:
-            parameters["controller"] = dict(controller_params)
-        settings = SimulationSettings(controller, cycles, parameters=parameters, w1=w1, w2=w2)
-        run = run_simulation(settings, ensure_fmus(fmu_dir))
-        table = run.cycles
+        settings = SimulationSettings.from_scenario(scenario, w1=w1, w2=w2)
+        table = run_simulation(settings, ensure_fmus(fmu_dir)).cycles
     else:
         raise ValueError(f"engine must be 'reference' or 'cosim', got {engine!r}")
-    return Evaluation(controller, engine, table, dict(controller_params or {}))
+    return Evaluation(scenario.controller, engine, table, scenario.component("controller"))

@@ -231,3 +231,77 @@ def cycle_metrics(df: pd.DataFrame, gait_params: Any, w1: float = W1, w2: float 
                        reference, w1, w2, last_row_of_run=bool(rows[-1] == last))
             for cycle, rows in segments]
     return pd.DataFrame(rows, columns=list(CYCLE_COLUMNS))
+
+
+class CycleScorer:
+    """Per-cycle metrics of a run fed in chunks of rows, keeping only what is still needed.
+
+    The same numbers as :func:`cycle_metrics` on the whole table (each cycle is scored by the
+    same function on the same rows), with memory bounded by about one cycle plus one chunk:
+    a cycle is scored as soon as the first row of the next one arrives, and dropped. The rows
+    of the first cycle and of the last ``keep_last`` complete cycles are kept (with the rows
+    closing them) for the figures: :attr:`preview`.
+
+    Parameters
+    ----------
+    gait_params
+        Gait parameters (``cycle_period``).
+    w1, w2
+        Weights of eq. (20).
+    keep_last
+        Complete cycles kept at the end of the run for :attr:`preview`.
+    """
+
+    def __init__(self, gait_params: Any, w1: float = W1, w2: float = W2, keep_last: int = 3):
+        self.period = gait_params.cycle_period
+        self.w1, self.w2 = w1, w2
+        self.keep_last = keep_last
+        self.rows: list[dict[str, float]] = []
+        self.pending = pd.DataFrame()
+        self.first: pd.DataFrame | None = None
+        self.recent: list[pd.DataFrame] = []
+
+    def feed(self, chunk: pd.DataFrame) -> None:
+        """Add the next rows of the run (in order, as ``Master.run(sink=...)`` hands them)."""
+        frames = [self.pending, chunk] if len(self.pending) else [chunk]
+        table = pd.concat(frames) if len(frames) > 1 else chunk
+        index = table["gait.cycle_index"].to_numpy()
+        done = 0
+        for cycle, rows in cycle_segments(table):
+            self._score(table.iloc[rows], cycle, last_row_of_run=False)
+            done = int(rows[-1])  # the next cycle starts with the row that closed this one
+        keep = np.flatnonzero(index >= 0)
+        start = done if len(self.rows) else (keep[0] if keep.size else len(table))
+        self.pending = table.iloc[start:]
+
+    def _score(self, segment: pd.DataFrame, cycle: int, last_row_of_run: bool) -> None:
+        segment = segment.reset_index(drop=True)
+        reference = reference_column(segment)
+        self.rows.append(_one_cycle(segment, cycle, self.period, reference, self.w1, self.w2,
+                                    last_row_of_run))
+        if self.first is None:
+            self.first = segment
+        else:
+            self.recent = (self.recent + [segment])[-self.keep_last:]
+
+    def finish(self) -> pd.DataFrame:
+        """Score nothing more (the last row of the run closes the last complete cycle, which
+        :meth:`feed` has scored with that row counted, as :func:`cycle_metrics` does) and
+        return one row per cycle, columns :data:`CYCLE_COLUMNS`."""
+        if self.rows and len(self.pending) == 1:
+            # the run ended on the row closing the last cycle: count that row in its peaks
+            last = self.recent[-1] if self.recent else self.first
+            assert last is not None
+            self.rows[-1] = _one_cycle(last, self.rows[-1]["cycle"], self.period,
+                                       reference_column(last), self.w1, self.w2, True)
+        return pd.DataFrame(self.rows, columns=list(CYCLE_COLUMNS))
+
+    @property
+    def preview(self) -> pd.DataFrame:
+        """The rows of the first cycle and of the last ``keep_last`` cycles (closing rows
+        included), for the figures of a run too long to hold in memory."""
+        parts = ([self.first] if self.first is not None else []) + self.recent
+        if not parts:
+            return self.pending.reset_index(drop=True)
+        table = pd.concat(parts, ignore_index=True)
+        return table.drop_duplicates(subset="time", keep="first").reset_index(drop=True)

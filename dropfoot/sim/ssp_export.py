@@ -16,7 +16,16 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
+
+from cosim.master import Master
+from cosim.results import write_csv
+from cosim.ssp import Experiment
+from cosim.ssp_archive import open_ssp, write_ssp
+from dropfoot.errors import SettingsError
+from dropfoot.fmi.library import ensure_fmus
+from dropfoot.io.outputs import TIMESERIES_CSV, prepare_output_dir
+from dropfoot.sim.cosimulation import SimulationSettings, check_settings, prepare_run
 
 __all__ = ["export_orthosis_ssp", "run_ssp"]
 
@@ -49,10 +58,6 @@ def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int
     dropfoot.errors.SettingsError, dropfoot.model.parameters.ParameterError, cosim.errors.WiringError
         Bad settings, parameters or controller FMU, before anything is written.
     """
-    from cosim.ssp import Experiment
-    from cosim.ssp_archive import write_ssp
-    from dropfoot.fmi.library import ensure_fmus
-    from dropfoot.sim.cosimulation import SimulationSettings, check_settings, prepare_run
 
     if base_step is None:
         base_step = SimulationSettings.base_step
@@ -68,7 +73,8 @@ def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int
 
 
 def run_ssp(ssp: Path | str, out_dir: Path | str, stop_time: float | None = None,
-            base_step: float | None = None, feedthrough: bool = True) -> Path:
+            base_step: float | None = None, feedthrough: bool = True,
+            progress: Callable[[float], None] | None = None) -> Path:
     """Run an ``.ssp`` archive (or ``.ssd``) in our master; write ``out_dir/timeseries.csv``.
 
     The stop time and step default to the archive's default experiment.
@@ -82,11 +88,6 @@ def run_ssp(ssp: Path | str, out_dir: Path | str, stop_time: float | None = None
     cosim.errors.CosimError
         An FMU failed during the run.
     """
-    from cosim.master import Master
-    from cosim.results import write_csv
-    from cosim.ssp_archive import open_ssp
-    from dropfoot.errors import SettingsError
-    from dropfoot.io.outputs import TIMESERIES_CSV, prepare_output_dir
 
     out = prepare_output_dir(out_dir)  # before a long run
     with open_ssp(ssp) as system:
@@ -104,7 +105,7 @@ def run_ssp(ssp: Path | str, out_dir: Path | str, stop_time: float | None = None
             raise SettingsError(f"{ssp} states no " + " and no ".join(
                 f"{what} ({source}): give {option}" for what, source, option in missing))
         with Master(system, step, feedthrough=feedthrough) as master:  # checks the wiring first
-            frame = master.run(stop)
+            frame = master.run(stop, progress=progress)
             units = master.units()
     out.mkdir(exist_ok=True)
     return write_csv(frame, out / TIMESERIES_CSV, units)

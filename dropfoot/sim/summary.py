@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 
 from dropfoot._version import __version__
+from dropfoot.fmi.build import source_commit
 from dropfoot.fmi.library import fmu_build_commit
 
 
@@ -17,7 +18,6 @@ def _mean(values: pd.Series) -> float:
 
 
 def _source_commit() -> str:
-    from dropfoot.fmi.build import source_commit
 
     return source_commit()
 

@@ -47,7 +47,11 @@ import pandas as pd
 
 from dropfoot.errors import ParamsFileError
 from dropfoot.model.fatigue import fatigue_fixed_point
-from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS
+from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, ParameterError, make_params
+from dropfoot.sim.closed_loop import reference_closed_loop
+from dropfoot.sim.evaluation import reference_table
+from dropfoot.sim.metrics import cycle_metrics, cycle_segments
+from dropfoot.studies.executor import SerialExecutor
 from dropfoot.studies.population import (
     DISTRIBUTIONS,
     distributions_table,
@@ -111,7 +115,6 @@ def read_params_csv(paths: Iterable[Path | str], controllers: Sequence[str]
         Unreadable file, no ``controller`` column, no row for any wanted controller, or values
         outside the parameters' allowed ranges.
     """
-    from dropfoot.model.parameters import ParameterError, make_params
 
     found: dict[str, dict[str, float]] = {}
     for path in paths:
@@ -209,10 +212,6 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
         ``fatigue_fixed_point`` (:func:`~dropfoot.model.fatigue.fatigue_fixed_point` of the last cycle) and
         ``violations`` (eq. 18).
     """
-    from dropfoot.model.parameters import GAIT, make_params
-    from dropfoot.sim.closed_loop import reference_closed_loop
-    from dropfoot.sim.evaluation import reference_table
-    from dropfoot.sim.metrics import cycle_metrics, cycle_segments
 
     plant = {component: dict(values) for component, values in task.plant}
     result = reference_closed_loop(task.controller, task.cycles, plant=plant,
@@ -274,7 +273,6 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
     dropfoot.studies.executor.EvaluationError
         An evaluation failed (the lowest-index one, whatever the executor).
     """
-    from dropfoot.studies.executor import SerialExecutor
 
     if isinstance(cycles, bool) or not isinstance(cycles, (int, np.integer)) or cycles < 1:
         raise ValueError(f"cycles must be a positive integer, got {cycles!r}")

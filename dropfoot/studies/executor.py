@@ -61,7 +61,7 @@ import concurrent.futures
 import multiprocessing
 import os
 import pickle
-import sys
+import signal
 import uuid
 from concurrent.futures.process import BrokenProcessPool
 from typing import (
@@ -78,6 +78,7 @@ from typing import (
 import numpy as np
 
 from dropfoot.errors import EvaluationError
+from dropfoot.io.progress import tqdm_progress  # re-exported: one progress module for all
 
 __all__ = [
     "Executor",
@@ -156,52 +157,6 @@ def seeds_for(base_seed: int, n: int) -> list[int]:
         raise ValueError(f"n must be non-negative, got {n}")
     children = np.random.SeedSequence(int(base_seed)).spawn(int(n))
     return [int(child.generate_state(1, dtype=np.uint64)[0]) for child in children]
-
-
-# --------------------------------------------------------------------------------------------
-# Progress
-# --------------------------------------------------------------------------------------------
-
-def tqdm_progress(total: int, description: str = "", *,
-                  enabled: bool | None = None) -> tuple[ProgressCallback, Callable[[], None]]:
-    """A progress callback for :meth:`Executor.map` that drives a tqdm bar on stderr.
-
-    Parameters
-    ----------
-    total : int
-        Number of evaluations.
-    description : str, optional
-        Label shown before the bar.
-    enabled : bool, optional
-        Show the bar; by default only when stderr is a terminal, so that logs, pipes and CI
-        output are not filled with bar redraws.
-
-    Returns
-    -------
-    callback : callable
-        ``callback(done, total)``, to pass as ``progress``.
-    close : callable
-        Closes the bar; call it when the run ends, also on error. Both are no-ops when the bar
-        is not shown.
-    """
-    if enabled is None:
-        stream = sys.stderr
-        enabled = bool(stream is not None and hasattr(stream, "isatty") and stream.isatty())
-    if not enabled:
-        return (lambda done, total: None), (lambda: None)
-
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc=description or None, file=sys.stderr, unit="eval",
-               dynamic_ncols=True)
-
-    def callback(done: int, total_: int) -> None:
-        if bar.total != total_:
-            bar.total = total_
-        if done > bar.n:
-            bar.update(done - bar.n)
-
-    return callback, bar.close
 
 
 # --------------------------------------------------------------------------------------------
@@ -311,11 +266,18 @@ class _ExecutorBase:
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc_info: object) -> None:
+        if exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
+            self.terminate()
+        else:
+            self.close()
 
     def close(self) -> None:  # pragma: no cover - overridden
         pass
+
+    def terminate(self) -> None:
+        """Stop at once, without waiting for running evaluations (after a Ctrl-C)."""
+        self.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -366,6 +328,12 @@ def _default_workers() -> int:
     return os.cpu_count() or 1
 
 
+def _ignore_sigint() -> None:
+    """Worker initialiser: a Ctrl-C in the terminal reaches every process of the group; the
+    workers leave it to the parent, which stops them (no traceback per worker)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _check_workers(workers: int | None) -> int:
     if workers is None:
         return _default_workers()
@@ -399,7 +367,8 @@ class LocalExecutor(_ExecutorBase):
     def _get_pool(self) -> concurrent.futures.ProcessPoolExecutor:
         if self._pool is None:
             self._pool = concurrent.futures.ProcessPoolExecutor(
-                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_ignore_sigint)
         return self._pool
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
@@ -466,6 +435,16 @@ class LocalExecutor(_ExecutorBase):
         """Shut the worker processes down (waits for running evaluations; idempotent)."""
         pool, self._pool = self._pool, None
         if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def terminate(self) -> None:
+        """Kill the worker processes without waiting for running evaluations (idempotent)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            # ProcessPoolExecutor has no public way to stop running work; its _processes
+            # (pid -> Process) has been there since Python 3.2.
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
+                process.terminate()
             pool.shutdown(wait=True, cancel_futures=True)
 
 

@@ -73,6 +73,7 @@ import pandas as pd
 
 from dropfoot.errors import ExperimentError
 from dropfoot.io.plots import new_figure, per_cycle_figure, place_legend, save_figure
+from dropfoot.model.fatigue import fatigue_fixed_point
 from dropfoot.studies.probe import (
     ProbeResult,
     rest_state,
@@ -197,7 +198,6 @@ def experiment_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
     the run and its fixed point under the last cycle's stimulation
     (:func:`dropfoot.model.fatigue.fatigue_fixed_point`), peaks, and the parameters used
     (``controller.<name>``)."""
-    from dropfoot.model.fatigue import fatigue_fixed_point
 
     rows = []
     for s in sessions:

@@ -10,8 +10,13 @@ from typing import Callable, Mapping
 import numpy as np
 import pandas as pd
 
+from cosim.master import Master
 from dropfoot.errors import ExperimentError
+from dropfoot.model.parameters import PAM_VALVE, make_params
+from dropfoot.model.statics import pam_static_torque, static_equilibrium
 from dropfoot.model.timegrid import steps_in
+from dropfoot.sim.reference import plant_params
+from dropfoot.system.plant import plant_system
 
 __all__ = ["PlantState", "ProbeSettings", "ProbeResult", "rest_state", "run_probe",
            "merge_overrides", "plant_namespaces"]
@@ -43,7 +48,6 @@ class PlantState:
     def overrides(self) -> dict[str, dict[str, float]]:
         """The FMU start parameters that resume this state, clipped to their allowed ranges
         (round-off can put a pressure a few mPa below 0)."""
-        from dropfoot.model.parameters import PAM_VALVE, make_params
 
         supply = make_params(PAM_VALVE).p_supply
         return {"muscle": {"fitness_start": min(max(self.fitness, 0.0), 1.0)},
@@ -70,7 +74,6 @@ def merge_overrides(*layers: Mapping[str, Mapping[str, float]] | None
 
 
 def plant_namespaces(plant: Mapping[str, Mapping[str, float]] | None):
-    from dropfoot.sim.reference import plant_params
 
     return plant_params({k: v for k, v in (plant or {}).items()
                          if k in ("muscle", "pam_valve", "ankle")})
@@ -79,7 +82,6 @@ def plant_namespaces(plant: Mapping[str, Mapping[str, float]] | None):
 def rest_state(plant: Mapping[str, Mapping[str, float]] | None = None) -> PlantState:
     """A rested muscle (``fitness_start`` of the plant, 1 by default) and the foot hanging at its
     static equilibrium with the PAM vented (passive moment + gravity + PAM at 0 kPa)."""
-    from dropfoot.model.statics import pam_static_torque, static_equilibrium
 
     p = plant_namespaces(plant)
     theta = static_equilibrium(p["ankle"],
@@ -158,8 +160,6 @@ def run_probe(fmu_dir: Path | str, start: PlantState, *,
     progress
         Called with the simulated time after every recorded row.
     """
-    from cosim.master import Master
-    from dropfoot.system.plant import plant_system
 
     n_on = _on_grid(probe.rest_before, base_step, "the probe's rest before the pulse")
     n_off = n_on + _on_grid(probe.duration, base_step, "the probe's duration")

@@ -77,8 +77,18 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from dropfoot._version import __version__
 from dropfoot.errors import StudyError
+from dropfoot.fmi.build import source_commit
+from dropfoot.fmi.library import ensure_fmus
+from dropfoot.io.outputs import _json_safe, prepare_output_dir
 from dropfoot.io.plots import HLine, new_figure, per_cycle_figure, place_legend, save_figure
+from dropfoot.io.progress import Progress
+from dropfoot.model.parameters import CONTROLLERS, GAIT, MUSCLE, ParameterError, make_params
+from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
+from dropfoot.sim.metrics import cycle_segments
+from dropfoot.studies import tuning
+from dropfoot.studies.executor import SerialExecutor
 from dropfoot.studies.plateau import (
     PLATEAU_TOLERANCE,
     PLATEAU_WINDOW,
@@ -86,7 +96,8 @@ from dropfoot.studies.plateau import (
     fatigue_plateau,
     fitted_change,
 )
-from dropfoot.studies.tuning import TUNED
+from dropfoot.studies.tuning import TUNED, hybrid_starts
+from dropfoot.system.scenario import validate_parameters
 
 __all__ = ["STUDY_CONTROLLERS", "PARAMETER_COLUMNS", "STUDY_COLUMNS", "FIGURE_FILES",
            "ControllerSetting", "paper_parameters", "read_optimum_csv", "read_parameter_files",
@@ -141,15 +152,12 @@ class ControllerSetting:
 
 def paper_parameters(controller: str) -> dict[str, float]:
     """The paper's Table 3 values of ``controller``'s tuned parameters (our table defaults)."""
-    from dropfoot.model.parameters import CONTROLLERS
 
     return {p.name: float(p.default) for p in CONTROLLERS[controller]
             if p.name in TUNED[controller]}
 
 
 def _check_values(controller: str, values: Mapping[str, float], where: str) -> None:
-    from dropfoot.model.parameters import ParameterError
-    from dropfoot.system.scenario import validate_parameters
 
     try:
         validate_parameters({"controller": dict(values)}, controller)
@@ -258,8 +266,6 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
     StudyError
         A bad parameter file, or one controller in two files.
     """
-    from dropfoot.studies.tuning import hybrid_starts
-    from dropfoot.studies.tuning import optimize as run_optimize
 
     from_files = read_parameter_files(params_files)
     settings: dict[str, ControllerSetting] = {}
@@ -271,20 +277,16 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
             settings[name] = ControllerSetting(name, paper_parameters(name), "paper Table 3")
         else:
             bar = progress_factory(f"optimize {name}") if progress_factory else None
-            try:
-                starts = [paper_parameters(name)]
-                seeds = [c for c in ("fes", "pam") if name == "hybrid" and c in settings]
-                if seeds:
-                    starts += hybrid_starts(*(settings[c].parameters if c in settings else None
-                                              for c in ("fes", "pam")))
-                started_from = "Table 3" + (f" and the {' and '.join(c.upper() for c in seeds)} "
-                                            f"settings" if seeds else "")
-                result = run_optimize(name, optimize_cycles, executor=executor,
-                                      starts=starts, popsize=popsize,
-                                      maxiter=maxiter, seed=seed, progress=bar)
-            finally:
-                if bar is not None:
-                    bar.close()
+            starts = [paper_parameters(name)]
+            seeds = [c for c in ("fes", "pam") if name == "hybrid" and c in settings]
+            if seeds:
+                starts += hybrid_starts(*(settings[c].parameters if c in settings else None
+                                          for c in ("fes", "pam")))
+            started_from = "Table 3" + (f" and the {' and '.join(c.upper() for c in seeds)} "
+                                        f"settings" if seeds else "")
+            result = tuning.optimize(name, optimize_cycles, executor=executor,
+                                     starts=starts, popsize=popsize,
+                                     maxiter=maxiter, seed=seed, progress=bar)
             settings[name] = ControllerSetting(
                 name, dict(result.parameters),
                 f"optimized (popsize {popsize}, maxiter {maxiter}, seed {seed}, "
@@ -313,8 +315,6 @@ class CosimTask:
 def run_cosim_task(task: CosimTask) -> dict[str, Any]:
     """Co-simulate one controller; return its per-cycle table, its last cycle's samples (the
     rows of the last cycle and the row closing it) and its summary."""
-    from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
-    from dropfoot.sim.metrics import cycle_segments
 
     settings = SimulationSettings(task.controller, task.cycles,
                                   parameters={"controller": dict(task.parameters)})
@@ -383,7 +383,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
               params_files: Iterable[Path | str] = (), optimize: bool = True,
               optimize_cycles: int = 3, popsize: int = 4, maxiter: int = 4, seed: int = 1,
               executor=None, fmu_dir: Path | str = Path("build/fmus"),
-              progress: bool | None = None) -> StudyResult:
+              progress: Progress | None = None) -> StudyResult:
     """Obtain each controller's parameters, co-simulate ``cycles`` cycles, write the results.
 
     Parameters
@@ -404,7 +404,8 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     fmu_dir
         Folder of the FMUs; built there when missing or stale.
     progress
-        Progress bars on stderr; by default only when stderr is a terminal.
+        Where the stages (each optimisation, the co-simulations) are shown; None shows
+        nothing.
 
     Returns
     -------
@@ -417,10 +418,6 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     dropfoot.studies.executor.EvaluationError, cosim.errors.CosimError, ...
         A failed evaluation or co-simulation.
     """
-    from dropfoot.fmi.library import ensure_fmus
-    from dropfoot.io.outputs import prepare_output_dir
-    from dropfoot.model.parameters import GAIT, MUSCLE, make_params
-    from dropfoot.studies.executor import SerialExecutor, tqdm_progress
 
     started = _time.perf_counter()
     unknown = [c for c in controllers if c not in STUDY_CONTROLLERS]
@@ -431,9 +428,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
                              ("popsize", popsize, 1), ("maxiter", maxiter, 1)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise StudyError(f"{name} must be a whole number of at least {low}, got {value!r}")
-    if progress is None:
-        progress = bool(sys.stderr is not None and hasattr(sys.stderr, "isatty")
-                        and sys.stderr.isatty())
+    progress = progress if progress is not None else Progress(enabled=False)
     try:
         out = prepare_output_dir(out_dir)
     except ValueError as exc:
@@ -442,7 +437,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     fmu_dir = ensure_fmus(fmu_dir, announce=lambda text: print(text, file=sys.stderr))
 
     def bar_factory(description: str):
-        return _CountingBar(description) if progress else None
+        return progress.stage(description, unit="eval").add_batch
 
     settings = obtain_parameters(controllers, params_files=params_files, optimize=optimize,
                                  optimize_cycles=optimize_cycles, popsize=popsize,
@@ -450,12 +445,11 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
                                  progress_factory=bar_factory)
     tasks = [CosimTask(c, int(cycles), tuple(sorted(settings[c].parameters.items())),
                        str(Path(fmu_dir).resolve())) for c in controllers]
-    callback, close = tqdm_progress(len(tasks), "co-simulations", enabled=progress)
-    try:
-        outcomes = executor.map(run_cosim_task, tasks, progress=callback,
-                                description="study co-simulation")
-    finally:
-        close()
+    cosimulating = progress.stage(f"co-simulating {cycles} cycles per controller",
+                                  total=len(tasks), unit="run")
+    outcomes = executor.map(run_cosim_task, tasks, progress=cosimulating,
+                            description="study co-simulation")
+    progress.stage("writing the tables and figures")
     results = dict(zip(controllers, outcomes))
     limit = 1.0 - make_params(MUSCLE).f_min
     plateaus = {c: fatigue_plateau(results[c]["cycles"]["fatigue"], limit=limit)
@@ -485,9 +479,6 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
 
 
 def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
-    from dropfoot._version import __version__
-    from dropfoot.fmi.build import source_commit
-    from dropfoot.io.outputs import _json_safe
 
     info = {
         "cycles": options["cycles"],
@@ -513,22 +504,6 @@ def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
                     encoding="utf-8")
     return path
 
-
-class _CountingBar:
-    """An open-ended tqdm counter fed by the optimiser's per-batch ``(done, total)`` calls."""
-
-    def __init__(self, description: str):
-        from tqdm import tqdm
-
-        self.bar = tqdm(desc=description, unit="eval", file=sys.stderr)
-        self.last = 0
-
-    def __call__(self, done: int, total: int) -> None:
-        self.bar.update(done - self.last if done >= self.last else done)
-        self.last = done if done < total else 0
-
-    def close(self) -> None:
-        self.bar.close()
 
 
 # ---------------------------------------------------------------------------------- figures

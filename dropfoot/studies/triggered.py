@@ -10,9 +10,14 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import pandas as pd
 
+from cosim.master import Master
+from dropfoot.control.laws import CONTROLLER_LAWS
 from dropfoot.errors import ExperimentError
 from dropfoot.fmi.library import resolve_controller
-from dropfoot.sim.metrics import tracking_accuracy
+from dropfoot.model.gait import reference_angle
+from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.sim.metrics import count_violations, reference_column, tracking_accuracy
+from dropfoot.sim.reference import PlantControl, simulate_plant
 from dropfoot.studies.probe import (
     PlantState,
     ProbeSettings,
@@ -20,6 +25,7 @@ from dropfoot.studies.probe import (
     plant_namespaces,
     rest_state,
 )
+from dropfoot.system.orthosis import controller_multiple, orthosis_system
 
 __all__ = ["MAX_ATTEMPTS", "ExperimentSettings", "TriggeredRun", "drop_time", "estimate_run_time",
            "triggered_cycle_metrics", "run_triggered"]
@@ -65,7 +71,6 @@ class ExperimentSettings:
 
 
 def _gait_params(settings: ExperimentSettings):
-    from dropfoot.model.parameters import GAIT, make_params
 
     return make_params(GAIT, settings.gait_parameters())
 
@@ -77,7 +82,6 @@ def drop_time(theta_from: float, theta_to: float,
     ``theta_from`` (at rest) to ``theta_to`` [rad], on the monolithic reference at a 10 ms
     resolution (an estimate); 0 when it is already there, ``inf`` when it does not get there
     within ``horizon`` s."""
-    from dropfoot.sim.reference import PlantControl, simulate_plant
 
     if theta_from <= theta_to:
         return 0.0
@@ -106,7 +110,6 @@ def estimate_run_time(settings: ExperimentSettings, start: PlantState) -> float:
     ExperimentError
         When the foot at rest hangs above the trigger angle: no cycle would ever start.
     """
-    from dropfoot.model.gait import reference_angle
 
     g = _gait_params(settings)
     rest = rest_state(settings.plant)
@@ -154,7 +157,6 @@ def triggered_cycle_metrics(df: pd.DataFrame, gait_params: Any,
         ``peak_pressure_kPa``, ``violations`` (eq. 18). A cycle without the row at which its
         swing ends is not completed.
     """
-    from dropfoot.sim.metrics import count_violations, reference_column
 
     T = gait_params.cycle_period
     t = df["time"].to_numpy()
@@ -239,10 +241,6 @@ def run_triggered(fmu_dir: Path | str, settings: ExperimentSettings, start: Plan
     ExperimentError
         No trigger possible, or fewer cycles than asked after :data:`MAX_ATTEMPTS` runs.
     """
-    from cosim.master import Master
-    from dropfoot.control.laws import CONTROLLER_LAWS
-    from dropfoot.model.parameters import make_params
-    from dropfoot.system.orthosis import controller_multiple, orthosis_system
 
     g = _gait_params(settings)
     law = CONTROLLER_LAWS[settings.controller]

@@ -24,6 +24,7 @@ import pandas as pd
 
 from dropfoot.model.parameters import CONTROLLERS, GAIT, make_params, tuned
 from dropfoot.sim.evaluation import evaluate
+from dropfoot.system.scenario import Scenario
 
 __all__ = ["TUNED", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
            "OptimizationResult", "optimize", "hybrid_starts", "STUDY_OPTIMA"]
@@ -57,18 +58,22 @@ TABLE5 = {"x": ("t_pc", (0.0, 0.2, 0.4, 0.6)), "y": ("t_pr", (0.2, 0.4, 0.6, 0.8
 
 @dataclass(frozen=True)
 class Task:
-    """One evaluation: picklable, so that any executor can run it."""
+    """One evaluation: a scenario (picklable, so that any executor can run it)."""
 
-    controller: str
-    cycles: int
-    parameters: tuple[tuple[str, float], ...]
-    gait: tuple[tuple[str, float], ...] = ()
+    scenario: Scenario
+
+    @classmethod
+    def of(cls, controller: str, cycles: int, parameters: Mapping[str, float],
+           gait: Mapping[str, float] | None = None) -> "Task":
+        """The task of ``controller`` with ``parameters`` (and gait overrides) over
+        ``cycles``."""
+        overrides = {"controller": dict(parameters), **({"gait": dict(gait)} if gait else {})}
+        return cls(Scenario(controller, overrides, cycles))
 
 
 def evaluate_task(task: Task) -> dict[str, float]:
     """Run one task on the monolithic reference: mean J, its terms and mean accuracy."""
-    result = evaluate(task.controller, task.cycles, controller_params=dict(task.parameters),
-                      gait=dict(task.gait) or None)
+    result = evaluate(task.scenario)
     cycles = result.cycles
     return {"J": result.J, "J_tracking": float(cycles["J_tracking"].mean()),
             "J_fatigue": float(cycles["J_fatigue"].mean()),
@@ -108,7 +113,7 @@ def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequenc
             points.append(point)
             if point.get("t_pc", -math.inf) > point.get("t_pr", math.inf):
                 continue  # N/A in Table 5: exhausting before inflating
-            tasks.append(Task(controller, cycles, tuple(sorted(point.items()))))
+            tasks.append(Task.of(controller, cycles, point))
     results = iter(_map(executor, tasks, progress, f"sweep {controller}"))
     rows = []
     for point in points:
@@ -237,7 +242,7 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
         return full
 
     def tasks_of(zs) -> list[Task]:
-        return [Task(controller, cycles, tuple(sorted(params_of(z).items()))) for z in zs]
+        return [Task.of(controller, cycles, params_of(z)) for z in zs]
 
     def batch(zs) -> list[float]:
         counter["n"] += len(zs)

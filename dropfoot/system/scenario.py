@@ -18,9 +18,12 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Callable, Mapping, Sequence
 
-from dropfoot.control.laws import CONTROLLER_NAMES
+from dropfoot.control.laws import CONTROLLER_NAMES, controller_consistency
 from dropfoot.errors import SettingsError
-from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, make_params
+from dropfoot.model.backend import MATH
+from dropfoot.model.gait_environment import gait_consistency
+from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, ParameterError, make_params
+from dropfoot.model.subsystems import SUBSYSTEMS
 
 __all__ = ["Scenario", "COMPONENTS", "CONTROLLER_NAMES", "parse_assignments",
            "validate_parameters"]
@@ -69,7 +72,6 @@ def parse_assignments(items: Sequence[str]) -> dict[str, dict[str, float]]:
 
 def _table_problems(component: str, table, values: Mapping[str, float],
                     consistency: Callable[[Any], list[str]] | None = None) -> list[str]:
-    from dropfoot.model.parameters import ParameterError
 
     try:
         params = make_params(table, values)
@@ -97,11 +99,6 @@ def validate_parameters(parameters: Mapping[str, Mapping[str, float]],
         component; also for the periodic-gait requirement (``gait.triggered = 0``) and for
         ``controller.cycle_period``/``t_swing``, which are the gait's.
     """
-    from dropfoot.control.laws import controller_consistency
-    from dropfoot.model.backend import MATH
-    from dropfoot.model.gait_environment import gait_consistency
-    from dropfoot.model.parameters import ParameterError
-    from dropfoot.model.subsystems import SUBSYSTEMS
 
     tables = {"gait": (GAIT, gait_consistency)}
     for name in ("muscle", "pam_valve", "ankle"):  # the checks the FMUs make at initialisation
@@ -174,6 +171,19 @@ class Scenario:
         object.__setattr__(self, "parameters", _frozen(self.parameters))
         validate_parameters(self.overrides(), self.controller_name)
 
+    def _key(self) -> tuple:
+        items = tuple(sorted((c, tuple(sorted(v.items()))) for c, v in self.parameters.items()))
+        return (self.controller, items, self.cycles)
+
+    def __hash__(self) -> int:  # the overrides are read-only mappings, hashed by their items
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        return f"Scenario({self.controller!r}, {self.overrides()!r}, cycles={self.cycles})"
+
+    def __reduce__(self):  # picklable (for the executors' worker processes), re-validated
+        return (type(self), (self.controller, self.overrides(), self.cycles))
+
     # ---------------------------------------------------------------------------- views
     @property
     def controller_name(self) -> str | None:
@@ -188,6 +198,15 @@ class Scenario:
     def overrides(self) -> dict[str, dict[str, float]]:
         """The overrides as plain nested dicts (what the engines and FMU bindings take)."""
         return {c: dict(values) for c, values in self.parameters.items()}
+
+    def component(self, name: str) -> dict[str, float]:
+        """The overrides of one component (empty when none)."""
+        return dict(self.parameters.get(name, {}))
+
+    def plant(self) -> dict[str, dict[str, float]]:
+        """The overrides of the plant subsystems (muscle, pam_valve, ankle) only."""
+        return {c: dict(v) for c, v in self.parameters.items()
+                if c in ("muscle", "pam_valve", "ankle")}
 
     @property
     def gait(self) -> Any:

@@ -248,6 +248,8 @@ def _variable_rules(fmu: _Fmu, contract: Contract | None) -> Found:
 
 def _contract_rules(fmu: _Fmu, contract: Contract) -> Found:
     """The contract as the master sees the FMU (through :func:`cosim.interface.read_interface`)."""
+    # imported here, not at the top: the contracts load fmpy, which registering the validate
+    # command (every dropfoot start) must not pay for
     from cosim.interface import read_interface
     from dropfoot.system.contracts import contract_problems
 

@@ -1,8 +1,8 @@
 """The ``dropfoot`` command line: exit codes, messages for user mistakes, generated output.
 
-Most tests call :func:`dropfoot.cli.app.main` in-process (fast, output through capsys); a few run the
-installed console script as a subprocess, which is what users get (real exit codes, and a real
-traceback on stderr if an exception escapes).
+Most tests call :func:`dropfoot.cli.app.main` in-process (fast, output through capsys); a few run
+the installed console script as a subprocess, which is what users get (real exit codes, and a
+real traceback on stderr if an exception escapes).
 """
 from __future__ import annotations
 
@@ -83,10 +83,13 @@ def test_size_pam_out_of_range_value_names_parameter_and_range(capsys):
     assert_clean_error(rc, err, "'r0'", R0.allowed())
 
 
-@pytest.mark.parametrize("mm", ["-1", "0", "100"])
+@pytest.mark.parametrize("mm", ["-1", "0", "100", "nan"])
 def test_size_pam_out_of_range_r0_mm(capsys, mm):
+    """--r0-mm is checked as every numeric option is, against the table's r0 range in mm."""
     rc, out, err = run(capsys, "size-pam", "--r0-mm", mm)
-    assert_clean_error(rc, err, "'r0'", R0.allowed())
+    allowed = "finite" if mm == "nan" else (f"{R0.lower * 1e3:g} < r0_mm <= "
+                                            f"{R0.upper * 1e3:g}")
+    assert_clean_error(rc, err, "--r0-mm", allowed)
 
 
 def test_size_pam_unknown_parameter_is_named(capsys):
@@ -163,10 +166,11 @@ def test_params_lists_every_parameter_with_its_source(capsys):
         assert set(rows) == {p.name for p in table}, table_name
         for p in table:
             cells = rows[p.name]
-            assert len(cells) == 6, (table_name, p.name, cells)  # no stray '|' in a cell
+            tuned_column = any(q.tunable for q in table)  # "tuned over" in controller tables
+            assert len(cells) == 6 + tuned_column, (table_name, p.name, cells)  # no stray '|'
             assert cells[2] == p.unit
             assert cells[3] == p.allowed()
-            assert cells[5] == p.source, (table_name, p.name)
+            assert cells[-1] == p.source, (table_name, p.name)
             assert float(cells[1]) == pytest.approx(p.default, rel=1e-5)
 
 

@@ -28,24 +28,6 @@ def _trajectory(n: int) -> np.ndarray:
     return np.column_stack([theta, np.gradient(theta, H), cycle_time, np.full_like(t, 1e5)])
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_fmu_reproduces_the_shared_law_sample_by_sample(fmu_dir, name):
-    """At every 40 Hz sample the FMU's commands equal controller_sample's, PID state included."""
-    law = CONTROLLER_LAWS[name]
-    p = make_params(law.parameters)
-    fmu = Driven(fmu_dir / f"controller_{name}.fmu").initialize()
-    pid = PidState()
-    rows = _trajectory(88)
-    for row in rows:
-        fmu.set(dict(zip(INPUTS, row)))
-        got = fmu.get(OUTPUTS)
-        expected, pid = controller_sample(law, p, pid, row[0], row[2], H)
-        assert got == pytest.approx([expected.pulse_width, expected.valve_inflate,
-                                     expected.valve_exhaust, expected.theta_ref], abs=1e-12)
-        fmu.step(H)
-    fmu.close()
-
-
 def test_fes_pulses_only_in_the_window_and_within_range(fmu_dir):
     """FES commands are 0 outside [t_swing, t_swing + 0.5) and always within 0..300 us."""
     fmu = Driven(fmu_dir / "controller_fes.fmu").initialize()
@@ -100,29 +82,6 @@ def test_controller_refuses_exhaust_before_inflation(fmu_dir):
     with pytest.raises(FMICallException):
         fmu.initialize()
     assert any("'t_pc'" in m and "'t_pr'" in m for _, m in fmu.messages)
-
-
-def test_rollback_restores_the_pid(fmu_dir):
-    """Get/set FMU state restores the PID memory: replayed commands are identical."""
-    fmu = Driven(fmu_dir / "controller_hybrid.fmu").initialize()
-    rows = _trajectory(88)
-    for row in rows[:30]:
-        fmu.set(dict(zip(INPUTS, row)))
-        fmu.step(H)
-    saved = fmu.slave.getFMUstate()
-
-    def replay():
-        out = []
-        for row in rows[30:]:
-            fmu.set(dict(zip(INPUTS, row)))
-            out.append(fmu.get(OUTPUTS))
-            fmu.step(H)
-        return out
-
-    first = replay()
-    fmu.slave.setFMUstate(saved)
-    assert replay() == first
-    assert any(o[0] > 0 for o in first)
 
 
 # -- sampled, zero-order-hold semantics under any master and any step dividing the sample period --

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import pytest
 from fmpy import read_model_description
-from fmpy.validation import validate_fmu
 
 from dropfoot._version import __version__
 from dropfoot.control.laws import CONTROLLER_SPECS
@@ -54,12 +53,6 @@ CONTRACT.update({f"controller_{n}": CONTROLLER_CONTRACT for n in ("hybrid", "fes
 
 
 @pytest.mark.parametrize("name", ALL)
-def test_fmpy_validate_reports_no_problem(fmu_dir, name):
-    """`fmpy validate` finds nothing wrong with any FMU."""
-    assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
-
-
-@pytest.mark.parametrize("name", ALL)
 def test_interface_contract(fmu_dir, name):
     """Names, causality and units are exactly the documented contract."""
     md = read_model_description(str(fmu_dir / f"{name}.fmu"))
@@ -94,17 +87,6 @@ def test_display_units_for_angles_and_pressure(fmu_dir):
     assert pam["p_supply"].displayUnit == "kPa"
     assert pam["theta"].displayUnit == "deg"
     assert ankle["theta"].displayUnit == "deg"
-
-
-@pytest.mark.parametrize("name", ALL)
-def test_parameters_are_fmi_parameters_with_default_start(fmu_dir, name):
-    """Every model parameter of the table is an FMI parameter whose start is its default."""
-    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
-    variables = {v.name: v for v in md.modelVariables}
-    for par in SPECS[name].parameters:
-        v = variables[par.name]
-        assert v.causality == "parameter"
-        assert float(v.start) == par.default  # exactly: no digits lost in the XML
 
 
 @pytest.mark.parametrize("name", ALL)

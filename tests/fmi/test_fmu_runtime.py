@@ -1,4 +1,5 @@
-"""The plant FMUs at run time: rollback, many instances, bad parameters, accuracy, reference."""
+"""The plant FMUs at run time: many instances, bad parameters, substep accuracy, feedthrough
+(rollback, non-finite inputs and parity with the reference: tests/fmi/test_standard_harness.py)."""
 from __future__ import annotations
 
 import math
@@ -22,24 +23,6 @@ def _io(name):
 
 def _states(name):
     return ["state." + s.name for s in SUBSYSTEMS[name].states]
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_rollback_restores_all_internal_state(fmu_dir, name):
-    """Get FMU state, step on, set it back: the replay reproduces outputs and states exactly."""
-    inputs, outputs = _io(name)
-    t, u = scenario(name, 2.0, 0.01)
-    fmu = Driven(fmu_dir / f"{name}.fmu").initialize()
-    fmu.run(u[:100], inputs, outputs, 0.01)
-    saved = fmu.slave.getFMUstate()
-    saved_time = fmu.time
-    first = fmu.run(u[100:], inputs, outputs + _states(name), 0.01)
-    fmu.slave.setFMUstate(saved)
-    fmu.time = saved_time
-    replay = fmu.run(u[100:], inputs, outputs + _states(name), 0.01)
-    assert np.ptp(first[:, 0]) > 0, "scenario must move the first output"
-    np.testing.assert_array_equal(first, replay)
-    fmu.close()
 
 
 def test_all_fmus_two_instances_each_in_one_process(fmu_dir):
@@ -116,21 +99,6 @@ def test_halving_the_substep_changes_outputs_by_less_than_0_1_percent(fmu_dir, n
         assert change < 1e-3, f"{name}.{out}: {change:.2e}"
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_fmu_matches_monolithic_reference_subsystem(fmu_dir, name):
-    """Each FMU agrees with the reference's matching subsystem under the same held inputs."""
-    inputs, outputs = _io(name)
-    h = 1e-3 if name == "pam_valve" else 5e-3
-    t, u = scenario(name, 2.5, h)
-    got = Driven(fmu_dir / f"{name}.fmu").initialize().run(u, inputs, outputs, h)
-    ref = simulate_subsystem(SUBSYSTEMS[name], t, u)
-    for j, out in enumerate(outputs):
-        expected = ref[f"{name}.{out}"]
-        scale = max(np.abs(expected).max(), 1e-12)
-        err = np.abs(got[:, j] - expected).max() / scale
-        assert err < 2e-4, f"{name}.{out}: relative error {err:.2e}"
-
-
 def test_outputs_follow_inputs_without_a_step(fmu_dir):
     """Direct feedthrough: PAM strain reflects a new theta as soon as it is set (no stale output)."""
     from dropfoot.model.backend import MATH
@@ -142,19 +110,6 @@ def test_outputs_follow_inputs_without_a_step(fmu_dir):
     for theta in (-0.3, 0.0, 0.08):
         fmu.set({"theta": theta})
         assert fmu.get(["strain"])[0] == pytest.approx(strain(theta, p, MATH), rel=1e-14)
-    fmu.close()
-
-
-@pytest.mark.parametrize("name", NAMES)
-def test_non_finite_input_discards_the_step_and_says_why(fmu_dir, name):
-    """A NaN input is never integrated: fmi2DoStep returns fmi2Discard and the log names it."""
-    inputs, _ = _io(name)
-    fmu = Driven(fmu_dir / f"{name}.fmu").initialize()
-    fmu.set({inputs[-1]: math.nan})
-    with pytest.raises(FMICallException) as info:
-        fmu.step(0.01)
-    assert info.value.status == 2  # fmi2Discard
-    assert any(f"'{inputs[-1]}'" in m and "not finite" in m for _, m in fmu.messages)
     fmu.close()
 
 

@@ -23,13 +23,14 @@ from dropfoot.sim.evaluation import evaluate
 from dropfoot.studies.executor import LocalExecutor
 from dropfoot.studies.plateau import fatigue_plateau, fitted_change
 from dropfoot.studies.tuning import STUDY_OPTIMA
+from dropfoot.system.scenario import Scenario
 
 CYCLES = 60
 """The paper's horizon (Figs. 8-9)."""
 
 
 def _run(controller: str):
-    return evaluate(controller, CYCLES, controller_params=STUDY_OPTIMA[controller]).cycles
+    return evaluate(Scenario(controller, {"controller": STUDY_OPTIMA[controller]}, CYCLES)).cycles
 
 
 @pytest.fixture(scope="module")

@@ -383,11 +383,33 @@ def test_ensure_fmus_builds_only_when_missing_or_stale(fmu_dir, tmp_path, monkey
     assert calls == []  # all present, stamped with this checkout's commit
     (copy / "gait.fmu").unlink()
     library.ensure_fmus(copy)
-    assert calls == [copy]
+    assert len(calls) == 1  # built into a staging sibling, removed afterwards
+    assert calls[0].parent == copy.parent and calls[0].name.startswith(".fmus.build-")
+    assert not calls[0].exists()
     shutil.copyfile(fmu_dir / "gait.fmu", copy / "gait.fmu")
     monkeypatch.setattr(build, "source_commit", lambda: "0" * 40)
     library.ensure_fmus(copy)
-    assert calls == [copy, copy]
+    assert len(calls) == 2
+
+
+def test_an_interrupted_automatic_build_leaves_the_folder_as_it_was(fmu_dir, tmp_path,
+                                                                    monkeypatch):
+    from dropfoot.fmi import build
+
+    copy = tmp_path / "fmus"
+    copy.mkdir()
+    shutil.copyfile(fmu_dir / "gait.fmu", copy / "gait.fmu")
+    before = {p.name: p.read_bytes() for p in copy.iterdir()}
+
+    def interrupted(out):
+        (Path(out) / "muscle.fmu").write_bytes(b"half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(build, "build_all", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        library.ensure_fmus(copy)
+    assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
+    assert [p.name for p in tmp_path.iterdir()] == ["fmus"]  # no staging folder left
 
 
 def test_fmu_build_commit_reads_the_stamp(fmu_dir, tmp_path):

@@ -9,10 +9,10 @@ import pandas as pd
 import pytest
 
 import dropfoot.studies.cohort as co
-from dropfoot.studies import population
 from dropfoot.cli.cohort import add_cohort_parser
 from dropfoot.model.parameters import ALL_TABLES
 from dropfoot.sim.reference import plant_params
+from dropfoot.studies import population
 from dropfoot.studies.executor import LocalExecutor, SerialExecutor
 
 CONTROLLERS = ("fes", "hybrid")

@@ -39,7 +39,7 @@ def test_optimizer_finds_the_brute_force_optimum(executor):
     """PAM with t_pc fixed at 0.6 s: the optimiser's t_pr does at least as well as the best
     point of a fine grid (within 0.5 %), and lies near it."""
     grid_t = np.linspace(0.6, 1.1, 26)
-    tasks = [Task("pam", 1, (("t_pc", 0.6), ("t_pr", float(t)))) for t in grid_t]
+    tasks = [Task.of("pam", 1, {"t_pc": 0.6, "t_pr": float(t)}) for t in grid_t]
     J = np.array([r["J"] for r in executor.map(evaluate_task, tasks)])
     best = int(np.argmin(J))
     result = optimize("pam", 1, executor=executor, fixed={"t_pc": 0.6}, popsize=5, maxiter=6)
@@ -63,11 +63,11 @@ def test_hybrid_law_contains_the_single_actuator_laws(executor):
     fes = {"kp": 800.0, "ki": 7.0, "kd": 300.0}
     pam = {"t_pc": 0.75, "t_pr": 0.95}
     no_inflation, no_stimulation, both = hybrid_starts(fes, pam)
-    tasks = [Task("fes", 1, tuple(sorted(fes.items()))),
-             Task("hybrid", 1, tuple(sorted(no_inflation.items()))),
-             Task("pam", 1, tuple(sorted(pam.items()))),
-             Task("hybrid", 1, tuple(sorted(no_stimulation.items()))),
-             Task("hybrid", 1, tuple(sorted(both.items())))]
+    tasks = [Task.of("fes", 1, fes),
+             Task.of("hybrid", 1, no_inflation),
+             Task.of("pam", 1, pam),
+             Task.of("hybrid", 1, no_stimulation),
+             Task.of("hybrid", 1, both)]
     J_fes, J_h_fes, J_pam, J_h_pam, J_both = [r["J"] for r in executor.map(evaluate_task, tasks)]
     assert J_h_fes == pytest.approx(J_fes, rel=1e-9)
     assert J_h_pam == pytest.approx(J_pam, rel=1e-9)
@@ -77,7 +77,7 @@ def test_hybrid_law_contains_the_single_actuator_laws(executor):
 def test_optimizer_never_ends_worse_than_a_start(executor):
     """Starts are members of the first population and the best member is kept."""
     start = {"t_pc": 0.75, "t_pr": 0.95}
-    J_start = evaluate_task(Task("pam", 1, tuple(sorted(start.items()))))["J"]
+    J_start = evaluate_task(Task.of("pam", 1, start))["J"]
     result = optimize("pam", 1, executor=executor, starts=[start], popsize=2, maxiter=1)
     assert result.J <= J_start * (1 + 1e-12)
 
@@ -85,7 +85,7 @@ def test_optimizer_never_ends_worse_than_a_start(executor):
 def test_a_start_with_t_pc_fixed_keeps_its_t_pr(executor):
     """With t_pc fixed, a start's t_pr is measured from that t_pc: the start's J is kept."""
     start = {"t_pc": 0.7, "t_pr": 0.9}
-    J_start = evaluate_task(Task("pam", 1, tuple(sorted(start.items()))))["J"]
+    J_start = evaluate_task(Task.of("pam", 1, start))["J"]
     result = optimize("pam", 1, executor=executor, starts=[start], fixed={"t_pc": 0.7},
                       popsize=3, maxiter=0)
     assert result.J <= J_start * (1 + 1e-12)
