@@ -1,2 +1,2 @@
-"""The project version: the one place it is written (pyproject reads it, the FMU build stamps it)."""
+"""The project version, written in this one place (pyproject reads it, the FMU build stamps it)."""
 __version__ = "0.1.0"

@@ -62,21 +62,23 @@ class FmuSource:
     name: str
     script: str
     subsystem: str
-    """``module:attribute`` of the :class:`~dropfoot.model.subsystems.Subsystem` (for the unit table)."""
+    """``module:attribute`` of the :class:`~dropfoot.model.subsystems.Subsystem` (for the unit
+    table)."""
     role: str | None = None
     """``None`` for an FMU that fills no slot of the system (test FMUs)."""
 
 
 PLANT_FMUS: tuple[FmuSource, ...] = (
-    FmuSource("muscle", "muscle/dropfoot_muscle_fmu.py", "dropfoot.model.subsystems:MUSCLE_SUBSYSTEM",
-              "muscle"),
+    FmuSource("muscle", "muscle/dropfoot_muscle_fmu.py",
+              "dropfoot.model.subsystems:MUSCLE_SUBSYSTEM", "muscle"),
     FmuSource("pam_valve", "pam_valve/dropfoot_pam_valve_fmu.py",
               "dropfoot.model.subsystems:PAM_VALVE_SUBSYSTEM", "pam_valve"),
     FmuSource("ankle", "ankle/dropfoot_ankle_fmu.py", "dropfoot.model.subsystems:ANKLE_SUBSYSTEM",
               "ankle"),
 )
 ENVIRONMENT_FMUS: tuple[FmuSource, ...] = (
-    FmuSource("gait", "gait/dropfoot_gait_fmu.py", "dropfoot.model.gait_environment:GAIT_SPEC", "gait"),
+    FmuSource("gait", "gait/dropfoot_gait_fmu.py", "dropfoot.model.gait_environment:GAIT_SPEC",
+              "gait"),
 )
 CONTROLLER_FMUS: tuple[FmuSource, ...] = tuple(
     FmuSource(f"controller_{n}", f"controller/dropfoot_controller_{n}_fmu.py",
@@ -94,7 +96,8 @@ def code_hash() -> str:
     digest = hashlib.sha256()
     for root in (PACKAGE_DIR, project_root_fmus()):
         for path in sorted(root.rglob("*")):
-            if path.is_file() and path.suffix in {".py", ".csv"} and "__pycache__" not in path.parts:
+            bundled = path.suffix in {".py", ".csv"} and "__pycache__" not in path.parts
+            if path.is_file() and bundled:
                 digest.update(str(path.relative_to(root.parent)).encode())
                 digest.update(path.read_bytes())
     return digest.hexdigest()[:12]
@@ -161,8 +164,8 @@ def default_experiment(subsystem) -> dict[str, float]:
 
 FMU_RUNTIME_PACKAGES: tuple[str, ...] = ("numpy",)
 """Distributions the code bundled in an FMU imports at run time (``dropfoot.model.backend`` and
-``dropfoot.model.gait`` import numpy); tests/system/test_validate.py runs every FMU's bundled code alone and
-checks that it imports nothing else."""
+``dropfoot.model.gait`` import numpy); tests/system/test_validate.py runs every FMU's bundled
+code alone and checks that it imports nothing else."""
 
 REQUIREMENTS_FILE = "requirements.txt"
 """Name pythonfmu's ``deploy`` looks for in ``resources/``."""

@@ -1,8 +1,8 @@
 """Monolithic reference simulator: the coupled plant as one ODE, solved by scipy at tight tolerance.
 
-It evaluates the same :mod:`dropfoot.model.subsystems` (hence the same equations) as the FMUs but with
-every state in a single ``solve_ivp`` call, so there is no co-simulation coupling error: it is the
-ground truth for the tests. Two entry points:
+It evaluates the same :mod:`dropfoot.model.subsystems` (hence the same equations) as the FMUs but
+with every state in a single ``solve_ivp`` call, so there is no co-simulation coupling error: it is
+the ground truth for the tests. Two entry points:
 
 * :func:`simulate_subsystem` drives one subsystem with inputs held piecewise constant over a time
   grid, exactly the inputs a co-simulation master gives an FMU;
@@ -92,7 +92,7 @@ def simulate_subsystem(subsystem: Subsystem, times: np.ndarray, inputs: np.ndarr
     states[0] = x
     for k in range(len(times) - 1):
         u = [float(v) for v in inputs[k]]
-        x = _solve(lambda t, y: subsystem.derivatives(list(y), u, p, MATH), times[k],
+        x = _solve(lambda t, y, u=u: subsystem.derivatives(list(y), u, p, MATH), times[k],
                    times[k + 1], x, rtol, atol, method)
         outs[k + 1] = subsystem.output(list(x), u, p, MATH)
         states[k + 1] = x

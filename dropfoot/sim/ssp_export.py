@@ -55,7 +55,7 @@ def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int
 
     Raises
     ------
-    dropfoot.errors.SettingsError, dropfoot.model.parameters.ParameterError, cosim.errors.WiringError
+    dropfoot.errors.SettingsError, dropfoot.errors.ParameterError, cosim.errors.WiringError
         Bad settings, parameters or controller FMU, before anything is written.
     """
 

@@ -3,10 +3,11 @@
 ``dropfoot cohort --n 100`` samples ``n`` virtual patients from the distributions of
 :data:`DISTRIBUTIONS` (fatigue constants, recruitment curve, passive stiffness, foot mass and
 inertia), scores every patient with every controller on the fast monolithic reference (the
-run and per-cycle table of :func:`dropfoot.sim.evaluation.evaluate` with ``engine="reference"``)
-through a :mod:`dropfoot.studies.executor` executor, and reports per controller the distribution (mean, sd,
-5/50/95th percentiles) of the tracking accuracy of eq. (23), the cost J of eq. (20) and the
-fatigue ``1 - fitness``: the question a clinician asks before a trial.
+run and per-cycle table of :func:`dropfoot.sim.evaluation.evaluate` with
+``engine="reference"``) through a :mod:`dropfoot.studies.executor` executor, and reports per
+controller the distribution (mean, sd, 5/50/95th percentiles) of the tracking accuracy of eq.
+(23), the cost J of eq. (20) and the fatigue ``1 - fitness``: the question a clinician asks
+before a trial.
 
 Sampling
     Patient ``i`` draws one standard normal per distribution, in the order of
@@ -209,7 +210,8 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
     dict
         ``J`` (mean per cycle, eq. 20) and its terms, ``accuracy_mean``/``_first``/``_last``
         (eq. 23, %), ``fatigue_final`` (``1 - fitness`` at the end of the last cycle),
-        ``fatigue_fixed_point`` (:func:`~dropfoot.model.fatigue.fatigue_fixed_point` of the last cycle) and
+        ``fatigue_fixed_point`` (:func:`~dropfoot.model.fatigue.fatigue_fixed_point` of the last
+        cycle) and
         ``violations`` (eq. 18).
     """
 

@@ -14,8 +14,9 @@ one *session* through the FMU co-simulation, as the participants of the paper di
 
 Carry-over between the phases (the choice, and why)
     The phases are three co-simulations of the same plant FMUs (the probe wires the plant
-    alone, :func:`dropfoot.system.plant.plant_system`, with the commands as the master's inputs; the run
-    is :func:`dropfoot.system.orthosis.orthosis_system`). Each phase starts from the state the previous
+    alone, :func:`dropfoot.system.plant.plant_system`, with the commands as the master's
+    inputs; the run is :func:`dropfoot.system.orthosis.orthosis_system`). Each phase starts
+    from the state the previous
     one ended in, passed through the FMUs' start parameters: ``muscle.fitness_start`` (the
     fatigue state f_it of eq. 1), ``ankle.theta_start``, ``ankle.theta_dot_start`` and
     ``pam_valve.pressure_start``. So the post probe sees the fatigued muscle exactly as the run

@@ -2,8 +2,8 @@
 
 A role is a slot of the system (:mod:`dropfoot.system.orthosis`): ``controller``, ``muscle``,
 ``pam_valve``, ``ankle`` or ``gait``. Its :class:`Contract`, derived from the project's own specs
-(:mod:`dropfoot.model.subsystems`, :mod:`dropfoot.model.gait_environment`, :mod:`dropfoot.control.laws`), has two
-tiers:
+(:mod:`dropfoot.model.subsystems`, :mod:`dropfoot.model.gait_environment`,
+:mod:`dropfoot.control.laws`), has two tiers:
 
 * ``required``: the inputs and outputs the wiring connects, and the parameters the system binds
   by name (the gait timing, ``cycle_period`` and ``t_swing``, shared by the gait environment and

@@ -10,8 +10,8 @@ All are Real. A unit that the FMU does not declare is accepted (many tools omit 
 declared unit must be the contract's. Parameters our controllers also have (``kp``, ...,
 ``sample_period``) are optional, but an FMU that has one must declare it a Real parameter in
 our unit, because ``--set controller.NAME=VALUE`` writes SI values. The contract itself lives
-with the other roles' in :mod:`dropfoot.system.contracts`; ``dropfoot validate --as controller`` checks it
-together with the FMI rules.
+with the other roles' in :mod:`dropfoot.system.contracts`; ``dropfoot validate --as
+controller`` checks it together with the FMI rules.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""FMU script of the pneumatic artificial muscle with its two valves (built by ``dropfoot build``)."""
+"""FMU script of the pneumatic artificial muscle and its two valves (``dropfoot build``)."""
 from dropfoot.fmi.slave import SubsystemSlave, pin_script_namespace
 from dropfoot.model.subsystems import PAM_VALVE_SUBSYSTEM
 
