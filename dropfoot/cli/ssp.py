@@ -33,13 +33,14 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from dropfoot.errors import SettingsError
     from dropfoot.model.parameters import ParameterError
     from dropfoot.sim.ssp_export import export_orthosis_ssp
+    from dropfoot.system.scenario import Scenario
     from dropfoot.system.scenario import parse_assignments as parse_settings
 
     if not str(args.out).lower().endswith(".ssp"):
         raise UserError(f"--out must name an .ssp file, got '{args.out}'")
     try:
-        path = export_orthosis_ssp(args.out, args.controller, args.cycles, args.base_step,
-                                   parse_settings(args.set), args.fmu_dir)
+        scenario = Scenario(args.controller, parse_settings(args.set), args.cycles)
+        path = export_orthosis_ssp(args.out, scenario, args.base_step, args.fmu_dir)
     except (SettingsError, ParameterError, WiringError, ValueError) as exc:
         raise UserError(one_line(exc)) from None
     except OSError as exc:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Callable
 
 from cosim.master import Master
 from cosim.results import write_csv
@@ -26,30 +26,27 @@ from dropfoot.errors import SettingsError
 from dropfoot.fmi.library import ensure_fmus
 from dropfoot.io.outputs import TIMESERIES_CSV, prepare_output_dir
 from dropfoot.sim.cosimulation import SimulationSettings, check_settings, prepare_run
+from dropfoot.system.scenario import Scenario
 
 __all__ = ["export_orthosis_ssp", "run_ssp"]
 
 
-def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int = 2,
+def export_orthosis_ssp(out: Path | str, scenario: Scenario,
                         base_step: float | None = None,
-                        parameters: Mapping[str, Mapping[str, float]] | None = None,
                         fmu_dir: Path | str = "build/fmus") -> Path:
-    """Write the orthosis with ``controller`` as an ``.ssp`` archive.
+    """Write the orthosis of ``scenario`` as an ``.ssp`` archive.
 
     Parameters
     ----------
     out
         The archive to write (``.ssp``).
-    controller
-        ``hybrid``, ``fes``, ``pam``, ``none`` or the path of any controller FMU.
-    cycles
-        Gait cycles in the default experiment (``stopTime = cycles * cycle_period``).
+    scenario
+        The controller (ours or any controller FMU), the parameter overrides (written as
+        parameter bindings) and the gait cycles of the default experiment (``stopTime = cycles
+        * cycle_period``).
     base_step
         The fixed macro step [s]; must divide the controller's sample period (default: that of
         ``dropfoot simulate``, :class:`dropfoot.sim.cosimulation.SimulationSettings`).
-    parameters
-        ``{component: {parameter: value}}`` overrides (as ``dropfoot simulate --set``),
-        written as parameter bindings.
     fmu_dir
         Folder of the FMUs (built there when missing or stale).
 
@@ -61,9 +58,8 @@ def export_orthosis_ssp(out: Path | str, controller: str = "hybrid", cycles: int
 
     if base_step is None:
         base_step = SimulationSettings.base_step
-    settings = SimulationSettings(controller, cycles, base_step=base_step,
-                                  record_interval=base_step,
-                                  parameters={k: dict(v) for k, v in (parameters or {}).items()})
+    settings = SimulationSettings.from_scenario(scenario, base_step=base_step,
+                                                record_interval=base_step)
     check_settings(settings)  # before a build
     fmu_dir = ensure_fmus(fmu_dir, announce=lambda text: print(text, file=sys.stderr))
     run = prepare_run(settings, fmu_dir)  # the checks of 'dropfoot simulate'

@@ -59,6 +59,7 @@ from dropfoot.studies.population import (
     patient_overrides,
     sample_cohort,
 )
+from dropfoot.system.scenario import Scenario
 
 __all__ = ["COHORT_CONTROLLERS", "METRICS", "read_params_csv", "controller_parameters",
            "CohortTask", "evaluate_patient", "run_cohort", "summarize", "boxplots",
@@ -181,26 +182,20 @@ def controller_parameters(controllers: Sequence[str],
 # --------------------------------------------------------------------------------------------
 # Evaluation
 # --------------------------------------------------------------------------------------------
-Frozen = tuple[tuple[str, float], ...]
 
 
 @dataclass(frozen=True)
 class CohortTask:
-    """One patient under one controller: picklable, for any executor."""
+    """One patient under one controller: its number and the scenario (picklable, for any
+    executor)."""
 
     patient: int
-    controller: str
-    cycles: int
-    plant: tuple[tuple[str, Frozen], ...]
-    controller_params: Frozen
+    scenario: Scenario
 
-
-def _freeze(mapping: Mapping[str, float]) -> Frozen:
-    return tuple(sorted((k, float(v)) for k, v in mapping.items()))
 
 
 def evaluate_patient(task: CohortTask) -> dict[str, float]:
-    """Score one task on the monolithic reference (periodic gait, ``task.cycles`` cycles).
+    """Score one task on the monolithic reference (periodic gait, the scenario's cycles).
 
     The same run and per-cycle table as :func:`dropfoot.sim.evaluation.evaluate` with
     ``engine="reference"``, keeping the time series for the fatigue fixed point.
@@ -215,9 +210,10 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
         ``violations`` (eq. 18).
     """
 
-    plant = {component: dict(values) for component, values in task.plant}
-    result = reference_closed_loop(task.controller, task.cycles, plant=plant,
-                                   controller_params=dict(task.controller_params))
+    scenario = task.scenario
+    plant = scenario.plant()
+    result = reference_closed_loop(scenario.controller, scenario.cycles, plant=plant,
+                                   controller_params=scenario.component("controller"))
     df = reference_table(result)
     cycles = cycle_metrics(df, make_params(GAIT))
     last = cycle_segments(df)[-1][1]
@@ -291,19 +287,20 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
     tasks = []
     for _, row in patients.iterrows():
         plant = patient_overrides({k: float(row[k]) for k in names})
-        frozen_plant = tuple(sorted((c, _freeze(v)) for c, v in plant.items()))
         for controller in controllers:
-            tasks.append(CohortTask(int(row["patient"]), controller, int(cycles), frozen_plant,
-                                    _freeze(chosen[controller])))
+            scenario = Scenario(controller, {**plant, "controller": chosen[controller]},
+                                int(cycles))
+            tasks.append(CohortTask(int(row["patient"]), scenario))
     executor = executor if executor is not None else SerialExecutor()
     metrics = executor.map(evaluate_patient, tasks, progress=progress, description="cohort")
     rows = []
     for task, values in zip(tasks, metrics):
         patient = patients.iloc[task.patient]
         rows.append({"patient": task.patient, "seed": patient["seed"],
-                     **{k: float(patient[k]) for k in names}, "controller": task.controller,
-                     **values,
-                     **{f"controller.{k}": v for k, v in task.controller_params}})
+                     **{k: float(patient[k]) for k in names},
+                     "controller": task.scenario.controller, **values,
+                     **{f"controller.{k}": v
+                        for k, v in sorted(task.scenario.component("controller").items())}})
     return patients, pd.DataFrame(rows)
 
 

@@ -97,7 +97,7 @@ from dropfoot.studies.plateau import (
     fitted_change,
 )
 from dropfoot.studies.tuning import TUNED, hybrid_starts
-from dropfoot.system.scenario import validate_parameters
+from dropfoot.system.scenario import Scenario, validate_parameters
 
 __all__ = ["STUDY_CONTROLLERS", "PARAMETER_COLUMNS", "STUDY_COLUMNS", "FIGURE_FILES",
            "ControllerSetting", "paper_parameters", "read_optimum_csv", "read_parameter_files",
@@ -304,11 +304,9 @@ _KEPT_COLUMNS = ("time", "gait.cycle_index", "gait.cycle_time", "gait.theta_ref"
 
 @dataclass(frozen=True)
 class CosimTask:
-    """One full FMU co-simulation: picklable, so that any executor can run it."""
+    """One full FMU co-simulation of a scenario: picklable, so that any executor can run it."""
 
-    controller: str
-    cycles: int
-    parameters: tuple[tuple[str, float], ...]
+    scenario: Scenario
     fmu_dir: str
 
 
@@ -316,9 +314,7 @@ def run_cosim_task(task: CosimTask) -> dict[str, Any]:
     """Co-simulate one controller; return its per-cycle table, its last cycle's samples (the
     rows of the last cycle and the row closing it) and its summary."""
 
-    settings = SimulationSettings(task.controller, task.cycles,
-                                  parameters={"controller": dict(task.parameters)})
-    run = run_simulation(settings, task.fmu_dir)
+    run = run_simulation(SimulationSettings.from_scenario(task.scenario), task.fmu_dir)
     segments = cycle_segments(run.timeseries)
     rows = segments[-1][1] if segments else np.arange(0)
     columns = [c for c in _KEPT_COLUMNS if c in run.timeseries.columns]
@@ -443,7 +439,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
                                  optimize_cycles=optimize_cycles, popsize=popsize,
                                  maxiter=maxiter, seed=seed, executor=executor,
                                  progress_factory=bar_factory)
-    tasks = [CosimTask(c, int(cycles), tuple(sorted(settings[c].parameters.items())),
+    tasks = [CosimTask(Scenario(c, {"controller": settings[c].parameters}, int(cycles)),
                        str(Path(fmu_dir).resolve())) for c in controllers]
     cosimulating = progress.stage(f"co-simulating {cycles} cycles per controller",
                                   total=len(tasks), unit="run")

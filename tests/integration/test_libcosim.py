@@ -22,6 +22,7 @@ from cosim.libcosim import LibcosimError, libcosim_available, run_libcosim
 from cosim.master import Master
 from cosim.ssp_archive import open_ssp
 from dropfoot.sim.ssp_export import export_orthosis_ssp
+from dropfoot.system.scenario import Scenario
 
 pytestmark = pytest.mark.skipif(
     not libcosim_available(),
@@ -41,7 +42,8 @@ ONE_STEP_LAG_TOL = np.deg2rad(0.5)
 @pytest.fixture(scope="module")
 def archive(fmu_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("libcosim") / "system.ssp"
-    return export_orthosis_ssp(out, "hybrid", cycles=CYCLES, base_step=1e-3, fmu_dir=fmu_dir)
+    return export_orthosis_ssp(out, Scenario("hybrid", cycles=CYCLES), base_step=1e-3,
+                               fmu_dir=fmu_dir)
 
 
 @pytest.fixture(scope="module")

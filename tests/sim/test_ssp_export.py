@@ -20,6 +20,7 @@ from cosim.ssp import ANNOTATION_NS, NSMAP, Experiment, read_ssd, write_ssd
 from cosim.ssp_archive import SSD_NAME, extract_ssp, open_ssp, write_ssp
 from dropfoot.cli.app import main
 from dropfoot.sim.ssp_export import export_orthosis_ssp
+from dropfoot.system.scenario import Scenario
 
 SCHEMA = Path(fmpy.__file__).parent / "ssp" / "schema" / "SystemStructureDescription.xsd"
 NS = {**NSMAP, **ANNOTATION_NS}
@@ -28,8 +29,8 @@ NS = {**NSMAP, **ANNOTATION_NS}
 @pytest.fixture(scope="module")
 def archive(fmu_dir, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("ssp") / "system.ssp"
-    return export_orthosis_ssp(out, "hybrid", cycles=1, base_step=1e-3,
-                               parameters={"muscle": {"tau_fat": 25.0}}, fmu_dir=fmu_dir)
+    return export_orthosis_ssp(out, Scenario("hybrid", {"muscle": {"tau_fat": 25.0}}, cycles=1),
+                               base_step=1e-3, fmu_dir=fmu_dir)
 
 
 def _ssd_root(archive: Path):
