@@ -361,6 +361,11 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
                                       dependencies=dependencies, starts=starts,
                                       experiment=experiment, role=source.role)
         _rewrite_zip_member(built, "modelDescription.xml", xml)
+        # -- native wrapper hook: pythonfmu's prebuilt linux64 binary crashes C hosts at exit;
+        # put our exit shim in front of it (native/fmi_shim/README.md).
+        from dropfoot.fmi.native_wrapper import install_exit_shim
+        install_exit_shim(built)
+        # -- end of native wrapper hook
         target = out_dir / f"{source.name}.fmu"
         with replaced_atomically(target) as staged:
             shutil.copyfile(built, staged)

@@ -1,6 +1,6 @@
 """``dropfoot fmu-env``: a C host runs our FMUs under the printed environment, and not without.
 
-The host (tests/c_host/fmu_host.c) is compiled with gcc against the FMI 2.0 headers that fmpy
+The host (tests/fmi/c_host/fmu_host.c) is compiled with gcc against the FMI 2.0 headers that fmpy
 ships, and run with a clean environment so nothing of this Python process leaks into it.
 """
 from __future__ import annotations
