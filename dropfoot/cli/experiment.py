@@ -37,7 +37,6 @@ def _settings_from_args(args) -> list:
     from dropfoot.studies.probe import ProbeSettings
     from dropfoot.studies.triggered import ExperimentSettings
     from dropfoot.system.scenario import parse_assignments as parse_settings
-    from dropfoot.system.scenario import validate_parameters
 
     controllers = _controllers_option(args.controllers, EXPERIMENT_CONTROLLERS)
     overrides = parse_settings(args.set)
@@ -48,12 +47,11 @@ def _settings_from_args(args) -> list:
         raise ExperimentError("--set gait.triggered: the experiment always runs triggered "
                               "cycles (triggered = 1)")
     params = controller_parameters(controllers, args.params)
-    for controller in controllers:
-        validate_parameters({**overrides, "controller": params[controller]}, controller)
     probe = ProbeSettings(pulse_width=args.probe_us, duration=args.probe_s)
-    return [ExperimentSettings(c, args.cycles, params[c],
-                               {k: v for k, v in overrides.items() if k != "gait"},
-                               overrides.get("gait", {}), args.base_step, probe)
+    # each session's scenario checks its parameters (every problem, before anything runs)
+    return [ExperimentSettings.of(c, args.cycles, params[c],
+                                  {k: v for k, v in overrides.items() if k != "gait"},
+                                  overrides.get("gait", {}), args.base_step, probe)
             for c in controllers]
 
 

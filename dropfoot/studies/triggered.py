@@ -3,7 +3,7 @@ that start at the trigger (see :mod:`dropfoot.studies.experiments` for the whole
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -26,6 +26,7 @@ from dropfoot.studies.probe import (
     rest_state,
 )
 from dropfoot.system.orthosis import controller_multiple, orthosis_system
+from dropfoot.system.scenario import Scenario
 
 __all__ = ["MAX_ATTEMPTS", "ExperimentSettings", "TriggeredRun", "drop_time", "estimate_run_time",
            "triggered_cycle_metrics", "run_triggered"]
@@ -36,34 +37,56 @@ MAX_ATTEMPTS = 3
 
 @dataclass(frozen=True)
 class ExperimentSettings:
-    """One controller's session.
+    """One controller's session: a scenario walked in triggered cycles, with its probes.
 
     Attributes
     ----------
-    controller
-        ``fes``, ``hybrid``, ``pam`` or ``none`` (the FMU ``controller_<name>.fmu``).
-    cycles
-        Triggered cycles to complete.
-    controller_params
-        The controller's own parameters (Table 3 by default); not ``cycle_period``/``t_swing``.
-    plant
-        ``{"muscle"|"pam_valve"|"ankle": {parameter: value}}`` (a patient); the start
-        parameters are set by the hand-overs.
-    gait
-        Gait parameters; ``triggered`` is always 1.
+    scenario
+        The controller (``fes``, ``hybrid``, ``pam`` or ``none``: the FMU
+        ``controller_<name>.fmu``), the patient (plant overrides; the start parameters are set
+        by the hand-overs), the gait timing and the number of triggered cycles to complete.
+        Validated once, as every run's; the experiment sets ``gait.triggered = 1`` itself.
     base_step
         Macro step [s]; the controller steps every ``sample_period``.
     probe
         The §4.5 probe.
     """
 
-    controller: str
-    cycles: int = 60
-    controller_params: Mapping[str, float] = field(default_factory=dict)
-    plant: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
-    gait: Mapping[str, float] = field(default_factory=dict)
+    scenario: Scenario
     base_step: float = 1e-3
     probe: ProbeSettings = ProbeSettings()
+
+    @classmethod
+    def of(cls, controller: str, cycles: int = 60,
+           controller_params: Mapping[str, float] | None = None,
+           plant: Mapping[str, Mapping[str, float]] | None = None,
+           gait: Mapping[str, float] | None = None, base_step: float = 1e-3,
+           probe: ProbeSettings | None = None) -> "ExperimentSettings":
+        """The session of ``controller`` with these overrides (see :class:`Scenario`)."""
+        overrides = {**{c: dict(v) for c, v in (plant or {}).items()},
+                     "controller": dict(controller_params or {}), "gait": dict(gait or {})}
+        return cls(Scenario(controller, overrides, cycles), base_step, probe or ProbeSettings())
+
+    @property
+    def controller(self) -> str:
+        return self.scenario.controller
+
+    @property
+    def cycles(self) -> int:
+        return self.scenario.cycles
+
+    @property
+    def controller_params(self) -> dict[str, float]:
+        """The controller's own parameters (Table 3 where not overridden)."""
+        return self.scenario.component("controller")
+
+    @property
+    def plant(self) -> dict[str, dict[str, float]]:
+        return self.scenario.plant()
+
+    @property
+    def gait(self) -> dict[str, float]:
+        return self.scenario.component("gait")
 
     def gait_parameters(self) -> dict[str, float]:
         """The gait overrides with ``triggered = 1``."""

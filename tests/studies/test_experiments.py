@@ -24,7 +24,7 @@ def sessions(fmu_dir):
     """Sessions of 3 triggered cycles: FES only, hybrid, and 'none' (no stimulation in the run)
     as the control for the probe."""
     params = controller_parameters(["fes", "hybrid", "none"])
-    return {c: ex.run_session(triggered.ExperimentSettings(c, CYCLES, params[c]), fmu_dir)
+    return {c: ex.run_session(triggered.ExperimentSettings.of(c, CYCLES, params[c]), fmu_dir)
             for c in ("fes", "hybrid", "none")}
 
 
@@ -102,7 +102,7 @@ def test_files_and_columns(sessions, tmp_path):
 def test_short_estimate_is_extended_until_the_cycles_complete(fmu_dir, monkeypatch):
     """A run estimated too short is repeated longer, and the count is checked."""
     monkeypatch.setattr(triggered, "estimate_run_time", lambda settings, start: 1.0)
-    settings = triggered.ExperimentSettings("none", 2)
+    settings = triggered.ExperimentSettings.of("none", 2)
     run = triggered.run_triggered(fmu_dir, settings, probe.rest_state())
     assert run.attempts >= 2
     assert list(run.cycles["cycle"]) == [0, 1]
@@ -110,7 +110,7 @@ def test_short_estimate_is_extended_until_the_cycles_complete(fmu_dir, monkeypat
 
 def test_untriggerable_foot_is_refused():
     """A trigger angle below the foot's resting angle could never start a cycle."""
-    settings = triggered.ExperimentSettings("fes", 2, gait={"trigger_angle": math.radians(-40.0)})
+    settings = triggered.ExperimentSettings.of("fes", 2, gait={"trigger_angle": math.radians(-40.0)})
     with pytest.raises(ExperimentError, match="trigger angle"):
         triggered.estimate_run_time(settings, probe.rest_state())
 
