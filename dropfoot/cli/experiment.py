@@ -15,8 +15,9 @@ from dropfoot.cli.options import (
     output_folder,
     set_command,
 )
+from dropfoot.model.parameters import PULSE_WIDTH_LIMITS_US
 
-PROBE_US = Bounds(0.0, 300.0)
+PROBE_US = Bounds(*PULSE_WIDTH_LIMITS_US)
 """Probe pulse width [us]: the stimulator's range (eq. 18)."""
 
 PROBE_S = Bounds(0.0, 60.0, open_lower=True)
@@ -184,7 +185,7 @@ def add_experiment_parser(subparsers) -> None:
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a gait, muscle, pam_valve or ankle parameter in SI units, "
                         "e.g. gait.pause=1.0 (repeatable)")
-    add_number(p, "--probe-us", PROBE_US, default=300.0, metavar="US",
+    add_number(p, "--probe-us", PROBE_US, default=PULSE_WIDTH_LIMITS_US[1], metavar="US",
                help="probe pulse width (default: 300, §4.5)")
     add_number(p, "--probe-s", PROBE_S, default=1.0, metavar="S",
                help="probe duration in s, a multiple of the base step (default: 1, §4.5)")

@@ -41,6 +41,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from dropfoot.model.parameters import PRESSURE_LIMITS_PA, PULSE_WIDTH_LIMITS_US
+
 __all__ = ["fig7_tracking", "fig8_accuracy", "fig9_fatigue", "actuation", "all_figures",
            "tracking_figure", "actuation_figure", "per_cycle_figure", "HLine", "last_cycles",
            "place_legend", "sweep_heatmap", "new_figure", "save_figure", "FIGURE_FILES",
@@ -368,11 +370,13 @@ def actuation_figure(timeseries: pd.DataFrame, *, label: str = "", count: int = 
     t = window["time"].to_numpy()
     top.plot(t, window["pam_valve.pressure"].to_numpy() / 1e3, color="tab:blue", lw=0.9,
              label="PAM pressure (gauge)")
-    top.axhline(600.0, color="tab:red", ls=":", lw=1.0, label="limit 600 kPa (eq. 18)")
+    p_max = PRESSURE_LIMITS_PA[1] / 1e3
+    top.axhline(p_max, color="tab:red", ls=":", lw=1.0, label=f"limit {p_max:g} kPa (eq. 18)")
     top.set_ylabel("pressure [kPa]")
     bottom.plot(t, window["controller.pulse_width"].to_numpy(), color="tab:orange", lw=0.9,
                 label="FES pulse width")
-    bottom.axhline(300.0, color="tab:red", ls=":", lw=1.0, label="limit 300 µs (eq. 18)")
+    u_max = PULSE_WIDTH_LIMITS_US[1]
+    bottom.axhline(u_max, color="tab:red", ls=":", lw=1.0, label=f"limit {u_max:g} µs (eq. 18)")
     bottom.set_ylabel("pulse width [µs]")
     bottom.set_xlabel("time [s]")
     if shown.size == 0:

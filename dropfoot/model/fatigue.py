@@ -4,7 +4,7 @@ for ever settles to.
 Fatigue's time constants are tens of seconds, so a long walk reaches a periodic steady state in
 which each gait cycle leaves the fitness where it found it. With the stimulation of one cycle
 known (piecewise constant, as a 40 Hz stimulator delivers it), eq. (1) is linear in the fitness on
-each interval (:func:`dropfoot.model.equations.muscle.fatigue_coefficients`) and the cycle is an
+each interval (:func:`dropfoot.model.equations.muscle.fatigue_decay`) and the cycle is an
 affine map whose fixed point is that steady state: a cohort or an experiment can report the
 plateau of Fig. 9 without simulating hundreds of cycles.
 """
@@ -16,7 +16,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from dropfoot.model.backend import MATH
-from dropfoot.model.equations.muscle import fatigue_coefficients, recruitment
+from dropfoot.model.equations.muscle import fatigue_decay, fatigue_drive, recruitment
 from dropfoot.model.parameters import MUSCLE, make_params
 
 __all__ = ["fatigue_fixed_point"]
@@ -54,7 +54,8 @@ def fatigue_fixed_point(durations: Sequence[float], pulse_width_us: Sequence[flo
         raise ValueError("durations and pulse widths must be non-empty and of one length")
     a, b = 1.0, 0.0
     for h, u in zip(spans, pulses):
-        k, g = fatigue_coefficients(recruitment(float(u), p, MATH), p)
+        w = recruitment(float(u), p, MATH)
+        k, g = fatigue_decay(w, p), fatigue_drive(w, p)
         e = math.exp(-k * h)
         a, b = a * e, b * e + g / k * (1.0 - e)
     return float(min(max(1.0 - b / (1.0 - a), 0.0), 1.0 - p.f_min))  # round-off only

@@ -12,7 +12,7 @@ import pandas as pd
 
 from cosim.master import Master
 from dropfoot.errors import ExperimentError
-from dropfoot.model.parameters import PAM_VALVE, make_params
+from dropfoot.model.parameters import PAM_VALVE, PULSE_WIDTH_LIMITS_US, make_params
 from dropfoot.model.statics import pam_static_torque, static_equilibrium
 from dropfoot.model.timegrid import steps_in
 from dropfoot.sim.reference import plant_params
@@ -94,7 +94,7 @@ class ProbeSettings:
     """The fatigue probe: ``rest_before`` s at rest, ``pulse_width`` us for ``duration`` s,
     then ``rest_after`` s at rest; PAM vented, no ground contact (§4.5)."""
 
-    pulse_width: float = 300.0
+    pulse_width: float = PULSE_WIDTH_LIMITS_US[1]
     duration: float = 1.0
     rest_before: float = 2.0
     rest_after: float = 1.0

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from dropfoot.model.equations.muscle import fatigue_coefficients, fatigue_rate, fatigue_steady_state
+from dropfoot.model.equations.muscle import (
+    fatigue_decay,
+    fatigue_drive,
+    fatigue_rate,
+    fatigue_steady_state,
+)
 from dropfoot.model.fatigue import fatigue_fixed_point
 from dropfoot.model.parameters import MUSCLE, make_params
 
@@ -13,7 +18,7 @@ def test_the_linear_form_is_eq_1():
     """``g - k f`` equals eq. (1)'s rate at any fitness and recruitment."""
     p = make_params(MUSCLE)
     for w in (0.0, 0.3, 1.0):
-        k, g = fatigue_coefficients(w, p)
+        k, g = fatigue_decay(w, p), fatigue_drive(w, p)
         for f in (0.2, 0.55, 1.0):
             assert g - k * f == pytest.approx(fatigue_rate(f, w, p), rel=1e-12, abs=1e-15)
         assert fatigue_rate(fatigue_steady_state(w, p), w, p) == pytest.approx(0.0, abs=1e-15)

@@ -22,6 +22,8 @@ __all__ = [
     "recruitment",
     "fatigue_rate",
     "fatigue_steady_state",
+    "fatigue_decay",
+    "fatigue_drive",
     "activation_acceleration",
     "force_length_factor",
     "force_velocity_factor",
@@ -46,25 +48,23 @@ def fatigue_rate(fitness: Any, w: Any, p: Any) -> Any:
     return (p.f_min - fitness) * drive / p.tau_fat + (1.0 - fitness) * (1.0 - drive) / p.tau_rec
 
 
-def fatigue_coefficients(w: Any, p: Any) -> tuple[Any, Any]:
-    """Eq. (1) under constant recruitment ``w`` is linear in the fitness: ``df/dt = g - k f``.
-
-    Returns
-    -------
-    (k, g)
-        ``k = lambda w / tau_fat + (1 - lambda w) / tau_rec`` [1/s] and
-        ``g = f_min lambda w / tau_fat + (1 - lambda w) / tau_rec`` [1/s], the same terms as
-        :func:`fatigue_rate`.
+def fatigue_decay(w: Any, p: Any) -> Any:
+    """Eq. (1) under constant recruitment ``w`` is linear in the fitness,
+    ``df/dt = fatigue_drive(w, p) - fatigue_decay(w, p) * f``: this is the coefficient of ``f``,
+    ``lambda w / tau_fat + (1 - lambda w) / tau_rec`` [1/s] (the terms of :func:`fatigue_rate`).
     """
-    a = p.lambda_f * w / p.tau_fat
-    b = (1.0 - p.lambda_f * w) / p.tau_rec
-    return a + b, p.f_min * a + b
+    return p.lambda_f * w / p.tau_fat + (1.0 - p.lambda_f * w) / p.tau_rec
+
+
+def fatigue_drive(w: Any, p: Any) -> Any:
+    """The constant term of eq. (1)'s linear form (see :func:`fatigue_decay`),
+    ``f_min lambda w / tau_fat + (1 - lambda w) / tau_rec`` [1/s]."""
+    return p.f_min * (p.lambda_f * w / p.tau_fat) + (1.0 - p.lambda_f * w) / p.tau_rec
 
 
 def fatigue_steady_state(w: Any, p: Any) -> Any:
     """Fitness at which eq. (1) is stationary under constant recruitment ``w`` (closed form)."""
-    k, g = fatigue_coefficients(w, p)
-    return g / k
+    return fatigue_drive(w, p) / fatigue_decay(w, p)
 
 
 def activation_acceleration(a: Any, a_rate: Any, w_f: Any, p: Any) -> Any:
