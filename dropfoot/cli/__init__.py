@@ -15,15 +15,35 @@ def interrupted() -> int:
     return 130
 
 
+_swallowed: list[BaseException] = []
+"""Ctrl-Cs that Python could not raise: a KeyboardInterrupt that arrives while the interpreter
+runs a callback (a weakref callback of the import machinery, a finalizer) is "ignored" and
+printed as a traceback through ``sys.unraisablehook``, and the program goes on."""
+
+
+def _keep_interrupts(previous):
+    def hook(unraisable) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            _swallowed.append(unraisable.exc_value)  # reported by main, not printed
+        else:
+            previous(unraisable)
+    return hook
+
+
 def main(argv=None) -> int:
     """Entry point of the ``dropfoot`` console script; returns the exit code.
 
     See :func:`dropfoot.cli.app.main`; this one also turns a Ctrl-C during the imports into
-    exit code 130.
+    exit code 130, including one that Python swallowed in a callback: the command does not start
+    after it.
     """
+    sys.unraisablehook = _keep_interrupts(sys.unraisablehook)
     try:
         from dropfoot.cli.app import main as run
 
-        return run(argv)
+        if _swallowed:
+            return interrupted()
+        code = run(argv)
+        return interrupted() if _swallowed else code
     except KeyboardInterrupt:
         return interrupted()

@@ -135,3 +135,27 @@ def test_ctrl_c_stops_the_worker_processes_at_once(tmp_path):
              and "zombie" not in Path(f"/proc/{pid}/status").read_text().lower()]
     assert alive == []
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_ctrl_c_python_swallowed_in_a_callback_still_exits_130(monkeypatch, capsys):
+    """A KeyboardInterrupt raised inside a callback (e.g. of the import machinery) reaches
+    sys.unraisablehook instead of the program: main reports it and does not run the command."""
+    import types
+
+    import dropfoot.cli as cli_package
+    from dropfoot.cli import app
+
+    ran = []
+
+    def swallowed_during_the_run(argv):
+        sys.unraisablehook(types.SimpleNamespace(exc_value=KeyboardInterrupt(), exc_type=None,
+                                                 exc_traceback=None, err_msg=None, object=None))
+        ran.append(argv)
+        return 0
+
+    monkeypatch.setattr(app, "main", swallowed_during_the_run)
+    monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)
+    monkeypatch.setattr(cli_package, "_swallowed", [])
+    assert cli_package.main(["params"]) == 130
+    assert ran == [["params"]]
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "dropfoot: interrupted"
