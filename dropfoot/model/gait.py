@@ -12,7 +12,8 @@ from importlib import resources
 
 import numpy as np
 
-__all__ = ["normative_curve", "reference_angle", "reference_rate", "contact_torque", "imu_noise"]
+__all__ = ["normative_curve", "reference_angle", "reference_rate", "contact_law", "contact_torque",
+           "imu_noise"]
 
 _CURVE_FILE = "schwartz2008_free_ankle_sagittal.csv"
 
@@ -54,8 +55,19 @@ def contact_torque(cycle_time: float, theta: float, theta_dot: float, p) -> floa
     """
     if cycle_time >= p.t_swing:
         return 0.0
-    return (p.contact_stiffness * (reference_angle(cycle_time, p.cycle_period) - theta)
-            + p.contact_damping * (reference_rate(cycle_time, p.cycle_period) - theta_dot))
+    return contact_law(reference_angle(cycle_time, p.cycle_period),
+                       reference_rate(cycle_time, p.cycle_period), theta, theta_dot, p)
+
+
+def contact_law(theta_ref, theta_ref_rate, theta, theta_dot, p):
+    """The stance moment ``k (θ_ref - θ) + b (θ̇_ref - θ̇)`` [N.m] given the reference and its slope.
+
+    Arithmetic only, so it evaluates on floats, numpy arrays and casadi symbols alike (the
+    compiled engine, :mod:`dropfoot.model.codegen`, builds its contact from it);
+    :func:`contact_torque` is this in stance and zero in swing.
+    """
+    return (p.contact_stiffness * (theta_ref - theta)
+            + p.contact_damping * (theta_ref_rate - theta_dot))
 
 
 _MASK64 = (1 << 64) - 1
