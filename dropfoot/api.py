@@ -129,7 +129,7 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
 
 
 def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
-             engine: Literal["reference", "cosim"] = "reference",
+             engine: Literal["compiled", "reference", "cosim"] = "reference",
              fmu_dir: Path | str = DEFAULT_FMU_DIR) -> Any:
     """Score a scenario's controller setting over its gait cycles on either engine.
 
@@ -137,8 +137,10 @@ def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
     ----------
     scenario : Scenario or str
         One of our controllers (``hybrid``, ``fes``, ``pam``, ``none``) with its overrides.
-    engine : {"reference", "cosim"}
-        The monolithic reference (scipy, tight tolerances) or the FMU co-simulation.
+    engine : {"compiled", "reference", "cosim"}
+        The compiled closed loop (generated from the equations; fast, within 1e-5 of the
+        reference's J), the monolithic reference (scipy, tight tolerances, the ground truth) or
+        the FMU co-simulation.
 
     Returns
     -------
@@ -158,10 +160,12 @@ def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
 def optimize(controller: str = "hybrid", *, cycles: int = 3, popsize: int = 6,
              maxiter: int = 8, seed: int = 1, starts: Sequence[Mapping[str, float]] = (),
              fixed: Mapping[str, float] | None = None, executor: Any = None,
-             progress: Callable[[int, int], None] | None = None) -> Any:
+             progress: Callable[[int, int], None] | None = None,
+             engine: Literal["compiled", "reference"] = "compiled") -> Any:
     """Minimise the mean per-cycle J of eq. (20) over a controller's tunable parameters.
 
-    Differential evolution (seeded) then a Nelder-Mead polish, on the monolithic reference;
+    Differential evolution (seeded) then a Nelder-Mead polish, on ``engine`` (the compiled
+    closed loop by default);
     see :func:`dropfoot.studies.tuning.optimize` for every setting.
 
     Returns
@@ -172,7 +176,8 @@ def optimize(controller: str = "hybrid", *, cycles: int = 3, popsize: int = 6,
     from dropfoot.studies.tuning import optimize as run_optimize
 
     return run_optimize(controller, cycles, executor=executor, starts=starts, popsize=popsize,
-                        maxiter=maxiter, seed=seed, fixed=fixed, progress=progress)
+                        maxiter=maxiter, seed=seed, fixed=fixed, progress=progress,
+                        engine=engine)
 
 
 def build_fmus(out_dir: Path | str = DEFAULT_FMU_DIR) -> list[Path]:

@@ -23,6 +23,7 @@ from dropfoot.cli.options import (
     SIMULATED_CYCLES,
     ArgumentParser,
     Bounds,
+    add_engine_option,
     add_executor_options,
     add_fmu_dir_option,
     add_number,
@@ -264,7 +265,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         evaluating = progress.stage(f"table {args.table}: evaluating {len(x[1]) * len(y[1])} "
                                     f"grid points", total=len(x[1]) * len(y[1]), unit="eval")
         try:
-            grid = sweep(controller, x, y, fixed, args.cycles, executor, progress=evaluating)
+            grid = sweep(controller, x, y, fixed, args.cycles, executor, progress=evaluating,
+                         engine=args.engine)
         except EvaluationError as exc:
             raise UserError(str(exc)) from None
         progress.stage("writing results")
@@ -304,6 +306,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         searching = progress.stage(f"optimizing {args.controller}", unit="eval")
         try:
             result = optimize(args.controller, args.cycles, executor=executor, starts=[table3],
+                              engine=args.engine,
                               popsize=args.popsize, maxiter=args.maxiter, seed=args.seed,
                               progress=searching.add_batch)
         except EvaluationError as exc:
@@ -314,7 +317,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
             confirmed = evaluate(optimum, engine="cosim", fmu_dir=args.fmu_dir)
             result.J_cosim, result.accuracy_cosim = confirmed.J, confirmed.accuracy_mean
         progress.stage("scoring the paper's Table 3 values")
-        paper = evaluate(Scenario(args.controller, {"controller": table3}, args.cycles))
+        paper = evaluate(Scenario(args.controller, {"controller": table3}, args.cycles),
+                         engine=args.engine)
         progress.stage("writing results")
         rows = pd.DataFrame([result.row(),
                              {"controller": f"{args.controller} (Table 3)", **table3,
@@ -370,9 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="The sensitivity grids of the paper's Table 4 (FES: kp x kd, "
                                    "ki = 5) and Table 5 (PAM: t_pc x t_pr; N/A where t_pc > "
                                    "t_pr, t_pc = t_pr means no inflation), evaluated on the "
-                                   "monolithic reference. Writes tableN.csv (one row per "
-                                   "point, J and its terms, mean accuracy), tableN_J.csv (the "
-                                   "grid) and tableN.png (heat map).")
+                                   "compiled closed loop (--engine). Writes tableN.csv (one "
+                                   "row per point, J and its terms, mean accuracy), "
+                                   "tableN_J.csv (the grid) and tableN.png (heat map).")
     p.add_argument("--table", choices=["4", "5"], required=True, help="which grid")
     p.add_argument("--x", default=None, metavar="NAME=v1,v2,...",
                    help=f"rows: parameter and values, at most {MAX_AXIS_VALUES} (default: the "
@@ -385,6 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_number(p, "--cycles", EVALUATION_CYCLES, default=3, metavar="N",
                help="gait cycles per evaluation; J is the mean per cycle (default: 3)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    add_engine_option(p)
     add_executor_options(p)
     set_command(p, _cmd_sweep)
 
@@ -392,9 +397,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Minimise the mean per-cycle J of eq. (20) (hybrid: kp, ki, "
                                    "kd, t_pc, t_pr; fes: kp, ki, kd; pam: t_pc, t_pr) with "
                                    "t_pc <= t_pr, by differential evolution and a local polish "
-                                   "on the monolithic reference, then confirm the optimum by "
-                                   "FMU co-simulation. Prints and saves a row like Table 3, "
-                                   "beside the paper's Table 3 values scored in our model.")
+                                   "on the compiled closed loop (--engine), then confirm the "
+                                   "optimum by FMU co-simulation. Prints and saves a row like "
+                                   "Table 3, beside the paper's Table 3 values scored in our "
+                                   "model.")
     p.add_argument("--controller", choices=["hybrid", "fes", "pam"], required=True)
     add_number(p, "--cycles", EVALUATION_CYCLES, default=3, metavar="N",
                help="gait cycles per evaluation (default: 3)")
@@ -407,6 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_fmu_dir_option(p, help="FMUs for the confirming co-simulation, built there if needed")
     p.add_argument("--no-confirm", action="store_true",
                    help="skip the confirming FMU co-simulation")
+    add_engine_option(p)
     add_executor_options(p)
     set_command(p, _cmd_optimize)
 

@@ -7,6 +7,7 @@ from dropfoot.cli.options import (
     EVALUATION_CYCLES,
     SEED,
     Bounds,
+    add_engine_option,
     add_executor_options,
     add_number,
     make_executor,
@@ -63,7 +64,7 @@ def _cmd_cohort(args) -> int:
         try:
             patients, results = run_cohort(args.n, args.seed, args.cycles, controllers,
                                            executor=executor, params=params,
-                                           progress=evaluating)
+                                           progress=evaluating, engine=args.engine)
         except EvaluationError as exc:
             raise UserError(" ".join(str(exc).split())) from None
         wall = time.perf_counter() - started
@@ -81,7 +82,7 @@ def _cmd_cohort(args) -> int:
                                       for s in ("mean", "sd", "p5", "p50", "p95")]
         print(summary[cols].to_string(index=False))
     print(f"{args.n} patients x {len(controllers)} controllers, {args.cycles} gait cycles each, "
-          f"seed {args.seed}, monolithic reference; {wall:.1f} s wall. Results in {out}")
+          f"seed {args.seed}, {args.engine} engine; {wall:.1f} s wall. Results in {out}")
     return 0
 
 
@@ -111,7 +112,7 @@ def add_cohort_parser(subparsers) -> None:
         "cohort", help="score the controllers on a cohort of virtual patients",
         description="Sample virtual patients (fatigue constants, recruitment curve, passive "
                     "stiffness, foot mass and inertia) from documented distributions, score "
-                    "each with each controller on the monolithic reference over periodic gait "
+                    "each with each controller on the compiled closed loop (--engine) over gait "
                     "cycles, and report per controller the distribution of accuracy (eq. 23), "
                     "J (eq. 20) and fatigue.",
         epilog=_COHORT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -127,5 +128,6 @@ def add_cohort_parser(subparsers) -> None:
                    help="controller parameters from a CSV with a 'controller' column, e.g. "
                         "optimum_hybrid.csv of dropfoot optimize (repeatable; default: the "
                         "paper's Table 3)")
+    add_engine_option(p)
     add_executor_options(p)
     set_command(p, _cmd_cohort)

@@ -299,3 +299,10 @@ def component_assignments(items: Sequence[str], option: str,
     except SettingsError as exc:  # the message names '--set component.NAME'
         raise UserError(str(exc).replace(f"--set {component}.", f"{option} ")) from None
     return parsed.get(component, {})
+
+
+def add_engine_option(p: argparse.ArgumentParser) -> None:
+    """``--engine``: where a search scores its candidates (docs/engines.md)."""
+    p.add_argument("--engine", choices=["compiled", "reference"], default="compiled",
+                   help="compiled: the closed loop generated from the equations and compiled "
+                        "(fast; default); reference: the scipy ground truth (slow)")

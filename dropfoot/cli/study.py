@@ -19,7 +19,7 @@ from dropfoot.cli.options import (
 _EPILOG = """\
 Parameters, per controller: a row of a --params file (the optimum_<controller>.csv that
 'dropfoot optimize' writes) if one is given for it; else the optimiser (default; small settings,
-seeded, started from Table 3, on the monolithic reference); else, with --no-optimize, the
+seeded, started from Table 3, on the compiled closed loop); else, with --no-optimize, the
 paper's Table 3. Then each controller is co-simulated with its FMUs for --cycles cycles.
 
 Writes DIR/study.csv (one row per controller), DIR/cycles_<controller>.csv, DIR/study.json and

@@ -1,12 +1,15 @@
-"""Score a controller setting over whole gait cycles, on either engine.
+"""Score a controller setting over whole gait cycles, on any engine.
 
-* ``engine="reference"``: the monolithic closed loop (:mod:`dropfoot.sim.closed_loop`), fast and
-  free of coupling error: the inner loop of optimisation and sweeps;
+* ``engine="compiled"``: the closed loop generated from the shared equations and compiled
+  (:mod:`dropfoot.sim.compiled`, docs/engines.md), about 100x faster than the reference and
+  within 1e-5 of its J: the inner loop of optimisation, sweeps and cohorts;
+* ``engine="reference"``: the monolithic closed loop on scipy at tight tolerances
+  (:mod:`dropfoot.sim.closed_loop`), free of coupling error: the ground truth of the tests;
 * ``engine="cosim"``: the FMUs through the fmpy master (:mod:`dropfoot.sim.cosimulation`), which
   confirms an answer on the system a user actually deploys.
 
-Both return the same per-cycle table (:func:`dropfoot.sim.metrics.cycle_metrics`), so their numbers
-are directly comparable.
+All return the same per-cycle table (:func:`dropfoot.sim.metrics.cycle_metrics`), so their
+numbers are directly comparable.
 """
 from __future__ import annotations
 
@@ -53,7 +56,13 @@ def reference_table(result) -> pd.DataFrame:
     return frame
 
 
-def evaluate(scenario: Scenario, *, engine: Literal["reference", "cosim"] = "reference",
+ENGINES = ("compiled", "reference", "cosim")
+"""The engines a setting can be scored on: the compiled closed loop (fast, for searches), the
+scipy reference (ground truth) and the FMU co-simulation (what the device runs)."""
+
+
+def evaluate(scenario: Scenario, *,
+             engine: Literal["compiled", "reference", "cosim"] = "reference",
              fmu_dir: Path | str = Path("build/fmus"), w1: float = W1,
              w2: float = W2) -> Evaluation:
     """Score one of our controllers over the scenario's periodic gait cycles.
@@ -64,7 +73,8 @@ def evaluate(scenario: Scenario, *, engine: Literal["reference", "cosim"] = "ref
         ``hybrid``, ``fes``, ``pam`` or ``none`` with its overrides (controller, plant, gait)
         and number of cycles.
     engine
-        ``"reference"`` (monolithic) or ``"cosim"`` (FMUs; built into ``fmu_dir`` if needed).
+        ``"compiled"``, ``"reference"`` (monolithic, scipy) or ``"cosim"`` (FMUs; built into
+        ``fmu_dir`` if needed).
     w1, w2
         Weights of eq. (20).
 
@@ -76,7 +86,11 @@ def evaluate(scenario: Scenario, *, engine: Literal["reference", "cosim"] = "ref
 
     if scenario.controller_name is None:
         raise ValueError(f"evaluate scores our controllers only, not '{scenario.controller}'")
-    if engine == "reference":
+    if engine == "compiled":
+        from dropfoot.sim.compiled import run_compiled
+
+        table = cycle_metrics(reference_table(run_compiled(scenario)), scenario.gait, w1, w2)
+    elif engine == "reference":
 
         result = reference_closed_loop(scenario.controller, scenario.cycles,
                                        plant=scenario.plant() or None,
@@ -88,5 +102,5 @@ def evaluate(scenario: Scenario, *, engine: Literal["reference", "cosim"] = "ref
         settings = SimulationSettings.from_scenario(scenario, w1=w1, w2=w2)
         table = run_simulation(settings, ensure_fmus(fmu_dir)).cycles
     else:
-        raise ValueError(f"engine must be 'reference' or 'cosim', got {engine!r}")
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     return Evaluation(scenario.controller, engine, table, scenario.component("controller"))

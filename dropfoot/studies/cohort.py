@@ -2,12 +2,12 @@
 
 ``dropfoot cohort --n 100`` samples ``n`` virtual patients from the distributions of
 :data:`DISTRIBUTIONS` (fatigue constants, recruitment curve, passive stiffness, foot mass and
-inertia), scores every patient with every controller on the fast monolithic reference (the
-run and per-cycle table of :func:`dropfoot.sim.evaluation.evaluate` with
-``engine="reference"``) through a :mod:`dropfoot.studies.executor` executor, and reports per
-controller the distribution (mean, sd, 5/50/95th percentiles) of the tracking accuracy of eq.
-(23), the cost J of eq. (20) and the fatigue ``1 - fitness``: the question a clinician asks
-before a trial.
+inertia), scores every patient with every controller on the compiled closed loop (or the
+scipy reference, ``engine=``; the run and per-cycle table of
+:func:`dropfoot.sim.evaluation.evaluate`) through a :mod:`dropfoot.studies.executor`
+executor, and reports per controller the distribution (mean, sd, 5/50/95th percentiles) of
+the tracking accuracy of eq. (23), the cost J of eq. (20) and the fatigue ``1 - fitness``: the
+question a clinician asks before a trial.
 
 Sampling
     Patient ``i`` draws one standard normal per distribution, in the order of
@@ -50,6 +50,7 @@ from dropfoot.errors import ParamsFileError
 from dropfoot.model.fatigue import fatigue_fixed_point
 from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, ParameterError, make_params
 from dropfoot.sim.closed_loop import reference_closed_loop
+from dropfoot.sim.compiled import run_compiled
 from dropfoot.sim.evaluation import reference_table
 from dropfoot.sim.metrics import cycle_metrics, cycle_segments
 from dropfoot.studies.executor import SerialExecutor
@@ -191,11 +192,13 @@ class CohortTask:
 
     patient: int
     scenario: Scenario
+    engine: str = "compiled"
 
 
 
 def evaluate_patient(task: CohortTask) -> dict[str, float]:
-    """Score one task on the monolithic reference (periodic gait, the scenario's cycles).
+    """Score one task on its engine (the compiled closed loop, or the scipy reference) over
+    the scenario's periodic gait cycles.
 
     The same run and per-cycle table as :func:`dropfoot.sim.evaluation.evaluate` with
     ``engine="reference"``, keeping the time series for the fatigue fixed point.
@@ -212,8 +215,11 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
 
     scenario = task.scenario
     plant = scenario.plant()
-    result = reference_closed_loop(scenario.controller, scenario.cycles, plant=plant,
-                                   controller_params=scenario.component("controller"))
+    if task.engine == "compiled":
+        result = run_compiled(scenario)
+    else:
+        result = reference_closed_loop(scenario.controller, scenario.cycles, plant=plant,
+                                       controller_params=scenario.component("controller"))
     df = reference_table(result)
     cycles = cycle_metrics(df, make_params(GAIT))
     last = cycle_segments(df)[-1][1]
@@ -237,8 +243,8 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
 def run_cohort(n: int, seed: int = 1, cycles: int = 5,
                controllers: Sequence[str] = ("fes", "pam", "hybrid"), *, executor=None,
                params: Mapping[str, Mapping[str, float]] | None = None,
-               progress: Callable[[int, int], None] | None = None
-               ) -> tuple[pd.DataFrame, pd.DataFrame]:
+               progress: Callable[[int, int], None] | None = None,
+               engine: str = "compiled") -> tuple[pd.DataFrame, pd.DataFrame]:
     """Sample ``n`` patients and score each with each controller.
 
     Parameters
@@ -256,6 +262,8 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
         missing controllers or parameters take the Table 3 defaults.
     progress
         ``progress(done, total)`` per finished evaluation.
+    engine
+        ``"compiled"`` (the generated closed loop, default) or ``"reference"`` (scipy).
 
     Returns
     -------
@@ -290,7 +298,7 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
         for controller in controllers:
             scenario = Scenario(controller, {**plant, "controller": chosen[controller]},
                                 int(cycles))
-            tasks.append(CohortTask(int(row["patient"]), scenario))
+            tasks.append(CohortTask(int(row["patient"]), scenario, engine))
     executor = executor if executor is not None else SerialExecutor()
     metrics = executor.map(evaluate_patient, tasks, progress=progress, description="cohort")
     rows = []

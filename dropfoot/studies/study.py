@@ -5,7 +5,7 @@
 
 1. **Parameters.** Read from an ``optimum_<controller>.csv`` written by ``dropfoot optimize``
    (``--params``); otherwise, by default, found by :func:`dropfoot.studies.tuning.optimize` (on the
-   monolithic reference, small settings: population 4, 4 generations, ``--optimize-cycles``
+   compiled closed loop, small settings: population 4, 4 generations, ``--optimize-cycles``
    cycles per evaluation, seeded, started from the paper's Table 3; the hybrid also from the
    FES and PAM settings, found first: :func:`dropfoot.studies.tuning.hybrid_starts`); or, with
    ``--no-optimize``, the paper's Table 3 values.
@@ -34,7 +34,7 @@ cycle's J), ``accuracy_mean``, ``accuracy_first``, ``accuracy_last`` (eq. 23, %)
 the per-cycle accuracies, in percentage points: less noisy than last minus first),
 ``fatigue_final``, ``fatigue_plateau``, ``plateau_reached``, ``plateau_cycle``,
 ``fatigue_change_window``, ``fatigue_extrapolated`` (below), ``violations`` (samples outside
-eq. 18), ``cycles``, ``J_tuning`` and ``tuning_cycles`` (the optimiser's J on the reference, where
+eq. 18), ``cycles``, ``J_tuning`` and ``tuning_cycles`` (the optimiser's J on its engine, where
 the parameters were optimised or read from a file that has it), ``evaluations`` and
 ``wall_time_s`` of the co-simulation.
 

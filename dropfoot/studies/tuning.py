@@ -3,8 +3,9 @@
 * :func:`optimize` minimises the mean per-cycle J over a controller's own parameters (hybrid:
   kp, ki, kd, t_pc, t_pr; fes: kp, ki, kd; pam: t_pc, t_pr) with the constraints of eq. (18)
   (the controllers clamp 0..300 us and the supply caps the pressure at 600 kPa by
-  construction) and ``t_pc <= t_pr``. The inner loop runs on the monolithic reference; the
-  answer is confirmed by a full FMU co-simulation and both values of J are reported.
+  construction) and ``t_pc <= t_pr``. The inner loop runs on the compiled closed loop (or the
+  reference, ``engine=``); the answer is confirmed by a full FMU co-simulation and both values
+  of J are reported.
 * :func:`sweep` evaluates J on a grid of two parameters (the paper's Tables 4 and 5).
 
 Every evaluation is an independent task mapped through a :mod:`dropfoot.studies.executor` (local
@@ -58,22 +59,24 @@ TABLE5 = {"x": ("t_pc", (0.0, 0.2, 0.4, 0.6)), "y": ("t_pr", (0.2, 0.4, 0.6, 0.8
 
 @dataclass(frozen=True)
 class Task:
-    """One evaluation: a scenario (picklable, so that any executor can run it)."""
+    """One evaluation: a scenario and the engine to score it on (picklable, so that any
+    executor can run it)."""
 
     scenario: Scenario
+    engine: str = "compiled"
 
     @classmethod
     def of(cls, controller: str, cycles: int, parameters: Mapping[str, float],
-           gait: Mapping[str, float] | None = None) -> "Task":
+           gait: Mapping[str, float] | None = None, engine: str = "compiled") -> "Task":
         """The task of ``controller`` with ``parameters`` (and gait overrides) over
         ``cycles``."""
         overrides = {"controller": dict(parameters), **({"gait": dict(gait)} if gait else {})}
-        return cls(Scenario(controller, overrides, cycles))
+        return cls(Scenario(controller, overrides, cycles), engine)
 
 
 def evaluate_task(task: Task) -> dict[str, float]:
-    """Run one task on the monolithic reference: mean J, its terms and mean accuracy."""
-    result = evaluate(task.scenario)
+    """Run one task on its engine: mean J, its terms and mean accuracy."""
+    result = evaluate(task.scenario, engine=task.engine)  # type: ignore[arg-type]
     cycles = result.cycles
     return {"J": result.J, "J_tracking": float(cycles["J_tracking"].mean()),
             "J_fatigue": float(cycles["J_fatigue"].mean()),
@@ -89,7 +92,8 @@ def _map(executor, tasks: Sequence[Task], progress, description: str) -> list[di
 
 def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequence[float]],
           fixed: Mapping[str, float] | None = None, cycles: int = 3, executor=None,
-          progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
+          progress: Callable[[int, int], None] | None = None,
+          engine: str = "compiled") -> pd.DataFrame:
     """J on the grid ``x`` x ``y`` (one row per point, ``J`` NaN where ``t_pc > t_pr``).
 
     Parameters
@@ -113,7 +117,7 @@ def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequenc
             points.append(point)
             if point.get("t_pc", -math.inf) > point.get("t_pr", math.inf):
                 continue  # N/A in Table 5: exhausting before inflating
-            tasks.append(Task.of(controller, cycles, point))
+            tasks.append(Task.of(controller, cycles, point, engine=engine))
     results = iter(_map(executor, tasks, progress, f"sweep {controller}"))
     rows = []
     for point in points:
@@ -131,7 +135,7 @@ class OptimizationResult:
     controller: str
     parameters: dict[str, float]
     J: float
-    """Mean per-cycle J on the monolithic reference (the inner loop)."""
+    """Mean per-cycle J on the engine of the search (the inner loop)."""
     accuracy_mean: float
     evaluations: int
     J_cosim: float | None = None
@@ -198,11 +202,13 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
              starts: Sequence[Mapping[str, float]] = (), popsize: int = 6, maxiter: int = 8,
              seed: int = 1,
              fixed: Mapping[str, float] | None = None,
-             progress: Callable[[int, int], None] | None = None) -> OptimizationResult:
+             progress: Callable[[int, int], None] | None = None,
+             engine: str = "compiled") -> OptimizationResult:
     """Minimise the mean per-cycle J of eq. (20) over the controller's parameters.
 
     A global search (scipy's differential evolution, seeded, generations evaluated in parallel
-    through ``executor``) followed by a local polish (Nelder-Mead), both on the reference.
+    through ``executor``) followed by a local polish (Nelder-Mead), both on ``engine``
+    (the compiled closed loop by default; ``"reference"`` for the scipy ground truth).
 
     Parameters
     ----------
@@ -242,7 +248,7 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
         return full
 
     def tasks_of(zs) -> list[Task]:
-        return [Task.of(controller, cycles, params_of(z)) for z in zs]
+        return [Task.of(controller, cycles, params_of(z), engine=engine) for z in zs]
 
     def batch(zs) -> list[float]:
         counter["n"] += len(zs)

@@ -17,7 +17,8 @@ from dropfoot.cli import app
 
 SCRIPT = Path(sys.executable).parent / "dropfoot"
 # 4 grid points x 5 cycles on the reference: some 15 s, never done before the Ctrl-C.
-SWEEP = ["sweep", "--table", "5", "--x", "t_pc=0.3,0.5", "--y", "t_pr=0.5,0.9", "--cycles", "5"]
+SWEEP = ["sweep", "--table", "5", "--x", "t_pc=0.3,0.5", "--y", "t_pr=0.5,0.9", "--cycles", "5",
+         "--engine", "reference"]  # the slow engine: long enough to be interrupted
 
 
 PACKAGE_INIT = ("/bin/dropfoot", "/dropfoot/__init__.py")

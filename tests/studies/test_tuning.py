@@ -101,3 +101,12 @@ def test_unknown_controller_is_refused():
     """'none' has nothing to tune."""
     with pytest.raises(ValueError, match="controller"):
         optimize("none", 1)
+
+
+def test_searches_run_on_the_compiled_engine_and_agree_with_the_reference():
+    """Tasks default to the compiled closed loop; on the same point it scores J as the scipy
+    reference does, to 1e-5 relative (docs/engines.md)."""
+    fast = Task.of("hybrid", 1, {"kp": 10.0, "ki": 5.0, "kd": 500.0, "t_pc": 0.7, "t_pr": 0.9})
+    assert fast.engine == "compiled"
+    truth = Task(fast.scenario, engine="reference")
+    assert evaluate_task(fast)["J"] == pytest.approx(evaluate_task(truth)["J"], rel=1e-5)
