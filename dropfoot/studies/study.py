@@ -290,7 +290,7 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
             settings[name] = ControllerSetting(
                 name, dict(result.parameters),
                 f"optimized (popsize {popsize}, maxiter {maxiter}, seed {seed}, "
-                f"{optimize_cycles} cycles, reference, started from {started_from})",
+                f"{optimize_cycles} cycles, compiled engine, started from {started_from})",
                 J_tuning=result.J, tuning_cycles=optimize_cycles,
                 evaluations=result.evaluations)
     return {name: settings[name] for name in controllers}
