@@ -463,6 +463,22 @@ def _import_distributed():
     return distributed
 
 
+DASK_PROTOCOLS = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+"""Schemes of a Dask scheduler address (``tcp://host:8786``); a bare ``host:port`` is tcp."""
+
+
+def _check_address(address: str) -> None:
+    """Refuse a malformed scheduler address before Dask starts its event loop for it."""
+    text = address.strip()
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        scheme, rest = "tcp", text
+    host, colon, port = rest.rpartition(":")
+    if scheme not in DASK_PROTOCOLS or (scheme != "inproc" and not (colon and host and port)):
+        raise ValueError(f"invalid Dask scheduler address {address!r}: expected "
+                         f"PROTOCOL://HOST:PORT with PROTOCOL one of {', '.join(DASK_PROTOCOLS)}")
+
+
 class DaskExecutor(_ExecutorBase):
     """Evaluations as tasks on a Dask distributed cluster.
 
@@ -497,6 +513,8 @@ class DaskExecutor(_ExecutorBase):
                  timeout: float = 10.0) -> None:
         if address is not None and cluster is not None:
             raise ValueError("give a Dask scheduler address or a cluster, not both")
+        if address is not None:
+            _check_address(address)
         distributed = _import_distributed()
         self.address = address
         target = cluster if cluster is not None else address
