@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import math
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -12,6 +15,27 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
+
+C_HOST_SOURCE = Path(__file__).parent / "fmi" / "c_host" / "fmu_host.c"
+"""The minimal FMI 2.0 C host of the tests (the kind of program a non-Python tool is)."""
+
+
+def compile_c(source: Path, out: Path, *, shared: bool = False) -> Path:
+    """Compile one C file with gcc against fmpy's FMI 2.0 headers, warnings as errors: an
+    executable linked with libdl, or a shared library (``shared``). Skips the calling test when
+    gcc is missing."""
+    import fmpy
+
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip(f"gcc not found: {source.name} cannot be compiled")
+    kind = ["-shared", "-fPIC"] if shared else []
+    libraries = [] if shared else ["-ldl"]
+    headers = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", *kind, f"-I{headers}",
+                    str(source), *libraries, "-o", str(out)], check=True)
+    return out
+
 
 _EXTRACTED: dict[str, str] = {}
 

@@ -30,14 +30,14 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from fmu_harness import C_HOST_SOURCE, compile_c
 
-from dropfoot.fmi import native_wrapper
+from dropfoot.fmi import host_env, native_wrapper
 from dropfoot.fmi.build import ALL_FMUS
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="the C host and the exit shim are Linux only")
 
-HOST_SOURCE = Path(__file__).parent / "c_host" / "fmu_host.c"
 CLEAN_ENV = {"PATH": "/usr/bin:/bin", "LC_ALL": "C"}
 STEPS = 10
 NAMES = [source.name for source in ALL_FMUS]
@@ -60,27 +60,14 @@ CASES = {
 }
 
 
-def _fmu_environment(base: dict[str, str]) -> dict[str, str]:
-    from dropfoot.fmi import host_env
-
-    return host_env.fmu_environment(base)
-
-
 @pytest.fixture(scope="module")
 def host(tmp_path_factory) -> Path:
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        pytest.skip("gcc not found: the C host cannot be compiled")
-    out = tmp_path_factory.mktemp("c_host") / "fmu_host"
-    subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror",
-                    f"-I{native_wrapper.fmi_headers()}", str(HOST_SOURCE), "-ldl",
-                    "-o", str(out)], check=True)
-    return out
+    return compile_c(C_HOST_SOURCE, tmp_path_factory.mktemp("c_host") / "fmu_host")
 
 
 @pytest.fixture(scope="module")
 def env() -> dict[str, str]:
-    return {**CLEAN_ENV, **_fmu_environment(CLEAN_ENV)}
+    return {**CLEAN_ENV, **host_env.fmu_environment(CLEAN_ENV)}
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from fmu_harness import C_HOST_SOURCE, compile_c
 
 from dropfoot.cli import fmu_env as fmu_env_command
 from dropfoot.errors import UserError
@@ -27,7 +28,6 @@ from dropfoot.fmi import host_env as fmu_env
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="dropfoot fmu-env supports Linux only")
 
-HOST_SOURCE = Path(__file__).parent / "c_host" / "fmu_host.c"
 CLEAN_ENV = {"PATH": "/usr/bin:/bin", "LC_ALL": "C"}
 STEPS, STEP_SIZE = 500, 1e-3  # 0.5 s of the ankle released at neutral
 
@@ -35,16 +35,7 @@ STEPS, STEP_SIZE = 500, 1e-3  # 0.5 s of the ankle released at neutral
 @pytest.fixture(scope="module")
 def host(tmp_path_factory) -> Path:
     """The C host, compiled with gcc into a temporary folder."""
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        pytest.skip("gcc not found: the C host of this test cannot be compiled")
-    import fmpy
-
-    headers = Path(fmpy.__file__).parent / "c-code"
-    out = tmp_path_factory.mktemp("c_host") / "fmu_host"
-    subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{headers}",
-                    str(HOST_SOURCE), "-ldl", "-o", str(out)], check=True)
-    return out
+    return compile_c(C_HOST_SOURCE, tmp_path_factory.mktemp("c_host") / "fmu_host")
 
 
 @pytest.fixture(scope="module")

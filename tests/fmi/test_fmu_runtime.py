@@ -100,7 +100,8 @@ def test_halving_the_substep_changes_outputs_by_less_than_0_1_percent(fmu_dir, n
 
 
 def test_outputs_follow_inputs_without_a_step(fmu_dir):
-    """Direct feedthrough: PAM strain reflects a new theta as soon as it is set (no stale output)."""
+    """Direct feedthrough: PAM strain reflects a new theta as soon as it is set (no stale
+    output)."""
     from dropfoot.model.backend import MATH
     from dropfoot.model.equations.pam import strain
     from dropfoot.model.parameters import PAM_VALVE, make_params

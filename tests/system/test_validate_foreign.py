@@ -11,13 +11,12 @@ contract, whose commands stay constant.
 from __future__ import annotations
 
 import argparse
-import shutil
-import subprocess
 import sys
 import zipfile
 from pathlib import Path
 
 import pytest
+from fmu_harness import compile_c
 
 from dropfoot.cli.validate import add_parser
 from dropfoot.system.contracts import CONTRACTS
@@ -212,19 +211,11 @@ def _c_source() -> str:
 @pytest.fixture(scope="module")
 def library(tmp_path_factory) -> Path:
     """The C library, compiled with gcc against fmpy's FMI 2.0 headers."""
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        pytest.skip("gcc not found: the foreign test FMU cannot be compiled")
-    import fmpy
-
-    headers = Path(fmpy.__file__).parent / "c-code"
     folder = tmp_path_factory.mktemp("foreign_c")
     source = folder / "foreign.c"
     source.write_text(_c_source())
     out = folder / f"{MODEL_IDENTIFIER}.so"
-    subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
-                    f"-I{headers}", str(source), "-o", str(out)], check=True)
-    return out
+    return compile_c(source, out, shared=True)
 
 
 def _fmu(library: Path, path: Path, model_name: str, variables) -> Path:
