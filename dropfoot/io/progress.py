@@ -23,7 +23,7 @@ import sys
 import time
 from typing import IO, Callable
 
-__all__ = ["Progress", "Stage", "tqdm_progress", "count", "is_terminal", "terminal_size",
+__all__ = ["Progress", "Stage", "count", "is_terminal", "terminal_size",
            "DEFAULT_WIDTH", "DEFAULT_HEIGHT", "LOG_INTERVAL_S"]
 
 DEFAULT_WIDTH = 80
@@ -267,33 +267,3 @@ class Progress:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
-
-
-def tqdm_progress(total: int, description: str = "", *, enabled: bool | None = None
-                  ) -> tuple[Callable[[int, int], None], Callable[[], None]]:
-    """A ``progress(done, total)`` callback for ``Executor.map`` drawing a tqdm bar on stderr.
-
-    Parameters
-    ----------
-    total : int
-        Number of evaluations.
-    description : str, optional
-        Label shown before the bar.
-    enabled : bool, optional
-        Show the bar; by default only when stderr is a terminal, so that logs, pipes and CI
-        output are not filled with bar redraws.
-
-    Returns
-    -------
-    callback : callable
-        ``callback(done, total)``, to pass as ``progress``.
-    close : callable
-        Closes the bar; call it when the run ends, also on error. Both are no-ops when the bar
-        is not shown.
-    """
-    if enabled is None:
-        enabled = is_terminal(sys.stderr)
-    if not enabled:
-        return (lambda done, total: None), (lambda: None)
-    stage = Progress(terminal=True).stage(description, total, unit="eval")
-    return stage, stage.close

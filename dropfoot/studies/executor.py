@@ -4,12 +4,11 @@ Controller optimisation, the sensitivity sweeps of Tables 4–5 and the virtual-
 all evaluate one function over many independent items (a parameter set, a grid point, a
 patient). They do it through an :class:`Executor`::
 
-    with make_executor(args.scheduler, args.workers) as ex:
-        bar, close_bar = tqdm_progress(len(items), "cohort")
-        try:
-            results = ex.map(evaluate_patient, items, progress=bar, description="cohort")
-        finally:
-            close_bar()
+    with Progress() as progress, make_executor(args.scheduler, args.workers) as ex:
+        evaluating = progress.stage("cohort", total=len(items), unit="eval")
+        results = ex.map(evaluate_patient, items, progress=evaluating, description="cohort")
+
+(:class:`dropfoot.io.progress.Progress`: a bar on a terminal, a line per stage elsewhere.)
 
 Three executors share that interface:
 
@@ -78,7 +77,6 @@ from typing import (
 import numpy as np
 
 from dropfoot.errors import EvaluationError
-from dropfoot.io.progress import tqdm_progress  # re-exported: one progress module for all
 
 __all__ = [
     "Executor",
@@ -88,7 +86,6 @@ __all__ = [
     "EvaluationError",
     "make_executor",
     "seeds_for",
-    "tqdm_progress",
     "DASK_REQUIREMENT",
 ]
 

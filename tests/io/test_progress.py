@@ -9,10 +9,7 @@ import re
 import struct
 import termios
 
-import pytest
-
-from dropfoot.io import progress as progress_module
-from dropfoot.io.progress import Progress, terminal_size, tqdm_progress
+from dropfoot.io.progress import Progress, terminal_size
 
 
 class Clock:
@@ -133,20 +130,3 @@ def test_stages_without_a_size_are_lines_on_a_terminal_too():
     progress.stage("writing results")
     progress.done()
     assert stream.getvalue().splitlines() == ["writing results...", "done in 0.0 s"]
-
-
-# ------------------------------------------------------------------- the executor's old name
-def test_tqdm_progress_is_importable_from_the_executor_and_is_this_one():
-    from dropfoot.studies import executor
-
-    assert executor.tqdm_progress is tqdm_progress is progress_module.tqdm_progress
-
-
-@pytest.mark.parametrize("enabled, drawn", [(None, False), (False, False), (True, True)])
-def test_tqdm_progress_draws_only_on_a_terminal_unless_told(capsys, enabled, drawn):
-    callback, close = tqdm_progress(4, "cohort", enabled=enabled)
-    for done in range(1, 5):
-        callback(done, 4)
-    close()
-    err = capsys.readouterr().err
-    assert ("cohort" in err and "4/4" in err) if drawn else err == ""

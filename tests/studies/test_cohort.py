@@ -32,7 +32,8 @@ def _parser() -> argparse.ArgumentParser:
 def test_sampling_is_seeded_and_prefix_stable():
     """Same seed, same patients; another seed, other patients; the first patients of a larger
     cohort are those of a smaller one (seeds_for depends on the index only)."""
-    a, b, other = population.sample_cohort(5, 1), population.sample_cohort(5, 1), population.sample_cohort(5, 2)
+    a, b = population.sample_cohort(5, 1), population.sample_cohort(5, 1)
+    other = population.sample_cohort(5, 2)
     pd.testing.assert_frame_equal(a, b)
     names = [d.name for d in population.DISTRIBUTIONS]
     assert not np.any(np.isclose(a[names].to_numpy(), other[names].to_numpy()))

@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 
+from dropfoot.io.progress import Progress
 from dropfoot.studies.executor import (
     DaskExecutor,
     EvaluationError,
@@ -23,7 +24,6 @@ from dropfoot.studies.executor import (
     SerialExecutor,
     make_executor,
     seeds_for,
-    tqdm_progress,
 )
 
 BASE_SEED = 20240611
@@ -212,18 +212,10 @@ def test_progress_called_total_times_ending_at_total(executor):
     assert all(t == 7 for _, t in calls)
 
 
-def test_tqdm_progress_silent_when_stderr_is_not_a_tty(capsys):
-    callback, close = tqdm_progress(3, "sweep")  # pytest's captured stderr is not a TTY
-    for done in (1, 2, 3):
-        callback(done, 3)
-    close()
-    assert capsys.readouterr().err == ""
-
-
-def test_tqdm_progress_draws_a_bar_on_stderr_when_enabled(capsys):
-    callback, close = tqdm_progress(4, "cohort", enabled=True)
-    SerialExecutor().map(noisy_quadratic, _items(4), progress=callback)
-    close()
+def test_a_progress_stage_draws_the_map_as_a_bar_on_a_terminal(capsys):
+    stage = Progress(terminal=True).stage("cohort", total=4, unit="eval")
+    SerialExecutor().map(noisy_quadratic, _items(4), progress=stage)
+    stage.close()
     captured = capsys.readouterr()
     assert captured.out == ""
     assert "cohort" in captured.err and "4/4" in captured.err

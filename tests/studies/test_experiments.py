@@ -110,7 +110,8 @@ def test_short_estimate_is_extended_until_the_cycles_complete(fmu_dir, monkeypat
 
 def test_untriggerable_foot_is_refused():
     """A trigger angle below the foot's resting angle could never start a cycle."""
-    settings = triggered.ExperimentSettings.of("fes", 2, gait={"trigger_angle": math.radians(-40.0)})
+    settings = triggered.ExperimentSettings.of("fes", 2,
+                                               gait={"trigger_angle": math.radians(-40.0)})
     with pytest.raises(ExperimentError, match="trigger angle"):
         triggered.estimate_run_time(settings, probe.rest_state())
 
