@@ -81,4 +81,3 @@ class EvaluationError(DropfootError, RuntimeError):
 
     def __reduce__(self):  # picklable, so that nested executors can pass it on
         return (type(self), (self.index, self.message, self.description, self.item_repr))
-

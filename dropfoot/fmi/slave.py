@@ -211,5 +211,3 @@ class SubsystemSlave(TableSlave):
             return (f"state became non-finite {x}; reduce max_substep or the communication "
                     f"step")
         return x
-
-

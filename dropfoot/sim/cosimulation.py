@@ -53,19 +53,7 @@ __all__ = ["SimulationSettings", "SimulationRun", "PreparedRun", "check_settings
            "prepare_run", "run_simulation"]
 
 
-
-
-
 # ------------------------------------------------------------------------------------- FMUs
-
-
-
-
-
-
-
-
-
 
 
 @dataclass

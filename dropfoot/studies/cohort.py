@@ -70,17 +70,9 @@ COHORT_CONTROLLERS = ("fes", "pam", "hybrid", "none")
 """Controllers a cohort can be scored with (Table 3 parameters unless ``--params`` says)."""
 
 
-
-
-
-
-
-
-
 METRICS = {"accuracy": "accuracy_mean", "J": "J", "fatigue": "fatigue_final",
            "fatigue_fixed_point": "fatigue_fixed_point"}
 """Summary label -> column of the per-patient table summarised by :func:`summarize`."""
-
 
 
 # --------------------------------------------------------------------------------------------
@@ -167,19 +159,7 @@ def controller_parameters(controllers: Sequence[str],
 
 
 # --------------------------------------------------------------------------------------------
-# Fatigue fixed point
-# --------------------------------------------------------------------------------------------
-
-
-# --------------------------------------------------------------------------------------------
 # Sampling
-# --------------------------------------------------------------------------------------------
-
-
-
-
-
-
 # --------------------------------------------------------------------------------------------
 # Evaluation
 # --------------------------------------------------------------------------------------------
@@ -193,7 +173,6 @@ class CohortTask:
     patient: int
     scenario: Scenario
     engine: str = "compiled"
-
 
 
 def evaluate_patient(task: CohortTask) -> dict[str, float]:
@@ -346,8 +325,6 @@ SUMMARY_CSV = "cohort_summary.csv"
 PATIENTS_CSV = "cohort_patients.csv"
 DISTRIBUTIONS_CSV = "cohort_distributions.csv"
 BOXPLOTS_PNG = "cohort_boxplots.png"
-
-
 
 
 def boxplots(results: pd.DataFrame, path: Path | str, *, cycles: int | None = None) -> Path:

@@ -125,17 +125,6 @@ _COLOURS = {"fes": "tab:orange", "pam": "tab:blue", "hybrid": "tab:green"}
 _LABELS = {"fes": "FES only", "pam": "PAM only", "hybrid": "hybrid"}
 
 
-# ---------------------------------------------------------------------------------- plateau
-
-
-
-
-
-
-
-
-
-
 # ------------------------------------------------------------------------------- parameters
 @dataclass
 class ControllerSetting:
@@ -338,8 +327,6 @@ class StudyResult:
     wall_time_s: float = 0.0
 
 
-
-
 def _row(setting: ControllerSetting, outcome: Mapping[str, Any],
          plateau: FatiguePlateau) -> dict[str, Any]:
     cycles = outcome["cycles"]
@@ -499,7 +486,6 @@ def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
     path.write_text(json.dumps(_json_safe(info), indent=2, allow_nan=False) + "\n",
                     encoding="utf-8")
     return path
-
 
 
 # ---------------------------------------------------------------------------------- figures

@@ -123,7 +123,6 @@ def validate_parameters(parameters: Mapping[str, Mapping[str, float]],
         raise ParameterError(list(dict.fromkeys(problems)))
 
 
-
 @dataclass(frozen=True)
 class Scenario:
     """The orthosis to simulate: controller, parameter overrides and number of gait cycles.
