@@ -17,11 +17,6 @@ def _mean(values: pd.Series) -> float:
     return float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
 
 
-def _source_commit() -> str:
-
-    return source_commit()
-
-
 def summary(cycles: pd.DataFrame, settings: Any, *, wall_time_s: float,
             simulated_time_s: float, controller_fmu: Path | str | None = None,
             sample_period: float | None = None, sample_period_source: str | None = None,
@@ -73,7 +68,7 @@ def summary(cycles: pd.DataFrame, settings: Any, *, wall_time_s: float,
             "algorithm": settings.algorithm,
             "parameters": settings.parameters,
             "fmu_dir": str(fmu_dir) if fmu_dir is not None else None,
-            "commit": _source_commit(),
+            "commit": source_commit(),
             "fmu_commit": fmu_commit,
             "version": __version__,
         },
