@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
@@ -30,19 +31,26 @@ def normative_curve() -> tuple[np.ndarray, np.ndarray]:
     return pct / 100.0, np.radians(deg)
 
 
-def reference_angle(cycle_time: float, cycle_period: float) -> float:
-    """Normative ankle angle [rad] at ``cycle_time`` [s] into a cycle of ``cycle_period`` [s]."""
-    fraction, angle = normative_curve()
-    phase = (cycle_time / cycle_period) % 1.0
-    return float(np.interp(phase, fraction, angle))
+def _float_if_scalar(value: Any) -> Any:
+    return float(value) if np.ndim(value) == 0 else value
 
 
-def reference_rate(cycle_time: float, cycle_period: float) -> float:
-    """Slope [rad/s] of the interpolated normative curve at ``cycle_time``."""
+def reference_angle(cycle_time: Any, cycle_period: float) -> Any:
+    """Normative ankle angle [rad] at ``cycle_time`` [s] into a cycle of ``cycle_period`` [s]
+    (a float, or an array for an array of times)."""
     fraction, angle = normative_curve()
     phase = (cycle_time / cycle_period) % 1.0
-    k = min(int(np.searchsorted(fraction, phase, side="right")) - 1, len(fraction) - 2)
-    return float((angle[k + 1] - angle[k]) / ((fraction[k + 1] - fraction[k]) * cycle_period))
+    return _float_if_scalar(np.interp(phase, fraction, angle))
+
+
+def reference_rate(cycle_time: Any, cycle_period: float) -> Any:
+    """Slope [rad/s] of the interpolated normative curve at ``cycle_time``: that of the segment
+    between two nodes the time lies in (a float, or an array for an array of times)."""
+    fraction, angle = normative_curve()
+    phase = (cycle_time / cycle_period) % 1.0
+    k = np.minimum(np.searchsorted(fraction, phase, side="right") - 1, len(fraction) - 2)
+    return _float_if_scalar((angle[k + 1] - angle[k])
+                            / ((fraction[k + 1] - fraction[k]) * cycle_period))
 
 
 def contact_torque(cycle_time: float, theta: float, theta_dot: float, p) -> float:

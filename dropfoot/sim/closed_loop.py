@@ -8,7 +8,7 @@ converge to this as its macro step shrinks.
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -91,15 +91,22 @@ def reference_closed_loop(controller: str, cycles: float, *,
     result = simulate_plant(t_end, control, params=plant_params(plant),
                             control_period=p_ctrl.sample_period, output_interval=output_interval,
                             environment=ground, breaks=toe_offs, rtol=rtol, atol=atol)
-    positions = [periodic_position(t, period) for t in result.time]
+    add_cosimulation_columns(result, p_gait)
+    return result
+
+
+def add_cosimulation_columns(result: SimulationResult, p_gait: Any) -> None:
+    """Add to a monolithic run the columns the co-simulation has and the metrics read: the
+    periodic gait environment's outputs at each sample (``gait.cycle_index``,
+    ``gait.cycle_time``, ``gait.in_swing``, ``gait.theta_ref``, ``gait.torque_ext``) and the
+    commands under the controller's names (held over the interval ending at each sample)."""
+    positions = [periodic_position(t, p_gait.cycle_period) for t in result.time]
     cycle_time = np.array([c for _, c in positions])
     sig = result.signals
     sig["gait.cycle_index"] = np.array([float(i) for i, _ in positions])
     sig["gait.cycle_time"] = cycle_time
     sig["gait.in_swing"] = (cycle_time >= p_gait.t_swing).astype(float)
-    sig["gait.theta_ref"] = np.array([reference_angle(c, period) for c in cycle_time])
+    sig["gait.theta_ref"] = reference_angle(cycle_time, p_gait.cycle_period)
     sig["gait.torque_ext"] = sig["environment.torque_ext"]
-    # The commands under the co-simulation's names (held over the interval ending at t).
     for name in ("pulse_width", "valve_inflate", "valve_exhaust"):
         sig[f"controller.{name}"] = sig[f"control.{name}"]
-    return result

@@ -21,11 +21,12 @@ from dropfoot.control.laws import CONTROLLER_LAWS, controller_consistency, contr
 from dropfoot.control.pid import PidState
 from dropfoot.model.backend import NUMPY
 from dropfoot.model.codegen import CompiledStep, compiled_sample_function, parameter_vector
-from dropfoot.model.gait import contact_law, normative_curve
+from dropfoot.model.gait import contact_law, normative_curve, reference_angle, reference_rate
 from dropfoot.model.gait_environment import periodic_position
 from dropfoot.model.parameters import ParameterError
 from dropfoot.model.plant import CoupledPlant
 from dropfoot.model.timegrid import sample_at
+from dropfoot.sim.closed_loop import add_cosimulation_columns
 from dropfoot.sim.reference import SimulationResult, plant_params
 from dropfoot.system.scenario import Scenario
 
@@ -63,15 +64,13 @@ def _grid(t_end: float, output_interval: float, sample_period: float, gait: Any,
 def _segments(grid: np.ndarray, gait: Any) -> np.ndarray:
     """``(n_intervals, 4)`` rows ``h, θ_ref(start), slope, stance`` (codegen.SEGMENT_ROWS)."""
     period = gait.cycle_period
-    fraction, angle = normative_curve()
     t0, t1 = grid[:-1], grid[1:]
     mid = 0.5 * (t0 + t1)
     index = np.floor(mid / period)
     c0, c_mid = t0 - index * period, mid - index * period
-    k = np.clip(np.searchsorted(fraction, c_mid / period, side="right") - 1, 0,
-                len(fraction) - 2)
-    slope = (angle[k + 1] - angle[k]) / ((fraction[k + 1] - fraction[k]) * period)
-    ref0 = angle[k] + slope * (c0 - fraction[k] * period)
+    # the slope of the segment the step lies in (taken at its middle, never at a node)
+    slope = reference_rate(c_mid, period)
+    ref0 = reference_angle(c0, period)
     stance = (c_mid < gait.t_swing).astype(float)
     return np.column_stack([t1 - t0, ref0, slope, stance])
 
@@ -196,23 +195,12 @@ def _result(plant: CoupledPlant, params: dict, gait: Any, output_interval: float
                for k, v in outputs.items()}
     for i, name in enumerate(("pulse_width", "valve_inflate", "valve_exhaust", "torque_ext")):
         signals[f"control.{name}"] = commands[:, i].copy()
-    period = gait.cycle_period
-    positions = [periodic_position(t, period) for t in time]
-    cycle_time = np.array([c for _, c in positions])
-    fraction, angle = normative_curve()
-    phase = (cycle_time / period) % 1.0
-    theta_ref = np.interp(phase, fraction, angle)
-    k = np.minimum(np.searchsorted(fraction, phase, side="right") - 1, len(fraction) - 2)
-    rate = (angle[k + 1] - angle[k]) / ((fraction[k + 1] - fraction[k]) * period)
+    cycle_time = np.array([periodic_position(t, gait.cycle_period)[1] for t in time])
     ankle = plant.slices["ankle"].start
-    in_swing = cycle_time >= gait.t_swing
-    contact = contact_law(theta_ref, rate, states[:, ankle], states[:, ankle + 1], gait)
-    signals["environment.torque_ext"] = np.where(in_swing, 0.0, contact)
-    signals["gait.cycle_index"] = np.array([float(i) for i, _ in positions])
-    signals["gait.cycle_time"] = cycle_time
-    signals["gait.in_swing"] = in_swing.astype(float)
-    signals["gait.theta_ref"] = theta_ref
-    signals["gait.torque_ext"] = signals["environment.torque_ext"]
-    for name in ("pulse_width", "valve_inflate", "valve_exhaust"):
-        signals[f"controller.{name}"] = signals[f"control.{name}"]
-    return SimulationResult(time, signals)
+    contact = contact_law(reference_angle(cycle_time, gait.cycle_period),
+                          reference_rate(cycle_time, gait.cycle_period), states[:, ankle],
+                          states[:, ankle + 1], gait)
+    signals["environment.torque_ext"] = np.where(cycle_time >= gait.t_swing, 0.0, contact)
+    result = SimulationResult(time, signals)
+    add_cosimulation_columns(result, gait)
+    return result
