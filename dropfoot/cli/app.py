@@ -17,9 +17,6 @@ from dropfoot.cli.errors import UserError, one_line
 from dropfoot.cli.options import (
     BASE_STEP,
     EVALUATION_CYCLES,
-    MAXITER,
-    POPSIZE,
-    SEED,
     SIMULATED_CYCLES,
     ArgumentParser,
     Bounds,
@@ -29,6 +26,7 @@ from dropfoot.cli.options import (
     add_number,
     add_orthosis_options,
     add_progress_option,
+    add_search_options,
     check_macro_steps,
     component_assignments,
     make_executor,
@@ -404,11 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=["hybrid", "fes", "pam"], required=True)
     add_number(p, "--cycles", EVALUATION_CYCLES, default=3, metavar="N",
                help="gait cycles per evaluation (default: 3)")
-    add_number(p, "--popsize", POPSIZE, default=6, metavar="N",
-               help="population per parameter of the global search (default: 6)")
-    add_number(p, "--maxiter", MAXITER, default=8, metavar="N",
-               help="generations of the global search (default: 8)")
-    add_number(p, "--seed", SEED, default=1, help="seed of the global search (default: 1)")
+    add_search_options(p, popsize=6, maxiter=8)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     add_fmu_dir_option(p, help="FMUs for the confirming co-simulation, built there if needed")
     p.add_argument("--no-confirm", action="store_true",

@@ -301,6 +301,16 @@ def component_assignments(items: Sequence[str], option: str,
     return parsed.get(component, {})
 
 
+def add_search_options(p: argparse.ArgumentParser, popsize: int, maxiter: int) -> None:
+    """``--popsize``, ``--maxiter`` and ``--seed`` of the optimiser's global search
+    (differential evolution), with this command's defaults."""
+    add_number(p, "--popsize", POPSIZE, default=popsize, metavar="N",
+               help=f"population per parameter of the global search (default: {popsize})")
+    add_number(p, "--maxiter", MAXITER, default=maxiter, metavar="N",
+               help=f"generations of the global search (default: {maxiter})")
+    add_number(p, "--seed", SEED, default=1, help="seed of the global search (default: 1)")
+
+
 def add_engine_option(p: argparse.ArgumentParser) -> None:
     """``--engine``: where a search scores its candidates (docs/engines.md)."""
     p.add_argument("--engine", choices=["compiled", "reference"], default="compiled",

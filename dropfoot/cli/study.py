@@ -3,13 +3,11 @@ from __future__ import annotations
 
 from dropfoot.cli.options import (
     EVALUATION_CYCLES,
-    MAXITER,
-    POPSIZE,
-    SEED,
     SIMULATED_CYCLES,
     add_executor_options,
     add_fmu_dir_option,
     add_number,
+    add_search_options,
     make_executor,
     output_folder,
     set_command,
@@ -107,11 +105,7 @@ def add_study_parser(subparsers) -> None:
                    help="use the paper's Table 3 values for controllers without --params")
     add_number(p, "--optimize-cycles", EVALUATION_CYCLES, default=3, metavar="N",
                help="gait cycles per evaluation of the optimiser (default: 3)")
-    add_number(p, "--popsize", POPSIZE, default=4, metavar="N",
-               help="population per parameter of the optimiser's global search (default: 4)")
-    add_number(p, "--maxiter", MAXITER, default=4, metavar="N",
-               help="generations of the optimiser's global search (default: 4)")
-    add_number(p, "--seed", SEED, default=1, help="seed of the optimiser (default: 1)")
+    add_search_options(p, popsize=4, maxiter=4)
     add_fmu_dir_option(p)
     add_executor_options(p)
     set_command(p, _cmd_study)
