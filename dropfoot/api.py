@@ -81,7 +81,8 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
              algorithm: Literal["jacobi", "gauss-seidel"] = "jacobi",
              fmu_dir: Path | str = DEFAULT_FMU_DIR,
              progress: Callable[[float], None] | None = None,
-             stream_to: Path | str | None = None) -> Run:
+             stream_to: Path | str | None = None,
+             announce: Callable[[str], None] | None = None) -> Run:
     """Co-simulate the orthosis of ``scenario`` with its FMUs and score every gait cycle.
 
     Parameters
@@ -103,6 +104,8 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
     stream_to : path, optional
         A folder to write ``timeseries.csv`` into while the run goes on: memory stays bounded
         for runs of thousands of cycles (``Run.timeseries`` then reads the file).
+    announce : callable, optional
+        Called with a one-line message before the FMUs are (re)built (builds take a while).
 
     Returns
     -------
@@ -123,7 +126,7 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
     settings = SimulationSettings.from_scenario(
         scenario, base_step=DEFAULT_MACRO_STEP if base_step is None else base_step,
         record_interval=record_interval, algorithm=algorithm)
-    ensure_fmus(fmu_dir)
+    ensure_fmus(fmu_dir, announce=announce)
     result = run_simulation(settings, fmu_dir, progress=progress, stream_to=stream_to)
     return Run(scenario, result.cycles, result.summary, result)
 

@@ -124,7 +124,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from cosim.errors import CosimError, WiringError
     from dropfoot import api
     from dropfoot.errors import ParameterError, SettingsError
-    from dropfoot.fmi.library import ensure_fmus
     from dropfoot.io.outputs import staged_output
     from dropfoot.io.progress import Progress, count
     from dropfoot.system.scenario import Scenario, parse_assignments
@@ -136,10 +135,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     check_macro_steps(scenario.duration, args.base_step,
                       f"--cycles {args.cycles} at --base-step {args.base_step:g}")
     out = output_folder(args.out)
-    try:
-        fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda text: print(text, file=sys.stderr))
-    except SettingsError as exc:
-        raise UserError(one_line(exc)) from None
     progress = Progress(enabled=not args.no_progress)
     with progress:
         # Shown at the master's first step, after every check: a refused run prints one line.
@@ -151,8 +146,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             # memory stays bounded; a failed or interrupted run leaves --out as it was.
             with staged_output(out) as staging:
                 run = api.simulate(scenario, base_step=args.base_step,
-                                   algorithm=args.algorithm, fmu_dir=fmu_dir,
-                                   progress=simulating.advance_to, stream_to=staging)
+                                   algorithm=args.algorithm, fmu_dir=args.fmu_dir,
+                                   progress=simulating.advance_to, stream_to=staging,
+                                   announce=lambda text: print(text, file=sys.stderr))
                 progress.stage("writing results")
                 run.write_into(staging)
         except (SettingsError, ParameterError, WiringError) as exc:
