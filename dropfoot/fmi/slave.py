@@ -28,7 +28,7 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
 from dropfoot._version import __version__
-from dropfoot.fmi.integrate import rk4_step, substeps
+from dropfoot.fmi.integrate import rk4_step, rk4_step_timed, substeps
 from dropfoot.model.backend import MATH
 from dropfoot.model.parameters import check_ranges
 from dropfoot.model.subsystems import Subsystem
@@ -196,17 +196,40 @@ class SubsystemSlave(TableSlave):
     def _compute_outputs(self):
         return self.subsystem.output(self._x, self._u, self._p, MATH)
 
-    def _advance(self, current_time, step_size):
-        sub, p, u = self.subsystem, self._p, list(self._u)
-        n = substeps(step_size, p.max_substep)
-        dt = step_size / n
+    def _input_ramp(self, step_size: float) -> tuple[list[float], list[float] | None]:
+        """Inputs over the coming step as ``u(τ) = u0 + du·τ`` (τ from the step start).
 
-        def rhs(x):
+        Returns ``(u0, du)``; ``du`` is None when every input is held (the default: the master's
+        values, zero-order hold). Subclasses extrapolate some inputs by overriding this.
+        """
+        return list(self._u), None
+
+    def _integrate(self, x: list[float], u0: list[float], du: list[float] | None, dt: float,
+                   n: int) -> list[float]:
+        """``n`` RK4 substeps of ``dt`` from ``x`` with the inputs ``u0 + du·τ``, the state
+        projected onto its invariant set after each substep."""
+        sub, p = self.subsystem, self._p
+        if du is None:
+            def rhs(x):
+                return sub.derivatives(x, u0, p, MATH)
+            for _ in range(n):
+                x = sub.project(rk4_step(rhs, x, dt), p)
+            return x
+        tau = 0.0
+
+        def ramp_rhs(x, offset):
+            u = [a + b * (tau + offset) for a, b in zip(u0, du)]
             return sub.derivatives(x, u, p, MATH)
 
-        x = self._x
         for _ in range(n):
-            x = sub.project(rk4_step(rhs, x, dt), p)
+            x = sub.project(rk4_step_timed(ramp_rhs, x, dt), p)
+            tau += dt
+        return x
+
+    def _advance(self, current_time, step_size):
+        n = substeps(step_size, self._p.max_substep)
+        u0, du = self._input_ramp(step_size)
+        x = self._integrate(self._x, u0, du, step_size / n, n)
         if not all(math.isfinite(v) for v in x):
             return (f"state became non-finite {x}; reduce max_substep or the communication "
                     f"step")
