@@ -20,14 +20,15 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from dropfoot.control.pid import PidGains, PidState, fes_active, pid_step, valve_duties
+from dropfoot.control.pid import PidState, fes_window_flag, inflate_duty, pid_update
+from dropfoot.model.backend import MATH, Ops
 from dropfoot.model.gait import reference_angle
 from dropfoot.model.parameters import CONTROLLERS, Parameter
 from dropfoot.model.subsystems import Signal
 
 __all__ = ["ControllerLaw", "CONTROLLER_LAWS", "CONTROLLER_INPUTS", "CONTROLLER_OUTPUTS",
-           "Commands", "controller_sample", "controller_consistency", "ControllerSpec",
-           "CONTROLLER_SPECS", "HYBRID_SPEC", "FES_SPEC", "PAM_SPEC", "NONE_SPEC"]
+           "Commands", "controller_sample", "law_sample", "controller_consistency",
+           "ControllerSpec", "CONTROLLER_SPECS", "HYBRID_SPEC", "FES_SPEC", "PAM_SPEC", "NONE_SPEC"]
 
 CONTROLLER_INPUTS: tuple[Signal, ...] = (
     Signal("theta", "rad", "Measured ankle angle, dorsiflexion positive", display_unit="deg"),
@@ -87,17 +88,57 @@ def controller_sample(law: ControllerLaw, p: Any, pid: PidState, theta: float,
     """Commands for the sample ``[cycle_time, cycle_time + period)`` and the next PID state.
 
     Outside the FES window the PID state is reset, so each swing starts without memory of the
-    previous one (and without a derivative kick).
+    previous one (and without a derivative kick). The law is :func:`law_sample` on floats.
     """
     theta_ref = reference_angle(cycle_time, p.cycle_period)
-    pulse, next_pid = 0.0, PidState()
-    if law.uses_fes and fes_active(cycle_time, p.t_swing, p.fes_window, p.cycle_period):
-        error_deg = math.degrees(theta_ref - theta)
-        pulse, next_pid = pid_step(error_deg, period, PidGains(p.kp, p.ki, p.kd), pid,
-                                   0.0, p.u_max)
-    inflate, exhaust = (valve_duties(cycle_time, cycle_time + period, p.t_pc, p.t_pr)
-                        if law.uses_pam else (0.0, 1.0))
+    has_previous = pid.previous_error is not None
+    state = (pid.integral, pid.previous_error if has_previous else 0.0, has_previous)
+    (pulse, inflate, exhaust), (integral, previous, active) = law_sample(
+        law, p, state, theta, theta_ref, cycle_time, period, MATH)
+    next_pid = PidState(integral, previous) if active else PidState()
     return Commands(pulse, inflate, exhaust, theta_ref), next_pid
+
+
+def law_sample(law: ControllerLaw, p: Any, pid: tuple, theta: Any, theta_ref: Any,
+               cycle_time: Any, period: Any, ops: Ops = MATH) -> tuple[tuple, tuple]:
+    """One sample of the law over any numeric backend (floats, numpy, casadi symbols).
+
+    Parameters
+    ----------
+    law
+        Which actuators the controller drives (structural: not a symbol).
+    p
+        The controller's parameters (attributes ``t_swing``, ``fes_window``, ``cycle_period``,
+        ``u_max``, ``kp``, ``ki``, ``kd``, ``t_pc``, ``t_pr`` as the law needs them).
+    pid
+        ``(integral, previous_error, has_previous)``, see :func:`~dropfoot.control.pid.pid_update`.
+    theta, theta_ref, cycle_time, period
+        Measured and reference angle [rad] at the sample, its time in the cycle and the sample
+        period [s].
+
+    Returns
+    -------
+    ((pulse_width, valve_inflate, valve_exhaust), next pid)
+        The next PID state is reset (zeros, no previous) outside the FES window.
+    """
+    pulse: Any = 0.0
+    next_pid: tuple = (0.0, 0.0, 0.0)
+    if law.uses_fes:
+        active = fes_window_flag(cycle_time, p.t_swing, p.fes_window, p.cycle_period, ops)
+        error_deg = (theta_ref - theta) * (180.0 / math.pi)
+        u, integral = pid_update(error_deg, period, p.kp, p.ki, p.kd, pid[0], pid[1], pid[2],
+                                 0.0, p.u_max, ops)
+        pulse = ops.if_else(active, u, 0.0)
+        next_pid = (ops.if_else(active, integral, 0.0), ops.if_else(active, error_deg, 0.0),
+                    active)
+    inflate: Any
+    exhaust: Any
+    if law.uses_pam:
+        inflate = inflate_duty(cycle_time, cycle_time + period, p.t_pc, p.t_pr, ops)
+        exhaust = 1.0 - inflate
+    else:
+        inflate, exhaust = 0.0, 1.0
+    return (pulse, inflate, exhaust), next_pid
 
 
 def controller_consistency(p: Any) -> list[str]:

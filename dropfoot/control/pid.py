@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
+from dropfoot.model.backend import MATH, Ops
 from dropfoot.model.parameters import PULSE_WIDTH_LIMITS_US
 
-__all__ = ["PidGains", "PidState", "pid_step", "fes_active", "valve_duties"]
+__all__ = ["PidGains", "PidState", "pid_step", "pid_update", "fes_active", "fes_window_flag",
+           "valve_duties", "inflate_duty"]
 
 
 @dataclass(frozen=True)
@@ -63,13 +66,47 @@ def pid_step(error_deg: float, dt: float, gains: PidGains, state: PidState,
         The command, clamped to ``[u_min, u_max]``, and the next state. The integral is not
         advanced on a sample where the output saturates and the error would push it further.
     """
-    derivative = 0.0 if state.previous_error is None else (error_deg - state.previous_error) / dt
-    trial_integral = state.integral + error_deg * dt
-    unclamped = gains.kp * error_deg + gains.ki * trial_integral + gains.kd * derivative
-    u = min(max(unclamped, u_min), u_max)
-    winding_up = (unclamped > u_max and error_deg > 0) or (unclamped < u_min and error_deg < 0)
-    integral = state.integral if winding_up else trial_integral
+    has_previous = state.previous_error is not None
+    u, integral = pid_update(error_deg, dt, gains.kp, gains.ki, gains.kd, state.integral,
+                             state.previous_error if has_previous else 0.0, has_previous,
+                             u_min, u_max, MATH)
     return u, PidState(integral, error_deg)
+
+
+def pid_update(error: Any, dt: Any, kp: Any, ki: Any, kd: Any, integral: Any,
+               previous_error: Any, has_previous: Any, u_min: Any, u_max: Any,
+               ops: Ops = MATH) -> tuple[Any, Any]:
+    """The PID of :func:`pid_step` over any numeric backend (floats, numpy, casadi symbols).
+
+    Parameters
+    ----------
+    error, dt, kp, ki, kd
+        Error [deg], sample period [s] and gains, as in :func:`pid_step`.
+    integral, previous_error, has_previous
+        The state: integral [deg.s], previous error [deg] and whether there is one (a truth
+        value; without one the derivative term is 0).
+    u_min, u_max
+        Actuator range [µs].
+    ops
+        The backend (:mod:`dropfoot.model.backend`).
+
+    Returns
+    -------
+    (command, next integral)
+        The next previous error is ``error``.
+    """
+    derivative = ops.if_else(has_previous, (error - previous_error) / dt, 0.0)
+    trial_integral = integral + error * dt
+    unclamped = kp * error + ki * trial_integral + kd * derivative
+    u = ops.fmin(ops.fmax(unclamped, u_min), u_max)
+    # Conditional integration: hold the integral while the output saturates and the error
+    # pushes it further into saturation.
+    next_integral = ops.if_else(unclamped > u_max,
+                                ops.if_else(error > 0, integral, trial_integral),
+                                ops.if_else(unclamped < u_min,
+                                            ops.if_else(error < 0, integral, trial_integral),
+                                            trial_integral))
+    return u, next_integral
 
 
 def fes_active(cycle_time: float, t_swing: float, fes_window: float = 0.5,
@@ -77,7 +114,14 @@ def fes_active(cycle_time: float, t_swing: float, fes_window: float = 0.5,
     """True while FES may be applied: the first ``fes_window`` seconds of swing (§3.2), and
     never at or beyond the end of the cycle (between triggered cycles ``cycle_time`` rests at
     ``cycle_period``)."""
-    return t_swing <= cycle_time < min(t_swing + fes_window, cycle_period)
+    return bool(fes_window_flag(cycle_time, t_swing, fes_window, cycle_period, MATH))
+
+
+def fes_window_flag(cycle_time: Any, t_swing: Any, fes_window: Any, cycle_period: Any,
+                    ops: Ops = MATH) -> Any:
+    """:func:`fes_active` over any backend: 1 inside the FES window, else 0."""
+    end = ops.fmin(t_swing + fes_window, cycle_period)
+    return ops.if_else(cycle_time >= t_swing, ops.if_else(cycle_time < end, 1.0, 0.0), 0.0)
 
 
 def valve_duties(t_start: float, t_end: float, t_pc: float, t_pr: float) -> tuple[float, float]:
@@ -90,6 +134,11 @@ def valve_duties(t_start: float, t_end: float, t_pc: float, t_pr: float) -> tupl
     period = t_end - t_start
     if not period > 0:
         raise ValueError(f"control period must be positive, got [{t_start}, {t_end})")
-    overlap = max(0.0, min(t_end, t_pr) - max(t_start, t_pc))
-    inflate = min(1.0, overlap / period)
+    inflate = inflate_duty(t_start, t_end, t_pc, t_pr, MATH)
     return inflate, 1.0 - inflate
+
+
+def inflate_duty(t_start: Any, t_end: Any, t_pc: Any, t_pr: Any, ops: Ops = MATH) -> Any:
+    """The inflate duty of :func:`valve_duties` over any backend (no check of the period)."""
+    overlap = ops.fmax(0.0, ops.fmin(t_end, t_pr) - ops.fmax(t_start, t_pc))
+    return ops.fmin(1.0, overlap / (t_end - t_start))
