@@ -1,31 +1,17 @@
-"""Compiled fixed-step integrator of the coupled plant, generated from the shared equations.
+"""Code generation from the shared equations: the plant's RK4 step, and compiling and caching.
 
-The right-hand side is :class:`dropfoot.model.plant.CoupledPlant` evaluated over
-:func:`~dropfoot.model.backend.casadi_ops` with **every plant parameter a casadi symbol**, so the
-generated function contains no hand-written copy of an equation and one build serves every
-patient. The ground contact of the periodic gait is inside the step through the same law
-(:func:`dropfoot.model.gait.contact_law`); its reference ``θ_ref`` is piecewise linear, so a step
-takes the segment's value at the step start and its slope, and the caller splits the time axis at
-the curve nodes, toe-off and cycle ends so that no event lies inside a segment.
+:func:`step_function` is one classic RK4 step of the coupled plant with the ground contact of
+the periodic gait inside it: :class:`dropfoot.model.plant.CoupledPlant` over
+:func:`~dropfoot.model.backend.casadi_ops` and :func:`dropfoot.model.gait.contact_law`, with
+**every parameter an input**, so the generated code contains no hand-written copy of an equation
+and one build serves every patient. The closed loop around it (the controller, sample after
+sample) is generated in :mod:`dropfoot.sim.generated`.
 
-The generated function, :func:`sample_function`::
-
-    F(x0[n_x], u[4], seg[4 x M], p[n_p]) -> X[n_x x M]
-
-* ``x0``: coupled state at the start (:data:`STATE_NAMES` order);
-* ``u``: commands held over the call, :data:`~dropfoot.model.plant.PLANT_COMMANDS` order
-  (``torque_ext`` is added to the contact moment);
-* ``seg``: one column per segment, rows :data:`SEGMENT_ROWS`: duration ``h`` [s] (0: no-op
-  padding), ``θ_ref`` at the segment start [rad], its slope [rad/s], ``stance`` (1 on the
-  ground, 0 in swing); each segment is ``substeps`` classic RK4 steps of ``h / substeps``;
-* ``p``: the parameters, :data:`PARAMETER_NAMES` order (build it with :func:`parameter_vector`);
-* ``X``: the state at the end of each segment.
-
-:func:`compiled_sample_function` generates C (``casadi.CodeGenerator``), compiles it with the C
-compiler (``gcc -O3 -shared -fPIC``) into a cache directory keyed by the SHA-256 of the generated
-code (``$DROPFOOT_CACHE`` or ``~/.cache/dropfoot/compiled/<hash>.so``) and loads it with
-``casadi.external``. Without a compiler it returns the casadi Function itself (casadi's own
-evaluator, the same numbers, slower) and warns once.
+:func:`generate_source` generates C for a casadi Function (``casadi.CodeGenerator``);
+:func:`compile_library` compiles C with the C compiler (``-O3 -shared -fPIC``) into a cache
+directory keyed by the SHA-256 of the generated code (``$DROPFOOT_CACHE`` or
+``~/.cache/dropfoot/compiled/<hash>.so``); the closed loop's loader
+(:mod:`dropfoot.sim.generated`) falls back to casadi's own evaluator without one.
 
 casadi is imported inside the functions only: the model layer needs only numpy.
 """
@@ -36,9 +22,6 @@ import os
 import shutil
 import subprocess
 import tempfile
-import warnings
-from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Mapping
@@ -48,12 +31,12 @@ import numpy as np
 from dropfoot.model.gait import contact_law
 from dropfoot.model.plant import PLANT_COMMANDS, PLANT_SUBSYSTEMS, CoupledPlant
 
-__all__ = ["PARAMETER_NAMES", "STATE_NAMES", "SEGMENT_ROWS", "GAIT_PARAMETERS",
-           "parameter_vector", "sample_function", "generate_source", "source_key", "cache_dir",
-           "find_compiler", "CompiledStep", "compiled_sample_function"]
+__all__ = ["PARAMETER_NAMES", "STATE_NAMES", "STEP_ROWS", "COMMANDS", "GAIT_PARAMETERS",
+           "parameter_vector", "symbolic_parameters", "step_function", "generate_source",
+           "source_key", "cache_dir", "find_compiler", "compile_library"]
 
 GAIT_PARAMETERS: tuple[str, ...] = ("contact_stiffness", "contact_damping")
-"""The gait parameters the step reads (the contact law's); the timing enters through ``seg``."""
+"""The gait parameters the step reads (the contact law's); the timing enters through the tables."""
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(
     [f"{sub.name}.{par.name}" for sub in PLANT_SUBSYSTEMS for par in sub.parameters]
@@ -66,8 +49,10 @@ STATE_NAMES: tuple[str, ...] = tuple(f"{sub.name}.{s.name}" for sub in PLANT_SUB
                                      for s in sub.states)
 """Order of the coupled state vector."""
 
-SEGMENT_ROWS: tuple[str, ...] = ("h", "theta_ref", "theta_ref_rate", "stance")
-"""Rows of the segment matrix ``seg``."""
+STEP_ROWS: tuple[str, ...] = ("h", "theta_ref", "theta_ref_rate", "stance")
+"""Rows of the step table."""
+COMMANDS = 3
+"""Commands of a sample: pulse width, inflate duty, exhaust duty (``PLANT_COMMANDS[:3]``)."""
 
 _HASH_CHARS = 16
 
@@ -80,10 +65,8 @@ def parameter_vector(params: Mapping[str, Any], gait: Any) -> np.ndarray:
     return np.asarray(values, dtype=float)
 
 
-def _symbolic_plant(ca: Any, p: Any) -> CoupledPlant:
-    """The coupled plant over casadi with the parameters taken from the SX vector ``p``."""
-    from dropfoot.model.backend import casadi_ops
-
+def symbolic_parameters(p: Any) -> dict[str, SimpleNamespace]:
+    """The plant parameter namespaces over the symbol vector ``p`` (in PARAMETER_NAMES order)."""
     namespaces: dict[str, SimpleNamespace] = {}
     k = 0
     for sub in PLANT_SUBSYSTEMS:
@@ -92,66 +75,42 @@ def _symbolic_plant(ca: Any, p: Any) -> CoupledPlant:
             values[par.name] = p[k]
             k += 1
         namespaces[sub.name] = SimpleNamespace(**values)
-    return CoupledPlant(namespaces, casadi_ops())
+    return namespaces
 
 
-def _segment_function(substeps: int) -> Any:
-    """SX Function ``(x0, u, seg_column, p) -> x1``: ``substeps`` RK4 steps over one segment."""
+def step_function() -> Any:
+    """SX Function ``(x0, u, step, p) -> x1``: one classic RK4 step, contact inside."""
     import casadi as ca
+
+    from dropfoot.model.backend import casadi_ops
 
     n_x = len(STATE_NAMES)
     x0 = ca.SX.sym("x0", n_x)
-    u = ca.SX.sym("u", len(PLANT_COMMANDS))
-    seg = ca.SX.sym("seg", len(SEGMENT_ROWS))
+    u = ca.SX.sym("u", COMMANDS)
+    step = ca.SX.sym("step", len(STEP_ROWS))
     p = ca.SX.sym("p", len(PARAMETER_NAMES))
-    plant = _symbolic_plant(ca, p)
+    plant = CoupledPlant(symbolic_parameters(p), casadi_ops())
     n_plant = len(PARAMETER_NAMES) - len(GAIT_PARAMETERS)
     gait = SimpleNamespace(**{name: p[n_plant + i] for i, name in enumerate(GAIT_PARAMETERS)})
-    h, ref0, rate, stance = (seg[i] for i in range(len(SEGMENT_ROWS)))
+    h, ref0, rate, stance = (step[i] for i in range(len(STEP_ROWS)))
     ankle = plant.slices["ankle"].start
-    dt = h / substeps
+    if PLANT_COMMANDS[COMMANDS:] != ("ankle.torque_ext",):
+        raise RuntimeError(f"the closed loop expects the commands {PLANT_COMMANDS[:COMMANDS]} "
+                           f"then ankle.torque_ext, got {PLANT_COMMANDS}")
 
     def rhs(x: Any, tau: Any) -> Any:
         xs = [x[i] for i in range(n_x)]
         contact = stance * contact_law(ref0 + rate * tau, rate, xs[ankle], xs[ankle + 1], gait)
-        commands = [u[0], u[1], u[2], u[3] + contact]
+        commands: list[Any] = [u[0], u[1], u[2], contact]
         return ca.vertcat(*plant.derivatives(xs, commands))
 
-    x = x0
-    for i in range(substeps):
-        tau = i * dt
-        k1 = rhs(x, tau)
-        k2 = rhs(x + 0.5 * dt * k1, tau + 0.5 * dt)
-        k3 = rhs(x + 0.5 * dt * k2, tau + 0.5 * dt)
-        k4 = rhs(x + dt * k3, tau + dt)
-        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return ca.Function("dropfoot_segment", [x0, u, seg, p], [x],
-                       ["x0", "u", "seg", "p"], ["x1"])
-
-
-def sample_function(substeps: int, segments: int) -> Any:
-    """The casadi Function ``F(x0, u, seg, p) -> X`` over ``segments`` segments (module doc)."""
-    import casadi as ca
-
-    if substeps < 1 or segments < 1:
-        raise ValueError(f"substeps and segments must be >= 1, got {substeps}, {segments}")
-    step = _segment_function(substeps)
-    x0 = ca.MX.sym("x0", len(STATE_NAMES))
-    u = ca.MX.sym("u", len(PLANT_COMMANDS))
-    col = ca.MX.sym("seg", len(SEGMENT_ROWS))
-    p = ca.MX.sym("p", len(PARAMETER_NAMES))
-    # A padding segment (h = 0) is skipped, not integrated: a short-circuiting if_else.
-    guarded = ca.Function("dropfoot_guarded_segment", [x0, u, col, p],
-                          [ca.if_else(col[0] > 0, step(x0, u, col, p), x0, True)])
-    chain = guarded.mapaccum("dropfoot_chain", segments)  # x fed back; the rest stacked
-    seg = ca.MX.sym("seg", len(SEGMENT_ROWS), segments)
-    states = chain(x0, ca.repmat(u, 1, segments), seg, ca.repmat(p, 1, segments))
-    return ca.Function(_function_name(substeps, segments), [x0, u, seg, p], [states],
-                       ["x0", "u", "seg", "p"], ["X"])
-
-
-def _function_name(substeps: int, segments: int) -> str:
-    return f"dropfoot_rk4_{substeps}x{segments}"
+    k1 = rhs(x0, 0.0)
+    k2 = rhs(x0 + 0.5 * h * k1, 0.5 * h)
+    k3 = rhs(x0 + 0.5 * h * k2, 0.5 * h)
+    k4 = rhs(x0 + h * k3, h)
+    x1 = x0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return ca.Function("dropfoot_rk4_step", [x0, u, step, p], [x1],
+                       ["x0", "u", "step", "p"], ["x1"], {"cse": True})
 
 
 def generate_source(function: Any) -> str:
@@ -188,7 +147,7 @@ def find_compiler() -> str | None:
     return None
 
 
-def _compile(source: str, target: Path, compiler: str) -> None:
+def compile_library(source: str, target: Path, compiler: str) -> None:
     """Compile ``source`` into the shared library ``target`` (atomically: a concurrent build of
     the same hash never sees a half-written file)."""
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -196,50 +155,14 @@ def _compile(source: str, target: Path, compiler: str) -> None:
         src = Path(tmp) / "step.c"
         src.write_text(source, encoding="utf-8")
         out = Path(tmp) / target.name
-        cmd = [compiler, "-O3", "-shared", "-fPIC", str(src), "-o", str(out), "-lm"]
+        # -fno-math-errno: sqrt becomes one instruction (same IEEE result, no errno to set)
+        cmd = [compiler, "-O3", "-fno-math-errno", "-shared", "-fPIC", str(src), "-o", str(out),
+               "-lm"]
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
-            raise RuntimeError(f"compiling the plant step failed ({' '.join(cmd)}):\n"
+            raise RuntimeError(f"compiling generated code failed ({' '.join(cmd)}):\n"
                                f"{done.stderr[-2000:]}")
         os.replace(out, target)
 
 
-@dataclass(frozen=True)
-class CompiledStep:
-    """A loaded step function and how it was obtained."""
-
-    function: Any
-    """``casadi.Function`` (``external`` of the compiled library, or the casadi graph itself)."""
-    compiled: bool
-    """True when the function runs compiled C, False on the casadi evaluator fallback."""
-    key: str
-    """SHA-256 (first 16 hex digits) of the generated C code."""
-    library: Path | None
-    """The shared library, None on the fallback."""
-    substeps: int
-    segments: int
-
-
-def compiled_sample_function(substeps: int, segments: int) -> CompiledStep:
-    """:func:`sample_function` compiled to C and loaded, or the casadi Function when no C
-    compiler is found (with a one-line warning). Cached per process and, compiled, on disk."""
-    compiler = find_compiler()
-    return _load(substeps, segments, compiler)
-
-
-@lru_cache(maxsize=16)
-def _load(substeps: int, segments: int, compiler: str | None) -> CompiledStep:
-    import casadi as ca
-
-    function = sample_function(substeps, segments)
-    source = generate_source(function)
-    key = source_key(source)
-    if compiler is None:
-        warnings.warn("dropfoot compiled engine: no C compiler found, using the casadi "
-                      "evaluator (same results, slower)", RuntimeWarning, stacklevel=3)
-        return CompiledStep(function, False, key, None, substeps, segments)
-    library = cache_dir() / f"{key}.so"
-    if not library.exists():
-        _compile(source, library, compiler)
-    return CompiledStep(ca.external(function.name(), str(library)), True, key, library,
-                        substeps, segments)
+_compile = compile_library  # the name other generators import

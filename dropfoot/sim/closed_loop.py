@@ -95,16 +95,21 @@ def reference_closed_loop(controller: str, cycles: float, *,
     return result
 
 
-def add_cosimulation_columns(result: SimulationResult, p_gait: Any) -> None:
+def add_cosimulation_columns(result: SimulationResult, p_gait: Any,
+                             positions: tuple[np.ndarray, np.ndarray] | None = None) -> None:
     """Add to a monolithic run the columns the co-simulation has and the metrics read: the
     periodic gait environment's outputs at each sample (``gait.cycle_index``,
     ``gait.cycle_time``, ``gait.in_swing``, ``gait.theta_ref``, ``gait.torque_ext``) and the
-    commands under the controller's names (held over the interval ending at each sample)."""
-    positions = [periodic_position(t, p_gait.cycle_period) for t in result.time]
-    cycle_time = np.array([c for _, c in positions])
+    commands under the controller's names (held over the interval ending at each sample).
+    ``positions``: ``(cycle_index, cycle_time)`` at the result's times when the caller has them
+    (:func:`~dropfoot.model.gait_environment.periodic_position` of each time)."""
+    if positions is None:
+        pairs = [periodic_position(t, p_gait.cycle_period) for t in result.time]
+        positions = (np.array([float(i) for i, _ in pairs]), np.array([c for _, c in pairs]))
+    cycle_index, cycle_time = positions
     sig = result.signals
-    sig["gait.cycle_index"] = np.array([float(i) for i, _ in positions])
-    sig["gait.cycle_time"] = cycle_time
+    sig["gait.cycle_index"] = cycle_index.copy()
+    sig["gait.cycle_time"] = cycle_time.copy()
     sig["gait.in_swing"] = (cycle_time >= p_gait.t_swing).astype(float)
     sig["gait.theta_ref"] = reference_angle(cycle_time, p_gait.cycle_period)
     sig["gait.torque_ext"] = sig["environment.torque_ext"]

@@ -1,46 +1,49 @@
-"""Compiled closed-loop engine: the periodic-gait closed loop on a compiled fixed-step plant.
+"""Compiled closed-loop engine: the periodic-gait closed loop, generated and compiled whole.
 
-The same closed loop as :func:`dropfoot.sim.closed_loop.reference_closed_loop`: the shared
-controller law (:func:`dropfoot.control.laws.controller_sample`) is sampled in Python every
-``sample_period`` and held, PID state carried; between samples the plant advances by one call of
-the compiled RK4 function of :mod:`dropfoot.model.codegen` (generated from the shared equations,
-parameters as inputs). The time axis is split at the output times, the control samples, the
-nodes of the normative curve, toe-off and the cycle ends, so the ground contact and its
-piecewise-linear reference are smooth inside every segment; each segment is ``substeps`` RK4
-steps. The result has the reference's columns, so :func:`dropfoot.sim.metrics.cycle_metrics`
-scores both alike.
+The same closed loop as :func:`dropfoot.sim.closed_loop.reference_closed_loop` (the shared
+controller law sampled every ``sample_period`` from the state reached there and held, the plant,
+the ground contact), generated from the one definition of each equation
+(:mod:`dropfoot.sim.generated`) and run by compiled C, ``samples_per_call`` control samples per
+call with the PID state carried inside. The time axis is split at the output times, the control
+samples, the nodes of the normative curve, toe-off and the cycle ends, so the contact and its
+piecewise-linear reference are smooth inside every interval; each interval takes
+``ceil(length / substep)`` equal RK4 steps. The timing tables depend only on the gait timing,
+the sample period, the substep and the output interval, so they are built once per setting and
+reused by every patient and parameter set (an optimiser's whole population). The result has the
+reference's columns, so :func:`dropfoot.sim.metrics.cycle_metrics` scores both alike.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
-from dropfoot.control.laws import CONTROLLER_LAWS, controller_consistency, controller_sample
-from dropfoot.control.pid import PidState
+from dropfoot.control.laws import controller_consistency
 from dropfoot.model.backend import NUMPY
-from dropfoot.model.codegen import CompiledStep, compiled_sample_function, parameter_vector
+from dropfoot.model.codegen import STEP_ROWS, parameter_vector
 from dropfoot.model.gait import contact_law, normative_curve, reference_angle, reference_rate
 from dropfoot.model.gait_environment import periodic_position
 from dropfoot.model.parameters import ParameterError
 from dropfoot.model.plant import CoupledPlant
 from dropfoot.model.timegrid import sample_at
 from dropfoot.sim.closed_loop import add_cosimulation_columns
+from dropfoot.sim.generated import compiled_closed_loop, controller_vector
 from dropfoot.sim.reference import SimulationResult, plant_params
 from dropfoot.system.scenario import Scenario
 
-__all__ = ["run_compiled", "DEFAULT_SUBSTEP", "DEFAULT_SEGMENTS"]
+__all__ = ["run_compiled", "DEFAULT_SUBSTEP", "Schedule", "schedule"]
 
-DEFAULT_SUBSTEP = 5e-4
-"""Largest RK4 step [s]: a 5 ms segment takes 10 steps (accuracy in docs/engines.md)."""
-DEFAULT_SEGMENTS = 12
-"""Segments per call of the compiled function: a 25 ms sample has 5 output intervals plus a few
-events (about 6 segments on average); unused columns are skipped, a sample with more takes
-several calls."""
+DEFAULT_SUBSTEP = 6.25e-4
+"""Largest RK4 step [s]: eight steps per 5 ms output interval (accuracy and speed against the
+reference in docs/engines.md: 1.3e-3 deg, J within 5e-6)."""
 
 _MERGE = 1e-9
 """Grid points closer than this [s] are one point (as the reference's grid)."""
+_STEP_BLOCK = 8
+"""Steps per sample are rounded up to a multiple of this, so nearby settings share one build."""
 
 
 def _grid(t_end: float, output_interval: float, sample_period: float, gait: Any,
@@ -61,70 +64,106 @@ def _grid(t_end: float, output_interval: float, sample_period: float, gait: Any,
     return points[np.concatenate(([True], np.diff(points) > _MERGE))]
 
 
-def _segments(grid: np.ndarray, gait: Any) -> np.ndarray:
-    """``(n_intervals, 4)`` rows ``h, θ_ref(start), slope, stance`` (codegen.SEGMENT_ROWS)."""
+@dataclass(frozen=True)
+class Schedule:
+    """The timing tables of one setting (gait timing, sample period, substep, output interval,
+    cycles): everything of a run that does not depend on the plant or controller parameters."""
+
+    steps: np.ndarray
+    """``(n_samples * M, 4)``: the step table, :data:`~dropfoot.model.codegen.STEP_ROWS`."""
+    samples: np.ndarray
+    """``(n_samples, 3)``: the sample table, :data:`~dropfoot.sim.generated.SAMPLE_ROWS`."""
+    steps_per_sample: int
+    """``M``: step slots per sample (padded with ``h = 0``)."""
+    output_slots: np.ndarray
+    """Flat slot (``sample * M + slot``) of the step ending at each output time after t = 0."""
+    output_samples: np.ndarray
+    """Sample whose commands are held at each output time after t = 0."""
+    time: np.ndarray
+    """Output times, from 0."""
+    cycle_time: np.ndarray
+    cycle_index: np.ndarray
+    theta_ref: np.ndarray
+    theta_ref_rate: np.ndarray
+    stance: np.ndarray
+    """The gait at the output times (the contact column and the co-simulation's gait columns)."""
+
+
+def _intervals(grid: np.ndarray, gait: Any) -> np.ndarray:
+    """``(n_intervals, 4)`` rows ``h, θ_ref(start), slope, stance`` of the grid's intervals."""
     period = gait.cycle_period
     t0, t1 = grid[:-1], grid[1:]
     mid = 0.5 * (t0 + t1)
     index = np.floor(mid / period)
     c0, c_mid = t0 - index * period, mid - index * period
-    # the slope of the segment the step lies in (taken at its middle, never at a node)
+    # the slope of the segment the interval lies in (taken at its middle, never at a node)
     slope = reference_rate(c_mid, period)
     ref0 = reference_angle(c0, period)
     stance = (c_mid < gait.t_swing).astype(float)
     return np.column_stack([t1 - t0, ref0, slope, stance])
 
 
-class _Stepper:
-    """The compiled function bound to numpy buffers (casadi's low-overhead buffer API)."""
+@lru_cache(maxsize=16)
+def schedule(cycles: float, cycle_period: float, t_swing: float, sample_period: float,
+             substep: float, output_interval: float) -> Schedule:
+    """The :class:`Schedule` of a setting (cached: an optimiser's population shares one)."""
+    from types import SimpleNamespace
 
-    def __init__(self, step: CompiledStep, n_x: int, p: np.ndarray) -> None:
-        self.segments = step.segments
-        self.x = np.zeros(n_x)
-        self.u = np.zeros(4)
-        self.seg = np.zeros(4 * step.segments)
-        self.rows = self.seg.reshape(step.segments, 4)  # column-major 4 x M, row view per segment
-        self.p = np.ascontiguousarray(p, dtype=float)
-        self.out = np.zeros(n_x * step.segments)
-        self.states = self.out.reshape(step.segments, n_x)
-        self.buffer, self.evaluate = step.function.buffer()
-        # casadi reads and writes these arrays in place (they must stay alive and contiguous)
-        arrays: tuple[Any, ...] = (self.x, self.u, self.seg, self.p, self.out)
-        for i, array in enumerate(arrays[:4]):
-            self.buffer.set_arg(i, memoryview(array))
-        self.buffer.set_res(0, memoryview(arrays[4]))
-
-    def advance(self, x: np.ndarray, u: tuple, segs: np.ndarray) -> np.ndarray:
-        """States at the end of each row of ``segs`` (any number of rows), from ``x``."""
-        self.u[:] = u
-        result = np.empty((len(segs), len(x)))
-        self.x[:] = x
-        for first in range(0, len(segs), self.segments):
-            chunk = segs[first:first + self.segments]
-            self.rows[:] = 0.0
-            self.rows[:len(chunk)] = chunk
-            self.evaluate()
-            result[first:first + len(chunk)] = self.states[:len(chunk)]
-            self.x[:] = self.states[len(chunk) - 1]
-        return result
+    gait = SimpleNamespace(cycle_period=cycle_period, t_swing=t_swing)
+    grid = _grid(cycles * cycle_period, output_interval, sample_period, gait, cycles)
+    intervals = _intervals(grid, gait)
+    # each interval: ceil(h / substep) equal RK4 steps, the reference advanced along its slope
+    counts = np.maximum(1, np.ceil(intervals[:, 0] / substep - 1e-9)).astype(int)
+    owner = np.repeat(np.arange(len(intervals)), counts)
+    within = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+    h = intervals[owner, 0] / counts[owner]
+    steps = np.column_stack([h, intervals[owner, 1] + intervals[owner, 2] * within * h,
+                             intervals[owner, 2], intervals[owner, 3]])
+    # the sample each interval belongs to: samples start on grid points
+    is_sample = np.array([sample_at(t, sample_period) is not None for t in grid[:-1]])
+    if not is_sample[0]:
+        raise RuntimeError("the control grid must start at t = 0")
+    interval_sample = np.cumsum(is_sample) - 1
+    step_sample = interval_sample[owner]
+    n_samples = int(step_sample[-1]) + 1
+    first_of_sample = np.searchsorted(step_sample, np.arange(n_samples))
+    slot = np.arange(len(owner)) - first_of_sample[step_sample]
+    m = int(slot.max()) + 1
+    m = _STEP_BLOCK * int(math.ceil(m / _STEP_BLOCK))
+    flat = step_sample * m + slot
+    table = np.zeros((n_samples * m, len(STEP_ROWS)))
+    table[flat] = steps
+    # the sample table, through the same periodic_position the controller's inputs come from
+    sample_times = grid[:-1][is_sample]
+    ct = np.array([periodic_position(float(t), cycle_period)[1] for t in sample_times])
+    samples = np.column_stack([np.ones(n_samples), ct, reference_angle(ct, cycle_period)])
+    # output times: the ends of the intervals that are output points
+    is_output = np.array([sample_at(t, output_interval) is not None for t in grid[1:]])
+    last_step = np.cumsum(counts) - 1  # the step ending each interval
+    out_steps = last_step[is_output]
+    time = np.linspace(0.0, len(out_steps) * output_interval, len(out_steps) + 1)
+    positions = [periodic_position(float(t), cycle_period) for t in time]
+    cycle_time = np.array([c for _, c in positions])
+    return Schedule(table, samples, m, flat[out_steps], step_sample[out_steps], time,
+                    cycle_time, np.array([float(i) for i, _ in positions]),
+                    reference_angle(cycle_time, cycle_period),
+                    reference_rate(cycle_time, cycle_period),
+                    (cycle_time < t_swing).astype(float))
 
 
 def run_compiled(scenario: Scenario, *, substep: float = DEFAULT_SUBSTEP,
-                 output_interval: float = 5e-3,
-                 segments: int = DEFAULT_SEGMENTS) -> SimulationResult:
-    """Simulate the scenario's periodic gait cycles on the compiled plant.
+                 output_interval: float = 5e-3) -> SimulationResult:
+    """Simulate the scenario's periodic gait cycles on the compiled closed loop.
 
     Parameters
     ----------
     scenario
         One of our controllers (``hybrid``, ``fes``, ``pam``, ``none``) with its overrides.
     substep
-        Largest RK4 step [s]; every segment (at most ``output_interval`` long) takes
-        ``ceil(longest segment / substep)`` equal steps.
+        Largest RK4 step [s]; every interval between events takes ``ceil(length / substep)``
+        equal steps.
     output_interval
         Spacing of the returned samples [s].
-    segments
-        Segments per call of the compiled function (a tuning knob, not an accuracy one).
 
     Returns
     -------
@@ -135,7 +174,6 @@ def run_compiled(scenario: Scenario, *, substep: float = DEFAULT_SUBSTEP,
     if name is None:
         raise ValueError(f"the compiled engine runs our controllers only, not "
                          f"'{scenario.controller}'")
-    law = CONTROLLER_LAWS[name]
     gait = scenario.gait
     if gait.triggered:
         raise ParameterError(["the compiled engine supports the periodic gait only: "
@@ -146,61 +184,35 @@ def run_compiled(scenario: Scenario, *, substep: float = DEFAULT_SUBSTEP,
         raise ParameterError(problems)
     params = plant_params(scenario.plant() or None)
     plant = CoupledPlant(params)
-    ankle = plant.slices["ankle"].start
-    period, cp = gait.cycle_period, p_ctrl.sample_period
-    cycles = scenario.cycles
-
-    grid = _grid(cycles * period, output_interval, cp, gait, cycles)
-    segs = _segments(grid, gait)
-    substeps = max(1, int(math.ceil(float(segs[:, 0].max()) / substep - 1e-9)))
-    stepper = _Stepper(compiled_sample_function(substeps, segments), plant.size,
-                       parameter_vector(params, gait))
-    is_sample = np.array([sample_at(t, cp) is not None for t in grid[:-1]])
-    is_output = np.array([sample_at(t, output_interval) is not None for t in grid[1:]])
-    starts = list(np.flatnonzero(is_sample)) + [len(grid) - 1]
-
-    y = np.array(plant.initial_state(), dtype=float)
-    pid = PidState()
-
-    def control(t: float, state: np.ndarray) -> tuple:
-        nonlocal pid
-        cycle_time = periodic_position(t, period)[1]
-        commands, pid = controller_sample(law, p_ctrl, pid, float(state[ankle]), cycle_time, cp)
-        return (commands.pulse_width, commands.valve_inflate, commands.valve_exhaust, 0.0)
-
-    held = control(0.0, y)  # the reference's record at t = 0 (then sampled again at t = 0)
-    rows_y, rows_u = [y.copy()], [held]
-    for a, b in zip(starts[:-1], starts[1:]):
-        held = control(float(grid[a]), y)
-        states = stepper.advance(y, held, segs[a:b])
-        keep = is_output[a:b]
-        rows_y.extend(states[keep])
-        rows_u.extend([held] * int(keep.sum()))
-        y = states[-1]
-    if starts[0] != 0:
-        raise RuntimeError("the control grid must start at t = 0")
-    return _result(plant, params, gait, output_interval, np.array(rows_y), np.array(rows_u))
+    plan = schedule(float(scenario.cycles), float(gait.cycle_period), float(gait.t_swing),
+                    float(p_ctrl.sample_period), float(substep), float(output_interval))
+    p, q = parameter_vector(params, gait), controller_vector(name, p_ctrl)
+    loop = compiled_closed_loop(name, plan.steps_per_sample, len(p), len(q))
+    y0 = np.array(plant.initial_state(), dtype=float)
+    states, commands = loop.run(plan.samples, plan.steps, plan.steps_per_sample, y0, p, q)
+    # the reference's record at t = 0 holds the first sample's commands
+    rows_y = np.vstack([y0, states[plan.output_slots]])
+    rows_u = np.vstack([commands[0], commands[plan.output_samples]])
+    return _result(plant, params, gait, plan, rows_y, rows_u)
 
 
-def _result(plant: CoupledPlant, params: dict, gait: Any, output_interval: float,
+def _result(plant: CoupledPlant, params: dict, gait: Any, plan: Schedule,
             states: np.ndarray, commands: np.ndarray) -> SimulationResult:
     """The reference's columns from the states and held commands at the output times."""
     n = len(states)
-    time = np.linspace(0.0, (n - 1) * output_interval, n)
     vector_plant = CoupledPlant(params, NUMPY)
     u: list[Any] = [commands[:, 0], commands[:, 1], commands[:, 2], np.zeros(n)]
     columns: list[Any] = [states[:, i] for i in range(plant.size)]
     outputs = vector_plant.outputs(columns, u)
     signals = {k: np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
                for k, v in outputs.items()}
-    for i, name in enumerate(("pulse_width", "valve_inflate", "valve_exhaust", "torque_ext")):
+    for i, name in enumerate(("pulse_width", "valve_inflate", "valve_exhaust")):
         signals[f"control.{name}"] = commands[:, i].copy()
-    cycle_time = np.array([periodic_position(t, gait.cycle_period)[1] for t in time])
+    signals["control.torque_ext"] = np.zeros(n)
     ankle = plant.slices["ankle"].start
-    contact = contact_law(reference_angle(cycle_time, gait.cycle_period),
-                          reference_rate(cycle_time, gait.cycle_period), states[:, ankle],
+    contact = contact_law(plan.theta_ref, plan.theta_ref_rate, states[:, ankle],
                           states[:, ankle + 1], gait)
-    signals["environment.torque_ext"] = np.where(cycle_time >= gait.t_swing, 0.0, contact)
-    result = SimulationResult(time, signals)
-    add_cosimulation_columns(result, gait)
+    signals["environment.torque_ext"] = np.where(plan.stance > 0, contact, 0.0)
+    result = SimulationResult(plan.time.copy(), signals)
+    add_cosimulation_columns(result, gait, (plan.cycle_index, plan.cycle_time))
     return result

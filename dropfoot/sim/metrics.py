@@ -7,7 +7,7 @@ and pressure terms are of similar size, as the paper says they were chosen to be
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import pandas as pd
@@ -140,8 +140,8 @@ def swing_mask(segment: pd.DataFrame, cycle_period: float) -> np.ndarray:
 
     A sample is in swing when ``gait.in_swing == 1`` and ``gait.cycle_time < cycle_period``.
     """
-    in_swing = segment["gait.in_swing"].to_numpy() == 1.0
-    inside = segment["gait.cycle_time"].to_numpy() < cycle_period
+    in_swing = np.asarray(segment["gait.in_swing"]) == 1.0
+    inside = np.asarray(segment["gait.cycle_time"]) < cycle_period
     mask = in_swing & inside
     mask[-1] = False
     return mask
@@ -167,19 +167,19 @@ def count_violations(pulse_width_us: np.ndarray, pressure_pa: np.ndarray) -> int
     return int(np.count_nonzero(bad_u | bad_p | ~np.isfinite(u) | ~np.isfinite(p)))
 
 
-def _one_cycle(segment: pd.DataFrame, cycle: int, cycle_period: float, reference: str,
-               w1: float, w2: float, last_row_of_run: bool) -> dict[str, float]:
-    t = segment["time"].to_numpy()
-    theta = segment["ankle.theta"].to_numpy()
-    ref = segment[reference].to_numpy()
+def _one_cycle(segment: Mapping[str, Any] | pd.DataFrame, cycle: int, cycle_period: float,
+               reference: str, w1: float, w2: float, last_row_of_run: bool) -> dict[str, float]:
+    t = np.asarray(segment["time"])
+    theta = np.asarray(segment["ankle.theta"])
+    ref = np.asarray(segment[reference])
     swing = swing_mask(segment, cycle_period)
     if swing.any():
         accuracy = tracking_accuracy(theta[swing], ref[swing], float(theta[swing][0]))
     else:
         accuracy = float("nan")
-    fitness = segment["muscle.fitness"].to_numpy()
-    pressure = segment["pam_valve.pressure"].to_numpy()
-    pulse = segment["controller.pulse_width"].to_numpy()
+    fitness = np.asarray(segment["muscle.fitness"])
+    pressure = np.asarray(segment["pam_valve.pressure"])
+    pulse = np.asarray(segment["controller.pulse_width"])
     terms = cycle_cost(t, theta, ref, fitness, pressure, cost_swing_mask(segment, cycle_period),
                        w1, w2)
     own = slice(None) if last_row_of_run else slice(None, -1)  # every row counted once
@@ -197,6 +197,10 @@ def _one_cycle(segment: pd.DataFrame, cycle: int, cycle_period: float, reference
         "violations": count_violations(pulse[own], pressure[own]),
     }
 
+
+_METRIC_COLUMNS = ("time", "ankle.theta", "muscle.fitness", "pam_valve.pressure",
+                   "controller.pulse_width", "gait.in_swing", "gait.cycle_time")
+"""The columns :func:`cycle_metrics` reads besides the reference."""
 
 CYCLE_COLUMNS = ("cycle", "t_start", "accuracy", "fatigue", "J", "J_tracking", "J_fatigue",
                  "J_pressure", "peak_pulse_width_us", "peak_pressure_kPa", "violations")
@@ -227,8 +231,11 @@ def cycle_metrics(df: pd.DataFrame, gait_params: Any, w1: float = W1, w2: float 
     reference = reference_column(df)
     segments = cycle_segments(df)
     last = len(df) - 1
-    rows = [_one_cycle(df.iloc[rows].reset_index(drop=True), cycle, gait_params.cycle_period,
-                       reference, w1, w2, last_row_of_run=bool(rows[-1] == last))
+    # the columns read, as arrays once (slicing a DataFrame per cycle cost more than the metrics)
+    columns = {name: df[name].to_numpy() for name in _METRIC_COLUMNS + (reference,)}
+    rows = [_one_cycle({name: values[rows] for name, values in columns.items()}, cycle,
+                       gait_params.cycle_period, reference, w1, w2,
+                       last_row_of_run=bool(rows[-1] == last))
             for cycle, rows in segments]
     return pd.DataFrame(rows, columns=list(CYCLE_COLUMNS))
 

@@ -1,9 +1,9 @@
 """The compiled closed-loop engine against the scipy reference, its cache and its fallback.
 
-Tolerances (2 cycles, default substep 0.5 ms, reference LSODA at rtol = atol = 1e-8):
+Tolerances (2 cycles, default substep 0.625 ms, reference LSODA at rtol = atol = 1e-8):
 
 * largest |Δθ| ≤ 0.01° and mean J within 1e-5 relative, for every controller. Measured: Δθ
-  ~6e-4° (hybrid, pam), ~1e-4° (fes, none); J ~2.4e-6 relative on hybrid. The FES-only
+  1.3e-3° (hybrid, pam), 8e-5 to 2e-4° (fes, none); J 4.4e-6 relative on hybrid. The FES-only
   controller is bang-bang-like (the PID saturates at 0/300 µs), but the commands are sampled
   from the state at the 25 ms instants, which both engines reach within 1e-4°, so no sample
   switches and the same bound holds for it.
@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 from dropfoot.model import codegen
+from dropfoot.sim import generated
 from dropfoot.sim.closed_loop import reference_closed_loop
-from dropfoot.sim.compiled import DEFAULT_SEGMENTS, run_compiled
+from dropfoot.sim.compiled import run_compiled, schedule
 from dropfoot.sim.evaluation import reference_table
 from dropfoot.sim.metrics import cycle_metrics
 from dropfoot.system.scenario import Scenario
@@ -36,9 +37,9 @@ def private_cache(tmp_path_factory):
     """Compile into a fresh cache directory (and forget the libraries loaded before)."""
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("DROPFOOT_CACHE", str(tmp_path_factory.mktemp("compiled")))
-        codegen._load.cache_clear()
+        generated.clear_caches()
         yield
-    codegen._load.cache_clear()
+    generated.clear_caches()
 
 
 def _mean_j(result, scenario):
@@ -76,13 +77,13 @@ def test_matches_reference(controller):
 def test_changed_patient_without_rebuild(monkeypatch):
     """Plant parameters are inputs of the compiled function: a different patient reuses the
     library on disk (compiling again would fail here) and still matches the reference."""
-    run_compiled(Scenario("hybrid", cycles=1))  # the library for the default substep exists
-    codegen._load.cache_clear()
+    run_compiled(Scenario("hybrid", cycles=1))  # the library of the hybrid loop exists
+    generated.clear_caches()
 
     def no_compile(*args, **kwargs):
-        raise AssertionError("the plant step was compiled again")
+        raise AssertionError("the closed loop was compiled again")
 
-    monkeypatch.setattr(codegen, "_compile", no_compile)
+    monkeypatch.setattr(codegen, "compile_library", no_compile)
     patient = Scenario("hybrid", {"muscle": {"tau_fat": 8.0, "tau_rec": 20.0},
                                   "ankle": {"inertia": 0.03, "damping": 1.2},
                                   "gait": {"contact_stiffness": 150.0}}, cycles=2)
@@ -97,14 +98,16 @@ def test_events_off_the_grid():
 
 
 def test_fallback_without_compiler_gives_the_same_numbers(monkeypatch):
-    """No C compiler: casadi's own evaluator of the same function, same results to 1e-12."""
+    """No C compiler: casadi's own evaluator of the loop's casadi graph gives the native
+    loop's numbers to 1e-12 (the same operations; only the C compiler's ordering may differ)."""
     scenario = Scenario("hybrid", {"gait": OFF_GRID_GAIT}, cycles=1)
     compiled = run_compiled(scenario)
-    assert codegen.compiled_sample_function(10, DEFAULT_SEGMENTS).compiled
+    m = schedule(1.0, 1.1037, 0.6613, 0.025, 6.25e-4, 5e-3).steps_per_sample
+    assert generated.compiled_closed_loop("hybrid", m).compiled
     monkeypatch.setattr(codegen, "find_compiler", lambda: None)
     with pytest.warns(RuntimeWarning, match="no C compiler"):
         fallback = run_compiled(scenario)
-    assert not codegen.compiled_sample_function(10, DEFAULT_SEGMENTS).compiled
+    assert not generated.compiled_closed_loop("hybrid", m).compiled
     for name in compiled.signals:
         np.testing.assert_allclose(fallback[name], compiled[name], rtol=FALLBACK_TOL,
                                    atol=FALLBACK_TOL * max(1.0, np.max(np.abs(compiled[name]))),
@@ -112,23 +115,80 @@ def test_fallback_without_compiler_gives_the_same_numbers(monkeypatch):
 
 
 def test_cache_key_follows_the_generated_code(monkeypatch):
-    """The library is named by the hash of its code: a different substep count or a changed
-    expression is a different key (and file); the same code is the same key."""
-    a = codegen.compiled_sample_function(2, 4)
-    b = codegen.compiled_sample_function(3, 4)
+    """The library is named by the hash of its code: another controller, a changed plant
+    equation or a changed control law is a different key (and file); the same code the same."""
+    a = generated.compiled_closed_loop("hybrid", 48)
+    b = generated.compiled_closed_loop("fes", 48)
     assert a.compiled and b.compiled
     assert a.key != b.key and a.library != b.library
     assert a.library.name == f"{a.key}.so" and a.library.parent == codegen.cache_dir()
     assert os.path.exists(a.library) and os.path.exists(b.library)
-    same = codegen.source_key(codegen.generate_source(codegen.sample_function(2, 4)))
-    assert same == a.key
+    assert codegen.source_key(generated.native_source("hybrid")) == a.key
 
     def stiffer(theta_ref, theta_ref_rate, theta, theta_dot, p):
         return 1.5 * p.contact_stiffness * (theta_ref - theta)
 
-    monkeypatch.setattr(codegen, "contact_law", stiffer)
-    changed = codegen.source_key(codegen.generate_source(codegen.sample_function(2, 4)))
-    assert changed != a.key
+    with monkeypatch.context() as mp:
+        mp.setattr(codegen, "contact_law", stiffer)
+        assert codegen.source_key(generated.native_source("hybrid")) != a.key
+    law = generated.law_sample
+
+    def louder(*args, **kwargs):
+        (pulse, inflate, exhaust), pid = law(*args, **kwargs)
+        return (1.5 * pulse, inflate, exhaust), pid
+
+    monkeypatch.setattr(generated, "law_sample", louder)
+    assert codegen.source_key(generated.native_source("hybrid")) != a.key
+
+
+@pytest.mark.parametrize("controller", ["hybrid", "fes", "pam", "none"])
+def test_generated_law_is_the_float_law(controller):
+    """The law compiled into the loop gives controller_sample's commands and PID state, to
+    round-off, for random states, errors, gains and sample times (inside and outside the FES
+    window, saturating or not)."""
+    from types import SimpleNamespace
+
+    from dropfoot.control.laws import CONTROLLER_LAWS, controller_sample
+    from dropfoot.control.pid import PidState
+    from dropfoot.model.gait import reference_angle
+
+    law = generated._law_function(controller)
+    names = generated.controller_parameter_names(controller)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        values = {"cycle_period": 1.1, "t_swing": 0.66, "sample_period": 0.025,
+                  "fes_window": rng.choice([0.3, 0.5]), "u_max": 300.0,
+                  "kp": rng.uniform(0, 2000), "ki": rng.uniform(0, 50),
+                  "kd": rng.uniform(0, 1000), "t_pc": rng.uniform(0, 0.5),
+                  "t_pr": rng.uniform(0.5, 1.1)}
+        p = SimpleNamespace(**{k: values[k] for k in names})
+        cycle_time = float(rng.choice([rng.uniform(0, 1.1), 0.66, 0.65, 1.075]))
+        theta = float(rng.uniform(-0.4, 0.2))
+        pid = PidState(float(rng.uniform(-5, 5)),
+                       None if rng.random() < 0.3 else float(rng.uniform(-10, 10)))
+        want, want_pid = controller_sample(CONTROLLER_LAWS[controller], p, pid, theta,
+                                           cycle_time, 0.025)
+        has = pid.previous_error is not None
+        u, pid_next = law(theta, [pid.integral, pid.previous_error if has else 0.0, float(has)],
+                          [1.0, cycle_time, reference_angle(cycle_time, 1.1)],
+                          [values[k] for k in names])
+        u, pid_next = np.asarray(u).ravel(), np.asarray(pid_next).ravel()
+        np.testing.assert_allclose(u, [want.pulse_width, want.valve_inflate,
+                                       want.valve_exhaust], rtol=1e-12, atol=1e-9)
+        assert (pid_next[2] == 0.0) == (want_pid.previous_error is None)
+        np.testing.assert_allclose(pid_next[0], want_pid.integral, rtol=1e-12, atol=1e-12)
+        if want_pid.previous_error is not None:
+            np.testing.assert_allclose(pid_next[1], want_pid.previous_error, rtol=1e-12)
+
+
+def test_padding_sample_keeps_the_pid_state():
+    """An inactive (padding) sample leaves the PID state as it was."""
+    law = generated._law_function("fes")
+    values = {"cycle_period": 1.1, "t_swing": 0.66, "sample_period": 0.025, "fes_window": 0.5,
+              "u_max": 300.0, "kp": 1000.0, "ki": 5.0, "kd": 100.0}
+    q = [values[name] for name in generated.controller_parameter_names("fes")]
+    _, kept = law(-0.1, [2.0, 3.0, 1.0], [0.0, 0.7, 0.0], q)
+    np.testing.assert_array_equal(np.asarray(kept).ravel(), [2.0, 3.0, 1.0])
 
 
 def test_parameter_vector_order():
@@ -142,3 +202,19 @@ def test_parameter_vector_order():
     assert p[codegen.PARAMETER_NAMES.index("muscle.tau_fat")] == 12.0
     assert p[codegen.PARAMETER_NAMES.index("gait.contact_damping")] == 3.0
     assert codegen.PARAMETER_NAMES[-2:] == ("gait.contact_stiffness", "gait.contact_damping")
+
+
+def test_broken_compiler_falls_back_with_a_notice(monkeypatch, tmp_path):
+    """A compiler that fails: one warning naming the failure, then the evaluator's numbers."""
+    monkeypatch.setenv("DROPFOOT_CACHE", str(tmp_path))  # nothing compiled there yet
+    generated.clear_caches()
+    monkeypatch.setattr(codegen, "find_compiler", lambda: "/bin/false")
+    scenario = Scenario("pam", cycles=1)
+    with pytest.warns(RuntimeWarning, match="compiling generated code failed"):
+        got = run_compiled(scenario)
+    generated.clear_caches()
+    monkeypatch.undo()
+    monkeypatch.setenv("DROPFOOT_CACHE", str(tmp_path / "good"))
+    want = run_compiled(scenario)
+    np.testing.assert_allclose(got["ankle.theta"], want["ankle.theta"], rtol=0, atol=1e-12)
+    generated.clear_caches()
