@@ -4,6 +4,7 @@ from __future__ import annotations
 from dropfoot.cli.options import (
     EVALUATION_CYCLES,
     SIMULATED_CYCLES,
+    add_engine_option,
     add_executor_options,
     add_fmu_dir_option,
     add_number,
@@ -12,13 +13,15 @@ from dropfoot.cli.options import (
     output_folder,
     set_command,
 )
+from dropfoot.studies.search_defaults import STUDY_MAXITER, STUDY_POPSIZE
 
 # -------------------------------------------------------------------------------------- CLI
 _EPILOG = """\
 Parameters, per controller: a row of a --params file (the optimum_<controller>.csv that
-'dropfoot optimize' writes) if one is given for it; else the optimiser (default; small settings,
-seeded, started from Table 3, on the compiled closed loop); else, with --no-optimize, the
-paper's Table 3. Then each controller is co-simulated with its FMUs for --cycles cycles.
+'dropfoot optimize' writes) if one is given for it; else the optimiser (default; seeded, started
+from Table 3); else, with --no-optimize, the paper's Table 3. The optimiser scores each
+candidate over --optimize-cycles cycles (default: --cycles) on --engine (default: the compiled
+closed loop). Then each controller is co-simulated with its FMUs for --cycles cycles.
 
 Writes DIR/study.csv (one row per controller), DIR/cycles_<controller>.csv, DIR/study.json and
 DIR/fig7_study.png, fig8_study.png, fig9_study.png. fatigue_plateau is the final fatigue when it
@@ -62,7 +65,8 @@ def _cmd_study(args) -> int:
                 result = run_study(staging, args.cycles, params_files=args.params,
                                    optimize=not args.no_optimize,
                                    optimize_cycles=args.optimize_cycles, popsize=args.popsize,
-                                   maxiter=args.maxiter, seed=args.seed, executor=executor,
+                                   maxiter=args.maxiter, seed=args.seed, engine=args.engine,
+                                   executor=executor,
                                    fmu_dir=args.fmu_dir, progress=progress)
         except (StudyError, SettingsError, ParameterError, WiringError, CosimError,
                 EvaluationError) as exc:
@@ -103,9 +107,11 @@ def add_study_parser(subparsers) -> None:
                         "(repeatable); their controllers are not optimised again")
     p.add_argument("--no-optimize", action="store_true",
                    help="use the paper's Table 3 values for controllers without --params")
-    add_number(p, "--optimize-cycles", EVALUATION_CYCLES, default=3, metavar="N",
-               help="gait cycles per evaluation of the optimiser (default: 3)")
-    add_search_options(p, popsize=4, maxiter=4)
+    add_number(p, "--optimize-cycles", EVALUATION_CYCLES, default=None, metavar="N",
+               help="gait cycles per evaluation of the optimiser (default: --cycles, the "
+                    "horizon the controllers are scored on)")
+    add_search_options(p, popsize=STUDY_POPSIZE, maxiter=STUDY_MAXITER)
+    add_engine_option(p)
     add_fmu_dir_option(p)
     add_executor_options(p)
     set_command(p, _cmd_study)

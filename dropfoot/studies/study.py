@@ -96,6 +96,7 @@ from dropfoot.studies.plateau import (
     fatigue_plateau,
     fitted_change,
 )
+from dropfoot.studies.search_defaults import STUDY_MAXITER, STUDY_POPSIZE
 from dropfoot.studies.tuning import TUNED, hybrid_starts
 from dropfoot.system.scenario import Scenario, validate_parameters
 
@@ -228,8 +229,9 @@ def read_parameter_files(paths: Iterable[Path | str]) -> dict[str, ControllerSet
 
 def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
                       params_files: Iterable[Path | str] = (), optimize: bool = True,
-                      optimize_cycles: int = 3, popsize: int = 4, maxiter: int = 4,
-                      seed: int = 1, executor=None,
+                      optimize_cycles: int = 60, popsize: int = STUDY_POPSIZE,
+                      maxiter: int = STUDY_MAXITER, seed: int = 1, executor=None,
+                      engine: str = "compiled",
                       progress_factory: Callable[[str], Any] | None = None
                       ) -> dict[str, ControllerSetting]:
     """The parameters of each controller: from a file, else optimised, else Table 3.
@@ -241,9 +243,10 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
     params_files
         ``optimum_<controller>.csv`` files of ``dropfoot optimize``; a controller given in
         none of them is optimised (``optimize``) or takes the paper's Table 3 values.
-    optimize, optimize_cycles, popsize, maxiter, seed
+    optimize, optimize_cycles, popsize, maxiter, seed, engine
         Whether and how to run :func:`dropfoot.studies.tuning.optimize` (started from Table 3; the
-        hybrid also from the FES and PAM settings, which are obtained first).
+        hybrid also from the FES and PAM settings, which are obtained first), and the engine it
+        scores candidates on (``compiled`` or ``reference``, docs/engines.md).
     executor
         Where the optimiser's generations are evaluated (``None``: in this process).
     progress_factory
@@ -274,12 +277,12 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
             started_from = "Table 3" + (f" and the {' and '.join(c.upper() for c in seeds)} "
                                         f"settings" if seeds else "")
             result = tuning.optimize(name, optimize_cycles, executor=executor,
-                                     starts=starts, popsize=popsize,
-                                     maxiter=maxiter, seed=seed, progress=bar)
+                                     starts=starts, popsize=popsize, maxiter=maxiter,
+                                     seed=seed, progress=bar, engine=engine)
             settings[name] = ControllerSetting(
                 name, dict(result.parameters),
                 f"optimized (popsize {popsize}, maxiter {maxiter}, seed {seed}, "
-                f"{optimize_cycles} cycles, compiled engine, started from {started_from})",
+                f"{optimize_cycles} cycles, {engine} engine, started from {started_from})",
                 J_tuning=result.J, tuning_cycles=optimize_cycles,
                 evaluations=result.evaluations)
     return {name: settings[name] for name in controllers}
@@ -364,7 +367,8 @@ def _row(setting: ControllerSetting, outcome: Mapping[str, Any],
 def run_study(out_dir: Path | str, cycles: int = 60, *,
               controllers: Sequence[str] = STUDY_CONTROLLERS,
               params_files: Iterable[Path | str] = (), optimize: bool = True,
-              optimize_cycles: int = 3, popsize: int = 4, maxiter: int = 4, seed: int = 1,
+              optimize_cycles: int | None = None, popsize: int = STUDY_POPSIZE,
+              maxiter: int = STUDY_MAXITER, seed: int = 1, engine: str = "compiled",
               executor=None, fmu_dir: Path | str = Path("build/fmus"),
               progress: Progress | None = None) -> StudyResult:
     """Obtain each controller's parameters, co-simulate ``cycles`` cycles, write the results.
@@ -378,8 +382,12 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
         Gait cycles of each co-simulation.
     controllers
         Which of :data:`STUDY_CONTROLLERS` (all three by default).
-    params_files, optimize, optimize_cycles, popsize, maxiter, seed
+    params_files, optimize, popsize, maxiter, seed, engine
         See :func:`obtain_parameters`.
+    optimize_cycles
+        Gait cycles per evaluation of the optimiser; ``None``: ``cycles``, so that the
+        controllers are tuned over the horizon they are scored on (tuned over 3 cycles and
+        scored over 60, the ranking of the defaults inverts: docs/results.md).
     executor
         A :mod:`dropfoot.studies.executor` executor for the optimiser's evaluations and the
         co-simulations (one task per controller); ``None`` runs everything in this process. On a
@@ -403,6 +411,9 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     """
 
     started = _time.perf_counter()
+    optimize_cycles = cycles if optimize_cycles is None else optimize_cycles
+    if engine not in ("compiled", "reference"):
+        raise StudyError(f"engine must be 'compiled' or 'reference', got {engine!r}")
     unknown = [c for c in controllers if c not in STUDY_CONTROLLERS]
     if unknown or not controllers:
         raise StudyError(f"controllers must be among {', '.join(STUDY_CONTROLLERS)}, got "
@@ -425,7 +436,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     settings = obtain_parameters(controllers, params_files=params_files, optimize=optimize,
                                  optimize_cycles=optimize_cycles, popsize=popsize,
                                  maxiter=maxiter, seed=seed, executor=executor,
-                                 progress_factory=bar_factory)
+                                 engine=engine, progress_factory=bar_factory)
     tasks = [CosimTask(Scenario(c, {"controller": settings[c].parameters}, int(cycles)),
                        str(Path(fmu_dir).resolve())) for c in controllers]
     cosimulating = progress.stage(f"co-simulating {cycles} cycles per controller",
@@ -456,7 +467,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     result.wall_time_s = _time.perf_counter() - started
     files.append(_write_json(result, out, cycles=cycles, optimize=optimize,
                              optimize_cycles=optimize_cycles, popsize=popsize, maxiter=maxiter,
-                             seed=seed, executor=executor, fmu_dir=fmu_dir))
+                             seed=seed, engine=engine, executor=executor, fmu_dir=fmu_dir))
     result.files = files
     return result
 
@@ -467,7 +478,7 @@ def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
         "cycles": options["cycles"],
         "controllers": {c: asdict(s) for c, s in result.settings.items()},
         "optimizer": {k: options[k] for k in ("optimize", "optimize_cycles", "popsize",
-                                              "maxiter", "seed")},
+                                              "maxiter", "seed", "engine")},
         "executor": repr(options["executor"]),
         "fmu_dir": str(options["fmu_dir"]),
         "wall_time_s": result.wall_time_s,

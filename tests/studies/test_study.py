@@ -264,3 +264,31 @@ def test_hybrid_is_optimised_last_and_seeded_with_the_other_settings(monkeypatch
     assert "FES and PAM settings" in settings["hybrid"].source
     alone = obtain_parameters(("hybrid",), optimize_cycles=1)
     assert "settings" not in alone["hybrid"].source and len(calls[-1][1]) == 1
+
+
+def test_optimiser_tunes_over_the_study_cycles_on_the_chosen_engine(tmp_path, fmu_dir,
+                                                                    monkeypatch):
+    """Without --optimize-cycles the optimiser scores candidates over --cycles (tuning over
+    fewer cycles than the study scores inverted the ranking), on --engine; study.json says so."""
+    import json
+
+    import dropfoot.studies.tuning as tuning
+    from dropfoot.studies.tuning import OptimizationResult
+
+    calls = []
+
+    def fake_optimize(name, cycles, *, engine, **_):
+        calls.append((name, cycles, engine))
+        return OptimizationResult(name, paper_parameters(name), 1.0, 50.0, 1)
+
+    monkeypatch.setattr(tuning, "optimize", fake_optimize)
+    out = tmp_path / "study"
+    rc = run("--cycles", "2", "--out", str(out), "--engine", "reference", "--workers", "1",
+             "--fmu-dir", str(fmu_dir), "--no-progress")
+    assert rc == 0
+    assert sorted(calls) == [("fes", 2, "reference"), ("hybrid", 2, "reference"),
+                             ("pam", 2, "reference")]
+    info = json.loads((out / "study.json").read_text())
+    assert info["optimizer"]["optimize_cycles"] == 2
+    assert info["optimizer"]["engine"] == "reference"
+    assert "reference engine" in info["controllers"]["pam"]["source"]
