@@ -1,7 +1,7 @@
 """Score a controller setting over whole gait cycles, on any engine.
 
 * ``engine="compiled"``: the closed loop generated from the shared equations and compiled
-  (:mod:`dropfoot.sim.compiled`, docs/engines.md), about 100x faster than the reference and
+  (:mod:`dropfoot.sim.compiled`, docs/engines.md), about 500x faster than the reference and
   within 1e-5 of its J: the inner loop of optimisation, sweeps and cohorts;
 * ``engine="reference"``: the monolithic closed loop on scipy at tight tolerances
   (:mod:`dropfoot.sim.closed_loop`), free of coupling error: the ground truth of the tests;
