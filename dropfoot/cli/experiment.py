@@ -7,6 +7,7 @@ from dropfoot.cli.options import (
     BASE_STEP,
     SIMULATED_CYCLES,
     Bounds,
+    add_engine_option,
     add_executor_options,
     add_fmu_dir_option,
     add_number,
@@ -52,7 +53,7 @@ def _settings_from_args(args) -> list:
     # each session's scenario checks its parameters (every problem, before anything runs)
     return [ExperimentSettings.of(c, args.cycles, params[c],
                                   {k: v for k, v in overrides.items() if k != "gait"},
-                                  overrides.get("gait", {}), args.base_step, probe)
+                                  overrides.get("gait", {}), args.base_step, probe, args.engine)
             for c in controllers]
 
 
@@ -140,21 +141,24 @@ def _cmd_experiment(args) -> int:
               f"{args.probe_s:g} s, before and after the run [deg]")
         print(table7[["controller", "dtheta_pre_deg", "dtheta_post_deg", "fitness_pre",
                       "fitness_post"]].to_string(index=False))
-    print(f"wall time {sum(s.wall_time_s for s in sessions):.1f} s (sum over sessions); "
-          f"results in {out}")
+    print(f"wall time {sum(s.wall_time_s for s in sessions):.1f} s (sum over sessions; "
+          f"triggered cycles on the {args.engine} engine); results in {out}")
     return 0
 
 
 _EXPERIMENT_EPILOG = """what runs, per controller (a session):
   pre probe   foot at rest, PAM vented, no ground: 2 s rest, 300 us for 1 s, 1 s rest
   run         threshold-triggered cycles (gait.triggered = 1) until --cycles completed,
-              then the pause after the last one
+              then the pause after the last one, on --engine (compiled by default:
+              60 cycles in 1-2 s against 20-25 s for cosim, and within 2e-4 deg of the
+              scipy reference; see docs/engines.md)
   post probe  the same pulse on the muscle the run fatigued
 The phases hand over the muscle's fitness, the ankle's angle and velocity and the PAM
-pressure through the FMUs' start parameters (see dropfoot/experiments.py).
+pressure through the plant's start parameters (see dropfoot/studies/experiments.py).
 
 outputs (in --out DIR):
-  experiment.csv          Table 6 analogue: accuracy (eq. 23) per controller, fatigue
+  experiment.csv          Table 6 analogue: accuracy (eq. 23) per controller, fatigue,
+                          the engine of the run
   experiment_cycles.csv   every triggered cycle: accuracy, fatigue, peaks
   probe.csv               Table 7 analogue: dtheta_pre_deg, dtheta_post_deg, fitness
   experiment_accuracy.png accuracy per cycle (as Fig. 10); probe.png the probes
@@ -168,9 +172,9 @@ def add_experiment_parser(subparsers) -> None:
 
     p = subparsers.add_parser(
         "experiment", help="the triggered-cycle experiment and fatigue probe of §4.4-4.5",
-        description="Simulate the paper's experiments (§4.4-4.5) by FMU co-simulation: for "
-                    "each controller, a 300 us, 1 s probe pulse, threshold-triggered gait "
-                    "cycles, and the probe again on the fatigued muscle. Writes the "
+        description="Simulate the paper's experiments (§4.4-4.5): for each controller, a "
+                    "300 us, 1 s probe pulse, threshold-triggered gait cycles, and the probe "
+                    "again on the fatigued muscle. Writes the "
                     "analogues of Table 6 (tracking accuracy) and Table 7 (change in ankle "
                     "angle before and after).",
         epilog=_EXPERIMENT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -190,7 +194,11 @@ def add_experiment_parser(subparsers) -> None:
     add_number(p, "--probe-s", PROBE_S, default=1.0, metavar="S",
                help="probe duration in s, a multiple of the base step (default: 1, §4.5)")
     add_number(p, "--base-step", BASE_STEP, default=1e-3, metavar="S",
-               help="macro step of the master in s (default: 0.001)")
+               help="macro step of the master in s, at which the trigger is checked (default: "
+                    "0.001)")
+    add_engine_option(p, ("compiled", "cosim", "reference"),
+                      note=". Where the triggered cycles run; the probes always run on the "
+                           "plant FMUs")
     add_fmu_dir_option(p)
     add_executor_options(p, scheduler=False, default_workers=1,
                          workers_help="run the controllers' sessions in N local processes "

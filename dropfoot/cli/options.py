@@ -311,8 +311,16 @@ def add_search_options(p: argparse.ArgumentParser, popsize: int, maxiter: int) -
     add_number(p, "--seed", SEED, default=1, help="seed of the global search (default: 1)")
 
 
-def add_engine_option(p: argparse.ArgumentParser) -> None:
-    """``--engine``: where a search scores its candidates (docs/engines.md)."""
-    p.add_argument("--engine", choices=["compiled", "reference"], default="compiled",
-                   help="compiled: the closed loop generated from the equations and compiled "
-                        "(fast; default); reference: the scipy ground truth (slow)")
+_ENGINE_HELP = {
+    "compiled": "the closed loop generated from the equations and compiled (fast; default)",
+    "reference": "the scipy ground truth (slow)",
+    "cosim": "the FMU co-simulation (what a device runs; slow, first-order coupling error)",
+}
+
+
+def add_engine_option(p: argparse.ArgumentParser,
+                      choices: Sequence[str] = ("compiled", "reference"), note: str = "") -> None:
+    """``--engine``: where a search scores its candidates, or where a run goes
+    (docs/engines.md); the first choice is the default, ``note`` ends the help."""
+    p.add_argument("--engine", choices=list(choices), default=choices[0],
+                   help="; ".join(f"{c}: {_ENGINE_HELP[c]}" for c in choices) + note)

@@ -1,23 +1,35 @@
 """The experiments of §4.4-4.5 in simulation: triggered gait cycles and the fatigue probe.
 
 ``dropfoot experiment --cycles 60`` runs, for each controller (FES only and hybrid by default),
-one *session* through the FMU co-simulation, as the participants of the paper did:
+one *session*, as the participants of the paper did:
 
 1. **pre probe** (§4.5): seated, PAM vented, no ground contact; the foot rests (2 s), then
    one stimulation pulse train of 300 us for 1 s; ``dtheta_pre`` is the change in ankle angle from
    the angle just before the pulse to the peak during it; then the foot rests again;
-2. **run** (§4.4): threshold-triggered gait cycles (gait FMU with ``triggered = 1``): a cycle
+2. **run** (§4.4): threshold-triggered gait cycles (gait with ``triggered = 1``): a cycle
    starts at swing onset when the falling foot passes ``trigger_angle``, the controller tracks
    the swing, then a pause lets the foot drop; repeated until ``cycles`` cycles have completed,
    followed by the pause after the last one;
 3. **post probe**: the same pulse on the muscle as the run left it: ``dtheta_post``.
 
+Engines (``ExperimentSettings.engine``, recorded in ``experiment.csv``)
+    The run goes on the compiled closed loop by default
+    (:mod:`dropfoot.sim.compiled_triggered`: the generated plant and law, the gait FMU's own
+    trigger logic at every macro step), or on the FMU co-simulation (``cosim``), or on the
+    compiled engine's scipy reference (``reference``). The compiled run is the closer to the
+    ground truth: within 2e-4 deg of the reference over 60 cycles, while the co-simulation at
+    the 1 ms macro step carries its first-order coupling error (the same trigger instants,
+    mean accuracy within 0.12 points; docs/engines.md, "Triggered cycles"). The probes always
+    run on the plant FMUs: they are open loop (a commanded pulse, which the generated loop has
+    no input for), a fixed 8 s of simulated time per session whatever the number of cycles,
+    and the hand-over through the FMUs' start parameters is what they exercise.
+
 Carry-over between the phases (the choice, and why)
-    The phases are three co-simulations of the same plant FMUs (the probe wires the plant
+    The phases are three simulations of the same plant (the probe wires the plant FMUs
     alone, :func:`dropfoot.system.plant.plant_system`, with the commands as the master's
-    inputs; the run is :func:`dropfoot.system.orthosis.orthosis_system`). Each phase starts
-    from the state the previous
-    one ended in, passed through the FMUs' start parameters: ``muscle.fitness_start`` (the
+    inputs; the run is :func:`dropfoot.system.orthosis.orthosis_system` or its compiled
+    equivalent). Each phase starts from the state the previous one ended in, passed through
+    the plant's start parameters: ``muscle.fitness_start`` (the
     fatigue state f_it of eq. 1), ``ankle.theta_start``, ``ankle.theta_dot_start`` and
     ``pam_valve.pressure_start``. So the post probe sees the fatigued muscle exactly as the run
     left it, at the end of the pause after the last cycle. The muscle's activation (a state of
@@ -35,7 +47,8 @@ Carry-over between the phases (the choice, and why)
     at the defaults), as a participant's does between the last cycle and the probe.
 
 Run length
-    The master cannot stop on an event, so the run's end time is estimated:
+    The compiled engine stops on the gait's events (the gait armed again after cycle ``N``).
+    The master cannot stop on an event, so the co-simulation's end time is estimated:
     ``N (cycle_period - t_swing + pause + drop)`` plus the drop to the first trigger and a
     margin, where ``drop`` is the time the unassisted foot takes to fall from the end-of-swing
     reference angle to the trigger angle beyond the pause (monolithic reference, vented PAM).
@@ -155,11 +168,11 @@ def _session_task(task: tuple[ExperimentSettings, str]) -> ControllerSession:
 # Tables and figures
 # --------------------------------------------------------------------------------------------
 def experiment_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
-    """Table 6 analogue: one row per controller, the tracking accuracy of eq. (23) over the
-    swing of the triggered cycles (mean, sd, first, last, min, max), the fatigue at the end of
-    the run and its fixed point under the last cycle's stimulation
-    (:func:`dropfoot.model.fatigue.fatigue_fixed_point`), peaks, and the parameters used
-    (``controller.<name>``)."""
+    """Table 6 analogue: one row per controller, the engine of its triggered run, the tracking
+    accuracy of eq. (23) over the swing of the triggered cycles (mean, sd, first, last, min,
+    max), the fatigue at the end of the run and its fixed point under the last cycle's
+    stimulation (:func:`dropfoot.model.fatigue.fatigue_fixed_point`), peaks, and the
+    parameters used (``controller.<name>``)."""
 
     rows = []
     for s in sessions:
@@ -174,6 +187,7 @@ def experiment_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
         acc = c["accuracy"].to_numpy(float)
         rows.append({
             "controller": s.settings.controller,
+            "engine": s.settings.engine,
             "cycles": len(c),
             "accuracy_mean": float(np.mean(acc)),
             "accuracy_sd": float(np.std(acc, ddof=1)) if len(acc) > 1 else math.nan,

@@ -1,5 +1,6 @@
-"""Triggered gait cycles (§4.4): the settings, the run over the FMUs, and the metrics of cycles
-that start at the trigger (see :mod:`dropfoot.studies.experiments` for the whole protocol)."""
+"""Triggered gait cycles (§4.4): the settings, the run (compiled closed loop or FMUs), and the
+metrics of cycles that start at the trigger (see :mod:`dropfoot.studies.experiments` for the
+whole protocol)."""
 from __future__ import annotations
 
 import math
@@ -16,6 +17,7 @@ from dropfoot.errors import ExperimentError
 from dropfoot.fmi.library import resolve_controller
 from dropfoot.model.gait import reference_angle
 from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.sim.compiled_triggered import TRIGGERED_ENGINES, run_compiled_triggered
 from dropfoot.sim.metrics import count_violations, reference_column, tracking_accuracy
 from dropfoot.sim.reference import PlantControl, simulate_plant
 from dropfoot.studies.probe import (
@@ -28,11 +30,17 @@ from dropfoot.studies.probe import (
 from dropfoot.system.orthosis import controller_multiple, orthosis_system
 from dropfoot.system.scenario import Scenario
 
-__all__ = ["MAX_ATTEMPTS", "ExperimentSettings", "TriggeredRun", "drop_time", "estimate_run_time",
-           "triggered_cycle_metrics", "run_triggered"]
+__all__ = ["MAX_ATTEMPTS", "RUN_ENGINES", "ExperimentSettings", "TriggeredRun", "drop_time",
+           "estimate_run_time", "triggered_cycle_metrics", "run_triggered"]
 
 MAX_ATTEMPTS = 3
 """Runs tried before giving up when the estimated run was too short for the cycles asked."""
+_GROWTH = 1.25
+"""Each further co-simulation attempt runs this much longer."""
+
+RUN_ENGINES = (*TRIGGERED_ENGINES, "cosim")
+"""Where the triggered run goes: the compiled closed loop (default), its scipy reference, or the
+FMU co-simulation (:func:`run_triggered`)."""
 
 
 @dataclass(frozen=True)
@@ -47,25 +55,53 @@ class ExperimentSettings:
         by the hand-overs), the gait timing and the number of triggered cycles to complete.
         Validated once, as every run's; the experiment sets ``gait.triggered = 1`` itself.
     base_step
-        Macro step [s]; the controller steps every ``sample_period``.
+        Macro step [s]; the controller steps every ``sample_period``. The compiled engine
+        checks the trigger at every one, as the gait FMU does.
     probe
         The §4.5 probe.
+    engine
+        Where the triggered run goes, one of :data:`RUN_ENGINES`: ``compiled`` (the closed loop
+        generated from the equations, :mod:`dropfoot.sim.compiled_triggered`), ``reference``
+        (the same driver on scipy) or ``cosim`` (the FMUs). The probes run on the plant FMUs.
+
+    Raises
+    ------
+    ExperimentError
+        An unknown engine, IMU noise on an engine without it, or a base step that does not
+        divide the controller's sample period.
     """
 
     scenario: Scenario
     base_step: float = 1e-3
     probe: ProbeSettings = ProbeSettings()
+    engine: str = "compiled"
+
+    def __post_init__(self) -> None:
+        if self.engine not in RUN_ENGINES:
+            raise ExperimentError(f"unknown engine '{self.engine}' (known: "
+                                  f"{', '.join(RUN_ENGINES)})")
+        own = self.scenario.controller_parameters  # None for a controller not ours
+        try:  # checked here, before any probe runs
+            if own is not None:
+                controller_multiple(own.sample_period, self.base_step)
+        except ValueError as exc:
+            raise ExperimentError(str(exc)) from None
+        if self.engine != "cosim" and self.scenario.gait.noise_amplitude > 0.0:
+            raise ExperimentError(f"gait.noise_amplitude = {self.scenario.gait.noise_amplitude:g} "
+                                  f"rad: the {self.engine} engine runs without IMU noise; use "
+                                  f"the engine 'cosim'")
 
     @classmethod
     def of(cls, controller: str, cycles: int = 60,
            controller_params: Mapping[str, float] | None = None,
            plant: Mapping[str, Mapping[str, float]] | None = None,
            gait: Mapping[str, float] | None = None, base_step: float = 1e-3,
-           probe: ProbeSettings | None = None) -> "ExperimentSettings":
+           probe: ProbeSettings | None = None, engine: str = "compiled") -> "ExperimentSettings":
         """The session of ``controller`` with these overrides (see :class:`Scenario`)."""
         overrides = {**{c: dict(v) for c, v in (plant or {}).items()},
                      "controller": dict(controller_params or {}), "gait": dict(gait or {})}
-        return cls(Scenario(controller, overrides, cycles), base_step, probe or ProbeSettings())
+        return cls(Scenario(controller, overrides, cycles), base_step, probe or ProbeSettings(),
+                   engine)
 
     @property
     def controller(self) -> str:
@@ -255,51 +291,104 @@ class TriggeredRun:
     attempts: int
 
 
-def run_triggered(fmu_dir: Path | str, settings: ExperimentSettings, start: PlantState,
+def _hand_over(df: pd.DataFrame, g: Any, settings: ExperimentSettings
+               ) -> tuple[pd.DataFrame, pd.DataFrame] | None:
+    """The table cut at the hand-over (the end of the pause after cycle ``N``) and its cycles,
+    or None when the table does not reach it."""
+    cycles = triggered_cycle_metrics(df, g, settings.cycles)
+    if len(cycles) < settings.cycles:
+        return None
+    k_end = int(np.flatnonzero(df["time"].to_numpy()
+                               >= cycles["t_swing_end"].iloc[-1] - 1e-12)[0])
+    k_hand = k_end + round(g.pause / settings.base_step)
+    if k_hand >= len(df):
+        return None
+    df = df.iloc[: k_hand + 1].reset_index(drop=True)
+    return df, triggered_cycle_metrics(df, g, settings.cycles)
+
+
+def _too_few(cycles: int, settings: ExperimentSettings, g: Any, t_end: float,
+             attempts: int) -> ExperimentError:
+    if cycles == 0:
+        return ExperimentError(f"no triggered cycle completed in {t_end:.2f} s: the foot did not "
+                               f"fall to the trigger angle {math.degrees(g.trigger_angle):.2f} "
+                               f"deg")
+    return ExperimentError(f"only {cycles} of {settings.cycles} triggered cycles completed in "
+                           f"{t_end:.2f} s after {attempts} run(s)")
+
+
+def run_triggered(fmu_dir: Path | str | None, settings: ExperimentSettings, start: PlantState,
                   progress: Callable[[float], None] | None = None) -> TriggeredRun:
-    """Co-simulate ``settings.cycles`` threshold-triggered cycles from ``start``.
+    """Simulate ``settings.cycles`` threshold-triggered cycles from ``start`` on
+    ``settings.engine``, up to the hand-over.
+
+    Parameters
+    ----------
+    fmu_dir
+        Folder with the FMUs (the ``cosim`` engine only).
+    settings, start
+        The session and the plant state the run starts from.
+    progress
+        Called with the simulated time.
 
     Raises
     ------
     ExperimentError
-        No trigger possible, or fewer cycles than asked after :data:`MAX_ATTEMPTS` runs.
+        No trigger possible, or fewer cycles than asked (after :data:`MAX_ATTEMPTS`
+        co-simulations, or within as long on the other engines).
     """
 
     g = _gait_params(settings)
+    t_end = estimate_run_time(settings, start)  # refuses a foot that could never trigger
+    if settings.engine == "cosim":
+        if fmu_dir is None:
+            raise ValueError("the cosim engine needs the folder of the FMUs (fmu_dir)")
+        return _run_cosim(fmu_dir, settings, start, g, t_end, progress)
+    return _run_monolithic(settings, start, g, t_end, progress)
+
+
+def _run_monolithic(settings: ExperimentSettings, start: PlantState, g: Any, t_end: float,
+                    progress: Callable[[float], None] | None) -> TriggeredRun:
+    """The run on the compiled loop or its reference: it stops on the gait's events, given up
+    at the longest run the co-simulation's attempts would reach."""
+    t_max = t_end * _GROWTH ** MAX_ATTEMPTS
+    scenario = settings.scenario.with_parameters(**start.overrides())
+    df = run_compiled_triggered(scenario, base_step=settings.base_step, t_max=t_max,
+                                engine=settings.engine, progress=progress)
+    simulated = float(df["time"].iloc[-1])
+    done = _hand_over(df, g, settings)
+    if done is None:
+        raise _too_few(len(triggered_cycle_metrics(df, g, settings.cycles)), settings, g,
+                       simulated, 1)
+    return TriggeredRun(done[0], done[1], start, PlantState.from_row(done[0].iloc[-1]),
+                        simulated, 1)
+
+
+def _run_cosim(fmu_dir: Path | str, settings: ExperimentSettings, start: PlantState, g: Any,
+               t_end: float, progress: Callable[[float], None] | None) -> TriggeredRun:
+    """The run on the FMUs: the master cannot stop on an event, so the run is estimated and
+    repeated longer when it was too short."""
     law = CONTROLLER_LAWS[settings.controller]
     own = make_params(law.parameters, {**dict(settings.controller_params),
                                        "cycle_period": g.cycle_period, "t_swing": g.t_swing})
-    try:
-        multiple = controller_multiple(own.sample_period, settings.base_step)
-    except ValueError as exc:
-        raise ExperimentError(str(exc)) from None
+    multiple = controller_multiple(own.sample_period, settings.base_step)  # checked by settings
     parameters = merge_overrides(settings.plant, start.overrides(),
                                  {"gait": settings.gait_parameters()},
                                  {"controller": dict(settings.controller_params)})
     system = orthosis_system(fmu_dir, resolve_controller(settings.controller, fmu_dir), parameters)
-    t_end = estimate_run_time(settings, start)
-    pause_steps = round(g.pause / settings.base_step)
     for attempt in range(1, MAX_ATTEMPTS + 1):
         with Master(system, settings.base_step, multiples={"controller": multiple}) as master:
             df = master.run(t_end, progress=progress)
+        done = _hand_over(df, g, settings)
+        if done is not None:
+            return TriggeredRun(done[0], done[1], start, PlantState.from_row(done[0].iloc[-1]),
+                                t_end, attempt)
         cycles = triggered_cycle_metrics(df, g, settings.cycles)
-        if len(cycles) == settings.cycles:
-            k_end = int(np.flatnonzero(df["time"].to_numpy()
-                                       >= cycles["t_swing_end"].iloc[-1] - 1e-12)[0])
-            k_hand = k_end + pause_steps
-            if k_hand < len(df):
-                df = df.iloc[: k_hand + 1].reset_index(drop=True)
-                cycles = triggered_cycle_metrics(df, g, settings.cycles)
-                return TriggeredRun(df, cycles, start, PlantState.from_row(df.iloc[-1]),
-                                    t_end, attempt)
         if len(cycles) == 0:
-            raise ExperimentError(f"no triggered cycle completed in {t_end:.2f} s: the foot "
-                                  f"did not fall to the trigger angle "
-                                  f"{math.degrees(g.trigger_angle):.2f} deg")
+            raise _too_few(0, settings, g, t_end, attempt)
         per_cycle = (cycles["t_swing_end"].iloc[-1] - cycles["t_start"].iloc[0]
                      + g.pause) / len(cycles)
         needed = cycles["t_start"].iloc[0] + settings.cycles * per_cycle + g.pause
-        t_end = math.ceil(max(1.25 * needed, t_end * 1.25) / settings.base_step) \
+        t_end = math.ceil(max(_GROWTH * needed, t_end * _GROWTH) / settings.base_step) \
             * settings.base_step
-    raise ExperimentError(f"only {len(cycles)} of {settings.cycles} triggered cycles completed "
-                          f"in {t_end:.2f} s after {MAX_ATTEMPTS} runs")
+    raise _too_few(len(cycles), settings, g, t_end, MAX_ATTEMPTS)

@@ -22,7 +22,8 @@ G = make_params(GAIT, {"triggered": 1.0})
 @pytest.fixture(scope="module")
 def sessions(fmu_dir):
     """Sessions of 3 triggered cycles: FES only, hybrid, and 'none' (no stimulation in the run)
-    as the control for the probe."""
+    as the control for the probe; the runs on the default (compiled) engine, the probes on the
+    FMUs."""
     params = controller_parameters(["fes", "hybrid", "none"])
     return {c: ex.run_session(triggered.ExperimentSettings.of(c, CYCLES, params[c]), fmu_dir)
             for c in ("fes", "hybrid", "none")}
@@ -100,9 +101,9 @@ def test_files_and_columns(sessions, tmp_path):
 
 
 def test_short_estimate_is_extended_until_the_cycles_complete(fmu_dir, monkeypatch):
-    """A run estimated too short is repeated longer, and the count is checked."""
+    """A co-simulation estimated too short is repeated longer, and the count is checked."""
     monkeypatch.setattr(triggered, "estimate_run_time", lambda settings, start: 1.0)
-    settings = triggered.ExperimentSettings.of("none", 2)
+    settings = triggered.ExperimentSettings.of("none", 2, engine="cosim")
     run = triggered.run_triggered(fmu_dir, settings, probe.rest_state())
     assert run.attempts >= 2
     assert list(run.cycles["cycle"]) == [0, 1]
@@ -130,8 +131,37 @@ def test_command_line(fmu_dir, tmp_path, capsys):
     for argv, needle in ((["--controllers", "fes,mpc"], "mpc"),
                          (["--set", "gait.triggered=0"], "triggered"),
                          (["--set", "muscle.tau_fat=-1"], "tau_fat"),
+                         (["--set", "gait.noise_amplitude=0.01"], "noise_amplitude"),
+                         (["--base-step", "0.002"], "multiple of the base step"),
                          (["--cycles", "0"], "--cycles")):
         args = _parser().parse_args(["experiment", "--out", str(out), "--fmu-dir",
                                      str(fmu_dir), *argv])
         with pytest.raises(UserError, match=needle.replace(".", r"\.")):
             args.func(args)
+
+
+def test_command_line_engines_agree(fmu_dir, tmp_path):
+    """--engine compiled and --engine cosim: the same tables within the co-simulation's
+    coupling error at 1 ms (one hybrid cycle: accuracy 67.87 % against 67.70 %), the engine
+    recorded in experiment.csv, the probes (on the FMUs either way) alike."""
+    tables = {}
+    for engine in ("compiled", "cosim"):
+        out = tmp_path / engine
+        args = _parser().parse_args(["experiment", "--cycles", "1", "--controllers", "hybrid",
+                                     "--out", str(out), "--fmu-dir", str(fmu_dir),
+                                     "--no-progress", "--engine", engine])
+        assert args.func(args) == 0
+        tables[engine] = {name: pd.read_csv(out / name) for name in
+                          ("experiment.csv", "experiment_cycles.csv", "probe.csv")}
+    got, want = tables["compiled"], tables["cosim"]
+    assert list(got["experiment.csv"]["engine"]) == ["compiled"]
+    assert list(want["experiment.csv"]["engine"]) == ["cosim"]
+    for column, atol in (("accuracy_mean", 1.0), ("fatigue_final", 1e-3),
+                         ("run_duration_s", 1e-9), ("peak_pressure_kPa", 5.0)):
+        assert got["experiment.csv"][column].iloc[0] == pytest.approx(
+            want["experiment.csv"][column].iloc[0], abs=atol), column
+    np.testing.assert_array_equal(got["experiment_cycles.csv"]["t_start"],
+                                  want["experiment_cycles.csv"]["t_start"])
+    for column in ("dtheta_pre_deg", "dtheta_post_deg", "fitness_post"):
+        assert got["probe.csv"][column].iloc[0] == pytest.approx(
+            want["probe.csv"][column].iloc[0], abs=0.05), column
