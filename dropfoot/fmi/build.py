@@ -15,6 +15,11 @@ Each FMU also carries ``resources/requirements.txt``: the packages its bundled c
 time, with the version ranges of ``pyproject.toml``, for ``pythonfmu deploy`` or ``pip install
 -r`` on another machine (pythonfmu itself is bundled in ``resources/``).
 
+Each plant FMU also carries its RK4 substeps as generated C, compiled at build time into
+``binaries/linux64/dropfoot_<subsystem>_rk4.so`` (:mod:`dropfoot.fmi.rk4_build`; its
+``requirements.txt`` says so in a comment): without a C compiler the FMU is built without it and
+runs the same substeps in Python.
+
 Each FMU is written to a temporary file and moved into place, so a failed build leaves no
 half-written FMU behind.
 """
@@ -176,9 +181,11 @@ def _normalise(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
-def runtime_requirements(packages: Iterable[str] = FMU_RUNTIME_PACKAGES) -> str:
+def runtime_requirements(packages: Iterable[str] = FMU_RUNTIME_PACKAGES,
+                         notes: Sequence[str] = ()) -> str:
     """Text of the FMU's ``requirements.txt``: ``packages`` with the version ranges that
-    ``pyproject.toml`` declares (read from the installed ``dropfoot`` metadata).
+    ``pyproject.toml`` declares (read from the installed ``dropfoot`` metadata), then ``notes``
+    as comment lines (what else the FMU carries, e.g. its generated integrator).
 
     Raises
     ------
@@ -200,6 +207,7 @@ def runtime_requirements(packages: Iterable[str] = FMU_RUNTIME_PACKAGES) -> str:
             raise LookupError(f"'{package}' is not a dependency of dropfoot in pyproject.toml")
         built_with = importlib.metadata.version(package)
         lines.append(f"{declared[key]}  # built with {built_with}")
+    lines += [f"# {note}" for note in notes]
     return "\n".join(lines) + "\n"
 
 
@@ -329,25 +337,41 @@ def _runtime_package(tmp: Path) -> Path:
     return target
 
 
+def _plant_subsystem(source: FmuSource):
+    """The :class:`~dropfoot.model.subsystems.Subsystem` of a plant FMU, None for the others."""
+    from dropfoot.model.subsystems import Subsystem
+
+    spec = _load(source.subsystem) if source.subsystem else None
+    return spec if isinstance(spec, Subsystem) else None
+
+
 def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, str | None]],
               extra_project_files: Iterable[Path] = (), commit: str | None = None,
               dependencies: Mapping[str, Sequence[str]] | None = None,
               starts: Mapping[str, float] | None = None,
-              experiment: Mapping[str, float] | None = None) -> Path:
+              experiment: Mapping[str, float] | None = None,
+              generated_integrator: bool = True) -> Path:
     """Build one FMU into ``out_dir/<name>.fmu`` and return its path.
 
     ``resources/requirements.txt`` (:func:`runtime_requirements`) goes in with the project files.
+    A plant FMU gets its generated integrator (:mod:`dropfoot.fmi.rk4_build`) unless
+    ``generated_integrator`` is False or it cannot be compiled here (one warning).
     """
     from pythonfmu.builder import FmuBuilder
+
+    from dropfoot.fmi.rk4_build import install_integrator, integrator_library, requirements_note
 
     script = project_root_fmus() / source.script
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    plant = _plant_subsystem(source) if generated_integrator else None
+    library = integrator_library(plant) if plant is not None else None
+    notes = requirements_note(plant) if library is not None else []
     with tempfile.TemporaryDirectory(prefix="dropfoot_build_") as tmp:
         # A top-level project file lands in resources/, where `pythonfmu deploy` looks for it.
         requirements = Path(tmp, "project") / REQUIREMENTS_FILE
         requirements.parent.mkdir()
-        requirements.write_text(runtime_requirements(), encoding="utf-8")
+        requirements.write_text(runtime_requirements(notes=notes), encoding="utf-8")
         with contextlib.redirect_stdout(io.StringIO()):
             built = FmuBuilder.build_FMU(
                 script, dest=tmp,
@@ -366,6 +390,8 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
         from dropfoot.fmi.native_wrapper import install_exit_shim
         install_exit_shim(built)
         # -- end of native wrapper hook
+        if library is not None:  # the plant's RK4 substeps in generated C (docs/cosimulation.md)
+            install_integrator(built, plant, library)
         target = out_dir / f"{source.name}.fmu"
         with replaced_atomically(target) as staged:
             shutil.copyfile(built, staged)
@@ -375,8 +401,10 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
     return target
 
 
-def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
-    """Build every FMU (plant, gait environment, controllers) into ``out_dir``."""
+def build_all(out_dir: Path | str = Path("build/fmus"),
+              generated_integrators: bool = True) -> list[Path]:
+    """Build every FMU (plant, gait environment, controllers) into ``out_dir``; the plant FMUs
+    with their generated integrators unless ``generated_integrators`` is False."""
     out_dir = Path(out_dir)
     commit = source_commit()  # one commit for all: FMUs that bundle different code must not mix
     paths = []
@@ -385,5 +413,6 @@ def build_all(out_dir: Path | str = Path("build/fmus")) -> list[Path]:
         paths.append(build_fmu(source, out_dir, subsystem_units(subsystem), commit=commit,
                                dependencies=subsystem.direct_dependencies(),
                                starts=subsystem_starts(subsystem),
-                               experiment=default_experiment(subsystem)))
+                               experiment=default_experiment(subsystem),
+                               generated_integrator=generated_integrators))
     return paths

@@ -15,8 +15,11 @@
 
 :class:`SubsystemSlave` integrates a continuous :class:`~dropfoot.model.subsystems.Subsystem` with
 classical RK4 in equal substeps no longer than its ``max_substep`` parameter, inputs held over
-the communication step. The gait environment and the controllers have slaves of their own in
-:mod:`dropfoot.fmi.gait_slave` and :mod:`dropfoot.fmi.controller_slave`.
+the communication step. The substeps run in the FMU's generated integrator library when it has
+one that loads (:mod:`dropfoot.fmi.rk4_library`; the same numbers), else in Python
+(:func:`dropfoot.model.rk4.integrate`); which one is logged once at initialisation. The gait
+environment and the controllers have slaves of their own in :mod:`dropfoot.fmi.gait_slave` and
+:mod:`dropfoot.fmi.controller_slave`.
 """
 from __future__ import annotations
 
@@ -28,9 +31,11 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
 from dropfoot._version import __version__
-from dropfoot.fmi.integrate import rk4_step, rk4_step_timed, substeps
+from dropfoot.fmi.integrate import substeps
+from dropfoot.fmi.rk4_library import GeneratedIntegrator, library_member, library_path
 from dropfoot.model.backend import MATH
 from dropfoot.model.parameters import check_ranges
+from dropfoot.model.rk4 import integrate
 from dropfoot.model.subsystems import Subsystem
 
 __all__ = ["TableSlave", "SubsystemSlave", "STATE_PREFIX", "pin_script_namespace"]
@@ -181,11 +186,18 @@ class SubsystemSlave(TableSlave):
     """Base of the plant FMUs; subclasses set :attr:`subsystem`."""
 
     subsystem: ClassVar[Subsystem]
+    _generated: GeneratedIntegrator | None = None
+    """The bound generated integrator (set at initialisation), None on the pure-Python path."""
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         if "subsystem" in cls.__dict__:
             cls.spec = cls.subsystem
+
+    @property
+    def integrator(self) -> str:
+        """``"generated"`` when the substeps run in the generated library, else ``"python"``."""
+        return "python" if self._generated is None else "generated"
 
     def _consistency(self, p):
         return self.subsystem.consistency(p, MATH)
@@ -195,6 +207,27 @@ class SubsystemSlave(TableSlave):
 
     def _compute_outputs(self):
         return self.subsystem.output(self._x, self._u, self._p, MATH)
+
+    def exit_initialization_mode(self):
+        super().exit_initialization_mode()
+        self._generated = self._bind_generated()
+
+    def _bind_generated(self) -> GeneratedIntegrator | None:
+        """The FMU's generated integrator bound to this instance, or None; logged once."""
+        sub, name = self.subsystem, self.instance_name
+        path = library_path(self.resources, sub)
+        if path is None or not path.is_file():
+            self.log(f"{name}: RK4 substeps in Python (this FMU carries no generated integrator "
+                     f"for this platform)")
+            return None
+        try:
+            generated = GeneratedIntegrator(path, sub, self._p)
+        except (OSError, ValueError) as error:
+            self.log(f"{name}: generated integrator {library_member(sub)} not used ({error}); RK4 "
+                     f"substeps in Python", Fmi2Status.warning)
+            return None
+        self.log(f"{name}: RK4 substeps in the generated integrator {library_member(sub)}")
+        return generated
 
     def _input_ramp(self, step_size: float) -> tuple[list[float], list[float] | None]:
         """Inputs over the coming step as ``u(τ) = u0 + du·τ`` (τ from the step start).
@@ -207,24 +240,16 @@ class SubsystemSlave(TableSlave):
     def _integrate(self, x: list[float], u0: list[float], du: list[float] | None, dt: float,
                    n: int) -> list[float]:
         """``n`` RK4 substeps of ``dt`` from ``x`` with the inputs ``u0 + du·τ``, the state
-        projected onto its invariant set after each substep."""
-        sub, p = self.subsystem, self._p
-        if du is None:
-            def rhs(x):
-                return sub.derivatives(x, u0, p, MATH)
-            for _ in range(n):
-                x = sub.project(rk4_step(rhs, x, dt), p)
-            return x
-        tau = 0.0
-
-        def ramp_rhs(x, offset):
-            u = [a + b * (tau + offset) for a, b in zip(u0, du)]
-            return sub.derivatives(x, u, p, MATH)
-
-        for _ in range(n):
-            x = sub.project(rk4_step_timed(ramp_rhs, x, dt), p)
-            tau += dt
-        return x
+        projected onto its invariant set after each substep: in the generated library when it
+        is bound, else in Python (the same numbers)."""
+        if self._generated is not None:
+            try:
+                return self._generated(x, u0, du, dt, n)
+            except RuntimeError as error:  # casadi's code has no error path; kept as a guard
+                self.log(f"{self.instance_name}: {error}; RK4 substeps in Python from now on",
+                         Fmi2Status.warning)
+                self._generated = None
+        return integrate(self.subsystem, x, u0, du, self._p, dt, n)
 
     def _advance(self, current_time, step_size):
         n = substeps(step_size, self._p.max_substep)

@@ -49,8 +49,10 @@ class Subsystem:
     output: Callable[[Vector, Vector, Any, Ops], list]
     consistency: Callable[[Any, Ops], list[str]] = field(default=lambda p, ops: [])
     """Problems between parameters that single ranges cannot express (empty when consistent)."""
-    project: Callable[[list, Any], list] = field(default=lambda x, p: x)
-    """Clip a state onto its invariant set after a numerical step (round-off guard only)."""
+    project: Callable[[list, Any, Ops], list] = field(default=lambda x, p, ops: x)
+    """``project(x, p, ops)``: clip a state onto its invariant set after a numerical step
+    (round-off guard only). Written over ``ops`` like the equations, because the generated
+    integrator of the FMUs (:mod:`dropfoot.model.rk4_codegen`) projects symbolically."""
     feedthrough: dict[str, tuple[str, ...]] | None = None
     """Inputs each output depends on directly (no state in between); ``None``: all inputs.
 
@@ -174,8 +176,8 @@ def _pam_consistency(p: Any, ops: Ops) -> list[str]:
     return problems
 
 
-def _pam_project(x: list, p: Any) -> list:
-    return [min(max(x[0], p.p_atm), p.p_atm + p.p_supply)]
+def _pam_project(x: list, p: Any, ops: Ops) -> list:
+    return [ops.fmin(ops.fmax(x[0], p.p_atm), p.p_atm + p.p_supply)]
 
 
 PAM_VALVE_SUBSYSTEM = Subsystem(

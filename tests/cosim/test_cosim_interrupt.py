@@ -197,6 +197,7 @@ def test_a_keyboard_interrupt_inside_a_step_is_a_discard_not_a_model_failure(fmu
     with pytest.raises(FMICallException) as info:
         fmu.step(1e-3)
     assert info.value.status == 2  # fmi2Discard
-    assert [status for status, _ in fmu.messages] == [1]  # one warning
-    assert "interrupted (KeyboardInterrupt in the host); step not taken" in fmu.messages[0][1]
+    logged = [(status, text) for status, text in fmu.messages if status > 0]  # not fmi2OK info
+    assert [status for status, _ in logged] == [1]  # one warning
+    assert "interrupted (KeyboardInterrupt in the host); step not taken" in logged[0][1]
     fmu.close()

@@ -33,7 +33,7 @@ import pytest
 from fmu_harness import C_HOST_SOURCE, compile_c
 
 from dropfoot.fmi import host_env, native_wrapper
-from dropfoot.fmi.build import ALL_FMUS
+from dropfoot.fmi.build import ALL_FMUS, PLANT_FMUS
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="the C host and the exit shim are Linux only")
@@ -168,13 +168,17 @@ def test_every_heap_layout(host, env, extracted, case):
 
 
 def test_the_fmus_carry_the_shim_in_front_of_the_prebuilt_wrapper(shim, extracted):
+    """The shim as <id>.so, pythonfmu's wrapper beside it and, in a plant FMU, its generated
+    integrator (docs/cosimulation.md): nothing else in binaries/linux64."""
     prebuilt = native_wrapper.prebuilt_wrapper().read_bytes()
+    plants = {source.name for source in PLANT_FMUS}
     for name, (folder, (model_id, *_)) in extracted.items():
         binaries = folder / "binaries" / "linux64"
         assert (binaries / f"{model_id}.so").read_bytes() == shim.read_bytes(), name
         assert (binaries / WRAPPER_FILE).read_bytes() == prebuilt, name  # unmodified
-        assert sorted(p.name for p in binaries.iterdir()) == sorted([f"{model_id}.so",
-                                                                     WRAPPER_FILE]), name
+        integrator = [f"dropfoot_{name}_rk4.so"] if name in plants else []
+        expected = [f"{model_id}.so", WRAPPER_FILE, *integrator]
+        assert sorted(p.name for p in binaries.iterdir()) == sorted(expected), name
 
 
 def _readelf(*options: str, binary: Path) -> str:
@@ -276,9 +280,12 @@ def test_valgrind_sees_the_prebuilt_wrapper_read_freed_memory(host, env, extract
 
 
 def _valgrind_errors(log: str) -> list[str]:
-    """valgrind's error reports in ``log``, one string each (its lines without the pid)."""
+    """valgrind's error reports in ``log``, one string each (its lines without the pid). The
+    host's own lines (the FMU's log messages it prints to stderr) are not valgrind's: skipped."""
     blocks, current = [], []
     for line in log.splitlines():
+        if not re.match(r"==\d+==", line):
+            continue
         text = re.sub(r"^==\d+== ?", "", line)
         if text.strip():
             current.append(text)

@@ -18,12 +18,13 @@ from xml.etree import ElementTree as ET
 import pytest
 
 from dropfoot.cli.validate import add_parser
-from dropfoot.fmi.build import ALL_FMUS, FMU_RUNTIME_PACKAGES, REQUIREMENTS_FILE
+from dropfoot.fmi.build import ALL_FMUS, FMU_RUNTIME_PACKAGES, PLANT_FMUS, REQUIREMENTS_FILE
 from dropfoot.system.contracts import CONTRACTS
 from dropfoot.system.validate import ERROR, WARNING, validate, validate_fmu
 
 ROOT = Path(__file__).resolve().parents[2]
 NAMES = [s.name for s in ALL_FMUS]
+PLANT_NAMES = [s.name for s in PLANT_FMUS]
 ROLE = {s.name: s.role for s in ALL_FMUS}
 
 
@@ -446,23 +447,29 @@ for k in range(4):
     [v.getter() for v in slave.vars.values()]
 bundled = {p.stem for p in resources.iterdir()}
 new = {n.split(".")[0] for n in set(sys.modules) - before}
-print(json.dumps(sorted(new - set(sys.stdlib_module_names) - bundled)))
+print(json.dumps({"modules": sorted(new - set(sys.stdlib_module_names) - bundled),
+                  "integrator": getattr(slave, "integrator", None),
+                  "log": [m.msg for m in slave.log_queue]}))
 """
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_bundled_code_imports_only_the_listed_packages(fmu_dir, name):
     """Run the FMU's own resources/ in a bare interpreter (no site, no editable dropfoot): the
-    third-party modules it imports are exactly those of FMU_RUNTIME_PACKAGES."""
+    third-party modules it imports are exactly those of FMU_RUNTIME_PACKAGES, and a plant FMU
+    runs its substeps in its generated integrator (ctypes, no casadi)."""
     from importlib.metadata import packages_distributions
 
     site_packages = sysconfig.get_paths()["purelib"]
     done = subprocess.run([sys.executable, "-S", "-c", _PROBE, str(fmu_dir / f"{name}.fmu"),
                            site_packages], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
+    probe = json.loads(done.stdout)
     distributions = packages_distributions()
-    used = {d.lower() for module in json.loads(done.stdout) for d in distributions[module]}
+    used = {d.lower() for module in probe["modules"] for d in distributions[module]}
     assert used == set(FMU_RUNTIME_PACKAGES)
+    if name in PLANT_NAMES and sys.platform.startswith("linux"):
+        assert probe["integrator"] == "generated", probe["log"]
 
 
 @pytest.mark.parametrize("name", NAMES)
