@@ -40,7 +40,10 @@ Exchange
     FMU with direct feedthrough that read is split in two: the feedthrough outputs right after
     the set, the others after the step. Under Gauss-Seidel an FMU with direct feedthrough and a
     multiple of 1 is set a second time, just before its step, when components stepped before it
-    have produced newer values. Value reference lists are computed once.
+    have produced newer values. Value reference lists are computed once, and the calls are bound
+    once per run (:mod:`cosim.fmi_calls`): by default straight to the FMU library through ctypes
+    with their argument arrays built once, or (``calls="fmpy"``, and whenever an
+    ``fmi_call_logger`` is given) through fmpy's wrappers; the same calls with the same values.
 
 Initialisation
     Each FMU: ``fmi2Instantiate``, ``fmi2SetupExperiment`` (start 0), enter initialisation
@@ -55,11 +58,11 @@ Recording
     and not kept (:meth:`Master.run`).
 
 Non-finite values
-    Before each ``fmi2SetReal`` the connected values (outputs of other FMUs) are checked with
-    one ``numpy.isfinite`` over the batch: a NaN or infinity ends the run with
-    :class:`~cosim.errors.NonFiniteError` naming the instance and output that produced it and
-    the time, instead of a failure of the FMU it drives. Values of ``inputs=`` are passed on as
-    given, and recorded outputs that drive nothing are not checked.
+    Before each ``fmi2SetReal`` the connected values (outputs of other FMUs) are checked (one
+    sum over the batch, and one by one only if that sum is not finite): a NaN or infinity ends
+    the run with :class:`~cosim.errors.NonFiniteError` naming the instance and output that
+    produced it and the time, instead of a failure of the FMU it drives. Values of ``inputs=``
+    are passed on as given, and recorded outputs that drive nothing are not checked.
 
 Ctrl-C
     pythonfmu FMUs run their Python code in the master's interpreter, so a ``KeyboardInterrupt``
@@ -99,10 +102,10 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any, Callable, Literal, Mapping, Sequence, Union, cast, overload
 
-import numpy as np
 import pandas as pd
 
 from cosim.errors import CosimError, NonFiniteError, WiringError, status_label
+from cosim.fmi_calls import CALL_PATHS, UNBOUND, CallPath, StepCalls, bind_step_calls
 from cosim.interface import Interface
 from cosim.results import CsvWriter, read_csv, write_csv
 from cosim.ssp import System, read_ssd
@@ -253,6 +256,7 @@ class _Slot:
     # fmpy.fmi2.FMU2Slave once loaded, None before and after; fmpy ships no type information
     # (no py.typed), so mypy would see FMU2Slave as Any anyway.
     slave: Any = None
+    calls: StepCalls = UNBOUND  # the step loop's FMI calls, bound once instantiated
     callbacks: object = None
     instantiated: bool = False
     ready: bool = False
@@ -273,7 +277,8 @@ class _Slot:
             values = [src.latest[i] for src, i in self.links]
         else:
             values = [src.current[i] for src, i in self.links]
-        values.extend(float(f(t)) for f in self.externals)
+        if self.externals:  # most components have none: skip building an empty generator
+            values.extend([float(f(t)) for f in self.externals])
         return values
 
 
@@ -304,13 +309,19 @@ class Master:
     log_capacity
         Log lines kept per FMU instance (the newest; older ones are dropped).
     fmi_call_logger
-        ``callable(instance, message)`` receiving every FMI call fmpy makes (for debugging).
+        ``callable(instance, message)`` receiving every FMI call fmpy makes (for debugging); the
+        step loop's calls then go through fmpy (``calls="fmpy"``), which logs them.
     feedthrough
         Resolve direct feedthrough at each communication point (default). ``False`` reads every
         output only after ``fmi2DoStep``, as libcosim's fixed-step algorithm does (tested,
         ``tests/integration/test_libcosim.py``): an output that depends directly on an input
         then reaches the components it drives one communication step later. It exists to
         compare with those masters step for step.
+    calls
+        How the step loop makes its FMI calls (:mod:`cosim.fmi_calls`): ``"direct"``, the
+        FMU library's functions through ctypes with argument arrays built once (the default,
+        the faster), or ``"fmpy"``, fmpy's wrappers (the default with an ``fmi_call_logger``).
+        The same calls with the same values: the results are bit for bit the same.
 
     Attributes
     ----------
@@ -336,7 +347,7 @@ class Master:
                  record_interval: float | None = None,
                  inputs: Mapping[str, InputValue] | None = None, *, init_passes: int = 2,
                  log_capacity: int = 1000, fmi_call_logger: CallLogger | None = None,
-                 feedthrough: bool = True):
+                 feedthrough: bool = True, calls: CallPath | None = None):
         self.system = system if isinstance(system, System) else read_ssd(system)
         self.base_step = self._positive(base_step, "base_step")
         if algorithm not in ALGORITHMS:
@@ -354,6 +365,8 @@ class Master:
         self.log_capacity = int(log_capacity)
         self.fmi_call_logger = fmi_call_logger
         self.feedthrough = bool(feedthrough)
+        self._call_path(calls, fmi_call_logger)  # refuse a bad choice now, not at run time
+        self.calls = calls
         self._requested_record = list(record) if record is not None else None
         self.interfaces: dict[str, Interface] = {}
         self._record_map: list[tuple[_Slot, int]] = []
@@ -373,6 +386,17 @@ class Master:
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a positive finite number of seconds, got {value!r}")
         return value
+
+    @staticmethod
+    def _call_path(calls: CallPath | None, logger: CallLogger | None) -> CallPath:
+        """The step loop's call path: ``calls``, or by default direct unless calls are logged."""
+        if calls is None:
+            return "direct" if logger is None else "fmpy"
+        if calls not in CALL_PATHS:
+            raise ValueError(f"calls must be one of {CALL_PATHS}, got {calls!r}")
+        if calls == "direct" and logger is not None:
+            raise ValueError('an fmi_call_logger sees only the calls fmpy makes: use calls="fmpy"')
+        return calls
 
     def check(self) -> None:
         """Verify the wiring against the FMUs' model descriptions (nothing is instantiated).
@@ -545,6 +569,9 @@ class Master:
         self._call(slot, 0.0, "fmi2Instantiate", slot.slave.instantiate,
                    False, slot.callbacks, True)
         slot.instantiated = True
+        slot.calls = self._call(slot, 0.0, "bind", bind_step_calls, slot.slave,
+                                self._call_path(self.calls, self.fmi_call_logger), slot.step,
+                                slot.in_vrs, slot.out_vrs, slot.ft_vrs, slot.state_vrs)
 
     def _initialize(self, slot: _Slot) -> None:
         s = slot.slave
@@ -587,31 +614,42 @@ class Master:
                               RuntimeWarning, stacklevel=2)
             finally:
                 slot.slave = None
+                slot.calls = UNBOUND
                 self.logs[slot.name] = list(slot.log)
 
     # -- exchange and stepping --------------------------------------------------------------------
+    # The loop's FMI calls go through slot.calls (bound once per run, cosim.fmi_calls); each
+    # method converts a failure with its own try, which costs nothing when nothing fails.
     def _read(self, slot: _Slot, t: float) -> None:
         if slot.out_vrs:
-            slot.latest = self._call(slot, t, "fmi2GetReal", slot.slave.getReal, slot.out_vrs)
+            try:
+                slot.latest = slot.calls.get_outputs()
+            except Exception as exc:
+                raise self._error(slot, t, "fmi2GetReal", exc) from exc
 
     def _write(self, slot: _Slot, t: float, values: list[float]) -> None:
         if slot.in_vrs:
             if slot.links:
                 self._check_finite(slot, t, values)
-            self._call(slot, t, "fmi2SetReal", slot.slave.setReal, slot.in_vrs, values)
+            try:
+                slot.calls.set_inputs(values)
+            except Exception as exc:
+                raise self._error(slot, t, "fmi2SetReal", exc) from exc
 
     @staticmethod
     def _check_finite(slot: _Slot, t: float, values: list[float]) -> None:
         """Refuse a non-finite connected value before it is set: the FMU it drives would only
         discard its step, and the error would blame that FMU instead of the producer."""
-        linked = np.asarray(values[:len(slot.links)])  # the external inputs come after
-        finite = np.isfinite(linked)
-        if finite.all():
+        linked = values[:len(slot.links)] if slot.externals else values  # externals come last
+        # One C-level sum instead of a test per value: a NaN or an infinity makes the sum
+        # non-finite (a finite sum can overflow too: then the values are looked at one by one).
+        if math.isfinite(sum(linked)):
             return
-        i = int(np.argmin(finite))
-        src, index = slot.links[i]
-        raise NonFiniteError(src.name, src.out_names[index], float(linked[i]), t,
-                             f"{slot.name}.{slot.in_names[i]}", list(src.log))
+        for i, value in enumerate(linked):
+            if not math.isfinite(value):
+                src, index = slot.links[i]
+                raise NonFiniteError(src.name, src.out_names[index], float(value), t,
+                                     f"{slot.name}.{slot.in_names[i]}", list(src.log))
 
     def _initial_exchange(self, slots: Sequence[_Slot]) -> None:
         for slot in slots:
@@ -634,11 +672,17 @@ class Master:
         """
         if values is not None:
             self._write(slot, t, values)
-        self._call(slot, t, "fmi2DoStep", slot.slave.doStep, t, slot.step)
+        try:
+            slot.calls.do_step(t)
+        except Exception as exc:
+            raise self._error(slot, t, "fmi2DoStep", exc) from exc
         if not slot.ft_index:
             self._read(slot, t)
         elif slot.state_vrs:  # only the outputs that do not depend directly on inputs
-            values = self._call(slot, t, "fmi2GetReal", slot.slave.getReal, slot.state_vrs)
+            try:
+                values = slot.calls.get_state()
+            except Exception as exc:
+                raise self._error(slot, t, "fmi2GetReal", exc) from exc
             slot.latest = list(slot.latest)
             for index, value in zip(slot.state_index, values):
                 slot.latest[index] = value
@@ -654,7 +698,10 @@ class Master:
                 continue
             values = slot.input_values(t, latest)
             self._write(slot, t, values)
-            outputs = self._call(slot, t, "fmi2GetReal", slot.slave.getReal, slot.ft_vrs)
+            try:
+                outputs = slot.calls.get_feedthrough()
+            except Exception as exc:
+                raise self._error(slot, t, "fmi2GetReal", exc) from exc
             slot.latest, slot.current = list(slot.latest), list(slot.current)
             for index, value in zip(slot.ft_index, outputs):
                 slot.latest[index] = slot.current[index] = value

@@ -51,7 +51,11 @@ class SimulationResult:
 
 
 def _solve(rhs, t0: float, t1: float, x0, rtol: float, atol: float, method: str) -> np.ndarray:
-    sol = solve_ivp(rhs, (t0, t1), x0, method=method, rtol=rtol, atol=atol)
+    # The solver passes the state as an array; its elements would reach the MATH equations as
+    # numpy scalars, whose arithmetic is slower than a float's. One tolist() hands them plain
+    # floats: the same doubles, the same results (tests/sim/test_reference_floats.py).
+    sol = solve_ivp(lambda t, y: rhs(t, y.tolist()), (t0, t1), x0, method=method, rtol=rtol,
+                    atol=atol)
     if not sol.success:
         raise RuntimeError(f"reference integration failed on [{t0:g}, {t1:g}] s: {sol.message}")
     return sol.y[:, -1]

@@ -74,6 +74,23 @@ def test_a_nan_command_names_the_controller_that_produced_it(fmu_dir, nan_contro
     assert calls["muscle"].count("fmi2DoStep") == 125  # t = 0 .. 0.124: nothing discarded
 
 
+def test_the_direct_call_path_stops_at_the_same_value_with_the_same_error(fmu_dir,
+                                                                         nan_controller):
+    """Without a call logger the master calls the FMU libraries directly (cosim.fmi_calls):
+    the same NonFiniteError, message and all, as through fmpy's wrappers."""
+    system = orthosis_system(fmu_dir, nan_controller)
+    errors = {}
+    for calls in ("fmpy", "direct"):
+        with Master(system, 1e-3, multiples={"controller": 25}, calls=calls) as master:
+            with pytest.raises(NonFiniteError) as info:
+                master.run(0.5)
+        errors[calls] = info.value
+    direct, fmpy = errors["direct"], errors["fmpy"]
+    assert (direct.instance, direct.variable, direct.target) == ("controller", "pulse_width",
+                                                                 "muscle.pulse_width")
+    assert str(direct) == str(fmpy) and direct.time == fmpy.time == pytest.approx(0.125)
+
+
 def test_an_infinite_value_is_named_with_its_sign():
     err = NonFiniteError("ankle", "theta", float("-inf"), 0.5, "muscle.theta")
     assert str(err).startswith("ankle.theta is -inf at t = 0.5 s (output of instance 'ankle'")
