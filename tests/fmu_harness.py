@@ -127,7 +127,9 @@ def scenario(name: str, duration: float, h: float) -> tuple[np.ndarray, np.ndarr
         fes = np.where((t % 1.0) < 0.4, 9.0, 0.0)
         pam = 4.0 * (1 + np.sin(2 * math.pi * 0.7 * t))
         ext = np.where((t % 2.0) < 1.0, -2.0, 1.0)
-        u = np.column_stack([fes, pam, ext])
+        stance = (t % 1.1) < 0.66  # a ground contact pulling to the same angle as the others
+        u = np.column_stack([fes, pam, ext, theta, theta_dot, np.where(stance, 150.0, 0.0),
+                             np.where(stance, 2.0, 0.0)])
     else:
         raise KeyError(name)
     return np.append(t, duration), u

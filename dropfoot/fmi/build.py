@@ -133,7 +133,8 @@ def subsystem_units(subsystem) -> dict[str, tuple[str, str | None]]:
 
     units = {p.name: (p.unit, p.display_unit) for p in subsystem.parameters}
     units.update({s.name: (s.unit, s.display_unit) for s in subsystem.inputs + subsystem.outputs})
-    units.update({STATE_PREFIX + s.name: (s.unit, s.display_unit) for s in subsystem.states})
+    locals_ = subsystem.states + getattr(subsystem, "memory", ())  # a Subsystem's FMU memory
+    units.update({STATE_PREFIX + s.name: (s.unit, s.display_unit) for s in locals_})
     return units
 
 

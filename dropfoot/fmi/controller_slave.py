@@ -34,7 +34,7 @@ How:
 Why: recomputing the commands after ``fmi2DoStep`` from the inputs of the step just ended and a
 PID state already advanced over them (this adapter's first design) loses the derivative term,
 counts the integral twice and publishes the command a sample late; libcosim then differed from
-our master by 28 deg over two cycles (0.24 deg now, ``docs/other-tools.md``).
+our master by 28 deg over two cycles (0.16 deg now, ``docs/other-tools.md``).
 
 The PID state, the held commands, the FMU time and the index of the last sample taken are all
 ``state.*`` locals, so get/set FMU state (rollback) restores them.

@@ -14,7 +14,7 @@ __all__ = ["GaitSlave"]
 
 
 class GaitSlave(TableSlave):
-    """Gait environment FMU: timing, reference, contact torque, measured angle."""
+    """Gait environment FMU: timing, reference, ground-contact inputs, measured angle."""
 
     spec = GAIT_SPEC
 
@@ -25,8 +25,7 @@ class GaitSlave(TableSlave):
         return gait_initial_state(p)
 
     def _compute_outputs(self):
-        theta, theta_dot = self._u
-        return gait_outputs(self._x, theta, theta_dot, self._p)
+        return gait_outputs(self._x, self._u[0], self._p)
 
     def _advance(self, current_time, step_size):
         return gait_advance(self._x, self._u[0], current_time, step_size, self._p)

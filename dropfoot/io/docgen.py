@@ -32,7 +32,12 @@ evaluated from the current state and inputs when read; which outputs depend dire
 inputs is declared in each FMU's `ModelStructure` and listed below (PAM force and torque depend on
 `theta` and, through braid friction, on `theta_dot`). Each FMU integrates its states with
 classical RK4 in equal substeps no longer than its `max_substep` parameter, inputs held over the
-communication step.
+communication step, except the ankle's: its contact angle moves at its contact rate, and its
+actuator torques are extrapolated from the last two communication points (parameter
+`extrapolate_torques`; the `local (memory)` variables; `dropfoot/fmi/ankle_slave.py`). The
+ground contact is not a moment the gait computes: the gait outputs the contact law's inputs
+(`theta_ref`, `theta_ref_rate`, `ground_stiffness`, `ground_damping`), and the ankle evaluates
+the law at every RK4 stage against its own angle (`torque_contact` reports the moment).
 """
 
 
@@ -61,7 +66,8 @@ the step should step them faster than they sample (the exported SSP: the 1 ms ba
 
 def _fmu_section(name: str, spec) -> str:
     rows = (_signal_rows("input", spec.inputs) + _signal_rows("output", spec.outputs)
-            + _signal_rows("local (state)", spec.states, STATE_PREFIX))
+            + _signal_rows("local (state)", spec.states, STATE_PREFIX)
+            + _signal_rows("local (memory)", getattr(spec, "memory", ()), STATE_PREFIX))
     deps = spec.direct_dependencies()
     feed = ", ".join(f"`{o}` ← {', '.join(f'`{i}`' for i in ins)}" for o, ins in deps.items()
                      if ins) or "none"

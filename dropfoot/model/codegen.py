@@ -10,11 +10,12 @@ the curve nodes, toe-off and cycle ends so that no event lies inside a segment.
 
 The generated function, :func:`sample_function`::
 
-    F(x0[n_x], u[4], seg[4 x M], p[n_p]) -> X[n_x x M]
+    F(x0[n_x], u[n_u], seg[4 x M], p[n_p]) -> X[n_x x M]
 
 * ``x0``: coupled state at the start (:data:`STATE_NAMES` order);
 * ``u``: commands held over the call, :data:`~dropfoot.model.plant.PLANT_COMMANDS` order
-  (``torque_ext`` is added to the contact moment);
+  (``torque_ext`` is added to the contact moment; the engine gives the ankle's own contact
+  inputs zero, as the contact comes from ``seg``);
 * ``seg``: one column per segment, rows :data:`SEGMENT_ROWS`: duration ``h`` [s] (0: no-op
   padding), ``θ_ref`` at the segment start [rad], its slope [rad/s], ``stance`` (1 on the
   ground, 0 in swing); each segment is ``substeps`` classic RK4 steps of ``h / substeps``;
@@ -114,7 +115,8 @@ def _segment_function(substeps: int) -> Any:
     def rhs(x: Any, tau: Any) -> Any:
         xs = [x[i] for i in range(n_x)]
         contact = stance * contact_law(ref0 + rate * tau, rate, xs[ankle], xs[ankle + 1], gait)
-        commands = [u[0], u[1], u[2], u[3] + contact]
+        commands: list[Any] = [u[i] for i in range(len(PLANT_COMMANDS))]
+        commands[3] = commands[3] + contact  # torque_ext
         return ca.vertcat(*plant.derivatives(xs, commands))
 
     x = x0

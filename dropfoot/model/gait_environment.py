@@ -3,14 +3,21 @@
 Two modes (parameter ``triggered``):
 
 * **periodic** (0): cycles of period ``cycle_period`` start at heel strike at t = 0, T, 2T, ...;
-  in stance the ground holds the foot on the normative stance curve (contact law in
-  :func:`dropfoot.model.gait.contact_torque`), in swing the foot is free;
-* **triggered** (1), the experiment of §4.4: no ground (seated, ``torque_ext = 0``); a cycle
+  in stance the ground holds the foot on the normative stance curve, in swing the foot is free;
+* **triggered** (1), the experiment of §4.4: no ground (seated: zero contact stiffness and
+  damping); a cycle
   starts at swing onset (``cycle_time = t_swing``) when the measured angle falls to
   ``trigger_angle``, runs to ``cycle_period``, then pauses for ``pause`` seconds before the
   trigger is armed again. Between cycles ``cycle_time`` stays at ``cycle_period`` and
   ``in_swing`` is 0: no controller of eq. (21) stimulates there (the FES window ends with the
   cycle) and every one exhausts the PAM.
+
+The gait does not compute the ground's moment: it outputs what the contact law
+(:func:`dropfoot.model.gait.contact_law`) needs, the reference angle and its slope and the
+stiffness and damping acting now (:func:`dropfoot.model.gait.contact_inputs`), and the ankle
+evaluates the law inside its integration, against its own angle at every RK4 stage. Held over a
+communication step as a moment computed at its start, the stiff contact lagged the ankle and
+cost most of the co-simulation error at 5 ms steps (docs/cosimulation.md).
 
 The measured angle carries optional uniform IMU noise (±``noise_amplitude``, seeded).
 """
@@ -20,7 +27,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from dropfoot.model.gait import contact_torque, imu_noise, reference_angle
+from dropfoot.model.gait import contact_inputs, imu_noise
 from dropfoot.model.parameters import GAIT, Parameter
 from dropfoot.model.subsystems import Signal
 
@@ -43,9 +50,9 @@ class GaitSpec:
     states: tuple[Signal, ...]
 
     def direct_dependencies(self) -> dict[str, tuple[str, ...]]:
-        """Contact torque and measured angle depend directly on the ankle's inputs."""
+        """Only the measured angle depends directly on an input (the ankle's angle)."""
         deps: dict[str, tuple[str, ...]] = {s.name: () for s in self.outputs}
-        deps.update(torque_ext=("theta", "theta_dot"), theta_measured=("theta",))
+        deps.update(theta_measured=("theta",))
         return deps
 
 
@@ -55,12 +62,19 @@ GAIT_SPEC = GaitSpec(
     parameters=GAIT,
     inputs=(
         Signal("theta", "rad", "Ankle angle from the ankle", display_unit="deg"),
-        Signal("theta_dot", "rad/s", "Ankle angular velocity from the ankle", display_unit="deg/s"),
     ),
     outputs=(
         Signal("cycle_time", "s", "Time since the current gait cycle began"),
         Signal("theta_ref", "rad", "Normative ankle angle at cycle_time", display_unit="deg"),
-        Signal("torque_ext", "N.m", "Moment of ground contact on the foot (0 in swing)"),
+        Signal("theta_ref_rate", "rad/s", "Slope of the normative curve at cycle_time (of the "
+                                          "segment that starts there at a node)",
+               display_unit="deg/s"),
+        Signal("ground_stiffness", "N.m/rad", "Stiffness of the ground's hold on the foot now: "
+                                              "contact_stiffness in stance, 0 in swing and in "
+                                              "triggered mode", display_unit="N.m/deg"),
+        Signal("ground_damping", "N.m.s/rad", "Damping of the ground's hold on the foot now: "
+                                              "contact_damping in stance, 0 in swing and in "
+                                              "triggered mode", display_unit="N.m.s/deg"),
         Signal("theta_measured", "rad", "Angle as the IMU reports it (with noise)",
                display_unit="deg"),
         Signal("cycle_index", "1", "Number of the current cycle, from 0"),
@@ -114,16 +128,18 @@ def _cycle_time(x: Sequence[float], p: Any) -> float:
     return periodic_position(x[_TIME], p.cycle_period)[1]
 
 
-def gait_outputs(x: Sequence[float], theta: float, theta_dot: float, p: Any) -> list[float]:
-    """Outputs at the state's time for the current ankle inputs (see :data:`GAIT_SPEC`)."""
+def gait_outputs(x: Sequence[float], theta: float, p: Any) -> list[float]:
+    """Outputs at the state's time for the current ankle angle (see :data:`GAIT_SPEC`)."""
     cycle_time = _cycle_time(x, p)
-    torque = 0.0 if p.triggered else contact_torque(cycle_time, theta, theta_dot, p)
+    theta_ref, rate, stiffness, damping = contact_inputs(cycle_time, p)
+    if p.triggered:  # seated: the foot never touches the ground
+        stiffness = damping = 0.0
     measured = theta + imu_noise(int(p.noise_seed), int(x[_SAMPLE]), p.noise_amplitude)
     index = x[_INDEX] if p.triggered else float(periodic_position(x[_TIME], p.cycle_period)[0])
     between_cycles = p.triggered and (x[_PHASE] != RUNNING or cycle_time >= p.cycle_period)
     swing = cycle_time >= p.t_swing and not between_cycles
-    return [cycle_time, reference_angle(cycle_time, p.cycle_period), torque, measured,
-            index, 1.0 if swing else 0.0]
+    return [cycle_time, theta_ref, rate, stiffness, damping, measured, index,
+            1.0 if swing else 0.0]
 
 
 def gait_advance(x: Sequence[float], theta: float, start: float, step: float,

@@ -267,6 +267,13 @@ ANKLE: tuple[Parameter, ...] = (
     _p("max_substep", 1e-3, "s", "Largest internal integration substep (RK4)",
        "assumed: halving it changes outputs by < 0.1 % (tests/fmi/test_fmu_runtime.py)",
        lower=1e-6, upper=0.1),
+    _p("extrapolate_torques", 1.0, "1",
+       "FMU: 1 extrapolates torque_fes and torque_pam linearly over a communication step from "
+       "the last two communication points; 0 holds them",
+       "assumed: numerical; the actuator torques are continuous (activation and pressure are "
+       "states); with the contact evaluated in the ankle, extrapolating them cut the largest "
+       "error against the reference at 5 ms steps from 0.75 to 0.21 deg (two hybrid cycles, "
+       "docs/cosimulation.md)", lower=0.0, upper=1.0),
 )
 
 # --------------------------------------------------------------------------------------------

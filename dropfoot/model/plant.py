@@ -6,7 +6,8 @@ The same wiring serves the FMU co-simulation (:mod:`dropfoot.system.plant` turns
 disagree on how the plant is put together.
 
 Wires connect an output to an input (``"ankle.theta" -> "muscle.theta"``); the inputs no wire
-drives are the commands (:data:`PLANT_COMMANDS`), set by a controller and the environment.
+drives are the commands (:data:`PLANT_COMMANDS`), set by a controller and the environment (the
+gait environment gives the ankle the inputs of its ground-contact law).
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from dropfoot.model.subsystems import (
     Subsystem,
 )
 
-__all__ = ["PLANT_SUBSYSTEMS", "PLANT_WIRES", "PLANT_COMMANDS", "CoupledPlant"]
+__all__ = ["PLANT_SUBSYSTEMS", "PLANT_WIRES", "PLANT_COMMANDS", "CONTACT_COMMANDS", "CoupledPlant"]
 
 PLANT_SUBSYSTEMS: tuple[Subsystem, ...] = (MUSCLE_SUBSYSTEM, PAM_VALVE_SUBSYSTEM, ANKLE_SUBSYSTEM)
 """The subsystems, in the order of the coupled state vector."""
@@ -36,9 +37,16 @@ PLANT_WIRES: tuple[tuple[str, str], ...] = (
 """``(output, input)`` pairs: the ankle angle and velocity feed both actuators, their torques
 feed the ankle (docs/interface.md)."""
 
+CONTACT_COMMANDS: tuple[str, ...] = ("ankle.contact_angle", "ankle.contact_rate",
+                                     "ankle.contact_stiffness", "ankle.contact_damping")
+"""The ankle's ground-contact inputs, in the order :func:`dropfoot.model.gait.contact_inputs`
+returns them: the gait environment drives them (zero stiffness and damping: no contact)."""
+
 PLANT_COMMANDS: tuple[str, ...] = ("muscle.pulse_width", "pam_valve.valve_inflate",
-                                   "pam_valve.valve_exhaust", "ankle.torque_ext")
-"""The plant inputs no wire drives, in the order :class:`CoupledPlant` takes them."""
+                                   "pam_valve.valve_exhaust", "ankle.torque_ext",
+                                   *CONTACT_COMMANDS)
+"""The plant inputs no wire drives, in the order :class:`CoupledPlant` takes them: the
+controller's commands, any other external moment, then :data:`CONTACT_COMMANDS`."""
 
 
 def _evaluation_order(subsystems: Sequence[Subsystem],

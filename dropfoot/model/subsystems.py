@@ -14,10 +14,11 @@ from typing import Any, Callable, Sequence
 
 from dropfoot.model.backend import Ops
 from dropfoot.model.equations import ankle, muscle, pam, pneumatics
+from dropfoot.model.gait import ContactGains, contact_law
 from dropfoot.model.parameters import ANKLE, MUSCLE, PAM_VALVE, Parameter
 
 __all__ = ["Signal", "Subsystem", "MUSCLE_SUBSYSTEM", "PAM_VALVE_SUBSYSTEM", "ANKLE_SUBSYSTEM",
-           "SUBSYSTEMS", "clip01"]
+           "ANKLE_EXTRAPOLATED", "SUBSYSTEMS", "clip01"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,15 @@ class Subsystem:
 
     Written into ``ModelStructure/Outputs`` so that a master can order the exchange at a
     communication point and find algebraic loops."""
+    rates: dict[str, str] = field(default_factory=dict)
+    """``{input: the input that is its rate}``: over a communication step the first moves
+    linearly at the second, ``u(τ) = u + rate τ``, instead of being held (the ankle's contact
+    angle moves with the normative curve). The FMU and :func:`dropfoot.sim.reference.
+    simulate_subsystem` both read the inputs so."""
+    memory: tuple[Signal, ...] = ()
+    """What the FMU keeps between communication steps beyond the ODE state: ``state.<name>``
+    locals, saved and restored by get/set FMU state and reset at initialisation; no other
+    consumer sees them (the ankle: the previous torques, see :data:`ANKLE_EXTRAPOLATED`)."""
 
     def direct_dependencies(self) -> dict[str, tuple[str, ...]]:
         """``{output: inputs it depends on directly}`` for every output."""
@@ -206,31 +216,80 @@ PAM_VALVE_SUBSYSTEM = Subsystem(
 
 
 # ------------------------------------------------------------------------------------------- ankle
+_FES, _PAM, _EXT, _ANGLE, _RATE, _STIFFNESS, _DAMPING = range(7)
+"""Positions of the ankle's inputs (:data:`ANKLE_SUBSYSTEM`)."""
+
+ANKLE_EXTRAPOLATED: tuple[str, ...] = ("torque_fes", "torque_pam")
+"""Inputs the ankle FMU extrapolates linearly over a communication step from their values at
+the last two communication points (parameter ``extrapolate_torques``). The actuator torques
+are continuous in time (activation and pressure are states), so a first-order hold follows
+them closely; the contact moment jumps at toe-off and is instead evaluated inside the ankle
+from its contact inputs. Their previous values and the previous step are the FMU's
+:attr:`Subsystem.memory`."""
+
+
 def _ankle_initial(p: Any) -> list:
     return [p.theta_start, p.theta_dot_start]
 
 
+def _ankle_contact(x: Vector, u: Vector) -> Any:
+    """The ground's moment on the foot: the one contact law, of the contact inputs."""
+    return contact_law(u[_ANGLE], u[_RATE], x[0], x[1], ContactGains(u[_STIFFNESS], u[_DAMPING]))
+
+
 def _ankle_derivatives(x: Vector, u: Vector, p: Any, ops: Ops) -> list:
     theta, theta_dot = x
-    return [theta_dot, ankle.angular_acceleration(theta, theta_dot, u[0] + u[1] + u[2], p, ops)]
+    torque = u[_FES] + u[_PAM] + u[_EXT] + _ankle_contact(x, u)
+    return [theta_dot, ankle.angular_acceleration(theta, theta_dot, torque, p, ops)]
 
 
 def _ankle_output(x: Vector, u: Vector, p: Any, ops: Ops) -> list:
-    return [x[0], x[1]]
+    return [x[0], x[1], _ankle_contact(x, u)]
 
+
+def _ankle_consistency(p: Any, ops: Ops) -> list[str]:
+    if p.extrapolate_torques not in (0.0, 1.0):
+        return [f"parameter 'extrapolate_torques' = {p.extrapolate_torques!r}: allowed 0 (hold) "
+                f"or 1 (extrapolate)"]
+    return []
+
+
+def _ankle_memory() -> tuple[Signal, ...]:
+    previous = tuple(Signal(f"previous_{name}", "N.m",
+                            f"{name} the last step taken started from (the extrapolation's "
+                            f"previous point)") for name in ANKLE_EXTRAPOLATED)
+    return previous + (Signal("previous_step", "s", "Length of the last step taken; 0 before "
+                              "the first (the next step holds the torques)",
+                              display_unit="ms"),)
+
+
+_CONTACT_INPUTS = ("contact_angle", "contact_rate", "contact_stiffness", "contact_damping")
 
 ANKLE_SUBSYSTEM = Subsystem(
     name="ankle",
-    description="Ankle-foot rigid body, one degree of freedom (eq. 9 with q = theta)",
+    description="Ankle-foot rigid body, one degree of freedom (eq. 9 with q = theta), with the "
+                "ground contact",
     parameters=ANKLE,
     inputs=(
         Signal("torque_fes", "N.m", "FES torque from the muscle"),
         Signal("torque_pam", "N.m", "PAM torque"),
-        Signal("torque_ext", "N.m", "External torque (ground contact, handle, ...)"),
+        Signal("torque_ext", "N.m", "Any other external torque (a handle, ...); the ground "
+                                    "contact is the contact_* inputs"),
+        Signal("contact_angle", "rad", "Angle the ground contact pulls the ankle to (the gait's "
+                                       "theta_ref); moves at contact_rate over a step",
+               display_unit="deg"),
+        Signal("contact_rate", "rad/s", "Rate of contact_angle (the gait's theta_ref_rate)",
+               display_unit="deg/s"),
+        Signal("contact_stiffness", "N.m/rad", "Stiffness of the ground contact acting now "
+                                               "(0: foot in the air)", display_unit="N.m/deg"),
+        Signal("contact_damping", "N.m.s/rad", "Damping of the ground contact acting now "
+                                               "(0: foot in the air)", display_unit="N.m.s/deg"),
     ),
     outputs=(
         Signal("theta", "rad", "Ankle angle, dorsiflexion positive", display_unit="deg"),
         Signal("theta_dot", "rad/s", "Ankle angular velocity", display_unit="deg/s"),
+        Signal("torque_contact", "N.m", "Moment of the ground contact on the foot (contact law "
+                                        "of the contact inputs and the state)"),
     ),
     states=(
         Signal("theta", "rad", "Ankle angle", display_unit="deg"),
@@ -239,7 +298,10 @@ ANKLE_SUBSYSTEM = Subsystem(
     initial_state=_ankle_initial,
     derivatives=_ankle_derivatives,
     output=_ankle_output,
-    feedthrough={"theta": (), "theta_dot": ()},
+    consistency=_ankle_consistency,
+    feedthrough={"theta": (), "theta_dot": (), "torque_contact": _CONTACT_INPUTS},
+    rates={"contact_angle": "contact_rate"},
+    memory=_ankle_memory(),
 )
 
 SUBSYSTEMS: dict[str, Subsystem] = {

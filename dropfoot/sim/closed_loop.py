@@ -2,8 +2,10 @@
 
 The same law (:func:`dropfoot.control.laws.controller_sample`) that the controller FMUs run is
 sampled every ``sample_period`` and held; the ground contact of the periodic gait environment is
-evaluated continuously inside the ODE. A co-simulation of the FMUs with the same settings must
-converge to this as its macro step shrinks.
+evaluated continuously inside the ODE: the gait's contact inputs
+(:func:`dropfoot.model.gait.contact_inputs`) are functions of time, and the ankle's derivatives
+apply the contact law to them at every instant. A co-simulation of the FMUs with the same
+settings must converge to this as its macro step shrinks.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from dropfoot.control.laws import (
     controller_sample,
 )
 from dropfoot.control.pid import PidState
-from dropfoot.model.gait import contact_torque, reference_angle
+from dropfoot.model.gait import contact_inputs, reference_angle
 from dropfoot.model.gait_environment import periodic_position
 from dropfoot.model.parameters import GAIT, ParameterError, make_params
 from dropfoot.sim.reference import (
@@ -57,8 +59,9 @@ def reference_closed_loop(controller: str, cycles: float, *,
     Returns
     -------
     SimulationResult
-        Plant signals, ``control.*`` commands (also as ``controller.*``),
-        ``environment.torque_ext`` (also as ``gait.torque_ext``), and ``gait.cycle_index``,
+        Plant signals, ``control.*`` commands (also as ``controller.*``), the contact moment
+        ``ankle.torque_contact`` (also as ``environment.torque_ext`` and ``gait.torque_ext``),
+        and ``gait.cycle_index``,
         ``gait.cycle_time``, ``gait.in_swing``, ``gait.theta_ref``: the co-simulation's column
         names, so that :func:`dropfoot.sim.metrics.cycle_metrics` scores both alike.
     """
@@ -83,8 +86,8 @@ def reference_closed_loop(controller: str, cycles: float, *,
                                              cycle_time, p_ctrl.sample_period)
         return PlantControl(commands.pulse_width, commands.valve_inflate, commands.valve_exhaust)
 
-    def ground(t: float, theta: float, theta_dot: float) -> float:
-        return contact_torque(periodic_position(t, period)[1], theta, theta_dot, p_gait)
+    def ground(t: float) -> tuple[float, float, float, float]:
+        return contact_inputs(periodic_position(t, period)[1], p_gait)
 
     t_end = cycles * period
     toe_offs = [k * period + p_gait.t_swing for k in range(int(math.ceil(cycles)) + 1)]

@@ -21,13 +21,13 @@ from dropfoot.control.laws import CONTROLLER_LAWS, controller_consistency, contr
 from dropfoot.control.pid import PidState
 from dropfoot.model.backend import NUMPY
 from dropfoot.model.codegen import CompiledStep, compiled_sample_function, parameter_vector
-from dropfoot.model.gait import contact_law, normative_curve, reference_angle, reference_rate
+from dropfoot.model.gait import contact_inputs, normative_curve, reference_angle, reference_rate
 from dropfoot.model.gait_environment import periodic_position
 from dropfoot.model.parameters import ParameterError
-from dropfoot.model.plant import CoupledPlant
+from dropfoot.model.plant import PLANT_COMMANDS, CoupledPlant
 from dropfoot.model.timegrid import sample_at
 from dropfoot.sim.closed_loop import add_cosimulation_columns
-from dropfoot.sim.reference import SimulationResult, plant_params
+from dropfoot.sim.reference import NO_CONTACT, SimulationResult, plant_params
 from dropfoot.system.scenario import Scenario
 
 __all__ = ["run_compiled", "DEFAULT_SUBSTEP", "DEFAULT_SEGMENTS"]
@@ -81,7 +81,7 @@ class _Stepper:
     def __init__(self, step: CompiledStep, n_x: int, p: np.ndarray) -> None:
         self.segments = step.segments
         self.x = np.zeros(n_x)
-        self.u = np.zeros(4)
+        self.u = np.zeros(len(PLANT_COMMANDS))
         self.seg = np.zeros(4 * step.segments)
         self.rows = self.seg.reshape(step.segments, 4)  # column-major 4 x M, row view per segment
         self.p = np.ascontiguousarray(p, dtype=float)
@@ -166,7 +166,9 @@ def run_compiled(scenario: Scenario, *, substep: float = DEFAULT_SUBSTEP,
         nonlocal pid
         cycle_time = periodic_position(t, period)[1]
         commands, pid = controller_sample(law, p_ctrl, pid, float(state[ankle]), cycle_time, cp)
-        return (commands.pulse_width, commands.valve_inflate, commands.valve_exhaust, 0.0)
+        # the ankle's contact inputs stay zero: the compiled step adds the contact itself
+        return (commands.pulse_width, commands.valve_inflate, commands.valve_exhaust, 0.0,
+                *NO_CONTACT)
 
     held = control(0.0, y)  # the reference's record at t = 0 (then sampled again at t = 0)
     rows_y, rows_u = [y.copy()], [held]
@@ -188,19 +190,17 @@ def _result(plant: CoupledPlant, params: dict, gait: Any, output_interval: float
     n = len(states)
     time = np.linspace(0.0, (n - 1) * output_interval, n)
     vector_plant = CoupledPlant(params, NUMPY)
-    u: list[Any] = [commands[:, 0], commands[:, 1], commands[:, 2], np.zeros(n)]
+    cycle_time = np.array([periodic_position(t, gait.cycle_period)[1] for t in time])
+    # the ankle's contact inputs as the reference's environment gives them, for torque_contact
+    u: list[Any] = [commands[:, 0], commands[:, 1], commands[:, 2], np.zeros(n),
+                    *contact_inputs(cycle_time, gait)]
     columns: list[Any] = [states[:, i] for i in range(plant.size)]
     outputs = vector_plant.outputs(columns, u)
     signals = {k: np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
                for k, v in outputs.items()}
     for i, name in enumerate(("pulse_width", "valve_inflate", "valve_exhaust", "torque_ext")):
         signals[f"control.{name}"] = commands[:, i].copy()
-    cycle_time = np.array([periodic_position(t, gait.cycle_period)[1] for t in time])
-    ankle = plant.slices["ankle"].start
-    contact = contact_law(reference_angle(cycle_time, gait.cycle_period),
-                          reference_rate(cycle_time, gait.cycle_period), states[:, ankle],
-                          states[:, ankle + 1], gait)
-    signals["environment.torque_ext"] = np.where(cycle_time >= gait.t_swing, 0.0, contact)
+    signals["environment.torque_ext"] = signals["ankle.torque_contact"]
     result = SimulationResult(time, signals)
     add_cosimulation_columns(result, gait)
     return result

@@ -5,10 +5,12 @@ with every state in a single ``solve_ivp`` call, so there is no co-simulation co
 the ground truth for the tests. Two entry points:
 
 * :func:`simulate_subsystem` drives one subsystem with inputs held piecewise constant over a time
-  grid, exactly the inputs a co-simulation master gives an FMU;
+  grid, exactly the inputs a co-simulation master gives an FMU (an input with a declared rate,
+  ``Subsystem.rates``, moves at it over each interval, as the FMU moves it);
 * :func:`simulate_plant` couples muscle, PAM/valves and ankle (FES and PAM torques feed the
   ankle; the ankle angle feeds both actuators) under a control law ``control(t, signals)``,
-  optionally sampled and held every ``control_period`` as a digital controller is.
+  optionally sampled and held every ``control_period`` as a digital controller is, and an
+  environment that gives the ankle its ground-contact inputs continuously in time.
 """
 from __future__ import annotations
 
@@ -21,14 +23,14 @@ from scipy.integrate import solve_ivp
 
 from dropfoot.model.backend import MATH
 from dropfoot.model.parameters import ParameterError, make_params
-from dropfoot.model.plant import PLANT_SUBSYSTEMS, CoupledPlant
+from dropfoot.model.plant import CONTACT_COMMANDS, PLANT_SUBSYSTEMS, CoupledPlant
 from dropfoot.model.subsystems import (
     Subsystem,
 )
 from dropfoot.model.timegrid import sample_at
 
 __all__ = ["SimulationResult", "simulate_subsystem", "PlantControl", "plant_params",
-           "simulate_plant", "DEFAULT_RTOL", "DEFAULT_ATOL"]
+           "simulate_plant", "NO_CONTACT", "DEFAULT_RTOL", "DEFAULT_ATOL"]
 
 DEFAULT_RTOL = 1e-10
 DEFAULT_ATOL = 1e-10
@@ -61,7 +63,8 @@ def simulate_subsystem(subsystem: Subsystem, times: np.ndarray, inputs: np.ndarr
                        params: Mapping[str, float] | SimpleNamespace | None = None, *,
                        rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
                        method: str = "LSODA") -> SimulationResult:
-    """Integrate one subsystem with inputs held constant on each interval of ``times``.
+    """Integrate one subsystem with inputs held constant on each interval of ``times`` (an
+    input with a declared rate, ``subsystem.rates``, moves at it from the interval's start).
 
     Parameters
     ----------
@@ -90,16 +93,31 @@ def simulate_subsystem(subsystem: Subsystem, times: np.ndarray, inputs: np.ndarr
     states = np.empty((len(times), len(subsystem.states)))
     outs[0] = subsystem.output(list(x), list(inputs[0]), p, MATH)
     states[0] = x
+    names = [s.name for s in subsystem.inputs]
+    rates = [(names.index(u), names.index(rate)) for u, rate in subsystem.rates.items()]
     for k in range(len(times) - 1):
         u = [float(v) for v in inputs[k]]
-        x = _solve(lambda t, y, u=u: subsystem.derivatives(list(y), u, p, MATH), times[k],
-                   times[k + 1], x, rtol, atol, method)
-        outs[k + 1] = subsystem.output(list(x), u, p, MATH)
+
+        def rhs(t, y, u=u, t0=times[k]):
+            return subsystem.derivatives(list(y), _moved(u, rates, t - t0), p, MATH)
+
+        x = _solve(rhs, times[k], times[k + 1], x, rtol, atol, method)
+        outs[k + 1] = subsystem.output(list(x), u, p, MATH)  # the inputs set, as an FMU
         states[k + 1] = x
     signals = {f"{subsystem.name}.{s.name}": outs[:, i] for i, s in enumerate(subsystem.outputs)}
     signals.update({f"{subsystem.name}.state.{s.name}": states[:, i]
                     for i, s in enumerate(subsystem.states)})
     return SimulationResult(times, signals)
+
+
+def _moved(u: list[float], rates: Sequence[tuple[int, int]], tau: float) -> list[float]:
+    """The inputs ``tau`` into an interval: each input with a rate moved along it."""
+    if not rates:
+        return u
+    moved = list(u)
+    for i, rate in rates:
+        moved[i] = u[i] + u[rate] * tau
+    return moved
 
 
 @dataclass(frozen=True)
@@ -115,9 +133,15 @@ class PlantControl:
 ControlLaw = Callable[[float, Mapping[str, float]], PlantControl]
 """``control(t, signals) -> PlantControl``; ``signals`` holds the plant outputs at ``t``."""
 
-Environment = Callable[[float, float, float], float]
-"""``environment(t, theta, theta_dot) -> torque`` [N.m]: an external moment evaluated inside the
-ODE at every instant (ground contact), unlike the sampled commands of the control law."""
+Environment = Callable[[float], Sequence[float]]
+"""``environment(t) -> contact inputs`` of the ankle at ``t``, in
+:data:`~dropfoot.model.plant.CONTACT_COMMANDS` order (``contact_angle`` [rad], ``contact_rate``
+[rad/s], ``contact_stiffness`` [N.m/rad], ``contact_damping`` [N.m.s/rad]; e.g.
+:func:`dropfoot.model.gait.contact_inputs`): evaluated inside the ODE at every instant, unlike
+the sampled commands of the control law, so the ankle's contact law acts continuously."""
+
+NO_CONTACT: tuple[float, ...] = (0.0,) * len(CONTACT_COMMANDS)
+"""Contact inputs of a foot that touches nothing (zero stiffness and damping)."""
 
 _PLANT = PLANT_SUBSYSTEMS
 
@@ -136,16 +160,18 @@ def plant_params(overrides: Mapping[str, Mapping[str, float]] | None = None
     return params
 
 
-def _commands(c: PlantControl, torque_ext: float) -> tuple[float, float, float, float]:
+def _commands(c: PlantControl, contact: Sequence[float] = NO_CONTACT) -> tuple[float, ...]:
     """The commands in :data:`~dropfoot.model.plant.PLANT_COMMANDS` order."""
-    return (c.pulse_width, c.valve_inflate, c.valve_exhaust, torque_ext)
+    return (c.pulse_width, c.valve_inflate, c.valve_exhaust, c.torque_ext, *contact)
+
+
+def _contact(environment: "Environment | None", t: float) -> Sequence[float]:
+    return NO_CONTACT if environment is None else environment(t)
 
 
 def _plant_rhs(plant: CoupledPlant, y, c: PlantControl, t: float = 0.0,
                environment: "Environment | None" = None) -> list:
-    theta, theta_dot = y[plant.slices["ankle"]]
-    torque_ext = c.torque_ext + (environment(t, theta, theta_dot) if environment else 0.0)
-    return plant.derivatives(y, _commands(c, torque_ext))
+    return plant.derivatives(y, _commands(c, _contact(environment, t)))
 
 
 def simulate_plant(t_end: float, control: ControlLaw, *,
@@ -170,8 +196,9 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
     output_interval
         Spacing of the returned samples [s].
     environment
-        Continuous external moment added to the command's ``torque_ext`` (e.g. ground contact);
-        recorded as ``environment.torque_ext``.
+        The ankle's ground-contact inputs as functions of time (:data:`Environment`); the
+        contact moment, the ankle's ``torque_contact``, is also recorded as
+        ``environment.torque_ext``. None: no contact.
     breaks
         Times at which the environment is discontinuous (toe-off): the integration restarts
         there instead of stepping over the jump.
@@ -197,15 +224,15 @@ def simulate_plant(t_end: float, control: ControlLaw, *,
     rows: dict[str, list[float]] = {}
 
     def measured(yv) -> dict[str, float]:
-        # No plant output depends on the commands (no direct feedthrough), so the controller's
-        # view of the plant needs only the state.
-        return plant.outputs(yv, _commands(PlantControl(), 0.0))
+        # The outputs a controller reads (angle, velocity, pressure) do not depend on the
+        # commands (no direct feedthrough), so its view of the plant needs only the state.
+        return plant.outputs(yv, _commands(PlantControl()))
 
     def record(t: float, yv, c: PlantControl) -> None:
-        sig = plant.outputs(yv, _commands(c, c.torque_ext))
+        sig = plant.outputs(yv, _commands(c, _contact(environment, t)))
         sig.update({f"control.{k}": v for k, v in vars(c).items()})
         if environment is not None:
-            sig["environment.torque_ext"] = environment(t, *yv[plant.slices["ankle"]])
+            sig["environment.torque_ext"] = sig["ankle.torque_contact"]
         for k, v in sig.items():
             rows.setdefault(k, []).append(v)
 

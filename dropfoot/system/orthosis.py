@@ -3,8 +3,10 @@
 The controller is any FMU with the controller interface (``docs/interface.md``); its
 ``cycle_period`` and ``t_swing`` are bound to the gait environment's values, so the gait timing
 has one setting. The controller reads the IMU's angle (``gait.theta_measured``) and the ankle's
-velocity and PAM pressure, and drives the stimulator and the valves; the gait environment feeds
-the ground-contact moment to the ankle.
+velocity and PAM pressure, and drives the stimulator and the valves; the gait environment gives
+the ankle the inputs of the ground-contact law (reference angle and rate, the stiffness and
+damping acting now), which the ankle evaluates inside its integration. ``ankle.torque_ext`` is
+left free for any other external moment.
 """
 from __future__ import annotations
 
@@ -24,7 +26,6 @@ CONTROLLER = "controller"
 
 ORTHOSIS_CONNECTIONS = PLANT_CONNECTIONS + (
     Connection("ankle", "theta", "gait", "theta"),
-    Connection("ankle", "theta_dot", "gait", "theta_dot"),
     Connection("gait", "theta_measured", CONTROLLER, "theta"),
     Connection("ankle", "theta_dot", CONTROLLER, "theta_dot"),
     Connection("gait", "cycle_time", CONTROLLER, "cycle_time"),
@@ -32,7 +33,10 @@ ORTHOSIS_CONNECTIONS = PLANT_CONNECTIONS + (
     Connection(CONTROLLER, "pulse_width", "muscle", "pulse_width"),
     Connection(CONTROLLER, "valve_inflate", "pam_valve", "valve_inflate"),
     Connection(CONTROLLER, "valve_exhaust", "pam_valve", "valve_exhaust"),
-    Connection("gait", "torque_ext", "ankle", "torque_ext"),
+    Connection("gait", "theta_ref", "ankle", "contact_angle"),
+    Connection("gait", "theta_ref_rate", "ankle", "contact_rate"),
+    Connection("gait", "ground_stiffness", "ankle", "contact_stiffness"),
+    Connection("gait", "ground_damping", "ankle", "contact_damping"),
 )
 
 

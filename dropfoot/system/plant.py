@@ -2,8 +2,9 @@
 
 Pure wiring, no physics: the ankle angle and velocity feed both actuators, and their torques
 feed the ankle. The commands (``muscle.pulse_width``, ``pam_valve.valve_inflate``,
-``pam_valve.valve_exhaust``) and ``ankle.torque_ext`` are left unconnected for a controller or
-the master's ``inputs=``.
+``pam_valve.valve_exhaust``), ``ankle.torque_ext`` and the ankle's ground-contact inputs
+(``ankle.contact_*``; unset: start 0, no contact) are left unconnected for a controller, the
+gait environment or the master's ``inputs=``.
 """
 from __future__ import annotations
 

@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 from cosim import ALGORITHMS, CosimError, Master, read_csv, write_csv
+from dropfoot.model.plant import CONTACT_COMMANDS
 from dropfoot.system.plant import PLANT_COMMANDS, plant_system
 
 INPUTS = {"muscle.pulse_width": lambda t: 250.0 if t >= 0.02 - 1e-9 else 0.0,
@@ -183,4 +184,5 @@ def test_csv_of_the_older_format_is_still_read(tmp_path):
     back = read_csv(path)
     assert list(back.columns) == ["time", "ankle.theta", "gait.cycle_index"]
     assert back.attrs["units"] == {"time": "s", "ankle.theta": "rad", "gait.cycle_index": None}
-    assert set(PLANT_COMMANDS) == set(INPUTS)
+    # every command is driven; the ankle's contact inputs stay at 0 (the plant alone: no ground)
+    assert set(PLANT_COMMANDS) - set(CONTACT_COMMANDS) == set(INPUTS)

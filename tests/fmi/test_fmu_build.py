@@ -33,11 +33,15 @@ CONTRACT = {
                   "m1": ("parameter", "kg/(s.Pa0.5)"), "m2": ("parameter", "kg/(s.Pa0.5)"),
                   "m3": ("parameter", "kg/(s.Pa0.5)"), "m4": ("parameter", "kg/(s.Pa0.5)")},
     "ankle": {"torque_fes": ("input", "N.m"), "torque_pam": ("input", "N.m"),
-              "torque_ext": ("input", "N.m"), "theta": ("output", "rad"),
-              "theta_dot": ("output", "rad/s")},
-    "gait": {"theta": ("input", "rad"), "theta_dot": ("input", "rad/s"),
+              "torque_ext": ("input", "N.m"), "contact_angle": ("input", "rad"),
+              "contact_rate": ("input", "rad/s"), "contact_stiffness": ("input", "N.m/rad"),
+              "contact_damping": ("input", "N.m.s/rad"), "theta": ("output", "rad"),
+              "theta_dot": ("output", "rad/s"), "torque_contact": ("output", "N.m"),
+              "extrapolate_torques": ("parameter", "1")},
+    "gait": {"theta": ("input", "rad"),
              "cycle_time": ("output", "s"), "theta_ref": ("output", "rad"),
-             "torque_ext": ("output", "N.m"), "theta_measured": ("output", "rad"),
+             "theta_ref_rate": ("output", "rad/s"), "ground_stiffness": ("output", "N.m/rad"),
+             "ground_damping": ("output", "N.m.s/rad"), "theta_measured": ("output", "rad"),
              "cycle_index": ("output", "1"), "in_swing": ("output", "1"),
              "cycle_period": ("parameter", "s"), "t_swing": ("parameter", "s")},
 }
@@ -87,6 +91,9 @@ def test_display_units_for_angles_and_pressure(fmu_dir):
     assert pam["p_supply"].displayUnit == "kPa"
     assert pam["theta"].displayUnit == "deg"
     assert ankle["theta"].displayUnit == "deg"
+    assert ankle["contact_angle"].displayUnit == "deg"
+    assert ankle["contact_stiffness"].displayUnit == "N.m/deg"
+    assert ankle["state.previous_step"].displayUnit == "ms"
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -139,5 +146,7 @@ def test_output_dependencies_declare_direct_feedthrough(fmu_dir, name):
                 for u in md.outputs}
     expected = {k: sorted(v) for k, v in SUBSYSTEMS[name].direct_dependencies().items()}
     assert declared == expected
-    if name == "ankle":
-        assert all(not deps for deps in declared.values())
+    if name == "ankle":  # the angle: none; the contact moment: the contact inputs
+        assert declared["theta"] == declared["theta_dot"] == []
+        assert declared["torque_contact"] == sorted(["contact_angle", "contact_rate",
+                                                     "contact_stiffness", "contact_damping"])

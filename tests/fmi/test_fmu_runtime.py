@@ -14,6 +14,9 @@ from dropfoot.model.subsystems import SUBSYSTEMS
 from dropfoot.sim.reference import simulate_subsystem
 
 NAMES = ["muscle", "pam_valve", "ankle"]
+HOLD = {"ankle": {"extrapolate_torques": 0.0}}
+"""Inputs held over each step, as the reference simulator holds them (the ankle's extrapolation:
+tests/fmi/test_ankle_fmu.py)."""
 
 
 def _io(name):
@@ -31,7 +34,8 @@ def test_all_fmus_two_instances_each_in_one_process(fmu_dir):
     live = []
     for name in NAMES:
         for k, scale in enumerate((1.0, 0.5)):
-            live.append((name, scale, Driven(fmu_dir / f"{name}.fmu", f"{name}{k}").initialize()))
+            live.append((name, scale, Driven(fmu_dir / f"{name}.fmu", f"{name}{k}",
+                                             HOLD.get(name)).initialize()))
     for name, scale, fmu in live:
         inputs, outputs = _io(name)
         t, u = scenario(name, 1.5, 0.01)

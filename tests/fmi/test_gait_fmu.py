@@ -1,4 +1,4 @@
-"""The gait environment FMU: timing, reference, contact law, triggered cycles, IMU noise."""
+"""The gait environment FMU: timing, reference, contact inputs, triggered cycles, IMU noise."""
 from __future__ import annotations
 
 import math
@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from fmu_harness import Driven
 
-from dropfoot.model.gait import contact_torque, reference_angle
+from dropfoot.model.gait import contact_torque, reference_angle, reference_rate
 from dropfoot.model.parameters import GAIT, make_params
 
-OUT = ["cycle_time", "theta_ref", "torque_ext", "theta_measured", "cycle_index", "in_swing"]
+OUT = ["cycle_time", "theta_ref", "theta_ref_rate", "ground_stiffness", "ground_damping",
+       "theta_measured", "cycle_index", "in_swing"]
 P = make_params(GAIT)
 
 
@@ -25,7 +26,7 @@ def test_periodic_timing_reference_and_swing_flag(fmu_dir):
     for k in range(1, 260):
         fmu.step(h)
         t = k * h
-        ct, ref, _, _, index, swing = fmu.get(OUT)
+        ct, ref, _, _, _, _, index, swing = fmu.get(OUT)
         expected_index = math.floor(t / P.cycle_period + 1e-9)
         assert index == expected_index
         assert ct == pytest.approx(t - expected_index * P.cycle_period, abs=1e-9)
@@ -34,20 +35,22 @@ def test_periodic_timing_reference_and_swing_flag(fmu_dir):
     fmu.close()
 
 
-def test_contact_law_in_stance_and_free_swing(fmu_dir):
-    """Stance: torque_ext is the documented contact law of the current inputs; swing: zero."""
-    fmu = _gait(fmu_dir)
+def test_contact_inputs_in_stance_and_free_swing(fmu_dir):
+    """The contact law's inputs: the reference and its slope, and in stance the contact
+    stiffness and damping (zero in swing); the law of them is the documented stance moment."""
+    fmu = _gait(fmu_dir, contact_stiffness=150.0, contact_damping=3.0)
+    p = make_params(GAIT, {"contact_stiffness": 150.0, "contact_damping": 3.0})
     seen_stance = seen_swing = False
     for k in range(110):
+        ct, ref, rate, stiffness, damping, *_ = fmu.get(OUT)
+        assert ref == reference_angle(ct, P.cycle_period)
+        assert rate == reference_rate(ct, P.cycle_period)
+        stance = ct < P.t_swing
+        assert (stiffness, damping) == ((150.0, 3.0) if stance else (0.0, 0.0))
         theta, theta_dot = 0.1 * math.sin(k / 7.0), 0.5 * math.cos(k / 5.0)
-        fmu.set({"theta": theta, "theta_dot": theta_dot})
-        ct, _, torque, *_ = fmu.get(OUT)
-        if ct < P.t_swing:
-            assert torque == pytest.approx(contact_torque(ct, theta, theta_dot, P), rel=1e-12)
-            seen_stance = seen_stance or abs(torque) > 0
-        else:
-            assert torque == 0.0
-            seen_swing = True
+        moment = stiffness * (ref - theta) + damping * (rate - theta_dot)
+        assert moment == pytest.approx(contact_torque(ct, theta, theta_dot, p), rel=1e-12)
+        seen_stance, seen_swing = seen_stance or stance, seen_swing or not stance
         fmu.step(0.01)
     assert seen_stance and seen_swing
     fmu.close()
@@ -75,12 +78,12 @@ def test_triggered_cycles_start_at_the_threshold_and_pause(fmu_dir):
         log.append([t, theta, *fmu.get(OUT)])
         fmu.step(h)
     log = np.array(log)
-    t, th, ct, index = log[:, 0], log[:, 1], log[:, 2], log[:, 6]
+    t, th, ct, index = log[:, 0], log[:, 1], log[:, 2], log[:, 8]
     first = np.argmax(index >= 0)
     assert th[first - 1] <= trig  # the step before the cycle saw the angle at the trigger
     assert np.all(th[: first - 1] > trig)
     assert ct[first] == pytest.approx(P.t_swing, abs=1e-9)
-    assert np.all(log[:first, 4] == 0.0)  # no ground contact in the seated experiment
+    assert np.all(log[:, 5:7] == 0.0)  # no ground contact in the seated experiment
     # The cycle runs to T, then cycle_time holds at T through the pause.
     ended = first + np.argmax(ct[first:] >= P.cycle_period)
     assert t[ended] - t[first] == pytest.approx(P.cycle_period - P.t_swing, abs=2 * h)

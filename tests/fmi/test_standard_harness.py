@@ -4,7 +4,8 @@ Each FMU is driven from its spec (the ``Subsystem``, ``GaitSpec`` or ``Controlle
 ``FmuSource.subsystem`` names) and gets the same five checks:
 
 1. **build**: its variables are exactly the spec's parameters, inputs, outputs and ``state.*``
-   locals, with the spec's causality, units, display units, start values and feedthrough;
+   locals (the ODE states and any ``memory``), with the spec's causality, units, display units,
+   start values and feedthrough;
 2. **validate**: ``dropfoot validate`` finds no problem of any severity, for the role of its
    build annotation;
 3. **state rollback**: get the FMU state mid-run, go on, set it back, replay: outputs and states
@@ -81,6 +82,10 @@ EXCITATIONS: dict[str, Excitation] = {
     "1": Excitation(lambda t, k: np.clip(0.5 + 0.8 * _sine(t, k, 0.83), 0.0, 1.0),
                     "duty 0..1: closed, fractional, open"),
     "N.m": Excitation(lambda t, k: 3.0 * _sine(t, k, 0.7) + 1.0, "torque -2..4 N.m"),
+    "N.m/rad": Excitation(lambda t, k: np.where(_sine(t, k, 0.45) > 0.0, 150.0, 0.0),
+                          "contact stiffness: 150 N.m/rad (stance) or 0 (swing)"),
+    "N.m.s/rad": Excitation(lambda t, k: np.where(_sine(t, k, 0.45) > 0.0, 2.0, 0.0),
+                            "contact damping: 2 N.m.s/rad (stance) or 0 (swing)"),
     "Pa": Excitation(lambda t, k: 1.5e5 * (1 + _sine(t, k, 0.6)), "gauge pressure 0..300 kPa"),
 }
 
@@ -120,8 +125,15 @@ class FmuCase:
         return [s.name for s in self.spec.outputs]
 
     @property
-    def states(self) -> list[str]:
+    def ode_states(self) -> list[str]:
+        """The ``state.*`` locals of the ODE (what the reference simulator integrates)."""
         return ["state." + s.name for s in self.spec.states]
+
+    @property
+    def states(self) -> list[str]:
+        """Every ``state.*`` local: the ODE's and the FMU's memory (the ankle's previous
+        torques)."""
+        return self.ode_states + ["state." + s.name for s in getattr(self.spec, "memory", ())]
 
     @property
     def probe(self) -> list[str]:
@@ -172,7 +184,8 @@ def test_build_declares_exactly_the_spec(fmu_dir, case):
     expected = {p.name: ("parameter", p, p.default) for p in case.spec.parameters}
     expected.update({s.name: ("input", s, s.start) for s in case.spec.inputs})
     expected.update({s.name: ("output", s, None) for s in case.spec.outputs})
-    expected.update({"state." + s.name: ("local", s, None) for s in case.spec.states})
+    expected.update({"state." + s.name: ("local", s, None)
+                     for s in case.spec.states + getattr(case.spec, "memory", ())})
     assert sorted(found) == sorted(expected)
     for name, (causality, declared, start) in expected.items():
         v = found[name]
@@ -257,15 +270,24 @@ def test_non_finite_input_is_discarded_state_untouched(fmu_dir, case):
 
 
 # -- 5. parity with the reference: one check per role ----------------------------------------------
+HOLD = {"extrapolate_torques": 0.0}
+"""Parameters that make an FMU hold its inputs as the reference simulator does (the ankle's
+extrapolation has tests of its own, tests/fmi/test_ankle_fmu.py)."""
+
+
 def _plant_parity(fmu_dir: Path, case: FmuCase) -> None:
-    """Outputs and states against the reference simulator's subsystem, same held inputs."""
+    """Outputs and ODE states against the reference simulator's subsystem, same held inputs
+    (and the same declared rates: the ankle's contact angle)."""
     from dropfoot.sim.reference import simulate_subsystem
 
     n = 500  # 2.5 s
     _, u = case.excitation(n, H)
-    got = case.driven(fmu_dir).run(u, case.inputs, case.probe, H)
-    ref = simulate_subsystem(case.spec, np.arange(n + 1) * H, u)
-    for j, name in enumerate(case.probe):
+    own = {p.name for p in case.spec.parameters}
+    hold = {k: v for k, v in HOLD.items() if k in own}
+    probe = case.outputs + case.ode_states
+    got = case.driven(fmu_dir, hold).run(u, case.inputs, probe, H)
+    ref = simulate_subsystem(case.spec, np.arange(n + 1) * H, u, hold)
+    for j, name in enumerate(probe):
         expected = ref[f"{case.spec.name}.{name}"]
         scale = max(np.abs(expected).max(), 1e-12)
         err = np.abs(got[:, j] - expected).max() / scale
@@ -283,7 +305,7 @@ def _gait_parity(fmu_dir: Path, case: FmuCase) -> None:
         for row in u:
             v = dict(zip(case.inputs, row))
             fmu.set(v)
-            assert fmu.get(case.outputs) == gait_outputs(x, v["theta"], v["theta_dot"], p)
+            assert fmu.get(case.outputs) == gait_outputs(x, v["theta"], p)
             x = gait_advance(x, v["theta"], fmu.time, H, p)
             fmu.step(H)
             assert fmu.get(case.states) == x

@@ -64,6 +64,53 @@ def test_hybrid_closed_loop_converges_to_the_reference(closed_loop, algorithm):
     assert all(q > 0.8 for q in orders), message
 
 
+LARGE_STEP, LARGE_STEP_TOL_DEG = 5e-3, 0.3
+"""The macro step of issue 10 and the accuracy it must keep (measured over these two cycles:
+see docs/cosimulation.md)."""
+
+
+def test_hybrid_closed_loop_at_a_5_ms_step_stays_within_0_3_deg(closed_loop):
+    """At 5 ms the ankle, extrapolating the actuator torques and evaluating the ground contact
+    inside its integration, stays within 0.3 deg of the reference."""
+    error = _error_deg(closed_loop("hybrid", LARGE_STEP), "hybrid")
+    assert error < LARGE_STEP_TOL_DEG, f"{error:.3f} deg"
+
+
+def test_holding_the_torques_at_5_ms_is_worse(fmu_dir, closed_loop):
+    """The same 5 ms run with the torques held (extrapolate_torques = 0) is farther from the
+    reference: the extrapolation is what closes the gap."""
+    system = orthosis_system(fmu_dir, fmu_dir / "controller_hybrid.fmu",
+                             {"ankle": {"extrapolate_torques": 0.0}})
+    with Master(system, LARGE_STEP, multiples={"controller": 5}, record_interval=RECORD,
+                record=["ankle.theta"]) as master:
+        held = _error_deg(master.run(CYCLES * 1.1), "hybrid")
+    extrapolated = _error_deg(closed_loop("hybrid", LARGE_STEP), "hybrid")
+    assert held > 1.3 * extrapolated, f"held {held:.3f} deg, extrapolated {extrapolated:.3f} deg"
+
+
+def test_the_ankle_feels_the_gait_contact_law_at_every_communication_point(closed_loop):
+    """The contact moment the ankle evaluates from the gait's outputs is, at each recorded
+    communication point, the gait's contact law of the ankle's state (stance spring-damper,
+    zero in swing), and so is the reference's recorded contact moment."""
+    from dropfoot.model.gait import contact_torque
+    from dropfoot.model.parameters import GAIT, make_params
+
+    gait = make_params(GAIT)
+
+    def law(run) -> list[float]:
+        return [contact_torque(ct, theta, theta_dot, gait) for ct, theta, theta_dot in
+                zip(run["gait.cycle_time"], run["ankle.theta"], run["ankle.theta_dot"])]
+
+    df = closed_loop("hybrid", LARGE_STEP)
+    moment = df["ankle.torque_contact"].to_numpy()
+    np.testing.assert_allclose(moment, law(df), rtol=1e-12, atol=1e-12)
+    swing = df["gait.in_swing"].to_numpy() == 1.0
+    assert np.all(moment[swing] == 0.0) and np.abs(moment[~swing]).max() > 1.0
+    ref = _reference("hybrid")
+    np.testing.assert_allclose(ref["gait.torque_ext"], law(ref), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(ref["gait.torque_ext"], ref["ankle.torque_contact"])
+
+
 @pytest.mark.parametrize("controller", ["hybrid", "pam"])
 def test_pressure_converges_to_the_reference(closed_loop, controller):
     """The PAM pressure, driven by the 40 Hz valve commands, converges to the reference as the

@@ -29,11 +29,14 @@ RECORD = 0.02  # a multiple of every macro step used here
 _EDGE = 1e-9  # commands switch at exact grid times despite round-off in k * h
 NARROW = {"pam_valve": {"zdot_eps": 1e-3}}
 GAUSS_SEIDEL_ORDER = ("ankle", "muscle", "pam_valve")
+HOLD = {"ankle": {"extrapolate_torques": 0.0}}
+"""The ankle's torques held over each step instead of extrapolated from the last two points."""
 TOLERANCE_1MS = 1e-2
-"""rad (0.57 deg, 1.4 % of the 0.7 rad swing). Both algorithms are first order in the macro step
-(inputs held over the step): observed 4.5e-3 (Jacobi) and 5.9e-3 rad (Gauss-Seidel) at 1 ms,
-an error constant near 5 rad/s, set by the fastest transient (the PAM lifting the foot by
-0.6 rad in 0.1 s)."""
+"""rad (0.57 deg, 1.4 % of the 0.7 rad swing). With the torques held both algorithms are first
+order in the macro step: observed 4.5e-3 (Jacobi) and 5.2e-3 rad (Gauss-Seidel) at 1 ms, an
+error constant near 5 rad/s, set by the fastest transient (the PAM lifting the foot by 0.6 rad
+in 0.1 s). The ankle's default extrapolation of the torques brings 1 ms down to 6.1e-4 and
+4.9e-4 rad."""
 
 
 def pulse_width(t: float) -> float:
@@ -66,12 +69,14 @@ def reference(narrow: bool) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def cosim(fmu_dir):
-    """``cosim(h, algorithm, narrow, multiples) -> DataFrame``, each run once per module."""
+    """``cosim(h, algorithm, narrow, multiples, hold) -> DataFrame``, each run once per
+    module."""
 
     @lru_cache(maxsize=None)
     def run(h: float, algorithm: str = "jacobi", narrow: bool = False,
-            multiples: tuple = ()):
-        system = plant_system(fmu_dir, NARROW if narrow else None)
+            multiples: tuple = (), hold: bool = False):
+        params = {**(NARROW if narrow else {}), **(HOLD if hold else {})}
+        system = plant_system(fmu_dir, params)
         # Gauss-Seidel steps the ankle first, so the actuators see its newest angle (with the
         # ankle last they would read only values already resolved at t: the same as Jacobi).
         order = GAUSS_SEIDEL_ORDER if algorithm == "gauss-seidel" else None
@@ -110,13 +115,13 @@ def test_1ms_macro_step_matches_the_reference(cosim, algorithm):
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_error_shrinks_with_the_macro_step(cosim, algorithm):
-    """4 -> 2 -> 1 ms: the error falls at an observed order > 0.5 (first order expected)."""
+    """4 -> 2 -> 1 ms: the error falls at an observed order > 0.8 (at least first order)."""
     steps = (4e-3, 2e-3, 1e-3)
     errors = [max_error(cosim(h, algorithm)) for h in steps]
     p = orders(steps, errors)
     message = (f"{algorithm}: errors {['%.3e' % e for e in errors]} rad at h = {steps} s, "
                f"observed orders {['%.2f' % q for q in p]}")
-    assert all(q > 0.8 for q in p), message  # first order expected (held inputs)
+    assert all(q > 0.8 for q in p), message
 
 
 def test_jacobi_and_gauss_seidel_converge_to_the_same_solution(cosim):
@@ -150,13 +155,20 @@ def test_narrow_friction_band_still_converges_at_finer_steps(cosim):
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_multi_rate_muscle_at_5ms(cosim, algorithm):
-    """Muscle every 5 ms, the rest every 1 ms: within TOLERANCE_1MS of the reference, and far
-    closer to it than running everything at the muscle's 5 ms."""
-    multi = cosim(1e-3, algorithm, multiples=(("muscle", 5),))
+    """Muscle every 5 ms, the rest every 1 ms, the ankle holding its torques: within
+    TOLERANCE_1MS of the reference, and far closer to it than running everything at the
+    muscle's 5 ms. The ankle's extrapolation assumes its torque sources step with it (it sees
+    the muscle's staircase: one 1 ms step takes each 5 ms change as its slope), yet it still
+    follows that staircase better than holding it (measured 3.8e-3 against 4.7e-3 and 5.2e-3
+    rad)."""
+    multi = cosim(1e-3, algorithm, multiples=(("muscle", 5),), hold=True)
     err = max_error(multi)
-    err_5ms = max_error(cosim(5e-3, algorithm))
-    gap = float(np.abs(multi["ankle.theta"] - cosim(1e-3, algorithm)["ankle.theta"]).max())
+    err_5ms = max_error(cosim(5e-3, algorithm, hold=True))
+    gap = float(np.abs(multi["ankle.theta"]
+                       - cosim(1e-3, algorithm, hold=True)["ankle.theta"]).max())
     message = (f"{algorithm}: multi-rate error {err:.3e} rad, single-rate 5 ms {err_5ms:.3e} "
                f"rad, multi-rate vs single-rate 1 ms {gap:.3e} rad")
     assert err < TOLERANCE_1MS and err < 0.5 * err_5ms, message
     assert gap > 0, "the muscle's 5 ms hold must change something"
+    extrapolated = max_error(cosim(1e-3, algorithm, multiples=(("muscle", 5),)))
+    assert extrapolated < err, f"{algorithm}: extrapolating {extrapolated:.3e} rad"

@@ -36,7 +36,7 @@ SAME_ALGORITHM_TOL = 1e-9
 """rad: the same algorithm on the same FMUs differs by round-off only."""
 ONE_STEP_LAG_TOL = np.deg2rad(0.5)
 """rad: libcosim's one-macro-step lag of the feedthrough outputs against our master
-(measured 0.24 deg over two hybrid cycles at 1 ms; the plant alone lags 0.24 deg too)."""
+(measured 0.16 deg over two hybrid cycles at 1 ms)."""
 
 
 @pytest.fixture(scope="module")

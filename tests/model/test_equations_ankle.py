@@ -30,9 +30,13 @@ def _equilibrium(p, tau=0.0):
     return brentq(_static_moment, -LIMIT, LIMIT, args=(p, tau), xtol=1e-14, rtol=1e-15)
 
 
+NO_CONTACT = [0.0, 0.0, 0.0, 0.0]
+"""contact_angle, contact_rate, contact_stiffness, contact_damping of a foot in the air."""
+
+
 def _settle(p, torques, x0, t_end):
     def rhs(_, x):
-        return ANKLE_SUBSYSTEM.derivatives(x, torques, p, MATH)
+        return ANKLE_SUBSYSTEM.derivatives(x, list(torques) + NO_CONTACT, p, MATH)
 
     sol = solve_ivp(rhs, (0.0, t_end), x0, method="LSODA", rtol=1e-11, atol=1e-13)
     assert sol.success, sol.message
@@ -88,13 +92,31 @@ def test_angular_acceleration_is_newton(p):
 
 
 def test_subsystem_sums_the_three_torques(p):
-    """The ankle only sees the sum torque_fes + torque_pam + torque_ext."""
+    """Without contact the ankle only sees the sum torque_fes + torque_pam + torque_ext."""
     x = [0.1, -0.5]
-    ref = ANKLE_SUBSYSTEM.derivatives(x, [3.0, 0.0, 0.0], p, MATH)
+    ref = ANKLE_SUBSYSTEM.derivatives(x, [3.0, 0.0, 0.0] + NO_CONTACT, p, MATH)
     for split in ([0.0, 3.0, 0.0], [0.0, 0.0, 3.0], [1.0, 1.5, 0.5]):
-        got = ANKLE_SUBSYSTEM.derivatives(x, split, p, MATH)
+        got = ANKLE_SUBSYSTEM.derivatives(x, split + NO_CONTACT, p, MATH)
         assert got[0] == ref[0] and got[1] == pytest.approx(ref[1], rel=1e-14)
-    assert ANKLE_SUBSYSTEM.output(x, [0.0, 0.0, 0.0], p, MATH) == x
+    assert ANKLE_SUBSYSTEM.output(x, [0.0, 0.0, 0.0] + NO_CONTACT, p, MATH) == x + [0.0]
+
+
+@pytest.mark.parametrize("cycle_time", [0.05, 0.3, 0.659, 0.66, 0.9])
+def test_contact_inputs_act_as_the_gait_contact_law(p, cycle_time):
+    """The gait's contact inputs at a cycle time make the ankle feel exactly the moment the
+    contact law gives (contact_torque: stance spring-damper, zero in swing): as torque_ext of
+    that value, and reported as torque_contact."""
+    from dropfoot.model.gait import contact_inputs, contact_torque
+    from dropfoot.model.parameters import GAIT
+
+    gait = make_params(GAIT)
+    x = [-0.12, 1.3]
+    contact = list(contact_inputs(cycle_time, gait))
+    moment = contact_torque(cycle_time, x[0], x[1], gait)
+    assert (moment == 0.0) == (cycle_time >= gait.t_swing)
+    got = ANKLE_SUBSYSTEM.derivatives(x, [2.0, 1.0, 0.5] + contact, p, MATH)
+    assert got == ANKLE_SUBSYSTEM.derivatives(x, [2.0, 1.0, 0.5 + moment] + NO_CONTACT, p, MATH)
+    assert ANKLE_SUBSYSTEM.output(x, [0.0, 0.0, 0.0] + contact, p, MATH)[2] == moment
 
 
 # ------------------------------------------------------------------------------ equilibria
@@ -134,7 +156,7 @@ def test_energy_conserved_without_dissipation():
         return -quad(_static_moment, theta_eq, theta, args=(p,), epsabs=1e-14, epsrel=1e-13)[0]
 
     def rhs(_, x):
-        return ANKLE_SUBSYSTEM.derivatives(x, [0.0, 0.0, 0.0], p, MATH)
+        return ANKLE_SUBSYSTEM.derivatives(x, [0.0, 0.0, 0.0] + NO_CONTACT, p, MATH)
 
     x0 = [theta_eq + 0.4, 0.0]
     t = np.linspace(0.0, 2.0, 201)  # several periods (omega_n ~ 16 rad/s)

@@ -128,6 +128,10 @@ SAMPLERS = {
     "torque_fes": _uniform(0.0, 20.0),
     "torque_pam": _uniform(0.0, 20.0),
     "torque_ext": _uniform(-10.0, 10.0),
+    "contact_angle": _uniform(-30.0 * DEG, 20.0 * DEG),
+    "contact_rate": _uniform(-3.0, 3.0),
+    "contact_stiffness": _mix((0.0, 400.0), (0.0, 0.0)),  # and zero: the foot in the air
+    "contact_damping": _mix((0.0, 5.0), (0.0, 0.0)),
 }
 
 

@@ -30,6 +30,8 @@ def test_derivatives_are_the_subsystems_wired_by_hand():
     plant = CoupledPlant(params)
     y = _state()
     pulse, inflate, exhaust, ext = 180.0, 0.4, 0.0, 1.5
+    contact = [-0.1, 0.4, 200.0, 2.0]  # angle, rate, stiffness, damping
+    commands = (pulse, inflate, exhaust, ext, *contact)
     theta, theta_dot = y[4], y[5]
     m_in = [pulse, theta, theta_dot]
     p_in = [inflate, exhaust, theta, theta_dot]
@@ -37,11 +39,12 @@ def test_derivatives_are_the_subsystems_wired_by_hand():
     torque_pam = PAM_VALVE_SUBSYSTEM.output(y[3:4], p_in, params["pam_valve"], MATH)[2]
     by_hand = (MUSCLE_SUBSYSTEM.derivatives(y[0:3], m_in, params["muscle"], MATH)
                + PAM_VALVE_SUBSYSTEM.derivatives(y[3:4], p_in, params["pam_valve"], MATH)
-               + ANKLE_SUBSYSTEM.derivatives(y[4:6], [torque_fes, torque_pam, ext],
+               + ANKLE_SUBSYSTEM.derivatives(y[4:6], [torque_fes, torque_pam, ext, *contact],
                                              params["ankle"], MATH))
-    assert plant.derivatives(y, (pulse, inflate, exhaust, ext)) == by_hand
-    outputs = plant.outputs(y, (pulse, inflate, exhaust, ext))
+    assert plant.derivatives(y, commands) == by_hand
+    outputs = plant.outputs(y, commands)
     assert outputs["muscle.torque"] == torque_fes and outputs["ankle.theta"] == theta
+    assert outputs["ankle.torque_contact"] == 200.0 * (-0.1 - theta) + 2.0 * (0.4 - theta_dot)
     assert all(math.isfinite(v) for v in outputs.values())
 
 

@@ -54,7 +54,9 @@ def test_cycles_really_triggered(sessions):
         gaps = cycles["t_start"].to_numpy()[1:] - cycles["t_swing_end"].to_numpy()[:-1]
         assert np.all(gaps >= G.pause - 1e-9)
         assert time[-1] == pytest.approx(cycles["t_swing_end"].iloc[-1] + G.pause, abs=1e-9)
-        assert (df["gait.torque_ext"] == 0.0).all()  # seated: no ground contact
+        # seated: no ground contact
+        for name in ("gait.ground_stiffness", "gait.ground_damping", "ankle.torque_contact"):
+            assert (df[name] == 0.0).all(), name
 
 
 def test_fatigue_carries_over_and_lowers_the_fes_response(sessions):
