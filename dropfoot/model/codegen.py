@@ -2,7 +2,9 @@
 
 :func:`step_function` is one classic RK4 step of the coupled plant with the ground contact of
 the periodic gait inside it: :class:`dropfoot.model.plant.CoupledPlant` over
-:func:`~dropfoot.model.backend.casadi_ops` and :func:`dropfoot.model.gait.contact_law`, with
+:func:`~dropfoot.model.backend.casadi_ops`, the ankle's contact inputs (the reference moving
+along its slope over the step, the contact's stiffness and damping in stance) driving the
+ankle's own :func:`dropfoot.model.gait.contact_law`, with
 **every parameter an input**, so the generated code contains no hand-written copy of an equation
 and one build serves every patient. The closed loop around it (the controller, sample after
 sample) is generated in :mod:`dropfoot.sim.generated`.
@@ -28,15 +30,20 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from dropfoot.model.gait import contact_law
-from dropfoot.model.plant import PLANT_COMMANDS, PLANT_SUBSYSTEMS, CoupledPlant
+from dropfoot.model.plant import (
+    CONTACT_COMMANDS,
+    PLANT_COMMANDS,
+    PLANT_SUBSYSTEMS,
+    CoupledPlant,
+)
 
 __all__ = ["PARAMETER_NAMES", "STATE_NAMES", "STEP_ROWS", "COMMANDS", "GAIT_PARAMETERS",
            "parameter_vector", "symbolic_parameters", "step_function", "generate_source",
            "source_key", "cache_dir", "find_compiler", "compile_library"]
 
 GAIT_PARAMETERS: tuple[str, ...] = ("contact_stiffness", "contact_damping")
-"""The gait parameters the step reads (the contact law's); the timing enters through the tables."""
+"""The gait parameters the step reads (the contact law's stiffness and damping in stance); the
+timing enters through the tables."""
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(
     [f"{sub.name}.{par.name}" for sub in PLANT_SUBSYSTEMS for par in sub.parameters]
@@ -90,18 +97,20 @@ def step_function() -> Any:
     step = ca.SX.sym("step", len(STEP_ROWS))
     p = ca.SX.sym("p", len(PARAMETER_NAMES))
     plant = CoupledPlant(symbolic_parameters(p), casadi_ops())
-    n_plant = len(PARAMETER_NAMES) - len(GAIT_PARAMETERS)
-    gait = SimpleNamespace(**{name: p[n_plant + i] for i, name in enumerate(GAIT_PARAMETERS)})
     h, ref0, rate, stance = (step[i] for i in range(len(STEP_ROWS)))
-    ankle = plant.slices["ankle"].start
-    if PLANT_COMMANDS[COMMANDS:] != ("ankle.torque_ext",):
+    # The commands: the controller's three, no other external moment, then the ankle's
+    # ground-contact inputs (its own contact_law acts on them; zero stiffness in swing).
+    expected = ("ankle.torque_ext", *CONTACT_COMMANDS)
+    if PLANT_COMMANDS[COMMANDS:] != expected:
         raise RuntimeError(f"the closed loop expects the commands {PLANT_COMMANDS[:COMMANDS]} "
-                           f"then ankle.torque_ext, got {PLANT_COMMANDS}")
+                           f"then {expected}, got {PLANT_COMMANDS}")
+    n_plant = len(PARAMETER_NAMES) - len(GAIT_PARAMETERS)
+    stiffness, damping = (stance * p[n_plant + i] for i in range(len(GAIT_PARAMETERS)))
 
     def rhs(x: Any, tau: Any) -> Any:
         xs = [x[i] for i in range(n_x)]
-        contact = stance * contact_law(ref0 + rate * tau, rate, xs[ankle], xs[ankle + 1], gait)
-        commands: list[Any] = [u[0], u[1], u[2], contact]
+        commands: list[Any] = [u[0], u[1], u[2], 0.0, ref0 + rate * tau, rate, stiffness,
+                               damping]
         return ca.vertcat(*plant.derivatives(xs, commands))
 
     k1 = rhs(x0, 0.0)

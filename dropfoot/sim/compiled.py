@@ -24,7 +24,7 @@ import numpy as np
 from dropfoot.control.laws import controller_consistency
 from dropfoot.model.backend import NUMPY
 from dropfoot.model.codegen import STEP_ROWS, parameter_vector
-from dropfoot.model.gait import contact_law, normative_curve, reference_angle, reference_rate
+from dropfoot.model.gait import contact_inputs, normative_curve, reference_angle, reference_rate
 from dropfoot.model.gait_environment import periodic_position
 from dropfoot.model.parameters import ParameterError
 from dropfoot.model.plant import CoupledPlant
@@ -83,10 +83,7 @@ class Schedule:
     """Output times, from 0."""
     cycle_time: np.ndarray
     cycle_index: np.ndarray
-    theta_ref: np.ndarray
-    theta_ref_rate: np.ndarray
-    stance: np.ndarray
-    """The gait at the output times (the contact column and the co-simulation's gait columns)."""
+    """The gait's position at the output times (the contact and the co-simulation's columns)."""
 
 
 def _intervals(grid: np.ndarray, gait: Any) -> np.ndarray:
@@ -145,10 +142,7 @@ def schedule(cycles: float, cycle_period: float, t_swing: float, sample_period: 
     positions = [periodic_position(float(t), cycle_period) for t in time]
     cycle_time = np.array([c for _, c in positions])
     return Schedule(table, samples, m, flat[out_steps], step_sample[out_steps], time,
-                    cycle_time, np.array([float(i) for i, _ in positions]),
-                    reference_angle(cycle_time, cycle_period),
-                    reference_rate(cycle_time, cycle_period),
-                    (cycle_time < t_swing).astype(float))
+                    cycle_time, np.array([float(i) for i, _ in positions]))
 
 
 def run_compiled(scenario: Scenario, *, substep: float = DEFAULT_SUBSTEP,
@@ -201,7 +195,9 @@ def _result(plant: CoupledPlant, params: dict, gait: Any, plan: Schedule,
     """The reference's columns from the states and held commands at the output times."""
     n = len(states)
     vector_plant = CoupledPlant(params, NUMPY)
-    u: list[Any] = [commands[:, 0], commands[:, 1], commands[:, 2], np.zeros(n)]
+    # the ankle's contact inputs as the reference's environment gives them, for torque_contact
+    u: list[Any] = [commands[:, 0], commands[:, 1], commands[:, 2], np.zeros(n),
+                    *contact_inputs(plan.cycle_time, gait)]
     columns: list[Any] = [states[:, i] for i in range(plant.size)]
     outputs = vector_plant.outputs(columns, u)
     signals = {k: np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
@@ -209,10 +205,7 @@ def _result(plant: CoupledPlant, params: dict, gait: Any, plan: Schedule,
     for i, name in enumerate(("pulse_width", "valve_inflate", "valve_exhaust")):
         signals[f"control.{name}"] = commands[:, i].copy()
     signals["control.torque_ext"] = np.zeros(n)
-    ankle = plant.slices["ankle"].start
-    contact = contact_law(plan.theta_ref, plan.theta_ref_rate, states[:, ankle],
-                          states[:, ankle + 1], gait)
-    signals["environment.torque_ext"] = np.where(plan.stance > 0, contact, 0.0)
+    signals["environment.torque_ext"] = signals["ankle.torque_contact"].copy()
     result = SimulationResult(plan.time.copy(), signals)
     add_cosimulation_columns(result, gait, (plan.cycle_index, plan.cycle_time))
     return result

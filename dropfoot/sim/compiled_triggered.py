@@ -83,7 +83,7 @@ from dropfoot.sim.generated import (
     controller_parameter_names,
     controller_vector,
 )
-from dropfoot.sim.reference import plant_params
+from dropfoot.sim.reference import NO_CONTACT, plant_params
 from dropfoot.system.scenario import Scenario
 
 __all__ = ["LOOKAHEAD", "MAX_CHUNK", "TRIGGERED_ENGINES", "Loop", "ReferenceLoop",
@@ -153,7 +153,8 @@ class ReferenceLoop:
             commands[k] = u
             ends = np.cumsum(steps[k * m:(k + 1) * m, 0])
             times = np.unique(ends)
-            solution = solve_ivp(lambda t, y, u=(*u, 0.0): plant.derivatives(y, u),  # seated
+            seated = (*u, 0.0, *NO_CONTACT)  # no other moment, no ground contact
+            solution = solve_ivp(lambda t, y, u=seated: plant.derivatives(y, u),
                                  (0.0, times[-1]), x, method="LSODA", t_eval=times,
                                  rtol=self.rtol, atol=self.atol)
             if not solution.success:
@@ -264,7 +265,7 @@ class _TriggeredRun:
         gait, rows, armed = [state], [], 0
         while True:
             at_sample = gait[-1]
-            cycle_time = gait_outputs(at_sample, 0.0, 0.0, self.gait)[0]  # as the master passes it
+            cycle_time = gait_outputs(at_sample, 0.0, self.gait)[0]  # as the master passes it
             sample = {"active": 1.0, "cycle_time": cycle_time,
                       "theta_ref": reference_angle(cycle_time, self.gait.cycle_period)}
             rows.append([sample[name] for name in SAMPLE_ROWS])
@@ -328,12 +329,13 @@ class _TriggeredRun:
         n = len(states)
         columns: dict[str, Any] = {"time": np.arange(n) * self.clock.base_step}
         ankle = STATE_NAMES.index("ankle.theta")
-        gait_rows = np.array([gait_outputs(g, float(th), float(dth), self.gait) for g, th, dth
-                              in zip(record.gait, states[:, ankle], states[:, ankle + 1])])
+        gait_rows = np.array([gait_outputs(g, float(th), self.gait)
+                              for g, th in zip(record.gait, states[:, ankle])])
         for i, signal in enumerate(GAIT_SPEC.outputs):
             columns[f"gait.{signal.name}"] = gait_rows[:, i]
         plant = CoupledPlant(self.params, NUMPY)
-        u = [commands[:, 0], commands[:, 1], commands[:, 2], np.zeros(n)]
+        u = [commands[:, 0], commands[:, 1], commands[:, 2], np.zeros(n),
+             *(np.full(n, v) for v in NO_CONTACT)]
         outputs = plant.outputs([states[:, i] for i in range(states.shape[1])], u)
         columns.update({k: np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
                         for k, v in outputs.items()})

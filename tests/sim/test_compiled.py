@@ -125,11 +125,13 @@ def test_cache_key_follows_the_generated_code(monkeypatch):
     assert os.path.exists(a.library) and os.path.exists(b.library)
     assert codegen.source_key(generated.native_source("hybrid")) == a.key
 
+    from dropfoot.model import subsystems
+
     def stiffer(theta_ref, theta_ref_rate, theta, theta_dot, p):
         return 1.5 * p.contact_stiffness * (theta_ref - theta)
 
     with monkeypatch.context() as mp:
-        mp.setattr(codegen, "contact_law", stiffer)
+        mp.setattr(subsystems, "contact_law", stiffer)  # the ankle's contact law
         assert codegen.source_key(generated.native_source("hybrid")) != a.key
     law = generated.law_sample
 
