@@ -186,6 +186,8 @@ exit codes: 0 done, 1 the simulation failed, 2 bad options, parameters or files.
 
 
 def _add_simulate(sub) -> None:
+    from dropfoot.fmi.build import DEFAULT_MACRO_STEP
+
     p = sub.add_parser(
         "simulate", help="co-simulate the orthosis over gait cycles; write results and plots",
         description="Co-simulate the gait environment, a controller FMU and the plant FMUs "
@@ -199,9 +201,10 @@ def _add_simulate(sub) -> None:
     add_orthosis_options(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output folder; created if needed, only our files in it are replaced")
-    add_number(p, "--base-step", BASE_STEP, default=1e-3, metavar="S",
+    add_number(p, "--base-step", BASE_STEP, default=DEFAULT_MACRO_STEP, metavar="S",
                help="macro step of the master in s; must divide the controller's sample "
-                    "period (0.025 s) and the 0.005 s recording interval (default: 0.001)")
+                    "period (0.025 s) and the 0.005 s recording interval (default: "
+                    f"{DEFAULT_MACRO_STEP:g}, within 0.3 deg of the monolithic reference)")
     p.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default="jacobi",
                    help="coupling scheme of the master (default: jacobi)")
     add_progress_option(p)

@@ -150,9 +150,12 @@ def subsystem_starts(subsystem) -> dict[str, float]:
     return starts
 
 
-DEFAULT_MACRO_STEP = 1e-3
+DEFAULT_MACRO_STEP = 5e-3
 """The master's default macro step [s] (``dropfoot simulate --base-step``), which every FMU's
-``DefaultExperiment`` declares unless the FMU samples at a period of its own."""
+``DefaultExperiment`` declares unless the FMU samples at a period of its own: the largest step
+that keeps the 60-cycle hybrid run within 0.3° of the monolithic reference (0.21° at 5 ms, 1.4°
+at 6.25 ms; the table in docs/cosimulation.md), with the ankle's contact law and torque
+extrapolation."""
 
 
 def default_experiment(subsystem) -> dict[str, float]:

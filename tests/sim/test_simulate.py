@@ -126,7 +126,10 @@ def test_summary_has_the_required_keys_and_J_is_the_sum_of_its_terms(hybrid_cli)
     assert s["cycles"] == CYCLES and s["controller"] == "hybrid"
     assert s["simulated_time_s"] == pytest.approx(CYCLES * GAIT_DEFAULTS.cycle_period)
     assert s["real_time_factor"] == pytest.approx(s["simulated_time_s"] / s["wall_time_s"])
-    assert s["settings"]["base_step"] == 1e-3 and s["settings"]["algorithm"] == "jacobi"
+    from dropfoot.fmi.build import DEFAULT_MACRO_STEP
+
+    assert s["settings"]["base_step"] == DEFAULT_MACRO_STEP
+    assert s["settings"]["algorithm"] == "jacobi"
 
 
 def test_summary_cost_agrees_with_cycle_cost_recomputed_from_the_csv(hybrid_cli):
@@ -439,6 +442,7 @@ def test_the_written_system_description_reads_back_and_reruns(runs, tmp_path):
     components, connections and parameter bindings (the gait timing bound to the controller),
     and the master runs it as it is, reproducing the run."""
     from cosim import Master, read_ssd
+    from dropfoot.system.orthosis import controller_multiple
 
     run = runs("hybrid")
     write_outputs(run, tmp_path)
@@ -448,8 +452,9 @@ def test_the_written_system_description_reads_back_and_reruns(runs, tmp_path):
     bound = system.components["controller"].parameters
     assert bound["cycle_period"] == 1.1 and bound["t_swing"] == 0.66
     settings = run.settings
+    multiple = controller_multiple(0.025, settings.base_step)  # 40 Hz at the run's step
     with Master(tmp_path / "SystemStructure.ssd", settings.base_step,
-                multiples={"controller": 25}, record_interval=settings.record_interval,
+                multiples={"controller": multiple}, record_interval=settings.record_interval,
                 record=["ankle.theta"]) as master:
         again = master.run(0.5)
     n = len(again)

@@ -100,7 +100,7 @@ def test_our_master_runs_the_archive_as_dropfoot_simulate_does(archive, fmu_dir,
     assert rc == 0
     ours = read_csv(tmp_path / "run" / "timeseries.csv")
     assert ours.attrs["units"]["ankle.theta"] == "rad"
-    run = run_simulation(SimulationSettings("hybrid", 1, record_interval=1e-3,
+    run = run_simulation(SimulationSettings("hybrid", 1, base_step=1e-3, record_interval=1e-3,
                                             parameters={"muscle": {"tau_fat": 25.0}}), fmu_dir)
     ref = run.timeseries.set_index(run.timeseries["time"].round(9))["ankle.theta"]
     got = ours.set_index(ours["time"].round(9))["ankle.theta"]
