@@ -2,10 +2,13 @@
 
 * :mod:`cosim.ssp` -- :class:`System`, :class:`Component`, :class:`Connection`; SSP 1.0
   ``.ssd`` writing and reading;
+* :mod:`cosim.ssv` -- SSP 1.0 parameter values: ``ssv:ParameterSet`` inline and standalone
+  ``.ssv`` files;
 * :mod:`cosim.wiring` -- :func:`check`: every wiring problem, before anything is instantiated;
 * :mod:`cosim.master` -- :class:`Master`: Jacobi / Gauss-Seidel, multi-rate, recording;
 * :mod:`cosim.results` -- CSV with ``name [unit]`` headers;
-* :mod:`cosim.errors` -- :class:`WiringError`, :class:`CosimError`;
+* :mod:`cosim.errors` -- :class:`WiringError`, :class:`ParameterValuesError`,
+  :class:`CosimError`;
 * :mod:`cosim.interface` -- the variables of an FMU, read from its model description;
 * :mod:`cosim.files` -- staged writes moved into place atomically;
 * :mod:`cosim.ssp_archive` -- self-contained ``.ssp`` archives (the FMUs under ``resources/``);

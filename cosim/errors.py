@@ -3,6 +3,8 @@
 * :class:`WiringError`: the system description is wrong (a malformed ``.ssd``, a connection to a
   variable that does not exist, an output wired to an output, mismatched units ...). Raised
   before any FMU is instantiated; the message lists every problem found, one per line.
+* :class:`ParameterValuesError`: a parameter values file (``.ssv``) cannot be read; every
+  problem listed, each with its line.
 * :class:`CosimError`: an FMU call failed while the system was running. The message names the
   FMU instance, the simulation time, the FMI function and the FMU's own log lines.
 * :class:`NonFiniteError`: a :class:`CosimError` raised when an FMU output about to be passed on
@@ -13,7 +15,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-__all__ = ["WiringError", "CosimError", "NonFiniteError"]
+__all__ = ["WiringError", "ParameterValuesError", "CosimError", "NonFiniteError"]
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 
@@ -52,6 +54,27 @@ class WiringError(ValueError):
         if where:
             head += " in " + " ".join(where)
         super().__init__(head + ":\n" + "\n".join(f"  - {p}" for p in self.problems))
+
+
+class ParameterValuesError(ValueError):
+    """An SSP parameter values file (``.ssv``) is unreadable or malformed.
+
+    Parameters
+    ----------
+    problems
+        Every problem found, each naming its line and element.
+    origin
+        The file; it heads the message.
+    """
+
+    def __init__(self, problems: Sequence[str], origin: str | None = None):
+        self.problems = list(problems)
+        self.origin = origin
+        head = f"{origin}: " if origin else ""
+        super().__init__(head + "; ".join(self.problems))
+
+    def __reduce__(self):  # picklable with its fields (the default would pass the message)
+        return (type(self), (self.problems, self.origin))
 
 
 class CosimError(RuntimeError):

@@ -45,8 +45,15 @@ Experiment
     the Open Simulation Platform's ``osp:FixedStepAlgorithm baseStepSize`` in the
     DefaultExperiment (libcosim requires it) and OMSimulator's ``oms:FixedStepMaster stepSize``
     in the system's annotations. On reading, the OSP step is taken, else OMSimulator's; other
-    annotations are ignored, as the standard allows. Namespace prefixes are written as
-    ``ssd``/``ssc``/``ssv``/``osp``/``oms``: libcosim 0.11 matches prefixes literally.
+    annotations are ignored, as the standard allows, except the system's text annotations
+    (:attr:`System.annotations`, e.g. the provenance of its parameter values), which are kept.
+
+Parameter sets
+    The inline ``ssv:ParameterSet`` elements are written and read by :mod:`cosim.ssv`, which
+    also reads and writes standalone ``.ssv`` files: one implementation of the format.
+
+Namespace prefixes are written as ``ssd``/``ssc``/``ssv``/``osp``/``oms``: libcosim 0.11
+matches prefixes literally.
 """
 from __future__ import annotations
 
@@ -60,13 +67,26 @@ from lxml import etree
 from cosim.errors import WiringError
 from cosim.files import replaced_atomically
 from cosim.interface import Interface, read_interface
+from cosim.ssv import (
+    SSC_NS,
+    SSD_NS,
+    SSV_NS,
+    Annotation,
+    ParameterValues,
+    SsvParameter,
+    annotation_element,
+    parameter_set_element,
+    read_annotations,
+    read_parameter_set,
+    tag,
+    where,
+    write_units,
+    xs_double,
+)
 
-__all__ = ["Connector", "Component", "Connection", "Experiment", "System", "write_ssd",
-           "read_ssd", "SSD_NS", "SSC_NS", "SSV_NS", "OSP_NS", "OMS_NS", "FMU_TYPE"]
+__all__ = ["Connector", "Component", "Connection", "Experiment", "System", "Annotation",
+           "write_ssd", "read_ssd", "SSD_NS", "SSC_NS", "SSV_NS", "OSP_NS", "OMS_NS", "FMU_TYPE"]
 
-SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
-SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
-SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 NSMAP = {"ssd": SSD_NS, "ssc": SSC_NS, "ssv": SSV_NS}
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
@@ -153,6 +173,8 @@ class System:
         resolved against its folder. Not compared by ``==``.
     experiment
         The default experiment (time span and macro step), or None.
+    annotations
+        :class:`~cosim.ssv.Annotation` s of the system (type and text).
     """
 
     name: str
@@ -160,6 +182,9 @@ class System:
     connections: list[Connection] = field(default_factory=list)
     origin: str | None = field(default=None, compare=False)
     experiment: Experiment | None = None
+    annotations: list[Annotation] = field(default_factory=list)
+    """Text annotations of the system (e.g. where its parameter values came from), written in
+    its ``ssd:Annotations`` beside the tools' own."""
 
     def source_path(self, component: str, base: Path | str | None = None) -> Path:
         """Path of a component's FMU.
@@ -190,16 +215,6 @@ def _source_to_path(source: str) -> Path:
 # -- writing ----------------------------------------------------------------------------------
 def _q(prefix: str, local: str) -> str:
     return f"{{{({**NSMAP, **ANNOTATION_NS})[prefix]}}}{local}"
-
-
-def _xs_double(value: float) -> str:
-    """A float in xs:double lexical form (``NaN``, ``INF``, ``-INF`` or the shortest repr)."""
-    value = float(value)
-    if math.isnan(value):
-        return "NaN"
-    if math.isinf(value):
-        return "INF" if value > 0 else "-INF"
-    return repr(value)
 
 
 def _kind(causality: str) -> str | None:
@@ -244,43 +259,34 @@ def _write_parameters(parent, component: Component, interface: Interface | None)
     binding = etree.SubElement(etree.SubElement(parent, _q("ssd", "ParameterBindings")),
                                _q("ssd", "ParameterBinding"))
     values = etree.SubElement(binding, _q("ssd", "ParameterValues"))
-    pset = etree.SubElement(values, _q("ssv", "ParameterSet"), version="1.0",
-                            name=f"{component.name}_parameters")
-    params = etree.SubElement(pset, _q("ssv", "Parameters"))
+    parameters = []
     for name, value in component.parameters.items():
-        par = etree.SubElement(params, _q("ssv", "Parameter"), name=name)
-        real = etree.SubElement(par, _q("ssv", "Real"), value=_xs_double(value))
         var = interface.variables.get(name) if interface else None
-        if var is not None and var.unit:
-            real.set("unit", var.unit)
+        parameters.append(SsvParameter(name, value, var.unit if var is not None else None))
+    parameter_set_element(values, ParameterValues(f"{component.name}_parameters", parameters))
 
 
 def _write_units(root, used: dict[str, dict[str, float]]) -> None:
-    if not used:
-        return
-    box = etree.SubElement(root, _q("ssd", "Units"))
-    for name in sorted(used):
-        unit = etree.SubElement(box, _q("ssc", "Unit"), name=name)
-        base = etree.SubElement(unit, _q("ssc", "BaseUnit"))
-        for key, value in used[name].items():
-            default = 1.0 if key == "factor" else 0.0
-            if value != default:
-                base.set(key, str(int(value)) if key not in ("factor", "offset")
-                         else _xs_double(value))
+    write_units(root, used, "ssd")
+
+
+def _annotations(parent):
+    """``parent``'s ``<ssd:Annotations>``, made when it has none (the schema allows one)."""
+    box = parent.find("ssd:Annotations", NSMAP)
+    return box if box is not None else etree.SubElement(parent, _q("ssd", "Annotations"))
 
 
 def _annotation(parent, tool: str):
-    """``<ssd:Annotations><ssc:Annotation type=tool>`` under ``parent``; returns the latter."""
-    box = etree.SubElement(parent, _q("ssd", "Annotations"))
-    return etree.SubElement(box, _q("ssc", "Annotation"), type=tool)
+    """A new ``<ssc:Annotation type=tool>`` in ``parent``'s ``<ssd:Annotations>``."""
+    return etree.SubElement(_annotations(parent), _q("ssc", "Annotation"), type=tool)
 
 
 def _write_experiment(root, sys_el, experiment: Experiment) -> None:
-    attrs = {"startTime": _xs_double(experiment.start_time)}
+    attrs = {"startTime": xs_double(experiment.start_time)}
     if experiment.stop_time is not None:
-        attrs["stopTime"] = _xs_double(experiment.stop_time)
+        attrs["stopTime"] = xs_double(experiment.stop_time)
     if experiment.step_size is not None:
-        step = _xs_double(experiment.step_size)
+        step = xs_double(experiment.step_size)
         oms = etree.SubElement(etree.SubElement(_annotation(sys_el, OMS_ANNOTATION),
                                                 _q("oms", "Annotations")),
                                _q("oms", "SimulationInformation"))
@@ -333,6 +339,8 @@ def write_ssd(system: System, path: Path | str) -> Path:
             etree.SubElement(box, _q("ssd", "Connection"), startElement=conn.start_component,
                              startConnector=conn.start_connector, endElement=conn.end_component,
                              endConnector=conn.end_connector)
+    for note in system.annotations:  # the system's last child, as the schema wants
+        annotation_element(_annotations(sys_el), note)
     _write_units(root, used_units)
     if system.experiment is not None:  # schema order: System, Units, DefaultExperiment
         _write_experiment(root, sys_el, system.experiment)
@@ -344,20 +352,7 @@ def write_ssd(system: System, path: Path | str) -> Path:
 
 
 # -- reading ----------------------------------------------------------------------------------
-_PREFIX = {ns: prefix for prefix, ns in NSMAP.items()}
-
-
-def _tag(el) -> str:
-    qname = etree.QName(el)
-    prefix = _PREFIX.get(qname.namespace)
-    return f"{prefix}:{qname.localname}" if prefix else qname.localname
-
-
-def _where(el) -> str:
-    """``line 12 <ssd:Component name='muscle'>``: the element named for a problem report."""
-    name = el.get("name")
-    label = f"<{_tag(el)} name='{name}'>" if name is not None else f"<{_tag(el)}>"
-    return f"line {el.sourceline} {label}"
+_tag, _where = tag, where
 
 
 class _Reader:
@@ -396,23 +391,8 @@ class _Reader:
         return Connector(name, kind, unit, typ)
 
     def parameter_set(self, el, into: dict[str, float]) -> None:
-        params = el.find("ssv:Parameters", NSMAP)
-        if params is None:
-            self.problem(el, "missing <ssv:Parameters>")
-            return
-        for par in params.findall("ssv:Parameter", NSMAP):
-            name = self.attr(par, "name")
-            real = par.find("ssv:Real", NSMAP)
-            if real is None:
-                self.problem(par, "only <ssv:Real> parameter values are supported")
-                continue
-            text = self.attr(real, "value")
-            if name is None or text is None:
-                continue
-            try:
-                into[name] = float(text)
-            except ValueError:
-                self.problem(real, f"value '{text}' is not a number")
+        values = read_parameter_set(el, self.problem)
+        into.update({p.name: p.value for p in values.parameters})
 
     def binding(self, el, into: dict[str, float]) -> None:
         if el.get("source"):
@@ -507,7 +487,8 @@ class _Reader:
             self.unsupported(sys_el, "system-level connectors")
         name = self.attr(sys_el, "name") or ""
         return System(name, self.elements(sys_el), self.connections(sys_el),
-                      origin=str(self.path), experiment=self.experiment(root, sys_el))
+                      origin=str(self.path), experiment=self.experiment(root, sys_el),
+                      annotations=read_annotations(sys_el))
 
     # experiment ----------------------------------------------------------------------------
     def number(self, el, name: str, positive: bool = False) -> float | None:

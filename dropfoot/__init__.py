@@ -7,9 +7,11 @@ The public API (:mod:`dropfoot.api`)::
     run = dropfoot.simulate(dropfoot.Scenario("hybrid", cycles=2))
     run.summary["J"]; run.cycles; run.timeseries; run.write("out/run")
 
-``simulate``, ``evaluate``, ``optimize``, ``build_fmus``, ``validate_fmu``, :class:`Scenario`
-and :class:`Run`. They are loaded on first use, so that the FMUs, which bundle only
-:mod:`dropfoot.model`, :mod:`dropfoot.control` and :mod:`dropfoot.fmi`, never import the rest.
+``simulate``, ``evaluate``, ``optimize``, ``build_fmus``, ``validate_fmu``, :class:`Scenario`,
+:class:`Run`, and the parameter sets: :class:`ParameterSet`, ``load_parameter_set`` (a
+built-in name or an ``.ssv`` file) and ``write_parameter_set``. They are loaded on first use,
+so that the FMUs, which bundle only :mod:`dropfoot.model`, :mod:`dropfoot.control` and
+:mod:`dropfoot.fmi`, never import the rest.
 
 The layers, each importing only those below it (checked by import-linter in the tests):
 ``cli`` > ``studies`` > ``sim`` > ``system`` | ``io`` > ``fmi`` > ``control`` > ``model``;
@@ -20,9 +22,10 @@ from __future__ import annotations
 from dropfoot._version import __version__
 
 __all__ = ["__version__", "Scenario", "Run", "simulate", "evaluate", "optimize", "build_fmus",
-           "validate_fmu"]
+           "validate_fmu", "ParameterSet", "load_parameter_set", "write_parameter_set"]
 
-_API = {"Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu"}
+_API = {"Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu", "ParameterSet",
+        "load_parameter_set", "write_parameter_set"}
 
 
 def __getattr__(name: str) -> object:  # PEP 562: the API is imported on first use

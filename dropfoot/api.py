@@ -5,7 +5,9 @@
 >>> run.summary["J"], run.cycles["accuracy"].tolist()                  # doctest: +SKIP
 
 Every function takes a :class:`~dropfoot.system.scenario.Scenario` (or builds one from a
-controller name) and returns an object, never prints.
+controller name) and returns an object, never prints. ``params=`` selects the parameter set
+everywhere (``"physiological"``, ``"paper-fit"``, an ``.ssv`` path or a
+:class:`~dropfoot.model.parameter_sets.ParameterSet`); a scenario's own overrides beat it.
 """
 from __future__ import annotations
 
@@ -15,9 +17,12 @@ from typing import Any, Callable, Literal, Mapping, Sequence
 
 import pandas as pd
 
+from dropfoot.model.parameter_sets import ParameterSet
+from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set, write_parameter_set
 from dropfoot.system.scenario import Scenario
 
-__all__ = ["Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu"]
+__all__ = ["Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu",
+           "ParameterSet", "load_parameter_set", "write_parameter_set"]
 
 DEFAULT_FMU_DIR = Path("build/fmus")
 
@@ -70,9 +75,15 @@ class Run:
         return write_run_files(self._run, Path(folder))
 
 
-def _scenario(scenario: Scenario | str, cycles: int | None) -> Scenario:
+def _scenario(scenario: Scenario | str, cycles: int | None,
+              params: ParamsSpec | None = None) -> Scenario:
+    """``scenario`` (a controller name: ``Scenario(name)``) with ``cycles`` and ``params``
+    when given."""
     if isinstance(scenario, str):
-        return Scenario(scenario, cycles=60 if cycles is None else cycles)
+        return Scenario(scenario, cycles=60 if cycles is None else cycles,
+                        params="physiological" if params is None else params)
+    if params is not None:
+        scenario = scenario.with_params(params)
     return scenario if cycles is None else scenario.with_cycles(cycles)
 
 
@@ -82,7 +93,8 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
              fmu_dir: Path | str = DEFAULT_FMU_DIR,
              progress: Callable[[float], None] | None = None,
              stream_to: Path | str | None = None,
-             announce: Callable[[str], None] | None = None) -> Run:
+             announce: Callable[[str], None] | None = None,
+             params: ParamsSpec | None = None) -> Run:
     """Co-simulate the orthosis of ``scenario`` with its FMUs and score every gait cycle.
 
     Parameters
@@ -106,6 +118,10 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
         for runs of thousands of cycles (``Run.timeseries`` then reads the file).
     announce : callable, optional
         Called with a one-line message before the FMUs are (re)built (builds take a while).
+    params : ParameterSet, str or path, optional
+        Run on this parameter set instead of the scenario's (``"physiological"``,
+        ``"paper-fit"``, an ``.ssv`` file); the scenario's overrides stay on top. Recorded in
+        ``summary["settings"]["parameter_set"]``.
 
     Returns
     -------
@@ -122,7 +138,7 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
     from dropfoot.fmi.library import ensure_fmus
     from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
 
-    scenario = _scenario(scenario, cycles)
+    scenario = _scenario(scenario, cycles, params)
     settings = SimulationSettings.from_scenario(
         scenario, base_step=DEFAULT_MACRO_STEP if base_step is None else base_step,
         record_interval=record_interval, algorithm=algorithm)
@@ -133,7 +149,7 @@ def simulate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
 
 def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
              engine: Literal["compiled", "reference", "cosim"] = "reference",
-             fmu_dir: Path | str = DEFAULT_FMU_DIR) -> Any:
+             fmu_dir: Path | str = DEFAULT_FMU_DIR, params: ParamsSpec | None = None) -> Any:
     """Score a scenario's controller setting over its gait cycles on either engine.
 
     Parameters
@@ -144,6 +160,8 @@ def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
         The compiled closed loop (generated from the equations; fast, within 1e-5 of the
         reference's J), the monolithic reference (scipy, tight tolerances, the ground truth) or
         the FMU co-simulation.
+    params : ParameterSet, str or path, optional
+        Score on this parameter set instead of the scenario's.
 
     Returns
     -------
@@ -153,7 +171,7 @@ def evaluate(scenario: Scenario | str = "hybrid", *, cycles: int | None = None,
     from dropfoot.errors import SettingsError
     from dropfoot.sim.evaluation import evaluate as run_evaluation
 
-    scenario = _scenario(scenario, cycles)
+    scenario = _scenario(scenario, cycles, params)
     if scenario.controller_name is None:
         raise SettingsError("evaluate scores our controllers only; co-simulate a third-party "
                             "controller FMU with dropfoot.simulate")
@@ -164,23 +182,25 @@ def optimize(controller: str = "hybrid", *, cycles: int = 3, popsize: int = 6,
              maxiter: int = 8, seed: int = 1, starts: Sequence[Mapping[str, float]] = (),
              fixed: Mapping[str, float] | None = None, executor: Any = None,
              progress: Callable[[int, int], None] | None = None,
-             engine: Literal["compiled", "reference"] = "compiled") -> Any:
+             engine: Literal["compiled", "reference"] = "compiled",
+             params: ParamsSpec = "physiological") -> Any:
     """Minimise the mean per-cycle J of eq. (20) over a controller's tunable parameters.
 
     Differential evolution (seeded) then a Nelder-Mead polish, on ``engine`` (the compiled
-    closed loop by default);
+    closed loop by default), on the parameter set ``params``;
     see :func:`dropfoot.studies.tuning.optimize` for every setting.
 
     Returns
     -------
     dropfoot.studies.tuning.OptimizationResult
-        ``.parameters``, ``.J``, ``.accuracy_mean``, ``.evaluations``.
+        ``.parameters``, ``.J``, ``.accuracy_mean``, ``.evaluations``; ``.tuned_set()`` is
+        ``params`` with the tuned controller in it (:func:`write_parameter_set` saves it).
     """
     from dropfoot.studies.tuning import optimize as run_optimize
 
     return run_optimize(controller, cycles, executor=executor, starts=starts, popsize=popsize,
                         maxiter=maxiter, seed=seed, fixed=fixed, progress=progress,
-                        engine=engine)
+                        engine=engine, params=params)
 
 
 def build_fmus(out_dir: Path | str = DEFAULT_FMU_DIR) -> list[Path]:

@@ -9,8 +9,8 @@ This module imports nothing else of the package, so every layer (and every FMU) 
 """
 from __future__ import annotations
 
-__all__ = ["DropfootError", "UserError", "ParameterError", "SettingsError", "StudyError",
-           "ParamsFileError", "ExperimentError", "EvaluationError"]
+__all__ = ["DropfootError", "UserError", "ParameterError", "ParameterSetError", "SettingsError",
+           "StudyError", "GainsFileError", "ExperimentError", "EvaluationError"]
 
 
 class DropfootError(Exception):
@@ -36,6 +36,30 @@ class ParameterError(DropfootError, ValueError):
         super().__init__("; ".join(problems))
 
 
+class ParameterSetError(ParameterError):
+    """A parameter set (a built-in name or an ``.ssv`` file) cannot be used: unreadable,
+    malformed, or holding unknown, mis-united, out-of-range or inconsistent values.
+
+    Parameters
+    ----------
+    source : str
+        The set: its file (as given) or its built-in name; it heads the message.
+    problems : list of str
+        One sentence per problem, each naming the parameter and, for a bad value, its allowed
+        range.
+    """
+
+    def __init__(self, source: str, problems: list[str]):
+        self.source = source
+        super().__init__(problems)
+
+    def __str__(self) -> str:
+        return f"parameter set {self.source}: " + "; ".join(self.problems)
+
+    def __reduce__(self):  # picklable with its fields (the default would pass the message)
+        return (type(self), (self.source, self.problems))
+
+
 class SettingsError(DropfootError, ValueError):
     """A bad simulation setting (option, ``NAME=VALUE`` item, file); the message says which."""
 
@@ -44,8 +68,9 @@ class StudyError(DropfootError, ValueError):
     """A bad study input (parameter file, option); the message says which."""
 
 
-class ParamsFileError(DropfootError, ValueError):
-    """A controller parameter file cannot be used; the message names the file and the problem."""
+class GainsFileError(DropfootError, ValueError):
+    """A controller gains file (``--gains``: a CSV written by ``dropfoot optimize`` or an
+    ``.ssv``) cannot be used; the message names the file and the problem."""
 
 
 class ExperimentError(DropfootError, ValueError):

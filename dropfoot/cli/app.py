@@ -25,12 +25,15 @@ from dropfoot.cli.options import (
     add_fmu_dir_option,
     add_number,
     add_orthosis_options,
+    add_params_option,
     add_progress_option,
     add_search_options,
     check_macro_steps,
     component_assignments,
     make_executor,
+    orthosis_scenario,
     output_folder,
+    parameter_set,
     set_command,
 )
 
@@ -89,8 +92,9 @@ def _cmd_size_pam(args: argparse.Namespace) -> int:
     from dropfoot.model.parameters import ParameterError
     from dropfoot.model.statics import check_pam_size, minimal_pam_radius
 
-    pam = component_assignments(args.pam, "--pam", "pam_valve")
-    ankle = component_assignments(args.ankle, "--ankle", "ankle")
+    params = parameter_set(args)  # the set's PAM and ankle, --pam/--ankle on top
+    pam = {**params.values("pam_valve"), **component_assignments(args.pam, "--pam", "pam_valve")}
+    ankle = {**params.values("ankle"), **component_assignments(args.ankle, "--ankle", "ankle")}
     try:
         check = check_pam_size(None if args.r0_mm is None else args.r0_mm * 1e-3, pam, ankle)
     except (ParameterError, ValueError, ArithmeticError) as exc:  # bad values, no equilibrium
@@ -103,9 +107,19 @@ def _cmd_size_pam(args: argparse.Namespace) -> int:
     return 0 if check.satisfied else 1
 
 
+def _set_label(provenance: dict | None) -> str:
+    """``physiological`` or ``my.ssv (sha256 1a2b3c4d...)``: a set as a line names it."""
+    if not provenance:
+        return "physiological"
+    if provenance.get("path"):
+        return f"{provenance['path']} (sha256 {str(provenance.get('sha256'))[:12]}...)"
+    return str(provenance.get("name"))
+
+
 def _print_summary(summary: dict, out: Path) -> None:
     print(f"controller {summary['controller']}: {summary['cycles']} gait cycles, "
-          f"{summary['simulated_time_s']:.2f} s simulated")
+          f"{summary['simulated_time_s']:.2f} s simulated, parameter set "
+          f"{_set_label(summary['settings'].get('parameter_set'))}")
     print(f"J = {summary['J']:.4g} (mean per cycle; tracking {summary['J_tracking']:.4g} "
           f"+ fatigue {summary['J_fatigue']:.4g} + pressure {summary['J_pressure']:.4g})")
     print(f"tracking accuracy (eq. 23): mean {summary['accuracy_mean']:.1f} %, first cycle "
@@ -126,12 +140,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from dropfoot.errors import ParameterError, SettingsError
     from dropfoot.io.outputs import staged_output
     from dropfoot.io.progress import Progress, count
-    from dropfoot.system.scenario import Scenario, parse_assignments
 
-    try:
-        scenario = Scenario(args.controller, parse_assignments(args.set), args.cycles)
-    except (SettingsError, ParameterError) as exc:
-        raise UserError(one_line(exc)) from None
+    scenario = orthosis_scenario(args, args.cycles)
     check_macro_steps(scenario.duration, args.base_step,
                       f"--cycles {args.cycles} at --base-step {args.base_step:g}")
     out = output_folder(args.out)
@@ -165,7 +175,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     _print_summary(run.summary, out)
     return 0
 
-_SIMULATE_EPILOG = """parameter settings (--set NAME=VALUE, repeatable):
+_SIMULATE_EPILOG = """parameter set (--params NAME|FILE.ssv):
+  physiological   the literature values of 'dropfoot params' (default)
+  paper-fit       the fit to the paper's figures (refused until it is calibrated)
+  FILE.ssv        an SSP 1.0 parameter set, e.g. optimum_hybrid.ssv of 'dropfoot
+                  optimize' (a tuned controller and the set it was tuned on);
+                  format in docs/parameters.md
+  The set's name (and a file's path and SHA-256) is recorded in summary.json.
+
+parameter settings (--set NAME=VALUE, repeatable; they override the set):
   NAME is component.parameter with component one of gait, controller, muscle,
   pam_valve, ankle; VALUE is a number in the parameter's SI unit (s, rad, Pa,
   us for pulse widths, ...), e.g.
@@ -225,6 +243,19 @@ def _value_list(text: str, option: str) -> tuple[str, tuple[float, ...]]:
     return name.strip(), numbers
 
 
+def _check_set_for(params, controller: str) -> None:
+    """Refuse, on one line, a parameter set ``controller`` cannot run on (controller values
+    for another controller, or values inconsistent with its defaults)."""
+    from dropfoot.cli.errors import one_line
+    from dropfoot.errors import ParameterError
+    from dropfoot.system.scenario import Scenario
+
+    try:
+        Scenario(controller, cycles=1, params=params)
+    except ParameterError as exc:
+        raise UserError(f"--params: {one_line(exc)}") from None
+
+
 def _check_tuned_values(controller: str, values: dict) -> None:
     from dropfoot.control.laws import CONTROLLER_LAWS
     from dropfoot.model.parameters import ParameterError, make_params
@@ -239,17 +270,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from dropfoot.io import plots
-    from dropfoot.io.outputs import staged_output
+    from dropfoot.io.outputs import staged_output, write_provenance
     from dropfoot.io.progress import Progress
     from dropfoot.studies.executor import EvaluationError
     from dropfoot.studies.tuning import TABLE4, TABLE5, sweep
 
     spec = {"4": TABLE4, "5": TABLE5}[args.table]
+    params = parameter_set(args)
     x = _value_list(args.x, "--x") if args.x else spec["x"]
     y = _value_list(args.y, "--y") if args.y else spec["y"]
     fixed = dict(spec["fixed"])
     fixed.update(component_assignments(args.fixed, "--fixed", "controller"))
     controller = spec["controller"]
+    _check_set_for(params, controller)
     for vx in x[1]:
         for vy in y[1]:
             _check_tuned_values(controller, {**fixed, x[0]: vx, y[0]: vy})
@@ -260,7 +293,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                                     f"grid points", total=len(x[1]) * len(y[1]), unit="eval")
         try:
             grid = sweep(controller, x, y, fixed, args.cycles, executor, progress=evaluating,
-                         engine=args.engine)
+                         engine=args.engine, params=params)
         except EvaluationError as exc:
             raise UserError(str(exc)) from None
         progress.stage("writing results")
@@ -272,6 +305,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             plots.sweep_heatmap(grid, x[0], y[0], staging, f"{stem}.png",
                                 title=f"Table {args.table} analogue: {controller}, mean J per "
                                       f"cycle over {args.cycles} cycle(s)")
+            write_provenance(staging / f"{stem}.json", {
+                "table": args.table, "controller": controller, "x": list(x), "y": list(y),
+                "fixed": fixed, "cycles": args.cycles, "engine": args.engine,
+                "parameter_set": params.provenance()})
         progress.done()
     with pd.option_context("display.float_format", "{:.1f}".format):
         print(f"J (eq. 20, mean per cycle over {args.cycles} cycle(s)), {controller}, "
@@ -290,8 +327,11 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     from dropfoot.sim.evaluation import evaluate
     from dropfoot.studies.executor import EvaluationError
     from dropfoot.studies.tuning import TUNED, optimize
+    from dropfoot.system.parameter_files import write_parameter_set
     from dropfoot.system.scenario import Scenario
 
+    params = parameter_set(args)
+    _check_set_for(params, args.controller)
     out = output_folder(args.out)
     table3 = {p.name: p.default for p in CONTROLLERS[args.controller] if p.name in
               TUNED[args.controller]}
@@ -300,19 +340,20 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         searching = progress.stage(f"optimizing {args.controller}", unit="eval")
         try:
             result = optimize(args.controller, args.cycles, executor=executor, starts=[table3],
-                              engine=args.engine,
+                              engine=args.engine, params=params,
                               popsize=args.popsize, maxiter=args.maxiter, seed=args.seed,
                               progress=searching.add_batch)
         except EvaluationError as exc:
             raise UserError(str(exc)) from None
         if not args.no_confirm:
             progress.stage("confirming the optimum by FMU co-simulation")
-            optimum = Scenario(args.controller, {"controller": result.parameters}, args.cycles)
+            optimum = Scenario(args.controller, {"controller": result.parameters}, args.cycles,
+                               params)
             confirmed = evaluate(optimum, engine="cosim", fmu_dir=args.fmu_dir)
             result.J_cosim, result.accuracy_cosim = confirmed.J, confirmed.accuracy_mean
         progress.stage("scoring the paper's Table 3 values")
-        paper = evaluate(Scenario(args.controller, {"controller": table3}, args.cycles),
-                         engine=args.engine)
+        paper = evaluate(Scenario(args.controller, {"controller": table3}, args.cycles,
+                                  params), engine=args.engine)
         progress.stage("writing results")
         rows = pd.DataFrame([result.row(),
                              {"controller": f"{args.controller} (Table 3)", **table3,
@@ -320,12 +361,15 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         name = f"optimum_{args.controller}.csv"
         with staged_output(out) as staging:
             rows.to_csv(staging / name, index=False)
+            write_parameter_set(result.tuned_set(), staging / f"optimum_{args.controller}.ssv")
         progress.done()
     with pd.option_context("display.float_format", "{:.4g}".format):
         print(rows.to_string(index=False))
     print(f"J: mean per cycle of eq. (20) over {args.cycles} cycles; J on the monolithic "
           f"reference{', J_cosim confirmed by FMU co-simulation' if not args.no_confirm else ''}"
-          f"; {result.evaluations} evaluations. Saved {out / name}")
+          f"; {result.evaluations} evaluations. Saved {out / name} and "
+          f"{out / f'optimum_{args.controller}.ssv'} (the tuned controller on its parameter "
+          f"set: --params or --gains of other commands)")
     return 0
 
 
@@ -383,6 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_number(p, "--cycles", EVALUATION_CYCLES, default=3, metavar="N",
                help="gait cycles per evaluation; J is the mean per cycle (default: 3)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    add_params_option(p)
     add_engine_option(p)
     add_executor_options(p)
     set_command(p, _cmd_sweep)
@@ -403,6 +448,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_fmu_dir_option(p, help="FMUs for the confirming co-simulation, built there if needed")
     p.add_argument("--no-confirm", action="store_true",
                    help="skip the confirming FMU co-simulation")
+    add_params_option(p, help="the parameter set to tune on: physiological (default), "
+                              "paper-fit or an .ssv file; optimum_<controller>.ssv carries it "
+                              "with the tuned controller")
     add_engine_option(p)
     add_executor_options(p)
     set_command(p, _cmd_optimize)
@@ -432,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a pam_valve parameter (SI units), repeatable")
     p.add_argument("--ankle", action="append", default=[], metavar="NAME=VALUE",
                    help="override an ankle parameter (SI units), repeatable")
+    add_params_option(p, help="the parameter set whose PAM and ankle are checked: "
+                              "physiological (default), paper-fit or an .ssv file; --r0-mm, "
+                              "--pam and --ankle override it")
     set_command(p, _cmd_size_pam)
 
     _add_simulate(sub)

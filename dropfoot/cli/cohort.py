@@ -9,9 +9,13 @@ from dropfoot.cli.options import (
     Bounds,
     add_engine_option,
     add_executor_options,
+    add_gains_option,
     add_number,
+    add_params_option,
     make_executor,
+    note_unused_controller_values,
     output_folder,
+    parameter_set,
     set_command,
 )
 
@@ -37,7 +41,7 @@ def _cmd_cohort(args) -> int:
 
     import pandas as pd
 
-    from dropfoot.errors import SettingsError, UserError
+    from dropfoot.errors import GainsFileError, SettingsError, UserError
     from dropfoot.io.outputs import staged_output
     from dropfoot.io.progress import Progress
     from dropfoot.studies.cohort import (
@@ -49,11 +53,13 @@ def _cmd_cohort(args) -> int:
     )
     from dropfoot.studies.executor import EvaluationError
 
+    params = parameter_set(args)
     try:
         controllers = _controllers_option(args.controllers, COHORT_CONTROLLERS)
-        params = controller_parameters(controllers, args.params)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
+        gains = controller_parameters(controllers, args.gains)
+    except (GainsFileError, ValueError) as exc:
+        raise UserError(" ".join(str(exc).split())) from None
+    note_unused_controller_values(params)
     out = output_folder(args.out)
     progress = Progress(enabled=not args.no_progress)
     with progress, make_executor(args) as executor:
@@ -63,15 +69,20 @@ def _cmd_cohort(args) -> int:
         started = time.perf_counter()
         try:
             patients, results = run_cohort(args.n, args.seed, args.cycles, controllers,
-                                           executor=executor, params=params,
-                                           progress=evaluating, engine=args.engine)
+                                           executor=executor, gains=gains,
+                                           progress=evaluating, engine=args.engine,
+                                           params=params)
         except EvaluationError as exc:
             raise UserError(" ".join(str(exc).split())) from None
         wall = time.perf_counter() - started
         progress.stage("writing results")
         try:
             with staged_output(out) as staging:
-                write_cohort(patients, results, staging, cycles=args.cycles)
+                write_cohort(patients, results, staging, cycles=args.cycles, provenance={
+                    "n": args.n, "seed": args.seed, "cycles": args.cycles,
+                    "controllers": controllers, "engine": args.engine,
+                    "gains_files": [str(g) for g in args.gains], "gains": gains,
+                    "parameter_set": params.without_controller().provenance()})
         except (OSError, SettingsError) as exc:
             raise UserError(f"cannot write results into '{out}': "
                             f"{getattr(exc, 'strerror', None) or exc}") from None
@@ -91,7 +102,8 @@ _COHORT_EPILOG = """distributions (cohort_distributions.csv lists them with thei
   u_threshold, u_saturation    recruitment curve
   passive_stiffness_scale      both exponential terms of the passive moment
   foot_scale                   foot mass and inertia together
-Each value is clipped to its parameter's allowed range (dropfoot params).
+Each value is clipped to its parameter's allowed range (dropfoot params). Every parameter
+the cohort does not sample is the --params set's (default: physiological).
 
 outputs (in --out DIR):
   cohort.csv              one row per patient x controller: sampled values, J and its
@@ -100,6 +112,8 @@ outputs (in --out DIR):
                           fatigue and its fixed point (the plateau estimate)
   cohort_patients.csv     the sampled patients and every parameter they set
   cohort_distributions.csv, cohort_boxplots.png
+  cohort.json             the settings: seed, engine, gains, the parameter set (name,
+                          file and SHA-256), commit and version
 
 The same --seed gives the same cohort and tables whatever --workers or --scheduler."""
 
@@ -124,10 +138,8 @@ def add_cohort_parser(subparsers) -> None:
                help="gait cycles per evaluation (default: 5)")
     p.add_argument("--controllers", default="fes,pam,hybrid", metavar="LIST",
                    help="comma-separated, from fes, pam, hybrid, none (default: fes,pam,hybrid)")
-    p.add_argument("--params", action="append", default=[], metavar="CSV",
-                   help="controller parameters from a CSV with a 'controller' column, e.g. "
-                        "optimum_hybrid.csv of dropfoot optimize (repeatable; default: the "
-                        "paper's Table 3)")
+    add_params_option(p)
+    add_gains_option(p, "default: the paper's Table 3")
     add_engine_option(p)
     add_executor_options(p)
     set_command(p, _cmd_cohort)

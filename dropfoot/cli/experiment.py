@@ -9,10 +9,14 @@ from dropfoot.cli.options import (
     Bounds,
     add_executor_options,
     add_fmu_dir_option,
+    add_gains_option,
     add_number,
+    add_params_option,
     check_macro_steps,
     make_executor,
+    note_unused_controller_values,
     output_folder,
+    parameter_set,
     set_command,
 )
 from dropfoot.model.parameters import PULSE_WIDTH_LIMITS_US
@@ -28,9 +32,9 @@ already a fatiguing contraction."""
 # --------------------------------------------------------------------------------------------
 # Command line
 # --------------------------------------------------------------------------------------------
-def _settings_from_args(args) -> list:
-    """Validate the options into one :class:`ExperimentSettings` per controller (raises
-    ValueError-derived errors with a user-facing message)."""
+def _settings_from_args(args, params) -> list:
+    """Validate the options into one :class:`ExperimentSettings` per controller on the
+    parameter set ``params`` (raises ValueError-derived errors with a user-facing message)."""
     from dropfoot.cli.cohort import _controllers_option
     from dropfoot.errors import ExperimentError
     from dropfoot.studies.cohort import controller_parameters
@@ -42,17 +46,19 @@ def _settings_from_args(args) -> list:
     controllers = _controllers_option(args.controllers, EXPERIMENT_CONTROLLERS)
     overrides = parse_settings(args.set)
     if "controller" in overrides:
-        raise ExperimentError("--set controller.*: give controller parameters with --params "
-                              "(one CSV row per controller)")
+        raise ExperimentError("--set controller.*: give controller parameters with --gains "
+                              "(a CSV row or an .ssv per controller)")
     if "triggered" in overrides.get("gait", {}):
         raise ExperimentError("--set gait.triggered: the experiment always runs triggered "
                               "cycles (triggered = 1)")
-    params = controller_parameters(controllers, args.params)
+    gains = controller_parameters(controllers, args.gains)
     probe = ProbeSettings(pulse_width=args.probe_us, duration=args.probe_s)
+    plant_and_gait = params.without_controller()  # gains come from --gains only
     # each session's scenario checks its parameters (every problem, before anything runs)
-    return [ExperimentSettings.of(c, args.cycles, params[c],
+    return [ExperimentSettings.of(c, args.cycles, gains[c],
                                   {k: v for k, v in overrides.items() if k != "gait"},
-                                  overrides.get("gait", {}), args.base_step, probe)
+                                  overrides.get("gait", {}), args.base_step, probe,
+                                  plant_and_gait)
             for c in controllers]
 
 
@@ -69,7 +75,8 @@ def _cmd_experiment(args) -> int:
     import pandas as pd
 
     from cosim.errors import CosimError, WiringError
-    from dropfoot.errors import ExperimentError, SettingsError, UserError
+    from dropfoot.cli.errors import one_line
+    from dropfoot.errors import ExperimentError, GainsFileError, SettingsError, UserError
     from dropfoot.fmi.library import ensure_fmus
     from dropfoot.io.outputs import staged_output
     from dropfoot.io.progress import Progress, count
@@ -83,12 +90,14 @@ def _cmd_experiment(args) -> int:
         write_experiment,
     )
 
+    params = parameter_set(args)
     try:
-        sessions_settings = _settings_from_args(args)
+        sessions_settings = _settings_from_args(args, params)
         # refuses an untriggerable foot before anything runs
         times = {s.controller: _session_time(s) for s in sessions_settings}
-    except (ExperimentError, SettingsError, ParameterError, ValueError) as exc:
-        raise UserError(" ".join(str(exc).split())) from None
+    except (ExperimentError, GainsFileError, SettingsError, ParameterError, ValueError) as exc:
+        raise UserError(one_line(exc)) from None
+    note_unused_controller_values(params)
     check_macro_steps(max(times.values()), args.base_step,
                       f"--cycles {args.cycles} at --base-step {args.base_step:g}")
     out = output_folder(args.out)
@@ -124,7 +133,9 @@ def _cmd_experiment(args) -> int:
         progress.stage("writing results")
         try:
             with staged_output(out) as staging:
-                write_experiment(sessions, staging)
+                write_experiment(sessions, staging, {
+                    "controllers": [s.controller for s in sessions_settings],
+                    "gains_files": [str(g) for g in args.gains], "workers": args.workers})
         except (OSError, SettingsError) as exc:
             raise UserError(f"cannot write results into '{out}': "
                             f"{getattr(exc, 'strerror', None) or exc}") from None
@@ -158,6 +169,8 @@ outputs (in --out DIR):
   experiment_cycles.csv   every triggered cycle: accuracy, fatigue, peaks
   probe.csv               Table 7 analogue: dtheta_pre_deg, dtheta_post_deg, fitness
   experiment_accuracy.png accuracy per cycle (as Fig. 10); probe.png the probes
+  experiment.json         each session's settings, the parameter set (name, file and
+                          SHA-256), commit and version
 
 exit codes: 0 done, 1 the simulation failed, 2 bad options, parameters or files."""
 
@@ -179,12 +192,11 @@ def add_experiment_parser(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--controllers", default="fes,hybrid", metavar="LIST",
                    help="comma-separated, from fes, hybrid, pam, none (default: fes,hybrid)")
-    p.add_argument("--params", action="append", default=[], metavar="CSV",
-                   help="controller parameters from a CSV with a 'controller' column (e.g. "
-                        "optimum_fes.csv of dropfoot optimize); repeatable; default Table 3")
+    add_params_option(p)
+    add_gains_option(p, "default: the paper's Table 3")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a gait, muscle, pam_valve or ankle parameter in SI units, "
-                        "e.g. gait.pause=1.0 (repeatable)")
+                   help="override a gait, muscle, pam_valve or ankle parameter of the set in SI "
+                        "units, e.g. gait.pause=1.0 (repeatable)")
     add_number(p, "--probe-us", PROBE_US, default=PULSE_WIDTH_LIMITS_US[1], metavar="US",
                help="probe pulse width (default: 300, §4.5)")
     add_number(p, "--probe-s", PROBE_S, default=1.0, metavar="S",

@@ -25,7 +25,9 @@ from typing import Any, Callable, Mapping, Sequence
 from dropfoot.errors import UserError
 
 __all__ = ["ArgumentParser", "Bounds", "add_number", "set_command", "check_numbers",
-           "check_macro_steps", "add_orthosis_options", "add_fmu_dir_option",
+           "check_macro_steps", "add_orthosis_options", "orthosis_scenario",
+           "add_params_option", "parameter_set", "add_gains_option",
+           "note_unused_controller_values", "add_fmu_dir_option",
            "add_executor_options", "add_progress_option", "make_executor", "output_folder",
            "component_assignments", "SIMULATED_CYCLES", "EVALUATION_CYCLES", "BASE_STEP",
            "WORKERS", "POPSIZE", "MAXITER", "SEED", "MAX_MACRO_STEPS"]
@@ -209,16 +211,84 @@ def add_fmu_dir_option(p: argparse.ArgumentParser,
                    help=f"{help} (default: build/fmus)")
 
 
+PARAMS_HELP = ("the parameter set to start from: physiological (the literature values of "
+               "'dropfoot params'; default), paper-fit (the fit to the paper, once calibrated) "
+               "or an .ssv file (docs/parameters.md)")
+
+
+def add_params_option(p: argparse.ArgumentParser, help: str = PARAMS_HELP) -> None:
+    """``--params NAME|FILE.ssv``: the parameter set a command runs on (see
+    :func:`parameter_set`); ``--set`` overrides it."""
+    p.add_argument("--params", default="physiological", metavar="NAME|FILE.ssv", help=help)
+
+
+def parameter_set(args: argparse.Namespace, option: str = "--params"):
+    """The :class:`~dropfoot.model.parameter_sets.ParameterSet` of ``--params``, read and
+    checked before anything runs.
+
+    Raises
+    ------
+    UserError
+        One line: a CSV (controller gains, given with ``--gains``), an unknown name, a missing
+        or bad file (naming it, the parameter and its allowed range), or a placeholder set.
+    """
+    from dropfoot.errors import ParameterSetError
+    from dropfoot.system.parameter_files import load_parameter_set
+
+    text = str(args.params).strip()
+    if text.lower().endswith(".csv"):
+        raise UserError(f"{option} '{text}': controller gains in a CSV (optimum_<controller>.csv "
+                        f"of 'dropfoot optimize') are given with --gains; {option} takes a "
+                        f"parameter set: physiological, paper-fit or an .ssv file")
+    try:
+        return load_parameter_set(text)
+    except ParameterSetError as exc:
+        raise UserError(f"{option}: {' '.join(str(exc).split())}") from None
+
+
+def note_unused_controller_values(params) -> None:
+    """Say on stderr that a ``--params`` set's controller values are not used: the commands
+    that run several controllers (study, experiment, cohort) take gains from ``--gains``."""
+    if params.controller is not None:
+        print(f"note: --params {params.source}: its controller values (for "
+              f"{params.controller}) are not used here; give the file to --gains for them",
+              file=sys.stderr)
+
+
 def add_orthosis_options(p: argparse.ArgumentParser) -> None:
-    """``--controller``, ``--set`` and ``--fmu-dir``: the orthosis a command wires, as
-    ``dropfoot simulate`` runs it (also ``dropfoot export-ssp``)."""
-    p.add_argument("--controller", default="hybrid", metavar="NAME|PATH.fmu",
+    """``--controller``, ``--params``, ``--set`` and ``--fmu-dir``: the orthosis a command
+    wires, as ``dropfoot simulate`` runs it (also ``dropfoot export-ssp``); see
+    :func:`orthosis_scenario`."""
+    p.add_argument("--controller", default=None, metavar="NAME|PATH.fmu",
                    help="hybrid, fes, pam or none (our controllers, Table 3 gains), or the path "
-                        "of any FMU with the controller interface (default: hybrid)")
+                        "of any FMU with the controller interface (default: the controller "
+                        "whose gains the --params set carries, else hybrid)")
+    add_params_option(p)
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a parameter: component.parameter=value in SI units "
-                        "(repeatable; 'dropfoot params' lists them)")
+                   help="override a parameter of the set: component.parameter=value in SI "
+                        "units (repeatable; 'dropfoot params' lists them)")
     add_fmu_dir_option(p)
+
+
+def orthosis_scenario(args: argparse.Namespace, cycles: int):
+    """The :class:`~dropfoot.system.scenario.Scenario` of :func:`add_orthosis_options`:
+    ``--controller`` on the ``--params`` set with the ``--set`` overrides on top.
+
+    Raises
+    ------
+    UserError
+        One line naming the bad option, parameter or file.
+    """
+    from dropfoot.cli.errors import one_line
+    from dropfoot.errors import ParameterError, SettingsError
+    from dropfoot.system.scenario import Scenario, parse_assignments
+
+    params = parameter_set(args)
+    controller = args.controller or params.controller or "hybrid"
+    try:
+        return Scenario(controller, parse_assignments(args.set), cycles, params)
+    except (SettingsError, ParameterError) as exc:
+        raise UserError(one_line(exc)) from None
 
 
 def add_progress_option(p: argparse.ArgumentParser) -> None:
@@ -299,6 +369,17 @@ def component_assignments(items: Sequence[str], option: str,
     except SettingsError as exc:  # the message names '--set component.NAME'
         raise UserError(str(exc).replace(f"--set {component}.", f"{option} ")) from None
     return parsed.get(component, {})
+
+
+def add_gains_option(p: argparse.ArgumentParser, default_text: str) -> None:
+    """``--gains FILE``: controller gains from ``optimum_<controller>.csv`` files of ``dropfoot
+    optimize`` or ``.ssv`` files carrying them (repeatable; read by
+    :func:`dropfoot.studies.gains.read_gains`)."""
+    p.add_argument("--gains", action="extend", nargs="+", default=[],
+                   metavar="FILE.csv|FILE.ssv",
+                   help="controller gains: optimum_<controller>.csv of 'dropfoot optimize' "
+                        "(the row of its controller) or an .ssv with controller values, e.g. "
+                        f"optimum_<controller>.ssv (repeatable; {default_text})")
 
 
 def add_search_options(p: argparse.ArgumentParser, popsize: int, maxiter: int) -> None:

@@ -12,6 +12,7 @@ from dropfoot.cli.options import (
     add_number,
     add_orthosis_options,
     check_macro_steps,
+    orthosis_scenario,
     output_folder,
     set_command,
 )
@@ -33,13 +34,11 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from dropfoot.errors import SettingsError
     from dropfoot.model.parameters import ParameterError
     from dropfoot.sim.ssp_export import export_orthosis_ssp
-    from dropfoot.system.scenario import Scenario
-    from dropfoot.system.scenario import parse_assignments as parse_settings
 
     if not str(args.out).lower().endswith(".ssp"):
         raise UserError(f"--out must name an .ssp file, got '{args.out}'")
+    scenario = orthosis_scenario(args, args.cycles)
     try:
-        scenario = Scenario(args.controller, parse_settings(args.set), args.cycles)
         path = export_orthosis_ssp(args.out, scenario, args.base_step, args.fmu_dir)
     except (SettingsError, ParameterError, WiringError, ValueError) as exc:
         raise UserError(one_line(exc)) from None
@@ -89,7 +88,10 @@ def add_parsers(subparsers) -> None:
         description="Write the gait environment, a controller FMU and the plant FMUs, wired "
                     "and parameterised as 'dropfoot simulate' runs them, into one .ssp archive "
                     "(SystemStructure.ssd + resources/*.fmu) that libcosim and OMSimulator "
-                    "load as it is. Non-Python hosts need 'dropfoot fmu-env'.")
+                    "load as it is. The --params set's values that differ from the FMUs' "
+                    "defaults, and --set, are the parameter "
+                    "bindings; the set's name, file and SHA-256 are annotated in the .ssd. "
+                    "Non-Python hosts need 'dropfoot fmu-env'.")
     p.add_argument("--out", required=True, metavar="FILE.ssp", help="the archive to write")
     add_number(p, "--cycles", SIMULATED_CYCLES, default=2, metavar="N",
                help="gait cycles of the default experiment (default: 2)")

@@ -7,21 +7,27 @@ from dropfoot.cli.options import (
     add_engine_option,
     add_executor_options,
     add_fmu_dir_option,
+    add_gains_option,
     add_number,
+    add_params_option,
     add_search_options,
     make_executor,
+    note_unused_controller_values,
     output_folder,
+    parameter_set,
     set_command,
 )
 from dropfoot.studies.search_defaults import STUDY_MAXITER, STUDY_POPSIZE
 
 # -------------------------------------------------------------------------------------- CLI
 _EPILOG = """\
-Parameters, per controller: a row of a --params file (the optimum_<controller>.csv that
+Controller gains, per controller: a --gains file (the optimum_<controller>.csv or .ssv that
 'dropfoot optimize' writes) if one is given for it; else the optimiser (default; seeded, started
 from Table 3); else, with --no-optimize, the paper's Table 3. The optimiser scores each
 candidate over --optimize-cycles cycles (default: --cycles) on --engine (default: the compiled
-closed loop). Then each controller is co-simulated with its FMUs for --cycles cycles.
+closed loop). Then each controller is co-simulated with its FMUs for --cycles cycles. The
+patient, device and gait are the --params set (default: physiological) throughout; its
+controller values, if any, are not used (give the file to --gains for those).
 
 Writes DIR/study.csv (one row per controller), DIR/cycles_<controller>.csv, DIR/study.json and
 DIR/fig7_study.png, fig8_study.png, fig9_study.png. fatigue_plateau is the final fatigue when it
@@ -31,7 +37,8 @@ docs/results.md.
 examples:
   dropfoot study --cycles 60 --out out/study
   dropfoot study --cycles 60 --out out/study --no-optimize
-  dropfoot study --cycles 60 --out out/study --params out/opt/optimum_fes.csv
+  dropfoot study --cycles 60 --out out/study --gains out/opt/optimum_fes.csv
+  dropfoot study --cycles 60 --out out/study --params my-patient.ssv --no-optimize
 """
 
 
@@ -40,7 +47,7 @@ def _cmd_study(args) -> int:
 
     from cosim.errors import CosimError, WiringError
     from dropfoot.cli.errors import UserError, one_line
-    from dropfoot.errors import SettingsError, StudyError
+    from dropfoot.errors import GainsFileError, SettingsError, StudyError
     from dropfoot.io.outputs import staged_output
     from dropfoot.io.progress import Progress
     from dropfoot.model.parameters import ParameterError
@@ -49,27 +56,29 @@ def _cmd_study(args) -> int:
         PARAMETER_COLUMNS,
         PLATEAU_TOLERANCE,
         PLATEAU_WINDOW,
-        read_parameter_files,
+        read_gains_files,
         run_study,
     )
 
+    params = parameter_set(args)
     try:  # every file and value checked before anything long runs
-        read_parameter_files(args.params)
-    except (StudyError, SettingsError) as exc:
+        read_gains_files(args.gains)
+    except (GainsFileError, SettingsError) as exc:
         raise UserError(one_line(exc)) from None
+    note_unused_controller_values(params)
     out = output_folder(args.out)
     progress = Progress(enabled=not args.no_progress)
     with progress, make_executor(args) as executor:
         try:
             with staged_output(out) as staging:  # an interrupted study writes nothing
-                result = run_study(staging, args.cycles, params_files=args.params,
+                result = run_study(staging, args.cycles, gains_files=args.gains, params=params,
                                    optimize=not args.no_optimize,
                                    optimize_cycles=args.optimize_cycles, popsize=args.popsize,
                                    maxiter=args.maxiter, seed=args.seed, engine=args.engine,
                                    executor=executor,
                                    fmu_dir=args.fmu_dir, progress=progress)
-        except (StudyError, SettingsError, ParameterError, WiringError, CosimError,
-                EvaluationError) as exc:
+        except (StudyError, GainsFileError, SettingsError, ParameterError, WiringError,
+                CosimError, EvaluationError) as exc:
             raise UserError(one_line(exc)) from None
         except OSError as exc:
             raise UserError(f"cannot write results into '{out}': "
@@ -102,11 +111,10 @@ def add_study_parser(subparsers) -> None:
     add_number(p, "--cycles", SIMULATED_CYCLES, default=60, metavar="N",
                help="gait cycles of each co-simulation (default: 60)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--params", action="extend", nargs="+", default=[], metavar="FILE.csv",
-                   help="optimum_<controller>.csv files written by 'dropfoot optimize' "
-                        "(repeatable); their controllers are not optimised again")
+    add_params_option(p)
+    add_gains_option(p, "their controllers are not optimised again")
     p.add_argument("--no-optimize", action="store_true",
-                   help="use the paper's Table 3 values for controllers without --params")
+                   help="use the paper's Table 3 values for controllers without --gains")
     add_number(p, "--optimize-cycles", EVALUATION_CYCLES, default=None, metavar="N",
                help="gait cycles per evaluation of the optimiser (default: --cycles, the "
                     "horizon the controllers are scored on)")

@@ -87,14 +87,106 @@ def interface_markdown() -> str:
     return "\n".join(parts)
 
 
+_PARAMETER_SETS = """## Parameter sets and files
+
+Every command that simulates (`simulate`, `optimize`, `sweep`, `study`, `experiment`, `cohort`,
+`export-ssp`, `size-pam`) takes `--params NAME|FILE.ssv`, and the Python API `params=`
+(`Scenario(..., params=...)`, `dropfoot.simulate(..., params=...)`, `dropfoot.optimize`):
+
+* `physiological` (the default): every gait, muscle, PAM/valve and ankle parameter at its
+  default below, its source as provenance;
+* `paper-fit`: the fit of the model to the paper's figures, shipped as
+  `dropfoot/model/data/paper-fit.ssv` and filled by the calibration. Until then it is a
+  placeholder (its values equal `physiological`, each says "not calibrated yet") and a run on it
+  is **refused** with a message: no output is labelled paper-fit that is not;
+* `FILE.ssv`: a set in the format below; `dropfoot optimize` writes `optimum_<controller>.ssv`
+  (the tuned controller on the set it was tuned on).
+
+Precedence: `--set component.parameter=value` beats `--params`, which beats the defaults. A set
+need not name every parameter: the others keep their defaults. Every output records the set:
+its name, and for a file its path and SHA-256 (`summary.json` and `study.json` under
+`parameter_set`, `experiment.json`, `cohort.json`, `tableN.json` of `sweep`, and a
+`dropfoot.parameter-set` annotation of the system in `SystemStructure.ssd` and in the archive of
+`export-ssp`). The values an engine binds are those that differ from the defaults
+(`settings.parameters` in `summary.json`).
+
+Controller gains: `study`, `experiment` and `cohort` run several controllers and take their
+gains from `--gains FILE...`: an `optimum_<controller>.csv` of `dropfoot optimize` (the row of
+its controller; every tuned parameter must be there), or an `.ssv` carrying controller values.
+There, a `--params` set's own controller values are not used (a note says so).
+
+### The file format
+
+One SSP 1.0 parameter values file (`.ssv`, namespace
+`http://ssp-standard.org/SSP1/SystemStructureParameterValues`), readable by any SSP tool:
+
+```xml
+<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+                  xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+                  xmlns:dropfoot="urn:dropfoot:ssp" version="1.0" name="my-patient"
+                  description="...">
+  <ssv:Parameters>
+    <ssv:Parameter name="muscle.tau_fat">
+      <ssv:Real value="24.0" unit="s"/>
+      <ssv:Annotations>
+        <ssc:Annotation type="dropfoot.provenance">
+          <dropfoot:Provenance>identified from the probe of 2024-05-02</dropfoot:Provenance>
+        </ssc:Annotation>
+      </ssv:Annotations>
+    </ssv:Parameter>
+    <ssv:Parameter name="gait.cycle_period">
+      <ssv:Real value="1.2" unit="s"/>
+    </ssv:Parameter>
+    <ssv:Parameter name="controller.kp">          <!-- optional: a tuned controller -->
+      <ssv:Real value="1910.7" unit="us/deg"/>
+    </ssv:Parameter>
+  </ssv:Parameters>
+  <ssv:Units>
+    <ssc:Unit name="s"><ssc:BaseUnit s="1"/></ssc:Unit>
+    <ssc:Unit name="us/deg"><ssc:BaseUnit s="1" rad="-1" factor="5.729577951308232e-05"/></ssc:Unit>
+  </ssv:Units>
+  <ssv:Annotations>
+    <ssc:Annotation type="dropfoot.controller">
+      <dropfoot:Controller>fes</dropfoot:Controller>
+    </ssc:Annotation>
+  </ssv:Annotations>
+</ssv:ParameterSet>
+```
+
+* Names are `<component>.<name>`, the components of the SSP export (`gait`, `controller`,
+  `muscle`, `pam_valve`, `ankle`) and the names of the tables below.
+* Each value is an `ssv:Real` in the parameter's unit exactly as the tables give it (no
+  conversion: another unit is refused); units are declared in `ssv:Units` (all but
+  `kg/(s.Pa0.5)`, whose half-integer SI exponents `ssc:BaseUnit` cannot express).
+* Each parameter's provenance is the text of its `dropfoot.provenance` annotation (`not
+  stated` when absent). SSP 1.0 annotations hold one element, hence `<dropfoot:Provenance>`.
+* The gait timing is given once, `gait.cycle_period` and `gait.t_swing`; the controller
+  inherits it: `controller.cycle_period` and `controller.t_swing` are refused.
+* `controller.*` values are optional and need the set's `dropfoot.controller` annotation
+  naming the controller they are for (`hybrid`, `fes`, `pam`, `none`); a run of another
+  controller on that set is refused.
+* A `dropfoot.placeholder` annotation marks a set that must not be run (its text says why).
+
+Reading refuses, in one message naming the file, every problem: malformed XML, a root that is not
+an SSP 1.x `ssv:ParameterSet`, a value that is not a Real number, a name that is not
+`component.parameter`, an unknown component or parameter, a missing or wrong unit, a value out
+of its allowed range (stated), a parameter given twice, the controller's gait timing,
+controller values without their controller, a unit declared with other SI exponents, and values
+inconsistent with each other (as the FMUs check them). On the command line that is one line,
+exit code 2. Writing (`dropfoot.write_parameter_set`) is atomic.
+"""
+
+
 def parameters_markdown() -> str:
-    """Every parameter table with default, unit, allowed range and source, as Markdown."""
+    """Every parameter table with default, unit, allowed range and source, and how parameter
+    sets select and record values, as Markdown."""
     head = ("# Model parameters\n\nGenerated by `dropfoot docs` from "
-            "`dropfoot/model/parameters.py`, the one place where defaults live; do not edit by "
-            "hand. Sources follow "
+            "`dropfoot/model/parameters.py`, the one place where defaults live, and "
+            "`dropfoot/io/docgen.py`; do not edit by hand. Sources follow "
             "`shared/data/PARAMETERS.md`: [checked] read in a public source, [recalled] from the "
             "literature, [derived] computed, assumed: no source, with the reason.\n")
-    return head + "\n" + "\n".join(markdown_table(n, t) for n, t in ALL_TABLES.items())
+    return (head + "\n" + _PARAMETER_SETS + "\n"
+            + "\n".join(markdown_table(n, t) for n, t in ALL_TABLES.items()))
 
 
 PAGES = {"interface.md": interface_markdown, "parameters.md": parameters_markdown}

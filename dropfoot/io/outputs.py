@@ -15,7 +15,7 @@ import secrets
 import shutil
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Mapping
 
 try:
     import fcntl
@@ -45,6 +45,18 @@ def _json_safe(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def write_provenance(path: Path, info: Mapping[str, Any]) -> Path:
+    """Write ``info`` (the settings of a run, e.g. its parameter set's provenance) as strict
+    JSON into ``path``, with the source commit and package version added; returns ``path``."""
+    from dropfoot._version import __version__
+    from dropfoot.fmi.build import source_commit
+
+    record = {**dict(info), "commit": source_commit(), "version": __version__}
+    path.write_text(json.dumps(_json_safe(record), indent=2, allow_nan=False) + "\n",
+                    encoding="utf-8")
+    return path
 
 
 def _timeseries_files(run: Any, folder: Path) -> list[Path]:

@@ -47,6 +47,7 @@ from dropfoot.model.timegrid import steps_in
 from dropfoot.sim.metrics import W1, W2, CycleScorer, cycle_metrics
 from dropfoot.sim.summary import summary
 from dropfoot.system.orthosis import orthosis_system
+from dropfoot.system.parameter_files import system_annotation
 from dropfoot.system.scenario import CONTROLLER_NAMES, Scenario, validate_parameters
 
 __all__ = ["SimulationSettings", "SimulationRun", "PreparedRun", "check_settings",
@@ -74,6 +75,9 @@ class SimulationSettings:
         ``jacobi`` or ``gauss-seidel``.
     parameters
         ``{component: {parameter: value}}`` overrides in SI units (see :func:`parse_settings`).
+    parameter_set
+        The provenance of the parameter set the overrides came from
+        (:meth:`dropfoot.model.parameter_sets.ParameterSet.provenance`), or None.
     w1, w2
         Weights of eq. (20) (§4.3 defaults).
     """
@@ -86,13 +90,14 @@ class SimulationSettings:
     parameters: dict[str, dict[str, float]] = field(default_factory=dict)
     w1: float = W1
     w2: float = W2
+    parameter_set: dict[str, Any] | None = None
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, **numerics: Any) -> "SimulationSettings":
         """The settings that run ``scenario``; ``numerics`` are the engine's own (``base_step``,
         ``record_interval``, ``algorithm``, ``w1``, ``w2``)."""
         return cls(scenario.controller, scenario.cycles, parameters=scenario.overrides(),
-                   **numerics)
+                   parameter_set=scenario.parameter_set.provenance(), **numerics)
 
 
 @dataclass
@@ -224,6 +229,8 @@ def prepare_run(settings: SimulationSettings, fmu_dir: Path | str) -> PreparedRu
     _grid_multiple(t_end, settings.base_step,
                    f"the end time {settings.cycles} x cycle_period =")
     system = orthosis_system(fmu_dir, fmu, settings.parameters)
+    if settings.parameter_set is not None:  # the .ssd says which set its bindings came from
+        system.annotations.append(system_annotation(settings.parameter_set))
     return PreparedRun(system, fmu, gait, t_end, period, period_source, multiple)
 
 

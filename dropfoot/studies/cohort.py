@@ -41,33 +41,35 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
-from dropfoot.errors import ParamsFileError
+from dropfoot.io.outputs import write_provenance
 from dropfoot.model.fatigue import fatigue_fixed_point
-from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, ParameterError, make_params
+from dropfoot.model.parameters import CONTROLLERS
 from dropfoot.sim.closed_loop import reference_closed_loop
 from dropfoot.sim.compiled import run_compiled
 from dropfoot.sim.evaluation import reference_table
 from dropfoot.sim.metrics import cycle_metrics, cycle_segments
 from dropfoot.studies.executor import SerialExecutor
+from dropfoot.studies.gains import own_parameters, read_gains
 from dropfoot.studies.population import (
     DISTRIBUTIONS,
     distributions_table,
     patient_overrides,
     sample_cohort,
 )
+from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set
 from dropfoot.system.scenario import Scenario
 
-__all__ = ["COHORT_CONTROLLERS", "METRICS", "read_params_csv", "controller_parameters",
+__all__ = ["COHORT_CONTROLLERS", "METRICS", "controller_parameters",
            "CohortTask", "evaluate_patient", "run_cohort", "summarize", "boxplots",
            "write_cohort"]
 
 COHORT_CONTROLLERS = ("fes", "pam", "hybrid", "none")
-"""Controllers a cohort can be scored with (Table 3 parameters unless ``--params`` says)."""
+"""Controllers a cohort can be scored with (Table 3 parameters unless ``--gains`` says)."""
 
 
 METRICS = {"accuracy": "accuracy_mean", "J": "J", "fatigue": "fatigue_final",
@@ -76,85 +78,24 @@ METRICS = {"accuracy": "accuracy_mean", "J": "J", "fatigue": "fatigue_final",
 
 
 # --------------------------------------------------------------------------------------------
-# Controller parameters from files
+# Controller parameters
 # --------------------------------------------------------------------------------------------
-def _own_parameters(controller: str) -> list[str]:
-    return [p.name for p in CONTROLLERS[controller] if p.name not in BOUND_TO_GAIT]
-
-
-def read_params_csv(paths: Iterable[Path | str], controllers: Sequence[str]
-                    ) -> dict[str, dict[str, float]]:
-    """Controller parameters from CSV tables such as ``optimum_<controller>.csv`` or
-    ``study.csv``.
-
-    A file is a table with a ``controller`` column; the first row whose ``controller`` is
-    exactly one of ``controllers`` gives that controller's values: every column named after one
-    of its own parameters (``kp``, ``ki``, ``kd``, ``t_pc``, ``t_pr``, ...) with a number in it.
-    Rows such as ``hybrid (Table 3)`` are ignored. A later file overrides an earlier one.
-
-    Parameters
-    ----------
-    paths
-        CSV files.
-    controllers
-        The controllers wanted; the others in the files are ignored.
-
-    Returns
-    -------
-    dict
-        ``{controller: {parameter: value}}`` for the controllers found (others: Table 3).
+def controller_parameters(controllers: Sequence[str],
+                          gains_files: Sequence[Path | str] = ()) -> dict[str, dict[str, float]]:
+    """The parameters each controller runs with: from ``gains_files`` where given
+    (:func:`dropfoot.studies.gains.read_gains`), else the paper's Table 3 (the defaults of
+    :data:`dropfoot.model.parameters.CONTROLLERS`), as explicit values so that the tables say
+    what was used.
 
     Raises
     ------
-    ParamsFileError
-        Unreadable file, no ``controller`` column, no row for any wanted controller, or values
-        outside the parameters' allowed ranges.
+    dropfoot.errors.GainsFileError
+        A bad file, or one controller in two files.
     """
-
-    found: dict[str, dict[str, float]] = {}
-    for path in paths:
-        path = Path(path)
-        try:
-            table = pd.read_csv(path)
-        except (OSError, ValueError) as exc:
-            raise ParamsFileError(f"cannot read --params file '{path}': "
-                                  f"{getattr(exc, 'strerror', None) or exc}") from None
-        if "controller" not in table.columns:
-            raise ParamsFileError(f"--params file '{path}' has no 'controller' column")
-        hits = 0
-        for controller in controllers:
-            rows = table[table["controller"].astype(str).str.strip() == controller]
-            if rows.empty:
-                continue
-            row = rows.iloc[0]
-            values = {}
-            for name in _own_parameters(controller):
-                if name in table.columns:
-                    value = pd.to_numeric(row[name], errors="coerce")
-                    if pd.notna(value):
-                        values[name] = float(value)
-            try:
-                make_params(CONTROLLERS[controller], values)
-            except ParameterError as exc:
-                raise ParamsFileError(f"--params file '{path}', controller {controller}: "
-                                      f"{exc}") from None
-            found[controller] = values
-            hits += 1
-        if not hits:
-            raise ParamsFileError(f"--params file '{path}' has no row for "
-                                  f"{', '.join(controllers)} in its 'controller' column")
-    return found
-
-
-def controller_parameters(controllers: Sequence[str],
-                          params_files: Sequence[Path | str] = ()) -> dict[str, dict[str, float]]:
-    """The parameters each controller runs with: from ``params_files`` where given, else the
-    paper's Table 3 (the defaults of :data:`dropfoot.model.parameters.CONTROLLERS`), as explicit
-    values so that the tables say what was used."""
-    chosen = {c: {p.name: p.default for p in CONTROLLERS[c] if p.name in _own_parameters(c)}
+    chosen = {c: {p.name: p.default for p in CONTROLLERS[c] if p.name in own_parameters(c)}
               for c in controllers}
-    for controller, values in read_params_csv(params_files, controllers).items():
-        chosen[controller].update(values)
+    for controller, setting in read_gains(gains_files, controllers).items():
+        chosen[controller].update(setting.parameters)
     return chosen
 
 
@@ -198,9 +139,10 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
         result = run_compiled(scenario)
     else:
         result = reference_closed_loop(scenario.controller, scenario.cycles, plant=plant,
+                                       gait=scenario.component("gait") or None,
                                        controller_params=scenario.component("controller"))
     df = reference_table(result)
-    cycles = cycle_metrics(df, make_params(GAIT))
+    cycles = cycle_metrics(df, scenario.gait)
     last = cycle_segments(df)[-1][1]
     t = df["time"].to_numpy()[last]
     # The reference records each command with the interval that ends at its sample.
@@ -221,9 +163,10 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
 
 def run_cohort(n: int, seed: int = 1, cycles: int = 5,
                controllers: Sequence[str] = ("fes", "pam", "hybrid"), *, executor=None,
-               params: Mapping[str, Mapping[str, float]] | None = None,
+               gains: Mapping[str, Mapping[str, float]] | None = None,
                progress: Callable[[int, int], None] | None = None,
-               engine: str = "compiled") -> tuple[pd.DataFrame, pd.DataFrame]:
+               engine: str = "compiled",
+               params: ParamsSpec = "physiological") -> tuple[pd.DataFrame, pd.DataFrame]:
     """Sample ``n`` patients and score each with each controller.
 
     Parameters
@@ -236,13 +179,17 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
         Names from :data:`COHORT_CONTROLLERS`.
     executor
         A :mod:`dropfoot.studies.executor` executor; ``None`` runs serially in this process.
-    params
+    gains
         ``{controller: {parameter: value}}`` (e.g. from :func:`controller_parameters`);
         missing controllers or parameters take the Table 3 defaults.
     progress
         ``progress(done, total)`` per finished evaluation.
     engine
         ``"compiled"`` (the generated closed loop, default) or ``"reference"`` (scipy).
+    params
+        The parameter set every patient starts from (default ``physiological``): the values
+        the cohort does not sample; the sampled ones replace it (the distributions are centred
+        on the physiological values). Its controller values, if any, are not used.
 
     Returns
     -------
@@ -265,8 +212,9 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
     if unknown or not controllers:
         raise ValueError(f"unknown controller(s) {', '.join(unknown) or '(none given)'} "
                          f"(known: {', '.join(COHORT_CONTROLLERS)})")
+    params = load_parameter_set(params).without_controller()
     chosen = controller_parameters(controllers)
-    for c, values in (params or {}).items():
+    for c, values in (gains or {}).items():
         if c in chosen:
             chosen[c].update(values)
     patients = sample_cohort(n, seed)
@@ -276,7 +224,7 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
         plant = patient_overrides({k: float(row[k]) for k in names})
         for controller in controllers:
             scenario = Scenario(controller, {**plant, "controller": chosen[controller]},
-                                int(cycles))
+                                int(cycles), params)
             tasks.append(CohortTask(int(row["patient"]), scenario, engine))
     executor = executor if executor is not None else SerialExecutor()
     metrics = executor.map(evaluate_patient, tasks, progress=progress, description="cohort")
@@ -325,6 +273,7 @@ SUMMARY_CSV = "cohort_summary.csv"
 PATIENTS_CSV = "cohort_patients.csv"
 DISTRIBUTIONS_CSV = "cohort_distributions.csv"
 BOXPLOTS_PNG = "cohort_boxplots.png"
+COHORT_JSON = "cohort.json"
 
 
 def boxplots(results: pd.DataFrame, path: Path | str, *, cycles: int | None = None) -> Path:
@@ -363,9 +312,12 @@ def boxplots(results: pd.DataFrame, path: Path | str, *, cycles: int | None = No
 
 
 def write_cohort(patients: pd.DataFrame, results: pd.DataFrame, out_dir: Path | str, *,
-                 cycles: int | None = None) -> list[Path]:
+                 cycles: int | None = None,
+                 provenance: Mapping[str, Any] | None = None) -> list[Path]:
     """Write ``cohort.csv``, ``cohort_summary.csv``, ``cohort_patients.csv``,
-    ``cohort_distributions.csv`` and ``cohort_boxplots.png`` into ``out_dir`` (created)."""
+    ``cohort_distributions.csv`` and ``cohort_boxplots.png`` into ``out_dir`` (created), and
+    with ``provenance`` (the settings of the run: seed, engine, parameter set, gains files...)
+    ``cohort.json``, which adds the commit and version."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -374,4 +326,6 @@ def write_cohort(patients: pd.DataFrame, results: pd.DataFrame, out_dir: Path | 
         table.to_csv(out / name, index=False)
         paths.append(out / name)
     paths.append(boxplots(results, out / BOXPLOTS_PNG, cycles=cycles))
+    if provenance is not None:
+        paths.append(write_provenance(out / COHORT_JSON, provenance))
     return paths

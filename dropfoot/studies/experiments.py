@@ -65,14 +65,15 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
 from dropfoot.errors import ExperimentError
+from dropfoot.io.outputs import write_provenance
 from dropfoot.io.plots import new_figure, per_cycle_figure, place_legend, save_figure
 from dropfoot.model.fatigue import fatigue_fixed_point
 from dropfoot.studies.probe import (
@@ -82,7 +83,8 @@ from dropfoot.studies.probe import (
 )
 from dropfoot.studies.triggered import ExperimentSettings, TriggeredRun, run_triggered
 
-__all__ = ["EXPERIMENT_CONTROLLERS", "ControllerSession", "run_session", "experiment_table",
+__all__ = ["EXPERIMENT_CONTROLLERS", "ControllerSession", "run_session", "session_provenance",
+           "experiment_table",
            "probe_table", "cycles_table", "accuracy_figure", "probe_figure", "write_experiment"]
 
 EXPERIMENT_CONTROLLERS = ("fes", "hybrid", "pam", "none")
@@ -257,11 +259,25 @@ CYCLES_CSV = "experiment_cycles.csv"
 PROBE_CSV = "probe.csv"
 ACCURACY_PNG = "experiment_accuracy.png"
 PROBE_PNG = "probe.png"
+EXPERIMENT_JSON = "experiment.json"
 
 
-def write_experiment(sessions: Sequence[ControllerSession], out_dir: Path | str) -> list[Path]:
+def session_provenance(sessions: Sequence[ControllerSession]) -> dict[str, Any]:
+    """What ``experiment.json`` records of each session: controller, cycles, base step, probe,
+    the values that differ from the defaults and the parameter set they came from."""
+    return {s.settings.controller: {
+        "cycles": s.settings.cycles, "base_step": s.settings.base_step,
+        "probe": asdict(s.settings.probe), "parameters": s.settings.scenario.overrides(),
+        "parameter_set": s.settings.scenario.parameter_set.provenance(),
+        "wall_time_s": s.wall_time_s} for s in sessions}
+
+
+def write_experiment(sessions: Sequence[ControllerSession], out_dir: Path | str,
+                     provenance: Mapping[str, Any] | None = None) -> list[Path]:
     """Write ``experiment.csv`` (Table 6 analogue), ``experiment_cycles.csv``, ``probe.csv``
-    (Table 7 analogue), ``experiment_accuracy.png`` and ``probe.png`` into ``out_dir``."""
+    (Table 7 analogue), ``experiment_accuracy.png``, ``probe.png`` and ``experiment.json``
+    (each session's settings and parameter set, :func:`session_provenance`, with
+    ``provenance`` added: the command's options, say) into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -272,4 +288,6 @@ def write_experiment(sessions: Sequence[ControllerSession], out_dir: Path | str)
         paths.append(out / name)
     paths.append(accuracy_figure(sessions, out / ACCURACY_PNG))
     paths.append(probe_figure(sessions, out / PROBE_PNG))
+    paths.append(write_provenance(out / EXPERIMENT_JSON, {
+        **dict(provenance or {}), "sessions": session_provenance(sessions)}))
     return paths

@@ -3,12 +3,16 @@
 ``dropfoot study --cycles 60 --out DIR`` does, for each of the controllers ``fes``, ``pam`` and
 ``hybrid``:
 
-1. **Parameters.** Read from an ``optimum_<controller>.csv`` written by ``dropfoot optimize``
-   (``--params``); otherwise, by default, found by :func:`dropfoot.studies.tuning.optimize` (on the
-   compiled closed loop, small settings: population 4, 4 generations, ``--optimize-cycles``
-   cycles per evaluation, seeded, started from the paper's Table 3; the hybrid also from the
-   FES and PAM settings, found first: :func:`dropfoot.studies.tuning.hybrid_starts`); or, with
-   ``--no-optimize``, the paper's Table 3 values.
+1. **Parameters.** Read from an ``optimum_<controller>.csv`` (or ``.ssv``) written by
+   ``dropfoot optimize`` (``--gains``, :mod:`dropfoot.studies.gains`); otherwise, by default,
+   found by :func:`dropfoot.studies.tuning.optimize` (on the compiled closed loop, small
+   settings: population 4, 4 generations, ``--optimize-cycles`` cycles per evaluation,
+   seeded, started from the paper's Table 3; the hybrid also from the FES and PAM settings,
+   found first: :func:`dropfoot.studies.tuning.hybrid_starts`); or, with ``--no-optimize``,
+   the paper's Table 3 values.
+   Everything else (patient, device, gait) is the parameter set ``--params`` (default
+   ``physiological``), for the optimiser and the co-simulations alike; its controller values,
+   if it has any, are not used (controller gains come from ``--gains`` only).
 2. **Co-simulation.** The full FMU co-simulation of ``--cycles`` gait cycles
    (:func:`dropfoot.sim.cosimulation.run_simulation`, 1 ms Jacobi, the defaults of ``dropfoot
    simulate``), scored per cycle by :func:`dropfoot.sim.metrics.cycle_metrics`.
@@ -84,11 +88,12 @@ from dropfoot.fmi.library import ensure_fmus
 from dropfoot.io.outputs import _json_safe, prepare_output_dir
 from dropfoot.io.plots import HLine, new_figure, per_cycle_figure, place_legend, save_figure
 from dropfoot.io.progress import Progress
-from dropfoot.model.parameters import CONTROLLERS, GAIT, MUSCLE, ParameterError, make_params
+from dropfoot.model.parameters import CONTROLLERS, GAIT, MUSCLE, make_params
 from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
 from dropfoot.sim.metrics import cycle_segments
 from dropfoot.studies import tuning
 from dropfoot.studies.executor import SerialExecutor
+from dropfoot.studies.gains import ControllerSetting, read_gains
 from dropfoot.studies.plateau import (
     PLATEAU_TOLERANCE,
     PLATEAU_WINDOW,
@@ -98,11 +103,12 @@ from dropfoot.studies.plateau import (
 )
 from dropfoot.studies.search_defaults import STUDY_MAXITER, STUDY_POPSIZE
 from dropfoot.studies.tuning import TUNED, hybrid_starts
-from dropfoot.system.scenario import Scenario, validate_parameters
+from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set
+from dropfoot.system.scenario import Scenario
 
 __all__ = ["STUDY_CONTROLLERS", "PARAMETER_COLUMNS", "STUDY_COLUMNS", "FIGURE_FILES",
-           "ControllerSetting", "paper_parameters", "read_optimum_csv", "read_parameter_files",
-           "obtain_parameters", "CosimTask", "run_cosim_task", "StudyResult", "run_study",
+           "ControllerSetting", "paper_parameters", "read_gains_files", "obtain_parameters",
+           "CosimTask", "run_cosim_task", "StudyResult", "run_study",
            "fig7_study", "fig8_study", "fig9_study"]
 
 STUDY_CONTROLLERS = ("fes", "pam", "hybrid")
@@ -127,19 +133,6 @@ _LABELS = {"fes": "FES only", "pam": "PAM only", "hybrid": "hybrid"}
 
 
 # ------------------------------------------------------------------------------- parameters
-@dataclass
-class ControllerSetting:
-    """The parameters one controller runs with, and where they came from."""
-
-    controller: str
-    parameters: dict[str, float]
-    source: str
-    """``paper Table 3``, ``optimized (...)`` or ``file <path>``."""
-    J_tuning: float = math.nan
-    tuning_cycles: float = math.nan
-    evaluations: float = math.nan
-
-
 def paper_parameters(controller: str) -> dict[str, float]:
     """The paper's Table 3 values of ``controller``'s tuned parameters (our table defaults)."""
 
@@ -147,92 +140,27 @@ def paper_parameters(controller: str) -> dict[str, float]:
             if p.name in TUNED[controller]}
 
 
-def _check_values(controller: str, values: Mapping[str, float], where: str) -> None:
-
-    try:
-        validate_parameters({"controller": dict(values)}, controller)
-    except ParameterError as exc:
-        raise StudyError(f"{where}: " + "; ".join(exc.problems)) from None
-
-
-def read_optimum_csv(path: Path | str) -> dict[str, ControllerSetting]:
-    """The optimum rows of a table written by ``dropfoot optimize`` (``optimum_<c>.csv``).
-
-    Only rows whose ``controller`` is exactly ``fes``, ``pam`` or ``hybrid`` are read (the
-    ``"<c> (Table 3)"`` comparison row is skipped). Each must hold every tuned parameter of its
-    controller as a finite number.
+def read_gains_files(paths: Iterable[Path | str],
+                     controllers: Sequence[str] = STUDY_CONTROLLERS
+                     ) -> dict[str, ControllerSetting]:
+    """The gains of the study's controllers in ``--gains`` files
+    (:func:`dropfoot.studies.gains.read_gains`), checked before anything long runs.
 
     Raises
     ------
-    StudyError
-        Unreadable file, no optimum row, a controller twice, a missing or bad parameter.
+    dropfoot.errors.GainsFileError
+        A bad file, or one controller in two files.
     """
-
-    path = Path(path)
-    try:
-        table = pd.read_csv(path)
-    except FileNotFoundError:
-        raise StudyError(f"--params: file '{path}' does not exist") from None
-    except (OSError, UnicodeDecodeError, pd.errors.ParserError,
-            pd.errors.EmptyDataError) as exc:
-        raise StudyError(f"--params: cannot read '{path}' as CSV: "
-                         f"{' '.join(str(exc).split())}") from None
-    if "controller" not in table.columns:
-        raise StudyError(f"--params: '{path}' has no 'controller' column (expected a file "
-                         f"written by 'dropfoot optimize')")
-    found: dict[str, ControllerSetting] = {}
-    for _, row in table.iterrows():
-        name = str(row["controller"]).strip()
-        if name not in STUDY_CONTROLLERS:
-            continue
-        if name in found:
-            raise StudyError(f"--params: '{path}' has more than one row for '{name}'")
-        values = {}
-        for parameter in TUNED[name]:
-            if parameter not in table.columns:
-                raise StudyError(f"--params: '{path}' has no column '{parameter}' for '{name}'")
-            try:
-                value = float(row[parameter])
-            except (TypeError, ValueError):
-                value = math.nan
-            if not math.isfinite(value):
-                raise StudyError(f"--params: '{path}', controller '{name}': '{parameter}' = "
-                                 f"'{row[parameter]}' is not a finite number")
-            values[parameter] = value
-        _check_values(name, values, f"--params '{path}', controller '{name}'")
-        J = float(row["J"]) if "J" in table.columns and pd.notna(row["J"]) else math.nan
-        found[name] = ControllerSetting(name, values, f"file {path}", J_tuning=J)
-    if not found:
-        raise StudyError(f"--params: '{path}' has no row for fes, pam or hybrid (expected the "
-                         f"optimum_<controller>.csv written by 'dropfoot optimize')")
-    return found
-
-
-def read_parameter_files(paths: Iterable[Path | str]) -> dict[str, ControllerSetting]:
-    """The optimum rows of several ``optimum_<controller>.csv`` files (:func:`read_optimum_csv`).
-
-    Raises
-    ------
-    StudyError
-        A bad file, or one controller in two files (naming both).
-    """
-    found: dict[str, ControllerSetting] = {}
-    origin: dict[str, Path] = {}
-    for path in paths:
-        for name, setting in read_optimum_csv(path).items():
-            if name in found:
-                raise StudyError(f"--params: controller '{name}' is in both "
-                                 f"'{origin[name]}' and '{path}'")
-            found[name], origin[name] = setting, Path(path)
-    return found
+    return read_gains(paths, controllers)
 
 
 def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
-                      params_files: Iterable[Path | str] = (), optimize: bool = True,
+                      gains_files: Iterable[Path | str] = (), optimize: bool = True,
                       optimize_cycles: int = 60, popsize: int = STUDY_POPSIZE,
                       maxiter: int = STUDY_MAXITER, seed: int = 1, executor=None,
                       engine: str = "compiled",
-                      progress_factory: Callable[[str], Any] | None = None
+                      progress_factory: Callable[[str], Any] | None = None,
+                      params: ParamsSpec = "physiological"
                       ) -> dict[str, ControllerSetting]:
     """The parameters of each controller: from a file, else optimised, else Table 3.
 
@@ -240,9 +168,9 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
     ----------
     controllers
         Which controllers (of :data:`STUDY_CONTROLLERS`).
-    params_files
-        ``optimum_<controller>.csv`` files of ``dropfoot optimize``; a controller given in
-        none of them is optimised (``optimize``) or takes the paper's Table 3 values.
+    gains_files
+        ``optimum_<controller>.csv`` (or ``.ssv``) files of ``dropfoot optimize``; a controller
+        given in none of them is optimised (``optimize``) or takes the paper's Table 3 values.
     optimize, optimize_cycles, popsize, maxiter, seed, engine
         Whether and how to run :func:`dropfoot.studies.tuning.optimize` (started from Table 3; the
         hybrid also from the FES and PAM settings, which are obtained first), and the engine it
@@ -252,14 +180,17 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
     progress_factory
         ``progress_factory(description)`` returns a progress callback ``(done, total)`` with a
         ``close()`` method, or None; called once per optimisation.
+    params
+        The parameter set the controllers are tuned on (its controller values are not used).
 
     Raises
     ------
-    StudyError
-        A bad parameter file, or one controller in two files.
+    dropfoot.errors.GainsFileError
+        A bad gains file, or one controller in two files.
     """
 
-    from_files = read_parameter_files(params_files)
+    params = load_parameter_set(params).without_controller()
+    from_files = read_gains_files(gains_files, controllers)
     settings: dict[str, ControllerSetting] = {}
     # Single-actuator controllers first: their optima seed the hybrid search.
     for name in sorted(controllers, key=lambda c: c == "hybrid"):
@@ -273,12 +204,14 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
             seeds = [c for c in ("fes", "pam") if name == "hybrid" and c in settings]
             if seeds:
                 starts += hybrid_starts(*(settings[c].parameters if c in settings else None
-                                          for c in ("fes", "pam")))
+                                          for c in ("fes", "pam")),
+                                        period=make_params(GAIT, params.values("gait"))
+                                        .cycle_period)
             started_from = "Table 3" + (f" and the {' and '.join(c.upper() for c in seeds)} "
                                         f"settings" if seeds else "")
             result = tuning.optimize(name, optimize_cycles, executor=executor,
                                      starts=starts, popsize=popsize, maxiter=maxiter,
-                                     seed=seed, progress=bar, engine=engine)
+                                     seed=seed, progress=bar, engine=engine, params=params)
             settings[name] = ControllerSetting(
                 name, dict(result.parameters),
                 f"optimized (popsize {popsize}, maxiter {maxiter}, seed {seed}, "
@@ -366,11 +299,12 @@ def _row(setting: ControllerSetting, outcome: Mapping[str, Any],
 
 def run_study(out_dir: Path | str, cycles: int = 60, *,
               controllers: Sequence[str] = STUDY_CONTROLLERS,
-              params_files: Iterable[Path | str] = (), optimize: bool = True,
+              gains_files: Iterable[Path | str] = (), optimize: bool = True,
               optimize_cycles: int | None = None, popsize: int = STUDY_POPSIZE,
               maxiter: int = STUDY_MAXITER, seed: int = 1, engine: str = "compiled",
               executor=None, fmu_dir: Path | str = Path("build/fmus"),
-              progress: Progress | None = None) -> StudyResult:
+              progress: Progress | None = None,
+              params: ParamsSpec = "physiological") -> StudyResult:
     """Obtain each controller's parameters, co-simulate ``cycles`` cycles, write the results.
 
     Parameters
@@ -382,7 +316,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
         Gait cycles of each co-simulation.
     controllers
         Which of :data:`STUDY_CONTROLLERS` (all three by default).
-    params_files, optimize, popsize, maxiter, seed, engine
+    gains_files, optimize, popsize, maxiter, seed, engine
         See :func:`obtain_parameters`.
     optimize_cycles
         Gait cycles per evaluation of the optimiser; ``None``: ``cycles``, so that the
@@ -397,6 +331,9 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     progress
         Where the stages (each optimisation, the co-simulations) are shown; None shows
         nothing.
+    params
+        The parameter set of every optimisation and co-simulation (default ``physiological``);
+        its controller values, if any, are not used: gains come from ``gains_files``.
 
     Returns
     -------
@@ -404,7 +341,7 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
 
     Raises
     ------
-    StudyError
+    StudyError, dropfoot.errors.GainsFileError, dropfoot.errors.ParameterSetError
         Bad inputs (before anything long runs).
     dropfoot.studies.executor.EvaluationError, cosim.errors.CosimError, ...
         A failed evaluation or co-simulation.
@@ -423,6 +360,8 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise StudyError(f"{name} must be a whole number of at least {low}, got {value!r}")
     progress = progress if progress is not None else Progress(enabled=False)
+    params = load_parameter_set(params).without_controller()
+    read_gains_files(gains_files, controllers)  # every file checked before anything long runs
     try:
         out = prepare_output_dir(out_dir)
     except ValueError as exc:
@@ -433,11 +372,11 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     def bar_factory(description: str):
         return progress.stage(description, unit="eval").add_batch
 
-    settings = obtain_parameters(controllers, params_files=params_files, optimize=optimize,
+    settings = obtain_parameters(controllers, gains_files=gains_files, optimize=optimize,
                                  optimize_cycles=optimize_cycles, popsize=popsize,
                                  maxiter=maxiter, seed=seed, executor=executor,
-                                 engine=engine, progress_factory=bar_factory)
-    tasks = [CosimTask(Scenario(c, {"controller": settings[c].parameters}, int(cycles)),
+                                 engine=engine, progress_factory=bar_factory, params=params)
+    tasks = [CosimTask(Scenario(c, {"controller": settings[c].parameters}, int(cycles), params),
                        str(Path(fmu_dir).resolve())) for c in controllers]
     cosimulating = progress.stage(f"co-simulating {cycles} cycles per controller",
                                   total=len(tasks), unit="run")
@@ -445,12 +384,12 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
                             description="study co-simulation")
     progress.stage("writing the tables and figures")
     results = dict(zip(controllers, outcomes))
-    limit = 1.0 - make_params(MUSCLE).f_min
+    limit = 1.0 - make_params(MUSCLE, params.values("muscle")).f_min
     plateaus = {c: fatigue_plateau(results[c]["cycles"]["fatigue"], limit=limit)
                 for c in controllers}
     table = pd.DataFrame([_row(settings[c], results[c], plateaus[c]) for c in controllers],
                          columns=list(STUDY_COLUMNS))
-    gait = make_params(GAIT)
+    gait = make_params(GAIT, params.values("gait"))
     result = StudyResult(table, {c: results[c]["cycles"] for c in controllers},
                          {c: results[c]["last_cycle"] for c in controllers}, settings, plateaus)
     out.mkdir(parents=True, exist_ok=True)
@@ -467,7 +406,8 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     result.wall_time_s = _time.perf_counter() - started
     files.append(_write_json(result, out, cycles=cycles, optimize=optimize,
                              optimize_cycles=optimize_cycles, popsize=popsize, maxiter=maxiter,
-                             seed=seed, engine=engine, executor=executor, fmu_dir=fmu_dir))
+                             seed=seed, engine=engine, executor=executor, fmu_dir=fmu_dir,
+                             params=params))
     result.files = files
     return result
 
@@ -481,6 +421,7 @@ def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
                                               "maxiter", "seed", "engine")},
         "executor": repr(options["executor"]),
         "fmu_dir": str(options["fmu_dir"]),
+        "parameter_set": options["params"].provenance(),
         "wall_time_s": result.wall_time_s,
         "J_definition": "mean over the co-simulated gait cycles of the per-cycle cost of eq. "
                         "(20) (deg, kPa, s), as summary.json of dropfoot simulate",

@@ -26,6 +26,7 @@ from dropfoot.studies.probe import (
     rest_state,
 )
 from dropfoot.system.orthosis import controller_multiple, orthosis_system
+from dropfoot.system.parameter_files import ParamsSpec
 from dropfoot.system.scenario import Scenario
 
 __all__ = ["MAX_ATTEMPTS", "ExperimentSettings", "TriggeredRun", "drop_time", "estimate_run_time",
@@ -61,11 +62,14 @@ class ExperimentSettings:
            controller_params: Mapping[str, float] | None = None,
            plant: Mapping[str, Mapping[str, float]] | None = None,
            gait: Mapping[str, float] | None = None, base_step: float = 1e-3,
-           probe: ProbeSettings | None = None) -> "ExperimentSettings":
-        """The session of ``controller`` with these overrides (see :class:`Scenario`)."""
+           probe: ProbeSettings | None = None,
+           params: ParamsSpec = "physiological") -> "ExperimentSettings":
+        """The session of ``controller`` with these overrides on the parameter set ``params``
+        (see :class:`Scenario`)."""
         overrides = {**{c: dict(v) for c, v in (plant or {}).items()},
                      "controller": dict(controller_params or {}), "gait": dict(gait or {})}
-        return cls(Scenario(controller, overrides, cycles), base_step, probe or ProbeSettings())
+        return cls(Scenario(controller, overrides, cycles, params), base_step,
+                   probe or ProbeSettings())
 
     @property
     def controller(self) -> str:

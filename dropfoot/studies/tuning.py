@@ -23,8 +23,10 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from dropfoot.model.parameter_sets import ParameterSet, controller_entries
 from dropfoot.model.parameters import CONTROLLERS, GAIT, make_params, tuned
 from dropfoot.sim.evaluation import evaluate
+from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set
 from dropfoot.system.scenario import Scenario
 
 __all__ = ["TUNED", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
@@ -67,11 +69,12 @@ class Task:
 
     @classmethod
     def of(cls, controller: str, cycles: int, parameters: Mapping[str, float],
-           gait: Mapping[str, float] | None = None, engine: str = "compiled") -> "Task":
+           gait: Mapping[str, float] | None = None, engine: str = "compiled",
+           params: ParamsSpec = "physiological") -> "Task":
         """The task of ``controller`` with ``parameters`` (and gait overrides) over
-        ``cycles``."""
+        ``cycles``, on the parameter set ``params``."""
         overrides = {"controller": dict(parameters), **({"gait": dict(gait)} if gait else {})}
-        return cls(Scenario(controller, overrides, cycles), engine)
+        return cls(Scenario(controller, overrides, cycles, params), engine)
 
 
 def evaluate_task(task: Task) -> dict[str, float]:
@@ -93,7 +96,7 @@ def _map(executor, tasks: Sequence[Task], progress, description: str) -> list[di
 def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequence[float]],
           fixed: Mapping[str, float] | None = None, cycles: int = 3, executor=None,
           progress: Callable[[int, int], None] | None = None,
-          engine: str = "compiled") -> pd.DataFrame:
+          engine: str = "compiled", params: ParamsSpec = "physiological") -> pd.DataFrame:
     """J on the grid ``x`` x ``y`` (one row per point, ``J`` NaN where ``t_pc > t_pr``).
 
     Parameters
@@ -108,7 +111,10 @@ def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequenc
         Gait cycles per evaluation (J is the mean per cycle).
     executor
         A :mod:`dropfoot.studies.executor` executor; ``None`` runs in this process.
+    params
+        The parameter set every point runs on (:class:`~dropfoot.system.scenario.Scenario`).
     """
+    params = load_parameter_set(params)  # once, not per point
     names = (x[0], y[0])
     points, tasks = [], []
     for vx in x[1]:
@@ -117,7 +123,7 @@ def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequenc
             points.append(point)
             if point.get("t_pc", -math.inf) > point.get("t_pr", math.inf):
                 continue  # N/A in Table 5: exhausting before inflating
-            tasks.append(Task.of(controller, cycles, point, engine=engine))
+            tasks.append(Task.of(controller, cycles, point, engine=engine, params=params))
     results = iter(_map(executor, tasks, progress, f"sweep {controller}"))
     rows = []
     for point in points:
@@ -141,6 +147,30 @@ class OptimizationResult:
     J_cosim: float | None = None
     """The same setting confirmed by the FMU co-simulation."""
     accuracy_cosim: float | None = None
+    params: ParameterSet | None = None
+    """The parameter set the controller was tuned on."""
+    search: str = ""
+    """How the optimum was found (method, settings, horizon, engine): its provenance."""
+
+    def tuned_set(self) -> ParameterSet:
+        """The tuning parameter set with the tuned controller in it (what ``dropfoot optimize``
+        writes as ``optimum_<controller>.ssv``): every own parameter of the controller, the
+        tuned ones with :attr:`search` as provenance, the others as the set (or the
+        controller's table) gives them."""
+        base = self.params if self.params is not None else load_parameter_set("physiological")
+        own = base.values("controller") if base.controller == self.controller else {}
+        provenance = {name: f"{self.search}; J = {self.J:.6g}" for name in self.parameters}
+        for name in own:
+            entry = base.entry("controller", name)
+            if name not in provenance and entry is not None:
+                provenance[name] = entry.provenance
+        origin = f"'{base.name}'" + (f" ({base.path}, sha256 {base.sha256})" if base.path
+                                     else "")
+        return base.with_entries(
+            controller_entries(self.controller, {**own, **self.parameters}, provenance),
+            name=f"optimum_{self.controller}", controller=self.controller,
+            description=f"the {self.controller} controller tuned by dropfoot optimize "
+                        f"(J = {self.J:.6g}) on parameter set {origin}")
 
     def row(self) -> dict[str, float | str | None]:
         """One row of a Table-3-like table."""
@@ -154,17 +184,19 @@ def _bounds(controller: str, period: float) -> list[tuple[float, float]]:
     return [p.search_range(period) for p in tuned(CONTROLLERS[controller])]
 
 
-def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | None
-                  ) -> list[dict[str, float]]:
+def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | None,
+                  period: float | None = None) -> list[dict[str, float]]:
     """Hybrid starting points made of the FES-only and PAM-only optima.
 
     The hybrid law (21) with no inflation (``t_pc = t_pr``) is the FES-only controller, and with
     zero gains it is the PAM-only controller, so both optima are points of the hybrid search
     space; so is their combination. Started from them, the hybrid optimum cannot be worse than
     either single-actuator optimum (the paper's claim that hybrid J is lower is then a question
-    of whether the combination helps, not of the optimiser's luck).
+    of whether the combination helps, not of the optimiser's luck). ``period`` is the gait's
+    cycle period (default: the physiological set's).
     """
-    period = make_params(GAIT).cycle_period
+    if period is None:
+        period = _cycle_period(load_parameter_set("physiological"))
     starts = []
     if fes is not None:
         starts.append({**{k: fes[k] for k in TUNED["fes"]}, "t_pc": period, "t_pr": period})
@@ -173,6 +205,11 @@ def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | No
     if fes is not None and pam is not None:
         starts.append({**{k: fes[k] for k in TUNED["fes"]}, **{k: pam[k] for k in TUNED["pam"]}})
     return starts
+
+
+def _cycle_period(params: ParameterSet) -> float:
+    """The gait cycle period [s] of ``params`` (the valve times range over the cycle)."""
+    return float(make_params(GAIT, params.values("gait")).cycle_period)
 
 
 def _initial_population(names: Sequence[str], bounds: Sequence[tuple[float, float]],
@@ -203,7 +240,8 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
              seed: int = 1,
              fixed: Mapping[str, float] | None = None,
              progress: Callable[[int, int], None] | None = None,
-             engine: str = "compiled") -> OptimizationResult:
+             engine: str = "compiled",
+             params: ParamsSpec = "physiological") -> OptimizationResult:
     """Minimise the mean per-cycle J of eq. (20) over the controller's parameters.
 
     A global search (scipy's differential evolution, seeded, generations evaluated in parallel
@@ -227,12 +265,17 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
         Differential-evolution settings (population ``popsize`` x number of parameters).
     fixed
         Parameters of :data:`TUNED` held fixed (removed from the search).
+    params
+        The parameter set the controller is tuned on (the plant, the gait and, when the set
+        carries them for this controller, its other controller values); the valve times range
+        over its gait cycle.
     """
     from scipy.optimize import differential_evolution, minimize
 
     if controller not in TUNED:
         raise ValueError(f"controller must be one of {', '.join(TUNED)}, got '{controller}'")
-    period = make_params(GAIT).cycle_period
+    params = load_parameter_set(params)  # once, not per candidate
+    period = _cycle_period(params)
     fixed = dict(fixed or {})
     names = [n for n in TUNED[controller] if n not in fixed]
     bounds = [b for n, b in zip(TUNED[controller], _bounds(controller, period)) if n in names]
@@ -248,7 +291,8 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
         return full
 
     def tasks_of(zs) -> list[Task]:
-        return [Task.of(controller, cycles, params_of(z), engine=engine) for z in zs]
+        return [Task.of(controller, cycles, params_of(z), engine=engine, params=params)
+                for z in zs]
 
     def batch(zs) -> list[float]:
         counter["n"] += len(zs)
@@ -268,5 +312,8 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
     best = local.x if local.fun < result.fun else result.x
     best = np.clip(best, [b[0] for b in bounds], [b[1] for b in bounds])
     final = evaluate_task(tasks_of([best])[0])
+    search = (f"dropfoot optimize: differential evolution (popsize {popsize}, maxiter "
+              f"{maxiter}, seed {seed}) and a Nelder-Mead polish of the mean J of eq. (20) over "
+              f"{cycles} cycles on the {engine} engine, parameter set '{params.name}'")
     return OptimizationResult(controller, params_of(best), final["J"], final["accuracy_mean"],
-                              counter["n"] + 1)
+                              counter["n"] + 1, params=params, search=search)

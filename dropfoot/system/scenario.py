@@ -1,10 +1,14 @@
 """One :class:`Scenario`: what is simulated, validated once.
 
-A scenario is the orthosis a run wires (which controller, the parameter overrides of every
-component) and how many gait cycles it walks. It is checked when it is made, against the
-parameter tables (names, units, ranges) and the consistency rules of each component
-(:func:`validate_parameters` is the one check), and the gait timing is
-bound once: the controller's ``cycle_period`` and ``t_swing`` are the gait's, never set twice.
+A scenario is the orthosis a run wires (which controller, the parameter set it starts from and
+the overrides of every component on top of it) and how many gait cycles it walks. It is checked
+when it is made, against the parameter tables (names, units, ranges) and the consistency rules
+of each component (:func:`~dropfoot.system.parameter_checks.validate_parameters` is the one
+check), and the gait timing is bound once: the controller's ``cycle_period`` and ``t_swing`` are
+the gait's, never set twice.
+
+Precedence: an override (``--set``, ``parameters=``) beats the parameter set (``--params``,
+``params=``), which beats the table defaults.
 
 Engines take a scenario plus their own numerical settings (macro step, algorithm), so that the
 same scenario runs on the co-simulation, the monolithic reference and, later, the compiled
@@ -16,14 +20,14 @@ import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
-from dropfoot.control.laws import CONTROLLER_NAMES, controller_consistency
-from dropfoot.errors import SettingsError
-from dropfoot.model.backend import MATH
-from dropfoot.model.gait_environment import gait_consistency
-from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, ParameterError, make_params
-from dropfoot.model.subsystems import SUBSYSTEMS
+from dropfoot.control.laws import CONTROLLER_NAMES
+from dropfoot.errors import ParameterSetError, SettingsError
+from dropfoot.model.parameter_sets import PLANT_AND_GAIT, ParameterSet, physiological
+from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, make_params
+from dropfoot.system.parameter_checks import validate_parameters
+from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set
 
 __all__ = ["Scenario", "COMPONENTS", "CONTROLLER_NAMES", "parse_assignments",
            "validate_parameters"]
@@ -70,62 +74,40 @@ def parse_assignments(items: Sequence[str]) -> dict[str, dict[str, float]]:
     return parsed
 
 
-def _table_problems(component: str, table, values: Mapping[str, float],
-                    consistency: Callable[[Any], list[str]] | None = None) -> list[str]:
-
-    try:
-        params = make_params(table, values)
-    except ParameterError as exc:
-        return [f"{component}: {p}" for p in exc.problems]
-    return [f"{component}: {p}" for p in (consistency(params) if consistency else [])]
+def _defaults(component: str, controller: str | None) -> dict[str, float]:
+    """The table defaults of ``component`` (the controller's: those of ``controller``)."""
+    table = CONTROLLERS.get(controller or "", ()) if component == "controller" \
+        else PLANT_AND_GAIT[component]
+    return {p.name: p.default for p in table}
 
 
-def validate_parameters(parameters: Mapping[str, Mapping[str, float]],
-                        controller: str | None) -> None:
-    """Check parameter overrides against the tables before anything is instantiated.
+def _effective(params: ParameterSet, explicit: Mapping[str, Mapping[str, float]],
+               controller: str | None) -> dict[str, dict[str, float]]:
+    """The set's values that differ from the table defaults (the FMUs' start values), then the
+    explicit overrides on top: what the engines bind."""
+    merged: dict[str, dict[str, float]] = {}
+    for component, values in params.overrides().items():
+        defaults = _defaults(component, controller)
+        for name, value in values.items():
+            if defaults.get(name) != value:
+                merged.setdefault(component, {})[name] = value
+    for component, given in explicit.items():
+        merged.setdefault(component, {}).update(given)
+    return merged
 
-    Parameters
-    ----------
-    parameters
-        ``{component: {parameter: value}}`` as from :func:`parse_assignments`.
-    controller
-        One of :data:`CONTROLLER_NAMES`, whose table checks ``controller.*``; None for a foreign
-        controller FMU (its parameters are checked against its modelDescription by the master).
 
-    Raises
-    ------
-    dropfoot.model.parameters.ParameterError
-        Listing every unknown name, out-of-range value and inconsistency, each prefixed by its
-        component; also for the periodic-gait requirement (``gait.triggered = 0``) and for
-        ``controller.cycle_period``/``t_swing``, which are the gait's.
-    """
-
-    tables = {"gait": (GAIT, gait_consistency)}
-    for name in ("muscle", "pam_valve", "ankle"):  # the checks the FMUs make at initialisation
-        sub = SUBSYSTEMS[name]
-        tables[name] = (sub.parameters, lambda p, sub=sub: sub.consistency(p, MATH))
-    problems: list[str] = []
-    for component, (table, consistency) in tables.items():
-        problems += _table_problems(component, table, parameters.get(component, {}), consistency)
-    own = dict(parameters.get("controller", {}))
-    for bound in BOUND_TO_GAIT:
-        if bound in own:
-            problems.append(f"controller: parameter '{bound}' is bound to the gait's: set "
-                            f"gait.{bound} instead")
-            own.pop(bound)
-    if controller in CONTROLLERS:  # its timing is the gait's, checked with the gait above
-        problems += _table_problems("controller", CONTROLLERS[controller], own,
-                                    controller_consistency)
-    if parameters.get("gait", {}).get("triggered", 0.0) == 1.0:
-        problems.append("gait: parameter 'triggered' = 1.0: the simulate command runs the "
-                        "periodic gait only (triggered = 0)")
-    if problems:
-        raise ParameterError(list(dict.fromkeys(problems)))
+def _check_controller(params: ParameterSet, controller: str) -> None:
+    """A set's controller values are for its controller only: refuse them for another."""
+    if params.values("controller") and params.controller != controller:
+        raise ParameterSetError(params.source, [
+            f"its controller values are for '{params.controller}', not for the scenario's "
+            f"controller '{controller}': run '{params.controller}', or a set without "
+            f"controller values"])
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """The orthosis to simulate: controller, parameter overrides and number of gait cycles.
+    """The orthosis to simulate: controller, parameter set, overrides and gait cycles.
 
     Parameters
     ----------
@@ -134,14 +116,21 @@ class Scenario:
         settings) or the path of any FMU that honours the controller interface.
     parameters : mapping
         ``{component: {parameter: value}}`` overrides in SI units, components among
-        :data:`COMPONENTS` (``dropfoot params`` lists every parameter).
+        :data:`COMPONENTS` (``dropfoot params`` lists every parameter); they beat ``params``.
     cycles : int
         Gait cycles to walk (a positive whole number).
+    params : ParameterSet, str or path
+        The parameter set the scenario starts from: ``"physiological"`` (the default: the
+        table defaults), ``"paper-fit"``, a :class:`~dropfoot.model.parameter_sets.ParameterSet`
+        or the path of an ``.ssv`` file (read once, here). A set with controller values must be
+        for this controller.
 
     Raises
     ------
     dropfoot.errors.ParameterError
         Every unknown name, out-of-range value and inconsistency, each naming its component.
+    dropfoot.errors.ParameterSetError
+        A set that cannot be read or used (a subclass of ParameterError).
     dropfoot.errors.SettingsError
         A bad number of cycles or an unknown component.
 
@@ -153,11 +142,17 @@ class Scenario:
     1.1
     >>> s.with_parameters(gait={"cycle_period": 1.2}).gait.cycle_period
     1.2
+    >>> s.params.name
+    'physiological'
     """
 
     controller: str = "hybrid"
     parameters: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     cycles: int = 60
+    params: ParamsSpec = "physiological"
+    _values: Mapping[str, Mapping[str, float]] = field(
+        init=False, repr=False, compare=False, default_factory=dict)
+    """What :meth:`overrides` returns: computed once, read by every engine and view."""
 
     def __post_init__(self) -> None:
         cycles = self.cycles
@@ -167,21 +162,37 @@ class Scenario:
         if unknown:
             raise SettingsError(f"unknown component(s) {', '.join(unknown)} "
                                 f"(known: {', '.join(COMPONENTS)})")
+        params = load_parameter_set(self.params)
+        _check_controller(params, self.controller)
+        object.__setattr__(self, "params", params)
         object.__setattr__(self, "parameters", _frozen(self.parameters))
+        object.__setattr__(self, "_values", _frozen(
+            _effective(params, self.parameters, self.controller_name)))
         validate_parameters(self.overrides(), self.controller_name)
+
+    @property
+    def parameter_set(self) -> ParameterSet:
+        """The parameter set, resolved (``params`` as given may be a name or a path)."""
+        assert isinstance(self.params, ParameterSet)  # resolved in __post_init__
+        return self.params
 
     def _key(self) -> tuple:
         items = tuple(sorted((c, tuple(sorted(v.items()))) for c, v in self.parameters.items()))
-        return (self.controller, items, self.cycles)
+        return (self.controller, items, self.cycles, self.params)
 
     def __hash__(self) -> int:  # the overrides are read-only mappings, hashed by their items
         return hash(self._key())
 
     def __repr__(self) -> str:
-        return f"Scenario({self.controller!r}, {self.overrides()!r}, cycles={self.cycles})"
+        explicit = {c: dict(v) for c, v in self.parameters.items()}
+        return (f"Scenario({self.controller!r}, {explicit!r}, cycles={self.cycles}, "
+                f"params={self.parameter_set.name!r})")
 
     def __reduce__(self):  # picklable (for the executors' worker processes), re-validated
-        return (type(self), (self.controller, self.overrides(), self.cycles))
+        # the built-in default travels by name: a task is then no larger than before sets
+        params = "physiological" if self.params is physiological() else self.params
+        return (type(self), (self.controller, {c: dict(v) for c, v in self.parameters.items()},
+                             self.cycles, params))
 
     # ---------------------------------------------------------------------------- views
     @property
@@ -195,29 +206,30 @@ class Scenario:
         return None if self.controller_name else Path(self.controller).expanduser()
 
     def overrides(self) -> dict[str, dict[str, float]]:
-        """The overrides as plain nested dicts (what the engines and FMU bindings take)."""
-        return {c: dict(values) for c, values in self.parameters.items()}
+        """Every value that differs from the FMUs' defaults, as plain nested dicts (what the
+        engines and FMU bindings take): the parameter set's, then the overrides on top."""
+        return {c: dict(v) for c, v in self._values.items()}
 
     def component(self, name: str) -> dict[str, float]:
-        """The overrides of one component (empty when none)."""
-        return dict(self.parameters.get(name, {}))
+        """The values of one component that differ from its defaults (empty when none)."""
+        return self.overrides().get(name, {})
 
     def plant(self) -> dict[str, dict[str, float]]:
-        """The overrides of the plant subsystems (muscle, pam_valve, ankle) only."""
-        return {c: dict(v) for c, v in self.parameters.items()
-                if c in ("muscle", "pam_valve", "ankle")}
+        """The values of the plant subsystems (muscle, pam_valve, ankle) that differ from their
+        defaults."""
+        return {c: v for c, v in self.overrides().items() if c in ("muscle", "pam_valve", "ankle")}
 
     @property
     def gait(self) -> Any:
-        """The gait parameters (defaults with the overrides): ``cycle_period``, ``t_swing``..."""
-        return make_params(GAIT, self.parameters.get("gait"))
+        """The gait parameters (defaults, set and overrides): ``cycle_period``, ``t_swing``..."""
+        return make_params(GAIT, self.component("gait"))
 
     @property
     def controller_parameters(self) -> Any:
         """Our controller's parameters with the gait timing bound in; None for a foreign FMU."""
         if self.controller_name is None or self.controller_name not in CONTROLLERS:
             return None
-        own = dict(self.parameters.get("controller", {}))
+        own = self.component("controller")
         gait = self.gait
         own.update({name: getattr(gait, name) for name in BOUND_TO_GAIT})
         return make_params(CONTROLLERS[self.controller_name], own)
@@ -231,10 +243,14 @@ class Scenario:
     def with_parameters(self, **components: Mapping[str, float]) -> "Scenario":
         """A copy with more overrides, e.g. ``with_parameters(controller={"kp": 20})``;
         validated again."""
-        merged = self.overrides()
+        merged = {c: dict(v) for c, v in self.parameters.items()}
         for component, values in components.items():
             merged.setdefault(component, {}).update(values)
         return replace(self, parameters=merged)
+
+    def with_params(self, params: ParamsSpec) -> "Scenario":
+        """A copy starting from another parameter set (the overrides kept on top)."""
+        return replace(self, params=params)
 
     def with_cycles(self, cycles: int) -> "Scenario":
         """A copy walking ``cycles`` gait cycles."""
@@ -242,6 +258,6 @@ class Scenario:
 
     @classmethod
     def from_assignments(cls, controller: str = "hybrid", items: Sequence[str] = (),
-                         cycles: int = 60) -> "Scenario":
+                         cycles: int = 60, params: ParamsSpec = "physiological") -> "Scenario":
         """A scenario from ``NAME=VALUE`` items as ``--set`` takes them."""
-        return cls(controller, parse_assignments(items), cycles)
+        return cls(controller, parse_assignments(items), cycles, params)

@@ -99,10 +99,12 @@ def test_tables_and_summary(serial, tmp_path):
 
 
 
-def test_params_files(tmp_path):
+def test_gains_files(tmp_path):
     """An optimum CSV (as dropfoot optimize writes) sets its controller's parameters; rows such
     as 'fes (Table 3)' are ignored; a file without the controller, or with a value out of range,
     is refused naming the file."""
+    from dropfoot.errors import GainsFileError
+
     good = tmp_path / "optimum_fes.csv"
     pd.DataFrame([{"controller": "fes", "kp": 200.0, "ki": 4.0, "kd": 50.0, "J": 9.0},
                   {"controller": "fes (Table 3)", "kp": 1000.0, "ki": 5.0, "kd": 100.0}]
@@ -111,10 +113,11 @@ def test_params_files(tmp_path):
     assert params["fes"]["kp"] == 200.0 and params["fes"]["kd"] == 50.0
     assert params["pam"]["t_pc"] == 0.03  # Table 3
     bad = tmp_path / "bad.csv"
-    pd.DataFrame([{"controller": "fes", "kp": -1.0}]).to_csv(bad, index=False)
-    with pytest.raises(co.ParamsFileError, match="kp"):
+    pd.DataFrame([{"controller": "fes", "kp": -1.0, "ki": 4.0, "kd": 50.0}]).to_csv(bad,
+                                                                                 index=False)
+    with pytest.raises(GainsFileError, match="bad.csv.*kp"):
         co.controller_parameters(["fes"], [bad])
-    with pytest.raises(co.ParamsFileError, match="no row"):
+    with pytest.raises(GainsFileError, match="no row"):
         co.controller_parameters(["hybrid"], [good])
 
 
@@ -131,7 +134,8 @@ def test_command_line(tmp_path, capsys):
     table = pd.read_csv(out / "cohort.csv")
     assert len(table) == 4 and (out / "cohort_boxplots.png").stat().st_size > 0
     for argv, needle in ((["--n", "0"], "--n"), (["--controllers", "fes,mpc"], "mpc"),
-                         (["--params", str(tmp_path / "missing.csv")], "missing.csv"),
+                         (["--gains", str(tmp_path / "missing.csv")], "missing.csv"),
+                         (["--params", str(tmp_path / "optimum_fes.csv")], "--gains"),
                          (["--scheduler", " "], "scheduler")):
         args = _parser().parse_args(["cohort", "--out", str(out), *argv])
         with pytest.raises(UserError, match=needle):

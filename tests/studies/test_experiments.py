@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 
 import numpy as np
@@ -83,8 +84,13 @@ def test_files_and_columns(sessions, tmp_path):
     chosen = [sessions["fes"], sessions["hybrid"]]
     paths = ex.write_experiment(chosen, tmp_path)
     assert {p.name for p in paths} == {"experiment.csv", "experiment_cycles.csv", "probe.csv",
-                                       "experiment_accuracy.png", "probe.png"}
+                                       "experiment_accuracy.png", "probe.png",
+                                       "experiment.json"}
     assert all(p.stat().st_size > 0 for p in paths)
+    record = json.loads((tmp_path / "experiment.json").read_text())
+    assert set(record["sessions"]) == {"fes", "hybrid"}
+    assert record["sessions"]["fes"]["parameter_set"]["name"] == "physiological"
+    assert record["sessions"]["fes"]["cycles"] == CYCLES and "commit" in record
     table6 = pd.read_csv(tmp_path / "experiment.csv")
     assert list(table6["controller"]) == ["fes", "hybrid"]
     assert {"accuracy_mean", "accuracy_first", "accuracy_last", "fatigue_final",

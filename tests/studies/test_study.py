@@ -138,7 +138,7 @@ def test_tiny_optimisation_with_parameter_files(tmp_path, fmu_dir, capsys):
     _optimum_csv(tmp_path / "optimum_fes.csv", "fes", fes)
     _optimum_csv(tmp_path / "optimum_hybrid.csv", "hybrid", hybrid)
     out = tmp_path / "study"
-    rc = run("--cycles", "2", "--out", str(out), "--params", str(tmp_path / "optimum_fes.csv"),
+    rc = run("--cycles", "2", "--out", str(out), "--gains", str(tmp_path / "optimum_fes.csv"),
              str(tmp_path / "optimum_hybrid.csv"), "--optimize-cycles", "1", "--popsize", "1",
              "--maxiter", "1", "--workers", "1", "--fmu-dir", str(fmu_dir))
     captured = capsys.readouterr()
@@ -171,28 +171,28 @@ def _assert_clean_error(rc: int, err: str, *needles: str) -> None:
 
 
 def test_missing_parameter_file(tmp_path, capsys):
-    rc = run("--out", str(tmp_path / "o"), "--params", str(tmp_path / "nope.csv"))
+    rc = run("--out", str(tmp_path / "o"), "--gains", str(tmp_path / "nope.csv"))
     _assert_clean_error(rc, capsys.readouterr().err, "nope.csv", "does not exist")
 
 
 def test_parameter_file_with_valves_out_of_order(tmp_path, capsys):
     _optimum_csv(tmp_path / "optimum_pam.csv", "pam", {"t_pc": 0.6, "t_pr": 0.2})
-    rc = run("--out", str(tmp_path / "o"), "--params", str(tmp_path / "optimum_pam.csv"))
+    rc = run("--out", str(tmp_path / "o"), "--gains", str(tmp_path / "optimum_pam.csv"))
     _assert_clean_error(rc, capsys.readouterr().err, "t_pc", "t_pr")
 
 
 def test_parameter_file_without_an_optimum_row(tmp_path, capsys):
     pd.DataFrame([{"controller": "fes (Table 3)", "kp": 1.0, "ki": 1.0, "kd": 1.0}]).to_csv(
         tmp_path / "x.csv", index=False)
-    rc = run("--out", str(tmp_path / "o"), "--params", str(tmp_path / "x.csv"))
+    rc = run("--out", str(tmp_path / "o"), "--gains", str(tmp_path / "x.csv"))
     _assert_clean_error(rc, capsys.readouterr().err, "x.csv", "no row")
 
 
 def test_same_controller_in_two_files(tmp_path, capsys):
     for name in ("a.csv", "b.csv"):
         _optimum_csv(tmp_path / name, "pam", {"t_pc": 0.1, "t_pr": 0.5})
-    rc = run("--out", str(tmp_path / "o"), "--params", str(tmp_path / "a.csv"),
-             "--params", str(tmp_path / "b.csv"), "--no-optimize")
+    rc = run("--out", str(tmp_path / "o"), "--gains", str(tmp_path / "a.csv"),
+             "--gains", str(tmp_path / "b.csv"), "--no-optimize")
     _assert_clean_error(rc, capsys.readouterr().err, "pam", "a.csv", "b.csv")
 
 
