@@ -9,8 +9,9 @@ For each macro step (ms) it runs the whole orthosis (gait, hybrid controller at 
 PAM/valves, ankle) through the fmpy master for ``--cycles`` gait cycles and prints wall time,
 real-time factor, the ratio to the monolithic reference's wall time on the same scenario, the
 largest ankle-angle difference from the reference, and the CPU time (steadier than wall time
-on a machine shared with other jobs). It then names the largest macro step within
-0.5 deg of the reference. ``--profile`` adds where the time goes at 1 ms (cProfile, grouped).
+on a machine shared with other jobs). It then names the largest macro step within 0.3 deg of the
+reference (the bound of issue 10). ``--profile`` adds where the time goes at 1 ms (cProfile,
+grouped).
 ``--calls`` picks the master's FMI call path (``cosim.fmi_calls``, default ``direct``).
 
 ``--compare`` then runs each macro step through both call paths, alternating, ``--repeat``
@@ -40,7 +41,7 @@ from dropfoot.sim.closed_loop import reference_closed_loop
 from dropfoot.system.orthosis import controller_multiple, orthosis_system
 
 RECORD = 5e-3
-TOLERANCE_DEG = 0.5
+TOLERANCE_DEG = 0.3
 
 
 @dataclass
