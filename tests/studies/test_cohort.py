@@ -140,3 +140,22 @@ def test_command_line(tmp_path, capsys):
         args = _parser().parse_args(["cohort", "--out", str(out), *argv])
         with pytest.raises(UserError, match=needle):
             args.func(args)
+
+
+@pytest.mark.parametrize("controller", ["hybrid", "fes"])
+def test_a_cohort_patient_scores_alike_on_the_compiled_engine_and_the_reference(controller):
+    """A sampled patient (not the defaults) through evaluate_patient on both engines: the same
+    J (1e-5 relative, as the compiled engine's bound), accuracy and fatigue."""
+    from dropfoot.studies.cohort import CohortTask, evaluate_patient
+    from dropfoot.studies.executor import seeds_for
+    from dropfoot.studies.population import patient_overrides, sample_patient
+    from dropfoot.system.scenario import Scenario
+
+    patient = patient_overrides(sample_patient(int(seeds_for(1, 3)[2])))
+    scenario = Scenario(controller, patient, cycles=2)
+    compiled = evaluate_patient(CohortTask(2, scenario, "compiled"))
+    reference = evaluate_patient(CohortTask(2, scenario, "reference"))
+    assert compiled["J"] == pytest.approx(reference["J"], rel=1e-5)
+    assert compiled["accuracy_mean"] == pytest.approx(reference["accuracy_mean"], abs=1e-3)
+    assert compiled["fatigue_final"] == pytest.approx(reference["fatigue_final"], abs=1e-6)
+    assert compiled["violations"] == reference["violations"]
