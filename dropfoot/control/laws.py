@@ -6,7 +6,8 @@ Interface (every controller FMU, ours or another tool's): inputs ``theta`` [rad]
 bound to the gait environment's values, plus each controller's own.
 
 * ``hybrid``: PID on the tracking error (FES, first 0.5 s of swing) and one PAM inflation per
-  cycle on ``[t_pc, t_pr)`` (eq. 21);
+  cycle on ``[t_pc, t_pr)`` (eq. 21), both in the form ``pid_form`` and from the origin
+  ``valve_origin`` select (:mod:`dropfoot.control.pid`);
 * ``fes``: the PID only, PAM vented;
 * ``pam``: the valve timing only, no FES;
 * ``none``: no assistance, PAM vented: the drop-foot baseline.
@@ -20,7 +21,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from dropfoot.control.pid import PidState, fes_window_flag, inflate_duty, pid_update
+from dropfoot.control.pid import (
+    PidState,
+    continuous_gains,
+    fes_window_flag,
+    pid_update,
+    valve_inflate_duty,
+)
 from dropfoot.model.backend import MATH, Ops
 from dropfoot.model.gait import reference_angle
 from dropfoot.model.parameters import CONTROLLERS, Parameter
@@ -109,7 +116,8 @@ def law_sample(law: ControllerLaw, p: Any, pid: tuple, theta: Any, theta_ref: An
         Which actuators the controller drives (structural: not a symbol).
     p
         The controller's parameters (attributes ``t_swing``, ``fes_window``, ``cycle_period``,
-        ``u_max``, ``kp``, ``ki``, ``kd``, ``t_pc``, ``t_pr`` as the law needs them).
+        ``u_max``, ``pid_form``, ``kp``, ``ki``, ``kd``, ``ki_sample``, ``kd_sample``,
+        ``valve_origin``, ``t_pc``, ``t_pr`` as the law needs them).
     pid
         ``(integral, previous_error, has_previous)``, see :func:`~dropfoot.control.pid.pid_update`.
     theta, theta_ref, cycle_time, period
@@ -126,7 +134,8 @@ def law_sample(law: ControllerLaw, p: Any, pid: tuple, theta: Any, theta_ref: An
     if law.uses_fes:
         active = fes_window_flag(cycle_time, p.t_swing, p.fes_window, p.cycle_period, ops)
         error_deg = (theta_ref - theta) * (180.0 / math.pi)
-        u, integral = pid_update(error_deg, period, p.kp, p.ki, p.kd, pid[0], pid[1], pid[2],
+        ki, kd = continuous_gains(p.pid_form, p.ki, p.kd, p.ki_sample, p.kd_sample, period, ops)
+        u, integral = pid_update(error_deg, period, p.kp, ki, kd, pid[0], pid[1], pid[2],
                                  0.0, p.u_max, ops)
         pulse = ops.if_else(active, u, 0.0)
         next_pid = (ops.if_else(active, integral, 0.0), ops.if_else(active, error_deg, 0.0),
@@ -134,7 +143,8 @@ def law_sample(law: ControllerLaw, p: Any, pid: tuple, theta: Any, theta_ref: An
     inflate: Any
     exhaust: Any
     if law.uses_pam:
-        inflate = inflate_duty(cycle_time, cycle_time + period, p.t_pc, p.t_pr, ops)
+        inflate = valve_inflate_duty(cycle_time, cycle_time + period, p.t_pc, p.t_pr,
+                                     p.valve_origin, p.t_swing, p.cycle_period, ops)
         exhaust = 1.0 - inflate
     else:
         inflate, exhaust = 0.0, 1.0
@@ -153,6 +163,15 @@ def controller_consistency(p: Any) -> list[str]:
         problems.append(f"parameter 't_pc' = {t_pc!r} s is after 't_pr' = {t_pr!r} s: allowed "
                         f"t_pc <= t_pr (the PAM inflates before it exhausts; equal: no "
                         f"inflation)")
+    if t_pc is not None and t_pr is not None and getattr(p, "valve_origin", 0.0) == 1.0:
+        # From toe-off the window wraps the cycle once: it must fit in one cycle.
+        if not t_pr - t_pc <= p.cycle_period:
+            problems.append(f"parameters 't_pr' - 't_pc' = {t_pr - t_pc!r} s with "
+                            f"'valve_origin' = 1: allowed t_pr - t_pc <= cycle_period "
+                            f"({p.cycle_period!r} s; inflation within one cycle)")
+        if not t_pc <= p.cycle_period:
+            problems.append(f"parameter 't_pc' = {t_pc!r} s with 'valve_origin' = 1: allowed "
+                            f"t_pc <= cycle_period ({p.cycle_period!r} s)")
     return problems
 
 

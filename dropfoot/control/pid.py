@@ -4,12 +4,20 @@ They are shared by the controller FMUs and by the monolithic reference running "
 law", so a co-simulation can be checked against the ground truth.
 
 * FES: a PID on the tracking error ``theta_ref - theta`` (gains in µs per degree, as the paper's
-  Table 3), clamped to the stimulator's range 0..300 µs with anti-windup, and applied only in the
-  first ``fes_window`` = 0.5 s of swing. Eq. (21) as printed allows FES from t = 0; §3.2 says
-  "limiting FES to only be applied for the first 0.5 s of swing phase", which we follow.
+  Table 3) in one of two forms (``pid_form``, :func:`continuous_gains`): continuous, or discrete
+  per sample at the stimulation rate. It is clamped to the stimulator's range 0..300 µs with
+  anti-windup, and applied only in the first ``fes_window`` = 0.5 s of swing. Eq. (21) as
+  printed allows FES from t = 0; §3.2 says "limiting FES to only be applied for the first 0.5 s
+  of swing phase", which we follow.
 * PAM: inflated once and exhausted once per cycle. Eq. (21): exhaust on ``[0, t_pc)``, inflate on
   ``[t_pc, t_pr)``, exhaust on ``[t_pr, T)``. A switching time inside a control period becomes a
   fractional duty cycle for that period, so the cost is continuous in ``t_pc`` and ``t_pr``.
+  The times are counted from the cycle start (eq. 21 as printed) or from toe-off
+  (``valve_origin``, :func:`valve_inflate_duty`).
+
+Both options are readings of the paper, argued in ``docs/equations.md`` ("Readings of the
+paper"). They are numbers (0 or 1), not Python branches, so the compiled engine takes them as
+symbolic inputs like every other controller parameter.
 """
 from __future__ import annotations
 
@@ -20,8 +28,8 @@ from typing import Any
 from dropfoot.model.backend import MATH, Ops
 from dropfoot.model.parameters import PULSE_WIDTH_LIMITS_US
 
-__all__ = ["PidGains", "PidState", "pid_step", "pid_update", "fes_active", "fes_window_flag",
-           "valve_duties", "inflate_duty"]
+__all__ = ["PidGains", "PidState", "pid_step", "pid_update", "continuous_gains", "fes_active",
+           "fes_window_flag", "valve_duties", "inflate_duty", "valve_inflate_duty"]
 
 
 @dataclass(frozen=True)
@@ -109,6 +117,35 @@ def pid_update(error: Any, dt: Any, kp: Any, ki: Any, kd: Any, integral: Any,
     return u, next_integral
 
 
+def continuous_gains(pid_form: Any, ki: Any, kd: Any, ki_sample: Any, kd_sample: Any, dt: Any,
+                     ops: Ops = MATH) -> tuple[Any, Any]:
+    """The continuous integral and derivative gains of either PID form, for :func:`pid_update`.
+
+    The discrete per-sample PID ``kp e_k + ki_sample sum_j e_j + kd_sample (e_k - e_{k-1})``
+    is the sampled continuous one (integral ``sum_j e_j dt``, derivative
+    ``(e_k - e_{k-1}) / dt``) with ``ki = ki_sample / dt`` and ``kd = kd_sample dt``, so one
+    PID (with its anti-windup and clamp) serves both and its integral state stays in deg.s.
+
+    Parameters
+    ----------
+    pid_form
+        0: continuous, the law uses ``ki`` [µs/(deg.s)] and ``kd`` [µs.s/deg]; 1: discrete,
+        it uses ``ki_sample`` and ``kd_sample`` [µs/deg, per sample].
+    ki, kd, ki_sample, kd_sample
+        The gains of both forms; those of the other form are ignored.
+    dt
+        Sample period [s] (the stimulation period).
+    ops
+        The backend (:mod:`dropfoot.model.backend`).
+
+    Returns
+    -------
+    (ki, kd)
+        Continuous gains [µs/(deg.s)], [µs.s/deg].
+    """
+    return (ops.if_else(pid_form, ki_sample / dt, ki), ops.if_else(pid_form, kd_sample * dt, kd))
+
+
 def fes_active(cycle_time: float, t_swing: float, fes_window: float = 0.5,
                cycle_period: float = math.inf) -> bool:
     """True while FES may be applied: the first ``fes_window`` seconds of swing (§3.2), and
@@ -142,3 +179,37 @@ def inflate_duty(t_start: Any, t_end: Any, t_pc: Any, t_pr: Any, ops: Ops = MATH
     """The inflate duty of :func:`valve_duties` over any backend (no check of the period)."""
     overlap = ops.fmax(0.0, ops.fmin(t_end, t_pr) - ops.fmax(t_start, t_pc))
     return ops.fmin(1.0, overlap / (t_end - t_start))
+
+
+def valve_inflate_duty(t_start: Any, t_end: Any, t_pc: Any, t_pr: Any, valve_origin: Any,
+                       t_swing: Any, cycle_period: Any, ops: Ops = MATH) -> Any:
+    """The inflate duty over ``[t_start, t_end)`` (cycle time) with the valve times counted
+    from either origin.
+
+    Parameters
+    ----------
+    t_start, t_end
+        The control period, in cycle time [s].
+    t_pc, t_pr
+        Inflation and exhaust times [s] from the origin (``t_pc >= t_pr``: no inflation).
+    valve_origin
+        0: the cycle start, eq. (21) as printed: inflate on ``[t_pc, t_pr)`` of the cycle
+        (nothing past the cycle end). 1: toe-off: inflate on
+        ``[t_swing + t_pc, t_swing + t_pr)``, the gait being periodic: a window that starts
+        at or past the cycle end is moved back by ``cycle_period``, and the part of a window
+        past the cycle end falls at the start of the cycle (an inflation begun in swing
+        lasts into the next stance). Between triggered cycles (``cycle_time`` resting at
+        ``cycle_period``) the valve is then exhausted. Needs ``t_pr - t_pc <= cycle_period``
+        and ``t_pc <= cycle_period`` (:func:`~dropfoot.control.laws.controller_consistency`).
+    t_swing, cycle_period
+        Toe-off (swing onset) from the cycle start, and the cycle period [s].
+    ops
+        The backend (:mod:`dropfoot.model.backend`).
+    """
+    shift = valve_origin * t_swing  # exactly 0 from the cycle start: eq. (21) unchanged
+    back = ops.if_else(t_pc + shift >= cycle_period, valve_origin * cycle_period, 0.0)
+    start, end = t_pc + shift - back, t_pr + shift - back
+    in_cycle = inflate_duty(t_start, t_end, start,
+                            ops.if_else(valve_origin, ops.fmin(end, cycle_period), end), ops)
+    wrapped = inflate_duty(t_start, t_end, start - cycle_period, end - cycle_period, ops)
+    return ops.fmin(1.0, in_cycle + ops.if_else(valve_origin, wrapped, 0.0))

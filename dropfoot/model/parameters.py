@@ -67,6 +67,9 @@ class Parameter:
     search: tuple[float, float | str] | None = None
     """Range the optimiser searches when this parameter is tuned (eq. 20); ``None`` when it is
     not tuned. An upper end of :data:`CYCLE` is the gait's cycle period."""
+    choices: tuple[float, ...] | None = None
+    """The only values allowed, for an option that selects a reading (``pid_form``); ``None``
+    for a parameter that takes any value of its range."""
 
     @property
     def tunable(self) -> bool:
@@ -81,7 +84,9 @@ class Parameter:
         return float(lower), float(cycle_period if upper == CYCLE else upper)
 
     def allowed(self) -> str:
-        """Human-readable allowed range, e.g. ``0 < r0 <= 0.05 m``."""
+        """Human-readable allowed range, e.g. ``0 < r0 <= 0.05 m`` (``pid_form in {0, 1}``)."""
+        if self.choices is not None:
+            return f"{self.name} in {{{', '.join(format(c, 'g') for c in self.choices)}}}"
         text = self.name
         if self.lower > -math.inf:
             text = f"{self.lower:g} {'<' if self.lower_open else '<='} {text}"
@@ -97,7 +102,7 @@ class Parameter:
         if not bad:
             bad = (value <= self.lower if self.lower_open else value < self.lower) or (
                 value >= self.upper if self.upper_open else value > self.upper
-            )
+            ) or (self.choices is not None and value not in self.choices)
         if bad:
             return (f"parameter '{self.name}' = {value!r} is out of range: "
                     f"allowed {self.allowed()}")
@@ -331,34 +336,58 @@ CONTROLLER_COMMON: tuple[Parameter, ...] = (
     _p("u_max", PULSE_WIDTH_LIMITS_US[1], "us", "Largest pulse width the stimulator delivers",
        "paper §2 and eq. (18): 0-300 us", **POSITIVE),
 )
-PID_GAINS_HYBRID: tuple[Parameter, ...] = (
-    _p("kp", 10.0, "us/deg", "Proportional gain on the tracking error", "paper Table 3, hybrid",
-       lower=0.0, search=GAIN_SEARCH["kp"]),
-    _p("ki", 5.0, "us/(deg.s)", "Integral gain", "paper Table 3, hybrid", lower=0.0,
-       search=GAIN_SEARCH["ki"]),
-    _p("kd", 500.0, "us.s/deg", "Derivative gain", "paper Table 3, hybrid",
-       lower=0.0, search=GAIN_SEARCH["kd"]),
-)
-PID_GAINS_FES: tuple[Parameter, ...] = (
-    _p("kp", 1000.0, "us/deg", "Proportional gain on the tracking error", "paper Table 3, FES",
-       lower=0.0, search=GAIN_SEARCH["kp"]),
-    _p("ki", 5.0, "us/(deg.s)", "Integral gain", "paper Table 3, FES", lower=0.0,
-       search=GAIN_SEARCH["ki"]),
-    _p("kd", 100.0, "us.s/deg", "Derivative gain", "paper Table 3, FES",
-       lower=0.0, search=GAIN_SEARCH["kd"]),
-)
-VALVE_TIMES_HYBRID: tuple[Parameter, ...] = (
-    _p("t_pc", 0.06, "s", "PAM inflation (contraction) time from the start of the cycle",
-       "paper Table 3, hybrid", lower=0.0, search=(0.0, CYCLE)),
-    _p("t_pr", 0.69, "s", "PAM exhaust (relaxation) time from the start of the cycle",
-       "paper Table 3, hybrid", lower=0.0, search=(0.0, CYCLE)),
-)
-VALVE_TIMES_PAM: tuple[Parameter, ...] = (
-    _p("t_pc", 0.03, "s", "PAM inflation (contraction) time from the start of the cycle",
-       "paper Table 3, PAM", lower=0.0, search=(0.0, CYCLE)),
-    _p("t_pr", 0.74, "s", "PAM exhaust (relaxation) time from the start of the cycle",
-       "paper Table 3, PAM", lower=0.0, search=(0.0, CYCLE)),
-)
+READINGS = "docs/equations.md, 'Readings of the paper'"
+"""Where each option that selects a reading of the paper argues its alternatives and default."""
+OPTION = dict(lower=0.0, upper=1.0, choices=(0.0, 1.0))
+
+
+def _pid_gains(controller: str, kp: float, ki: float, kd: float) -> tuple[Parameter, ...]:
+    """The PID gains of Table 3 for ``controller``, under both readings of their form.
+
+    Each form has its own names, so that every gain has one unit (an FMI variable has one
+    unit): ``ki``, ``kd`` are the continuous gains, ``ki_sample``, ``kd_sample`` the
+    per-sample ones; ``pid_form`` selects which pair the law uses, and ``kp`` [us/deg] is
+    the same in both. Both pairs default to the paper's numbers, so that switching
+    ``pid_form`` alone switches the reading of Table 3.
+    """
+    table = f"paper Table 3, {controller}"
+    return (
+        _p("pid_form", 0.0, "1",
+           "PID form: 0 continuous (ki, kd: per second, seconds); 1 discrete per sample "
+           "(ki_sample, kd_sample)", f"interpretation of §3.2 and Tables 3-4 ({READINGS})",
+           **OPTION),
+        _p("kp", kp, "us/deg", "Proportional gain on the tracking error", table, lower=0.0,
+           search=GAIN_SEARCH["kp"]),
+        _p("ki", ki, "us/(deg.s)", "Integral gain on the time integral of the error "
+           "(pid_form 0)", table, lower=0.0, search=GAIN_SEARCH["ki"]),
+        _p("kd", kd, "us.s/deg", "Derivative gain on the error's rate (pid_form 0)", table,
+           lower=0.0, search=GAIN_SEARCH["kd"]),
+        _p("ki_sample", ki, "us/deg", "Integral gain on the sum of the sampled errors "
+           "(pid_form 1)", f"{table}, read per sample", lower=0.0),
+        _p("kd_sample", kd, "us/deg", "Derivative gain on the error's change over one sample "
+           "(pid_form 1)", f"{table}, read per sample", lower=0.0),
+    )
+
+
+def _valve_times(controller: str, t_pc: float, t_pr: float) -> tuple[Parameter, ...]:
+    """The valve times of Table 3 for ``controller`` and the origin they are counted from."""
+    table = f"paper Table 3, {controller}"
+    return (
+        _p("valve_origin", 0.0, "1",
+           "Origin of t_pc, t_pr: 0 the cycle start (eq. 21 as printed); 1 toe-off (t_swing), "
+           "wrapping past the cycle end", f"interpretation of eq. (21) and Table 5 ({READINGS})",
+           **OPTION),
+        _p("t_pc", t_pc, "s", "PAM inflation (contraction) time from the valve-time origin",
+           table, lower=0.0, search=(0.0, CYCLE)),
+        _p("t_pr", t_pr, "s", "PAM exhaust (relaxation) time from the valve-time origin",
+           table, lower=0.0, search=(0.0, CYCLE)),
+    )
+
+
+PID_GAINS_HYBRID: tuple[Parameter, ...] = _pid_gains("hybrid", 10.0, 5.0, 500.0)
+PID_GAINS_FES: tuple[Parameter, ...] = _pid_gains("FES", 1000.0, 5.0, 100.0)
+VALVE_TIMES_HYBRID: tuple[Parameter, ...] = _valve_times("hybrid", 0.06, 0.69)
+VALVE_TIMES_PAM: tuple[Parameter, ...] = _valve_times("PAM", 0.03, 0.74)
 CONTROLLERS: dict[str, tuple[Parameter, ...]] = {
     "hybrid": CONTROLLER_COMMON + PID_GAINS_HYBRID + VALVE_TIMES_HYBRID,
     "fes": CONTROLLER_COMMON + PID_GAINS_FES,

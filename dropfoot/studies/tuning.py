@@ -277,6 +277,10 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
     params = load_parameter_set(params)  # once, not per candidate
     period = _cycle_period(params)
     fixed = dict(fixed or {})
+    if {**params.values("controller"), **fixed}.get("pid_form", 0.0) != 0.0:
+        # TUNED holds the continuous gains: with the per-sample form they would be ignored.
+        raise ValueError("the tuner searches the continuous PID gains (kp, ki, kd): "
+                         "pid_form = 1 (ki_sample, kd_sample) cannot be tuned yet")
     names = [n for n in TUNED[controller] if n not in fixed]
     bounds = [b for n, b in zip(TUNED[controller], _bounds(controller, period)) if n in names]
     if "t_pc" in fixed and "t_pr" in names:  # the inflation length can only reach the cycle end

@@ -84,6 +84,34 @@ def test_controller_refuses_exhaust_before_inflation(fmu_dir):
     assert any("'t_pc'" in m and "'t_pr'" in m for _, m in fmu.messages)
 
 
+READINGS = {"pid_form": 1.0, "valve_origin": 1.0, "ki_sample": 0.2, "kd_sample": 40.0}
+"""The other reading of each option, with per-sample gains that differ from the continuous."""
+
+
+def test_controller_runs_the_other_readings_as_the_law(fmu_dir):
+    """Per-sample PID and toe-off valve times set as FMU parameters: the FMU's commands are
+    the shared law's, sample by sample."""
+    fmu = Driven(fmu_dir / "controller_hybrid.fmu", params=READINGS).initialize()
+    rows = _trajectory(88)
+    expected = _law_chain("hybrid", rows, make_params(CONTROLLER_LAWS["hybrid"].parameters,
+                                                      READINGS))
+    for row, want in zip(rows, expected):
+        fmu.set(dict(zip(INPUTS, row)))
+        assert fmu.get(OUTPUTS) == pytest.approx(want, abs=1e-12)
+        fmu.step(H)
+    assert max(w[0] for w in expected) > 0.0 and max(w[1] for w in expected) > 0.0
+    fmu.close()
+
+
+@pytest.mark.parametrize("name", ["pid_form", "valve_origin"])
+def test_controller_refuses_an_option_between_readings(fmu_dir, name):
+    """An option other than exactly 0 or 1 is refused at initialisation, naming it."""
+    fmu = Driven(fmu_dir / "controller_hybrid.fmu", params={name: 0.5})
+    with pytest.raises(FMICallException):
+        fmu.initialize()
+    assert any(f"'{name}'" in m and "in {0, 1}" in m for _, m in fmu.messages)
+
+
 # -- sampled, zero-order-hold semantics under any master and any step dividing the sample period --
 MS = 1e-3
 PER_SAMPLE = 25  # 1 ms communication steps per 25 ms sample

@@ -74,6 +74,37 @@ def test_matches_reference(controller):
         assert got["control.valve_inflate"].max() > 0.0
 
 
+def test_readings_match_reference():
+    """The per-sample PID and the toe-off valve origin (an inflation wrapping into the next
+    stance) compile into the loop as the reference runs them."""
+    got, _ = _compare(Scenario("hybrid", {"controller": {"pid_form": 1.0, "valve_origin": 1.0}},
+                               cycles=2))
+    assert got["control.pulse_width"].max() > 0.0
+    stance = got["gait.in_swing"] == 0.0
+    assert got["control.valve_inflate"][stance].max() == 1.0  # the wrapped part of the window
+
+
+def _pressure_kpa(result, time: float) -> float:
+    return float(np.interp(time, result.time, result["pam_valve.pressure"])) / 1e3
+
+
+@pytest.mark.parametrize("origin", [0.0, 1.0])
+def test_valve_origins_give_the_documented_pressures(origin):
+    """Table 5's t_pc = 0, t_pr = 0.4 over the second of two cycles: > 500 kPa 0.1 s after
+    the inflation starts from either origin; from the cycle start the PAM is full at
+    mid-stance, from toe-off it is exhausted there (~0)."""
+    period, t_swing = 1.1, 0.66
+    result = run_compiled(Scenario("pam", {"controller": {"t_pc": 0.0, "t_pr": 0.4,
+                                                          "valve_origin": origin}}, cycles=2))
+    inflation = period + origin * t_swing
+    assert _pressure_kpa(result, inflation + 0.1) > 500.0
+    mid_stance = _pressure_kpa(result, period + t_swing / 2)
+    if origin:
+        assert mid_stance < 1.0
+    else:
+        assert mid_stance > 500.0
+
+
 def test_changed_patient_without_rebuild(monkeypatch):
     """Plant parameters are inputs of the compiled function: a different patient reuses the
     library on disk (compiling again would fail here) and still matches the reference."""
@@ -147,7 +178,8 @@ def test_cache_key_follows_the_generated_code(monkeypatch):
 def test_generated_law_is_the_float_law(controller):
     """The law compiled into the loop gives controller_sample's commands and PID state, to
     round-off, for random states, errors, gains and sample times (inside and outside the FES
-    window, saturating or not)."""
+    window, saturating or not), in both PID forms and from both valve-time origins (windows
+    that wrap past the cycle end included)."""
     from types import SimpleNamespace
 
     from dropfoot.control.laws import CONTROLLER_LAWS, controller_sample
@@ -162,7 +194,9 @@ def test_generated_law_is_the_float_law(controller):
                   "fes_window": rng.choice([0.3, 0.5]), "u_max": 300.0,
                   "kp": rng.uniform(0, 2000), "ki": rng.uniform(0, 50),
                   "kd": rng.uniform(0, 1000), "t_pc": rng.uniform(0, 0.5),
-                  "t_pr": rng.uniform(0.5, 1.1)}
+                  "t_pr": rng.uniform(0.5, 1.1), "pid_form": float(rng.integers(2)),
+                  "ki_sample": rng.uniform(0, 2), "kd_sample": rng.uniform(0, 1000),
+                  "valve_origin": float(rng.integers(2))}
         p = SimpleNamespace(**{k: values[k] for k in names})
         cycle_time = float(rng.choice([rng.uniform(0, 1.1), 0.66, 0.65, 1.075]))
         theta = float(rng.uniform(-0.4, 0.2))
@@ -187,7 +221,8 @@ def test_padding_sample_keeps_the_pid_state():
     """An inactive (padding) sample leaves the PID state as it was."""
     law = generated._law_function("fes")
     values = {"cycle_period": 1.1, "t_swing": 0.66, "sample_period": 0.025, "fes_window": 0.5,
-              "u_max": 300.0, "kp": 1000.0, "ki": 5.0, "kd": 100.0}
+              "u_max": 300.0, "pid_form": 0.0, "kp": 1000.0, "ki": 5.0, "kd": 100.0,
+              "ki_sample": 5.0, "kd_sample": 100.0}
     q = [values[name] for name in generated.controller_parameter_names("fes")]
     _, kept = law(-0.1, [2.0, 3.0, 1.0], [0.0, 0.7, 0.0], q)
     np.testing.assert_array_equal(np.asarray(kept).ravel(), [2.0, 3.0, 1.0])

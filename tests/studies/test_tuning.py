@@ -110,3 +110,10 @@ def test_searches_run_on_the_compiled_engine_and_agree_with_the_reference():
     assert fast.engine == "compiled"
     truth = Task(fast.scenario, engine="reference")
     assert evaluate_task(fast)["J"] == pytest.approx(evaluate_task(truth)["J"], rel=1e-5)
+
+
+def test_optimize_refuses_the_per_sample_pid_form():
+    """The tuner searches kp, ki, kd: with pid_form = 1 those would be ignored, so it says so
+    instead of returning an optimum of gains the law does not use."""
+    with pytest.raises(ValueError, match="pid_form = 1"):
+        optimize("fes", fixed={"pid_form": 1.0})
