@@ -183,11 +183,12 @@ def optimize(controller: str = "hybrid", *, cycles: int = 3, popsize: int = 6,
              fixed: Mapping[str, float] | None = None, executor: Any = None,
              progress: Callable[[int, int], None] | None = None,
              engine: Literal["compiled", "reference"] = "compiled",
-             params: ParamsSpec = "physiological") -> Any:
-    """Minimise the mean per-cycle J of eq. (20) over a controller's tunable parameters.
+             params: ParamsSpec = "physiological", J_horizon: str = "mean") -> Any:
+    """Minimise J of eq. (20) over a controller's tunable parameters.
 
     Differential evolution (seeded) then a Nelder-Mead polish, on ``engine`` (the compiled
-    closed loop by default), on the parameter set ``params``;
+    closed loop by default), on the parameter set ``params``, of J read with ``J_horizon``
+    (``"mean"`` per cycle, ``"first"`` cycle or ``"sum"``, docs/equations.md §8);
     see :func:`dropfoot.studies.tuning.optimize` for every setting.
 
     Returns
@@ -200,7 +201,7 @@ def optimize(controller: str = "hybrid", *, cycles: int = 3, popsize: int = 6,
 
     return run_optimize(controller, cycles, executor=executor, starts=starts, popsize=popsize,
                         maxiter=maxiter, seed=seed, fixed=fixed, progress=progress,
-                        engine=engine, params=params)
+                        engine=engine, params=params, J_horizon=J_horizon)
 
 
 def build_fmus(out_dir: Path | str = DEFAULT_FMU_DIR) -> list[Path]:

@@ -120,8 +120,11 @@ def _print_summary(summary: dict, out: Path) -> None:
     print(f"controller {summary['controller']}: {summary['cycles']} gait cycles, "
           f"{summary['simulated_time_s']:.2f} s simulated, parameter set "
           f"{_set_label(summary['settings'].get('parameter_set'))}")
-    print(f"J = {summary['J']:.4g} (mean per cycle; tracking {summary['J_tracking']:.4g} "
-          f"+ fatigue {summary['J_fatigue']:.4g} + pressure {summary['J_pressure']:.4g})")
+    by = summary["J_by_horizon"]
+    print(f"J = {summary['J']:.4g} (J_horizon {summary['J_horizon']}; tracking "
+          f"{summary['J_tracking']:.4g} + fatigue {summary['J_fatigue']:.4g} + pressure "
+          f"{summary['J_pressure']:.4g}); mean per cycle {by['mean']:.4g}, first cycle "
+          f"{by['first']:.4g}, sum {by['sum']:.4g} (docs/equations.md §8)")
     print(f"tracking accuracy (eq. 23): mean {summary['accuracy_mean']:.1f} %, first cycle "
           f"{summary['accuracy_first']:.1f} %, last cycle {summary['accuracy_last']:.1f} %")
     print(f"final fatigue (1 - fitness): {summary['fatigue_final']:.4f}")
@@ -195,7 +198,7 @@ outputs (in --out DIR):
   timeseries.csv   every recorded signal, plain headers (SI units in
                    timeseries.units.json)
   cycles.csv       one row per gait cycle: accuracy (eq. 23), fatigue, cost terms
-  summary.json     J (mean per cycle, eq. 20) and its terms, accuracies, fatigue,
+  summary.json     J (mean per cycle, eq. 20; J_by_horizon) and its terms, accuracies, fatigue,
                    constraint violations (eq. 18), timings and the settings used
   fig7_tracking.png, fig8_accuracy.png, fig9_fatigue.png, actuation.png
   SystemStructure.ssd  the wiring of the run (SSP 1.0), for other FMI/SSP tools
@@ -328,6 +331,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     from dropfoot.io.progress import Progress
     from dropfoot.model.parameters import CONTROLLERS
     from dropfoot.sim.evaluation import evaluate
+    from dropfoot.sim.metrics import J_HORIZONS
     from dropfoot.studies.executor import EvaluationError
     from dropfoot.studies.tuning import TUNED, optimize
     from dropfoot.system.parameter_files import write_parameter_set
@@ -343,7 +347,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         searching = progress.stage(f"optimizing {args.controller}", unit="eval")
         try:
             result = optimize(args.controller, args.cycles, executor=executor, starts=[table3],
-                              engine=args.engine, params=params,
+                              engine=args.engine, params=params, J_horizon=args.J_horizon,
                               popsize=args.popsize, maxiter=args.maxiter, seed=args.seed,
                               progress=searching.add_batch)
         except EvaluationError as exc:
@@ -352,15 +356,17 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
             progress.stage("confirming the optimum by FMU co-simulation")
             optimum = Scenario(args.controller, {"controller": result.parameters}, args.cycles,
                                params)
-            confirmed = evaluate(optimum, engine="cosim", fmu_dir=args.fmu_dir)
+            confirmed = evaluate(optimum, engine="cosim", fmu_dir=args.fmu_dir,
+                                 J_horizon=args.J_horizon)
             result.J_cosim, result.accuracy_cosim = confirmed.J, confirmed.accuracy_mean
         progress.stage("scoring the paper's Table 3 values")
         paper = evaluate(Scenario(args.controller, {"controller": table3}, args.cycles,
-                                  params), engine=args.engine)
+                                  params), engine=args.engine, J_horizon=args.J_horizon)
         progress.stage("writing results")
         rows = pd.DataFrame([result.row(),
                              {"controller": f"{args.controller} (Table 3)", **table3,
-                              "J": paper.J, "accuracy_mean": paper.accuracy_mean}])
+                              "J": paper.J, "J_horizon": args.J_horizon,
+                              "accuracy_mean": paper.accuracy_mean}])
         name = f"optimum_{args.controller}.csv"
         with staged_output(out) as staging:
             rows.to_csv(staging / name, index=False)
@@ -368,8 +374,9 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         progress.done()
     with pd.option_context("display.float_format", "{:.4g}".format):
         print(rows.to_string(index=False))
-    print(f"J: mean per cycle of eq. (20) over {args.cycles} cycles; J on the monolithic "
-          f"reference{', J_cosim confirmed by FMU co-simulation' if not args.no_confirm else ''}"
+    print(f"J: {J_HORIZONS[args.J_horizon]} of eq. (20) over {args.cycles} cycles, on the "
+          f"{args.engine} engine"
+          f"{', J_cosim confirmed by FMU co-simulation' if not args.no_confirm else ''}"
           f"; {result.evaluations} evaluations. Saved {out / name} and "
           f"{out / f'optimum_{args.controller}.ssv'} (the tuned controller on its parameter "
           f"set: --params or --gains of other commands)")
@@ -435,8 +442,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_executor_options(p)
     set_command(p, _cmd_sweep)
 
+    from dropfoot.sim.metrics import DEFAULT_J_HORIZON, J_HORIZONS
+
     p = sub.add_parser("optimize", help="minimise J of eq. (20) over a controller's parameters",
-                       description="Minimise the mean per-cycle J of eq. (20) (hybrid: kp, ki, "
+                       description="Minimise J of eq. (20) (--J-horizon: mean per cycle by "
+                                   "default; hybrid: kp, ki, "
                                    "kd, t_pc, t_pr; fes: kp, ki, kd; pam: t_pc, t_pr) with "
                                    "t_pc <= t_pr, by differential evolution and a local polish "
                                    "on the compiled closed loop (--engine), then confirm the "
@@ -451,6 +461,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_fmu_dir_option(p, help="FMUs for the confirming co-simulation, built there if needed")
     p.add_argument("--no-confirm", action="store_true",
                    help="skip the confirming FMU co-simulation")
+    p.add_argument("--J-horizon", dest="J_horizon", choices=list(J_HORIZONS),
+                   default=DEFAULT_J_HORIZON,
+                   help="the reading of J minimised: mean per cycle (default), the first cycle "
+                        "from a rested muscle, or the sum over the cycles (docs/equations.md §8)")
     add_params_option(p, help="the parameter set to tune on: physiological (default), "
                               "paper-fit or an .ssv file; optimum_<controller>.ssv carries it "
                               "with the tuned controller")

@@ -164,6 +164,14 @@ MUSCLE: tuple[Parameter, ...] = (
        lower=1e-6, upper=0.1),
 )
 
+READINGS = "docs/equations.md, 'Readings of the paper'"
+"""Where each option that selects a reading of the paper argues its alternatives and default."""
+OPTION = dict(lower=0.0, upper=1.0, choices=(0.0, 1.0))
+
+EXHAUST_MATCH_PA = 300e3
+"""Gauge pressure at which the linear exhaust law's default coefficients give the same flow as
+the square-root law's (half the supply): the two readings of eq. (8) then differ in shape only."""
+
 # --------------------------------------------------------------------------------------------
 # PAM (eqs. 2-6, 10) with its two solenoid valves (eqs. 7-8).
 # --------------------------------------------------------------------------------------------
@@ -203,10 +211,22 @@ PAM_VALVE: tuple[Parameter, ...] = (
        "assumed: fills the 9 mm x 30 cm PAM to 600 kPa in ~0.1 s (PARAMETERS.md)", lower=0.0),
     _p("m2", 1.0e-6, "kg/(s.Pa0.5)", "Inflate-valve flow coefficient, quadratic in duty (eq. 8)",
        "assumed: as m1", lower=0.0),
-    _p("m3", 2.0e-6, "kg/(s.Pa0.5)", "Exhaust-valve flow coefficient, linear in duty (eq. 8)",
-       "assumed: exhaust about as fast as fill", lower=0.0),
-    _p("m4", 1.0e-6, "kg/(s.Pa0.5)", "Exhaust-valve flow coefficient, quadratic in duty (eq. 8)",
-       "assumed: as m3", lower=0.0),
+    _p("m3", 2.0e-6, "kg/(s.Pa0.5)", "Exhaust-valve flow coefficient, linear in duty, of the "
+       "square-root exhaust law (exhaust_law 1)", "assumed: exhaust about as fast as fill",
+       lower=0.0),
+    _p("m4", 1.0e-6, "kg/(s.Pa0.5)", "Exhaust-valve flow coefficient, quadratic in duty, of "
+       "the square-root exhaust law (exhaust_law 1)", "assumed: as m3", lower=0.0),
+    _p("exhaust_law", 1.0, "1",
+       "Exhaust flow of eq. (8): 0 linear in p - p_a (as printed, sign corrected; m3_linear, "
+       "m4_linear); 1 signed square root of p - p_a, like the inflow (m3, m4)",
+       f"interpretation of eq. (8) ({READINGS})", **OPTION),
+    _p("m3_linear", 2.0e-6 / math.sqrt(EXHAUST_MATCH_PA), "kg/(s.Pa)",
+       "Exhaust-valve flow coefficient, linear in duty, of the linear exhaust law "
+       "(exhaust_law 0)", "derived: the flow of m3 under the square-root law at 300 kPa gauge "
+       "(half the supply), m3 / sqrt(300 kPa)", lower=0.0),
+    _p("m4_linear", 1.0e-6 / math.sqrt(EXHAUST_MATCH_PA), "kg/(s.Pa)",
+       "Exhaust-valve flow coefficient, quadratic in duty, of the linear exhaust law "
+       "(exhaust_law 0)", "derived: as m3_linear, m4 / sqrt(300 kPa)", lower=0.0),
     _p("f_s", 0.105, "1", "Static friction coefficient of the braid (eq. 6)",
        "public actuator model [checked], swapped so that f_s >= f_k (PARAMETERS.md)",
        lower=0.0),
@@ -336,9 +356,6 @@ CONTROLLER_COMMON: tuple[Parameter, ...] = (
     _p("u_max", PULSE_WIDTH_LIMITS_US[1], "us", "Largest pulse width the stimulator delivers",
        "paper §2 and eq. (18): 0-300 us", **POSITIVE),
 )
-READINGS = "docs/equations.md, 'Readings of the paper'"
-"""Where each option that selects a reading of the paper argues its alternatives and default."""
-OPTION = dict(lower=0.0, upper=1.0, choices=(0.0, 1.0))
 
 
 def _pid_gains(controller: str, kp: float, ki: float, kd: float) -> tuple[Parameter, ...]:

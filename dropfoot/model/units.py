@@ -48,6 +48,7 @@ UNITS: dict[str, UnitDef] = {
     "K": UnitDef({"K": 1}, display={"degC": (1.0, -273.15)}),
     "J/(kg.K)": UnitDef({"m": 2, "s": -2, "K": -1}),
     "kg/(s.Pa0.5)": UnitDef(None),
+    "kg/(s.Pa)": UnitDef({"m": 1, "s": 1}),  # kg / (s * kg m^-1 s^-2): the linear exhaust law
     "N.m/rad": UnitDef({"kg": 1, "m": 2, "s": -2, "rad": -1},
                        display={"N.m/deg": (_RAD_PER_DEG, 0.0)}),
     # PID gains in the paper's units: pulse width in us per degree of tracking error.

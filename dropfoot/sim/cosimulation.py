@@ -44,7 +44,14 @@ from dropfoot.fmi.library import (
 from dropfoot.io.outputs import TIMESERIES_CSV
 from dropfoot.model.parameters import GAIT, make_params
 from dropfoot.model.timegrid import steps_in
-from dropfoot.sim.metrics import W1, W2, CycleScorer, cycle_metrics
+from dropfoot.sim.metrics import (
+    DEFAULT_J_HORIZON,
+    W1,
+    W2,
+    CycleScorer,
+    check_horizon,
+    cycle_metrics,
+)
 from dropfoot.sim.summary import summary
 from dropfoot.system.orthosis import orthosis_system
 from dropfoot.system.parameter_files import system_annotation
@@ -80,6 +87,9 @@ class SimulationSettings:
         (:meth:`dropfoot.model.parameter_sets.ParameterSet.provenance`), or None.
     w1, w2
         Weights of eq. (20) (§4.3 defaults).
+    J_horizon
+        How the per-cycle costs make the run's J in ``summary.json``: ``"mean"`` (default),
+        ``"first"`` or ``"sum"`` (:data:`~dropfoot.sim.metrics.J_HORIZONS`).
     """
 
     controller: str = "hybrid"
@@ -91,11 +101,15 @@ class SimulationSettings:
     w1: float = W1
     w2: float = W2
     parameter_set: dict[str, Any] | None = None
+    J_horizon: str = DEFAULT_J_HORIZON
+
+    def __post_init__(self) -> None:
+        check_horizon(self.J_horizon)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, **numerics: Any) -> "SimulationSettings":
         """The settings that run ``scenario``; ``numerics`` are the engine's own (``base_step``,
-        ``record_interval``, ``algorithm``, ``w1``, ``w2``)."""
+        ``record_interval``, ``algorithm``, ``w1``, ``w2``, ``J_horizon``)."""
         return cls(scenario.controller, scenario.cycles, parameters=scenario.overrides(),
                    parameter_set=scenario.parameter_set.provenance(), **numerics)
 

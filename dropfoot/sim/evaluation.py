@@ -22,7 +22,14 @@ import pandas as pd
 from dropfoot.fmi.library import ensure_fmus
 from dropfoot.sim.closed_loop import reference_closed_loop
 from dropfoot.sim.cosimulation import SimulationSettings, run_simulation
-from dropfoot.sim.metrics import W1, W2, cycle_metrics
+from dropfoot.sim.metrics import (
+    DEFAULT_J_HORIZON,
+    W1,
+    W2,
+    check_horizon,
+    cycle_metrics,
+    horizon_cost,
+)
 from dropfoot.system.scenario import Scenario
 
 __all__ = ["Evaluation", "evaluate", "reference_table"]
@@ -30,17 +37,25 @@ __all__ = ["Evaluation", "evaluate", "reference_table"]
 
 @dataclass(frozen=True)
 class Evaluation:
-    """Per-cycle metrics of one setting and their means (J as in ``summary.json``)."""
+    """Per-cycle metrics of one setting and their aggregates (J as in ``summary.json``)."""
 
     controller: str
     engine: str
     cycles: pd.DataFrame
     parameters: dict = field(default_factory=dict)
+    J_horizon: str = DEFAULT_J_HORIZON
+    """The reading of J's horizon (:data:`~dropfoot.sim.metrics.J_HORIZONS`)."""
+
+    @property
+    def costs(self) -> dict[str, float]:
+        """J of eq. (20) and its terms under :attr:`J_horizon`."""
+        return horizon_cost(self.cycles, self.J_horizon)
 
     @property
     def J(self) -> float:
-        """Mean per-cycle cost of eq. (20)."""
-        return float(self.cycles["J"].mean())
+        """The cost of eq. (20) over the run under :attr:`J_horizon` (default: mean per
+        cycle)."""
+        return self.costs["J"]
 
     @property
     def accuracy_mean(self) -> float:
@@ -64,7 +79,7 @@ scipy reference (ground truth) and the FMU co-simulation (what the device runs).
 def evaluate(scenario: Scenario, *,
              engine: Literal["compiled", "reference", "cosim"] = "reference",
              fmu_dir: Path | str = Path("build/fmus"), w1: float = W1,
-             w2: float = W2) -> Evaluation:
+             w2: float = W2, J_horizon: str = DEFAULT_J_HORIZON) -> Evaluation:
     """Score one of our controllers over the scenario's periodic gait cycles.
 
     Parameters
@@ -77,13 +92,16 @@ def evaluate(scenario: Scenario, *,
         ``fmu_dir`` if needed).
     w1, w2
         Weights of eq. (20).
+    J_horizon
+        How the per-cycle costs make :attr:`Evaluation.J`: ``"mean"``, ``"first"`` or
+        ``"sum"`` (:data:`~dropfoot.sim.metrics.J_HORIZONS`).
 
     Raises
     ------
     ValueError
-        An unknown engine, or a scenario whose controller is not one of ours.
+        An unknown engine or J horizon, or a scenario whose controller is not one of ours.
     """
-
+    check_horizon(J_horizon)
     if scenario.controller_name is None:
         raise ValueError(f"evaluate scores our controllers only, not '{scenario.controller}'")
     if engine == "compiled":
@@ -99,8 +117,10 @@ def evaluate(scenario: Scenario, *,
         table = cycle_metrics(reference_table(result), scenario.gait, w1, w2)
     elif engine == "cosim":
 
-        settings = SimulationSettings.from_scenario(scenario, w1=w1, w2=w2)
+        settings = SimulationSettings.from_scenario(scenario, w1=w1, w2=w2,
+                                                    J_horizon=J_horizon)
         table = run_simulation(settings, ensure_fmus(fmu_dir)).cycles
     else:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
-    return Evaluation(scenario.controller, engine, table, scenario.component("controller"))
+    return Evaluation(scenario.controller, engine, table, scenario.component("controller"),
+                      J_horizon)

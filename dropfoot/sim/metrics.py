@@ -14,9 +14,11 @@ import pandas as pd
 
 from dropfoot.model.parameters import PRESSURE_LIMITS_PA, PULSE_WIDTH_LIMITS_US
 
-__all__ = ["model_accuracy", "tracking_accuracy", "CostTerms", "cycle_cost", "W1", "W2",
+__all__ = ["model_accuracy", "tracking_accuracy", "MIN_SWING_EXCURSION", "CostTerms",
+           "cycle_cost", "W1", "W2",
            "CYCLE_COLUMNS", "cycle_metrics", "cycle_segments", "swing_mask", "cost_swing_mask",
-           "count_violations", "reference_column"]
+           "count_violations", "reference_column", "J_HORIZONS", "DEFAULT_J_HORIZON",
+           "J_TERMS", "horizon_cost", "check_horizon"]
 
 W1 = 5.4e4
 """Fatigue weight of eq. (20) (§4.3)."""
@@ -37,19 +39,30 @@ def model_accuracy(theta: np.ndarray, theta_model: np.ndarray) -> float:
     return 100.0 * (1.0 - _norm(theta - theta_model) / spread)
 
 
+MIN_SWING_EXCURSION = float(np.radians(1.0))
+"""Smallest root-mean-square excursion ``θ_out - θ_base`` over the swing samples for which
+eq. (23) is defined [rad] (1°; docs/equations.md §8, "Accuracy of a foot that does not swing").
+"""
+
+
 def tracking_accuracy(theta_out: np.ndarray, theta_ref: np.ndarray, theta_base: float,
-                      floor: float = 1e-9) -> float:
+                      min_excursion: float = MIN_SWING_EXCURSION) -> float:
     """Eq. (23): ``100 (1 - ||θ_out - θ_ref|| / ||θ_out - θ_base||)`` [%] over the swing phase.
 
-    ``theta_base`` is the angle at swing onset. The denominator is guarded by ``floor`` (same
-    unit as θ): a foot that never leaves its swing-onset angle has a vanishing denominator, and
-    unless it is also on the reference the accuracy is then hugely negative rather than a
-    division by zero.
+    ``theta_base`` is the angle at swing onset. Eq. (23) measures the tracking error against the
+    distance the foot travelled, so it is undefined (NaN) for a foot that has not swung: when the
+    root-mean-square of ``θ_out - θ_base`` is below ``min_excursion`` (same unit as θ; an RMS
+    rather than the norm, so that the bound does not depend on the number of samples). Without
+    that guard a foot resting near θ_base gives accuracies of -10⁵ % that dominate any mean.
+    Consumers average with NaN skipped, so a cycle without a swing leaves the mean unbiased.
     """
     theta_out, theta_ref = np.asarray(theta_out, float), np.asarray(theta_ref, float)
-    error = _norm(theta_out - theta_ref)
-    spread = max(_norm(theta_out - theta_base), floor)
-    return 100.0 * (1.0 - error / spread)
+    if theta_out.size == 0:
+        return float("nan")
+    excursion = theta_out - theta_base
+    if np.sqrt(np.mean(np.square(excursion))) < min_excursion:
+        return float("nan")
+    return 100.0 * (1.0 - _norm(theta_out - theta_ref) / _norm(excursion))
 
 
 @dataclass(frozen=True)
@@ -204,6 +217,60 @@ _METRIC_COLUMNS = ("time", "ankle.theta", "muscle.fitness", "pam_valve.pressure"
 
 CYCLE_COLUMNS = ("cycle", "t_start", "accuracy", "fatigue", "J", "J_tracking", "J_fatigue",
                  "J_pressure", "peak_pulse_width_us", "peak_pressure_kPa", "violations")
+
+J_TERMS = ("J_tracking", "J_fatigue", "J_pressure")
+"""The per-cycle terms of eq. (20) whose sum is the per-cycle ``J``."""
+
+J_HORIZONS: dict[str, str] = {
+    "mean": "mean over the gait cycles of the per-cycle cost",
+    "first": "the per-cycle cost of the first gait cycle (from a rested muscle)",
+    "sum": "sum over the gait cycles of the per-cycle cost",
+}
+"""The readings of J's horizon and normalisation (docs/equations.md §8, ``J_horizon``): how the
+per-cycle costs of eq. (20) of a run make the one J a run reports and the tuner minimises."""
+
+DEFAULT_J_HORIZON = "mean"
+"""The mean per cycle: comparable between runs of different lengths, and the reading every
+documented result (``docs/results.md``, ``STUDY_OPTIMA``) was obtained with."""
+
+
+def check_horizon(horizon: str) -> str:
+    """``horizon`` if it is one of :data:`J_HORIZONS`; ValueError otherwise."""
+    if horizon not in J_HORIZONS:
+        raise ValueError(f"J_horizon must be one of {', '.join(J_HORIZONS)}, got {horizon!r}")
+    return horizon
+
+
+def horizon_cost(cycles: pd.DataFrame, horizon: str = DEFAULT_J_HORIZON) -> dict[str, float]:
+    """J of a run and its terms under one reading of the horizon (:data:`J_HORIZONS`).
+
+    Parameters
+    ----------
+    cycles
+        Per-cycle metrics (:func:`cycle_metrics`), in cycle order.
+    horizon
+        ``"mean"``, ``"first"`` or ``"sum"``.
+
+    Returns
+    -------
+    dict
+        ``J`` and :data:`J_TERMS`, each aggregated the same way, so ``J`` is the sum of its
+        terms. NaN when there is no cycle; a NaN cycle makes the mean and the sum NaN (a cycle
+        without a cost is not a cost of zero).
+    """
+    check_horizon(horizon)
+    terms = {}
+    for name in J_TERMS:
+        values = cycles[name].to_numpy(float)
+        if values.size == 0:
+            terms[name] = float("nan")
+        elif horizon == "first":
+            terms[name] = float(values[0])
+        else:
+            terms[name] = float(values.sum() if horizon == "sum" else values.mean())
+    return {"J": sum(terms.values()), **terms}
+
+
 def cycle_metrics(df: pd.DataFrame, gait_params: Any, w1: float = W1, w2: float = W2
                   ) -> pd.DataFrame:
     """Per-cycle metrics of a closed-loop run.

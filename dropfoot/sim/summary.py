@@ -10,6 +10,11 @@ import pandas as pd
 from dropfoot._version import __version__
 from dropfoot.fmi.build import source_commit
 from dropfoot.fmi.library import fmu_build_commit
+from dropfoot.sim.metrics import DEFAULT_J_HORIZON, J_HORIZONS, horizon_cost
+
+_COST_DEFINITION = ("the per-cycle cost of eq. (20) is the integral over swing of "
+                    "(theta_ref - theta)^2 [deg^2 s] + w1 * integral of (1 - fitness)^2 [s] + "
+                    "w2 * integral of p^2 [kPa^2 s], trapezoidal rule on the recorded samples")
 
 
 def _mean(values: pd.Series) -> float:
@@ -23,23 +28,24 @@ def summary(cycles: pd.DataFrame, settings: Any, *, wall_time_s: float,
             fmu_dir: Path | str | None = None) -> dict[str, Any]:
     """Scalar results of a run and the settings used (what ``summary.json`` holds).
 
-    ``J`` and its terms are the **mean per cycle** of eq. (20) (``J_definition`` says so), and
-    ``J == J_tracking + J_fatigue + J_pressure``. ``real_time_factor`` is simulated time over
-    wall time (above 1: faster than real time).
+    ``J`` and its terms aggregate the per-cycle costs of eq. (20) under the reading
+    ``settings.J_horizon`` (default the **mean per cycle**; ``J_horizon`` and ``J_definition``
+    say which), and ``J == J_tracking + J_fatigue + J_pressure``. ``J_by_horizon`` holds J
+    under every reading of :data:`~dropfoot.sim.metrics.J_HORIZONS`. ``real_time_factor`` is
+    simulated time over wall time (above 1: faster than real time).
     """
-    terms = {k: _mean(cycles[k]) for k in ("J_tracking", "J_fatigue", "J_pressure")}
+    horizon = getattr(settings, "J_horizon", DEFAULT_J_HORIZON)
+    costs = horizon_cost(cycles, horizon)
     notes = []
     if sample_period_source and sample_period_source.startswith("assumed"):
         notes.append(f"controller sample period {sample_period_source}")
     accuracy = cycles["accuracy"]
     fmu_commit = fmu_build_commit(controller_fmu) if controller_fmu else None
     return {
-        "J": terms["J_tracking"] + terms["J_fatigue"] + terms["J_pressure"],
-        **terms,
-        "J_definition": ("mean over the gait cycles of the per-cycle cost of eq. (20): "
-                         "integral over swing of (theta_ref - theta)^2 [deg^2 s] + w1 * "
-                         "integral of (1 - fitness)^2 [s] + w2 * integral of p^2 [kPa^2 s], "
-                         "trapezoidal rule on the recorded samples"),
+        **costs,
+        "J_horizon": horizon,
+        "J_definition": f"{J_HORIZONS[horizon]}; {_COST_DEFINITION}",
+        "J_by_horizon": {name: horizon_cost(cycles, name)["J"] for name in J_HORIZONS},
         "w1": settings.w1,
         "w2": settings.w2,
         "accuracy_mean": _mean(accuracy),
@@ -66,6 +72,7 @@ def summary(cycles: pd.DataFrame, settings: Any, *, wall_time_s: float,
             "base_step": settings.base_step,
             "record_interval": settings.record_interval,
             "algorithm": settings.algorithm,
+            "J_horizon": horizon,
             "parameters": settings.parameters,
             "parameter_set": getattr(settings, "parameter_set", None),
             "fmu_dir": str(fmu_dir) if fmu_dir is not None else None,

@@ -172,9 +172,10 @@ def _session_task(task: tuple[ExperimentSettings, str]) -> ControllerSession:
 def experiment_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
     """Table 6 analogue: one row per controller, the engine of its triggered run, the tracking
     accuracy of eq. (23) over the swing of the triggered cycles (mean, sd, first, last, min,
-    max), the fatigue at the end of the run and its fixed point under the last cycle's
-    stimulation (:func:`dropfoot.model.fatigue.fatigue_fixed_point`), peaks, and the
-    parameters used (``controller.<name>``)."""
+    max, and the number of cycles where it is undefined), the fatigue at the end of the run and
+    its fixed point under the last cycle's stimulation
+    (:func:`dropfoot.model.fatigue.fatigue_fixed_point`), peaks, and the parameters used
+    (``controller.<name>``)."""
 
     rows = []
     for s in sessions:
@@ -191,12 +192,7 @@ def experiment_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
             "controller": s.settings.controller,
             "engine": s.settings.engine,
             "cycles": len(c),
-            "accuracy_mean": float(np.mean(acc)),
-            "accuracy_sd": float(np.std(acc, ddof=1)) if len(acc) > 1 else math.nan,
-            "accuracy_first": float(acc[0]),
-            "accuracy_last": float(acc[-1]),
-            "accuracy_min": float(np.min(acc)),
-            "accuracy_max": float(np.max(acc)),
+            **_accuracy_statistics(acc),
             "J_tracking_mean": float(c["J_tracking"].mean()),
             "fatigue_final": float(c["fatigue"].iloc[-1]),
             "fatigue_fixed_point": fixed,
@@ -236,6 +232,21 @@ def cycles_table(sessions: Sequence[ControllerSession]) -> pd.DataFrame:
     parts = [s.run.cycles.assign(controller=s.settings.controller) for s in sessions]
     table = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     return table[["controller", *[c for c in table.columns if c != "controller"]]]
+
+
+def _accuracy_statistics(acc: np.ndarray) -> dict[str, float]:
+    """Mean, sd, first, last, min, max of per-cycle accuracies; the statistics over cycles skip
+    the cycles where eq. (23) is undefined (NaN: the foot did not swing, metrics.
+    MIN_SWING_EXCURSION), NaN when no cycle has an accuracy."""
+    defined = acc[np.isfinite(acc)]
+
+    def over(f) -> float:
+        return float(f(defined)) if defined.size else math.nan
+    return {"accuracy_mean": over(np.mean),
+            "accuracy_sd": float(np.std(defined, ddof=1)) if defined.size > 1 else math.nan,
+            "accuracy_first": float(acc[0]), "accuracy_last": float(acc[-1]),
+            "accuracy_min": over(np.min), "accuracy_max": over(np.max),
+            "accuracy_undefined_cycles": int(acc.size - defined.size)}
 
 
 def accuracy_figure(sessions: Sequence[ControllerSession], path: Path | str) -> Path:

@@ -29,17 +29,17 @@ and writes into ``DIR``:
 
 Columns of ``study.csv``
 ------------------------
-``controller``, ``parameter_source``, the parameters ``kp``, ``ki``, ``kd``, ``t_pc``, ``t_pr``
-(NaN where the controller has no such parameter), ``J`` (mean per cycle of eq. (20) over the
-co-simulated cycles, as ``summary.json`` of ``dropfoot simulate``; deg, kPa, s), its terms
-``J_tracking``, ``J_fatigue``, ``J_pressure``, ``J_first`` and ``J_last`` (the first and the last
-cycle's J), ``accuracy_mean``, ``accuracy_first``, ``accuracy_last`` (eq. 23, %),
-``accuracy_change`` (the change from the first to the last cycle of a least-squares line through
-the per-cycle accuracies, in percentage points: less noisy than last minus first),
-``fatigue_final``, ``fatigue_plateau``, ``plateau_reached``, ``plateau_cycle``,
-``fatigue_change_window``, ``fatigue_extrapolated`` (below), ``violations`` (samples outside
-eq. 18), ``cycles``, ``J_tuning`` and ``tuning_cycles`` (the optimiser's J on its engine, where
-the parameters were optimised or read from a file that has it), ``evaluations`` and
+``controller``, ``parameter_source``, the parameters ``kp``, ``ki``, ``kd``, ``t_pc``, ``t_pr`` (NaN
+where the controller has no such parameter), ``J`` (mean per cycle of eq. (20) over the co-simulated
+cycles, as ``summary.json`` of ``dropfoot simulate``; deg, kPa, s), its terms ``J_tracking``,
+``J_fatigue``, ``J_pressure``, ``J_first`` and ``J_last`` (the first and the last cycle's J),
+``J_horizon`` (the reading of ``J``: ``mean``, docs/equations.md §8), ``accuracy_mean``,
+``accuracy_first``, ``accuracy_last`` (eq. 23, %), ``accuracy_change`` (the change from the first to
+the last cycle of a least-squares line through the per-cycle accuracies, in percentage points: less
+noisy than last minus first), ``fatigue_final``, ``fatigue_plateau``, ``plateau_reached``,
+``plateau_cycle``, ``fatigue_change_window``, ``fatigue_extrapolated`` (below), ``violations``
+(samples outside eq. 18), ``cycles``, ``J_tuning`` and ``tuning_cycles`` (the optimiser's J on its
+engine, where the parameters were optimised or read from a file that has it), ``evaluations`` and
 ``wall_time_s`` of the co-simulation.
 
 Fatigue plateau
@@ -121,7 +121,7 @@ STUDY_CSV = "study.csv"
 STUDY_JSON = "study.json"
 STUDY_COLUMNS = (
     "controller", "parameter_source", *PARAMETER_COLUMNS,
-    "J", "J_tracking", "J_fatigue", "J_pressure", "J_first", "J_last",
+    "J", "J_tracking", "J_fatigue", "J_pressure", "J_first", "J_last", "J_horizon",
     "accuracy_mean", "accuracy_first", "accuracy_last", "accuracy_change",
     "fatigue_final", "fatigue_plateau", "plateau_reached", "plateau_cycle",
     "fatigue_change_window", "fatigue_extrapolated",
@@ -278,6 +278,7 @@ def _row(setting: ControllerSetting, outcome: Mapping[str, Any],
         "J_pressure": summary["J_pressure"],
         "J_first": float(cycles["J"].iloc[0]),
         "J_last": float(cycles["J"].iloc[-1]),
+        "J_horizon": summary["J_horizon"],
         "accuracy_mean": summary["accuracy_mean"],
         "accuracy_first": float(accuracy.iloc[0]),
         "accuracy_last": float(accuracy.iloc[-1]),

@@ -1,11 +1,11 @@
 """Controller tuning: eq. (20) minimised over the structured controllers of eq. (21).
 
-* :func:`optimize` minimises the mean per-cycle J over a controller's own parameters (hybrid:
-  kp, ki, kd, t_pc, t_pr; fes: kp, ki, kd; pam: t_pc, t_pr) with the constraints of eq. (18)
-  (the controllers clamp 0..300 us and the supply caps the pressure at 600 kPa by
-  construction) and ``t_pc <= t_pr``. The inner loop runs on the compiled closed loop (or the
-  reference, ``engine=``); the answer is confirmed by a full FMU co-simulation and both values
-  of J are reported.
+* :func:`optimize` minimises J (by default the mean per cycle; ``J_horizon``) over a controller's
+  own parameters (hybrid: kp, ki, kd, t_pc, t_pr; fes: kp, ki, kd; pam: t_pc, t_pr) with the
+  constraints of eq. (18) (the controllers clamp 0..300 us and the supply caps the pressure at 600
+  kPa by construction) and ``t_pc <= t_pr``. The inner loop runs on the compiled closed loop (or the
+  reference, ``engine=``); the answer is confirmed by a full FMU co-simulation and both values of J
+  are reported.
 * :func:`sweep` evaluates J on a grid of two parameters (the paper's Tables 4 and 5).
 
 Every evaluation is an independent task mapped through a :mod:`dropfoot.studies.executor` (local
@@ -26,6 +26,7 @@ import pandas as pd
 from dropfoot.model.parameter_sets import ParameterSet, controller_entries
 from dropfoot.model.parameters import CONTROLLERS, GAIT, make_params, tuned
 from dropfoot.sim.evaluation import evaluate
+from dropfoot.sim.metrics import DEFAULT_J_HORIZON, check_horizon
 from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set
 from dropfoot.system.scenario import Scenario
 
@@ -61,30 +62,30 @@ TABLE5 = {"x": ("t_pc", (0.0, 0.2, 0.4, 0.6)), "y": ("t_pr", (0.2, 0.4, 0.6, 0.8
 
 @dataclass(frozen=True)
 class Task:
-    """One evaluation: a scenario and the engine to score it on (picklable, so that any
-    executor can run it)."""
+    """One evaluation: a scenario, the engine to score it on and the reading of J's horizon
+    (:data:`~dropfoot.sim.metrics.J_HORIZONS`); picklable, so that any executor can run it."""
 
     scenario: Scenario
     engine: str = "compiled"
+    J_horizon: str = DEFAULT_J_HORIZON
 
     @classmethod
     def of(cls, controller: str, cycles: int, parameters: Mapping[str, float],
            gait: Mapping[str, float] | None = None, engine: str = "compiled",
-           params: ParamsSpec = "physiological") -> "Task":
+           params: ParamsSpec = "physiological",
+           J_horizon: str = DEFAULT_J_HORIZON) -> "Task":
         """The task of ``controller`` with ``parameters`` (and gait overrides) over
-        ``cycles``, on the parameter set ``params``."""
+        ``cycles``, on the parameter set ``params``, J read with ``J_horizon``."""
         overrides = {"controller": dict(parameters), **({"gait": dict(gait)} if gait else {})}
-        return cls(Scenario(controller, overrides, cycles, params), engine)
+        return cls(Scenario(controller, overrides, cycles, params), engine, J_horizon)
 
 
 def evaluate_task(task: Task) -> dict[str, float]:
-    """Run one task on its engine: mean J, its terms and mean accuracy."""
-    result = evaluate(task.scenario, engine=task.engine)  # type: ignore[arg-type]
-    cycles = result.cycles
-    return {"J": result.J, "J_tracking": float(cycles["J_tracking"].mean()),
-            "J_fatigue": float(cycles["J_fatigue"].mean()),
-            "J_pressure": float(cycles["J_pressure"].mean()),
-            "accuracy_mean": result.accuracy_mean}
+    """Run one task on its engine: J and its terms (under the task's ``J_horizon``) and the
+    mean accuracy."""
+    result = evaluate(task.scenario, engine=task.engine,  # type: ignore[arg-type]
+                      J_horizon=task.J_horizon)
+    return {**result.costs, "accuracy_mean": result.accuracy_mean}
 
 
 def _map(executor, tasks: Sequence[Task], progress, description: str) -> list[dict]:
@@ -96,7 +97,8 @@ def _map(executor, tasks: Sequence[Task], progress, description: str) -> list[di
 def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequence[float]],
           fixed: Mapping[str, float] | None = None, cycles: int = 3, executor=None,
           progress: Callable[[int, int], None] | None = None,
-          engine: str = "compiled", params: ParamsSpec = "physiological") -> pd.DataFrame:
+          engine: str = "compiled", params: ParamsSpec = "physiological",
+          J_horizon: str = DEFAULT_J_HORIZON) -> pd.DataFrame:
     """J on the grid ``x`` x ``y`` (one row per point, ``J`` NaN where ``t_pc > t_pr``).
 
     Parameters
@@ -108,12 +110,15 @@ def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequenc
     fixed
         Other controller parameters held at these values.
     cycles
-        Gait cycles per evaluation (J is the mean per cycle).
+        Gait cycles per evaluation.
     executor
         A :mod:`dropfoot.studies.executor` executor; ``None`` runs in this process.
     params
         The parameter set every point runs on (:class:`~dropfoot.system.scenario.Scenario`).
+    J_horizon
+        How the per-cycle costs make each point's J (default: the mean per cycle).
     """
+    check_horizon(J_horizon)
     params = load_parameter_set(params)  # once, not per point
     names = (x[0], y[0])
     points, tasks = [], []
@@ -123,7 +128,8 @@ def sweep(controller: str, x: tuple[str, Sequence[float]], y: tuple[str, Sequenc
             points.append(point)
             if point.get("t_pc", -math.inf) > point.get("t_pr", math.inf):
                 continue  # N/A in Table 5: exhausting before inflating
-            tasks.append(Task.of(controller, cycles, point, engine=engine, params=params))
+            tasks.append(Task.of(controller, cycles, point, engine=engine, params=params,
+                                 J_horizon=J_horizon))
     results = iter(_map(executor, tasks, progress, f"sweep {controller}"))
     rows = []
     for point in points:
@@ -141,7 +147,7 @@ class OptimizationResult:
     controller: str
     parameters: dict[str, float]
     J: float
-    """Mean per-cycle J on the engine of the search (the inner loop)."""
+    """J (under :attr:`J_horizon`) on the engine of the search (the inner loop)."""
     accuracy_mean: float
     evaluations: int
     J_cosim: float | None = None
@@ -151,6 +157,8 @@ class OptimizationResult:
     """The parameter set the controller was tuned on."""
     search: str = ""
     """How the optimum was found (method, settings, horizon, engine): its provenance."""
+    J_horizon: str = DEFAULT_J_HORIZON
+    """The reading of J's horizon minimised (and of :attr:`J`, :attr:`J_cosim`)."""
 
     def tuned_set(self) -> ParameterSet:
         """The tuning parameter set with the tuned controller in it (what ``dropfoot optimize``
@@ -175,6 +183,7 @@ class OptimizationResult:
     def row(self) -> dict[str, float | str | None]:
         """One row of a Table-3-like table."""
         return {"controller": self.controller, **self.parameters, "J": self.J,
+                "J_horizon": self.J_horizon,
                 "J_cosim": self.J_cosim, "accuracy_mean": self.accuracy_mean,
                 "accuracy_cosim": self.accuracy_cosim, "evaluations": self.evaluations}
 
@@ -241,8 +250,10 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
              fixed: Mapping[str, float] | None = None,
              progress: Callable[[int, int], None] | None = None,
              engine: str = "compiled",
-             params: ParamsSpec = "physiological") -> OptimizationResult:
-    """Minimise the mean per-cycle J of eq. (20) over the controller's parameters.
+             params: ParamsSpec = "physiological",
+             J_horizon: str = DEFAULT_J_HORIZON) -> OptimizationResult:
+    """Minimise J of eq. (20) (by default the mean per cycle) over the controller's
+    parameters.
 
     A global search (scipy's differential evolution, seeded, generations evaluated in parallel
     through ``executor``) followed by a local polish (Nelder-Mead), both on ``engine``
@@ -269,11 +280,15 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
         The parameter set the controller is tuned on (the plant, the gait and, when the set
         carries them for this controller, its other controller values); the valve times range
         over its gait cycle.
+    J_horizon
+        The reading of J minimised: ``"mean"`` per cycle (default), ``"first"`` cycle from a
+        rested muscle or ``"sum"`` over the cycles (:data:`~dropfoot.sim.metrics.J_HORIZONS`).
     """
     from scipy.optimize import differential_evolution, minimize
 
     if controller not in TUNED:
         raise ValueError(f"controller must be one of {', '.join(TUNED)}, got '{controller}'")
+    check_horizon(J_horizon)
     params = load_parameter_set(params)  # once, not per candidate
     period = _cycle_period(params)
     fixed = dict(fixed or {})
@@ -295,8 +310,8 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
         return full
 
     def tasks_of(zs) -> list[Task]:
-        return [Task.of(controller, cycles, params_of(z), engine=engine, params=params)
-                for z in zs]
+        return [Task.of(controller, cycles, params_of(z), engine=engine, params=params,
+                        J_horizon=J_horizon) for z in zs]
 
     def batch(zs) -> list[float]:
         counter["n"] += len(zs)
@@ -317,7 +332,9 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
     best = np.clip(best, [b[0] for b in bounds], [b[1] for b in bounds])
     final = evaluate_task(tasks_of([best])[0])
     search = (f"dropfoot optimize: differential evolution (popsize {popsize}, maxiter "
-              f"{maxiter}, seed {seed}) and a Nelder-Mead polish of the mean J of eq. (20) over "
+              f"{maxiter}, seed {seed}) and a Nelder-Mead polish of J of eq. (20) (J_horizon "
+              f"'{J_horizon}') over "
               f"{cycles} cycles on the {engine} engine, parameter set '{params.name}'")
     return OptimizationResult(controller, params_of(best), final["J"], final["accuracy_mean"],
-                              counter["n"] + 1, params=params, search=search)
+                              counter["n"] + 1, params=params, search=search,
+                              J_horizon=J_horizon)

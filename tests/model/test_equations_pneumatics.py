@@ -212,3 +212,41 @@ def test_subsystem_output_consistency(p):
         assert strain == pam.strain(theta, p, MATH)
         assert force >= 0.0
         assert torque == pytest.approx(force * pam.moment_arm(theta, p, MATH), rel=1e-15)
+
+
+@pytest.mark.parametrize("law", [0.0, 1.0])
+def test_each_exhaust_law_gives_its_closed_form(p, law):
+    """Eq. (8)'s exhaust with the inflate valve shut: ``-(m3_linear u + m4_linear u²)(p - p_a)``
+    for exhaust_law 0, ``-(m3 u + m4 u²) s(p - p_a)`` with the regularised signed root ``s``
+    for exhaust_law 1; out of the PAM (negative) above atmosphere under both."""
+    q = make_params(PAM_VALVE, {"exhaust_law": law})
+    for u, gauge in itertools.product(DUTIES, (0.0, 1e3, 50e3, 300e3, 600e3)):
+        drop = gauge
+        if law:
+            expected = -(q.m3 * u + q.m4 * u * u) * drop / (drop * drop + q.sqrt_eps ** 2) ** 0.25
+        else:
+            expected = -(q.m3_linear * u + q.m4_linear * u * u) * drop
+        got = pneumatics.mass_flow(0.0, u, q.p_atm + gauge, q, MATH)
+        assert got == pytest.approx(expected, rel=1e-12, abs=1e-300)
+        assert got <= 0.0 and (got < 0.0) == (u > 0.0 and gauge > 0.0)
+
+
+def test_the_linear_exhaust_defaults_match_the_root_law_at_half_supply(p):
+    """The linear law's default coefficients give the root law's flow at 300 kPa gauge
+    (EXHAUST_MATCH_PA), so the two readings differ in the shape of the curve only."""
+    from dropfoot.model.parameters import EXHAUST_MATCH_PA
+
+    flows = [pneumatics.exhaust_flow(1.0, p.p_atm + EXHAUST_MATCH_PA,
+                                     make_params(PAM_VALVE, {"exhaust_law": law}), MATH)
+             for law in (0.0, 1.0)]
+    # the root law's regularisation is a 1e-8 relative change at 300 kPa
+    assert flows[0] == pytest.approx(flows[1], rel=1e-7)
+
+
+@pytest.mark.parametrize("value", [0.5, -1.0, 2.0, 1e-9])
+def test_exhaust_law_is_exactly_0_or_1(value):
+    """The exhaust law is an option: refused unless exactly 0 or 1, the allowed values named."""
+    from dropfoot.model.parameters import ParameterError
+
+    with pytest.raises(ParameterError, match=r"'exhaust_law'.*allowed exhaust_law in \{0, 1\}"):
+        make_params(PAM_VALVE, {"exhaust_law": value})

@@ -255,3 +255,20 @@ def test_broken_compiler_falls_back_with_a_notice(monkeypatch, tmp_path):
     want = run_compiled(scenario)
     np.testing.assert_allclose(got["ankle.theta"], want["ankle.theta"], rtol=0, atol=1e-12)
     generated.clear_caches()
+
+
+def test_linear_exhaust_law_matches_reference_without_rebuild(monkeypatch):
+    """The linear exhaust law of eq. (8) (exhaust_law 0) is a plant input of the compiled
+    loop: it reuses the library on disk, runs as the reference does, and changes the run
+    (the PAM exhausts along another curve)."""
+    run_compiled(Scenario("pam", cycles=2))  # the library of the PAM loop exists
+    generated.clear_caches()
+    monkeypatch.setattr(codegen, "compile_library", _no_compile)
+    linear = Scenario("pam", {"pam_valve": {"exhaust_law": 0.0}}, cycles=2)
+    got, _ = _compare(linear)
+    root = run_compiled(Scenario("pam", cycles=2))
+    assert np.max(np.abs(got["pam_valve.pressure"] - root["pam_valve.pressure"])) > 1e3
+
+
+def _no_compile(*args, **kwargs):
+    raise AssertionError("the closed loop was compiled again")

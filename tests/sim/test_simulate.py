@@ -132,6 +132,36 @@ def test_summary_has_the_required_keys_and_J_is_the_sum_of_its_terms(hybrid_cli)
     assert s["settings"]["algorithm"] == "jacobi"
 
 
+def test_summary_records_its_J_horizon_and_J_under_every_reading(hybrid_cli):
+    """summary.json says which reading its J is (the default, the mean per cycle) and gives J
+    under each: the sum is n times the mean, the first is cycle 0's J of cycles.csv."""
+    s = _summary(hybrid_cli[3])
+    cycles = pd.read_csv(hybrid_cli[3] / "cycles.csv")
+    assert s["J_horizon"] == s["settings"]["J_horizon"] == "mean"
+    by = s["J_by_horizon"]
+    assert by["mean"] == pytest.approx(s["J"], rel=1e-12)
+    assert by["sum"] == pytest.approx(len(cycles) * by["mean"], rel=1e-12)
+    assert by["first"] == pytest.approx(cycles["J"].iloc[0], rel=1e-12)
+
+
+@pytest.mark.parametrize("horizon", ["first", "sum"])
+def test_summary_under_another_J_horizon_reports_that_reading(hybrid_cli, horizon):
+    from dropfoot.sim.summary import summary
+
+    cycles = pd.read_csv(hybrid_cli[3] / "cycles.csv")
+    s = summary(cycles, SimulationSettings("hybrid", cycles=CYCLES, J_horizon=horizon),
+                wall_time_s=1.0, simulated_time_s=1.0)
+    assert s["J_horizon"] == horizon and horizon in s["J_definition"]
+    assert s["J"] == pytest.approx(s["J_by_horizon"][horizon], rel=1e-12)
+    assert s["J"] == pytest.approx(s["J_tracking"] + s["J_fatigue"] + s["J_pressure"],
+                                   rel=1e-12)
+
+
+def test_an_unknown_J_horizon_is_refused_by_the_settings():
+    with pytest.raises(ValueError, match="J_horizon"):
+        SimulationSettings("hybrid", J_horizon="median")
+
+
 def test_summary_cost_agrees_with_cycle_cost_recomputed_from_the_csv(hybrid_cli):
     """From timeseries.csv alone: cycle c is the rows with gait.cycle_index == c plus the first
     row of cycle c + 1 (its end at time (c + 1) T); the tracking term runs over the swing
@@ -460,3 +490,16 @@ def test_the_written_system_description_reads_back_and_reruns(runs, tmp_path):
     n = len(again)
     np.testing.assert_array_equal(again["ankle.theta"].to_numpy(),
                                   run.timeseries["ankle.theta"].to_numpy()[:n])
+
+
+def test_a_cycle_without_a_swing_leaves_the_summary_accuracy_mean_to_the_others(hybrid_cli):
+    """A cycle whose eq. (23) is undefined (NaN: the foot did not swing) is skipped by the
+    summary's mean, not propagated and not counted as a number."""
+    from dropfoot.sim.summary import summary
+
+    cycles = pd.read_csv(hybrid_cli[3] / "cycles.csv")
+    cycles.loc[1, "accuracy"] = np.nan
+    s = summary(cycles, SimulationSettings("hybrid", cycles=CYCLES), wall_time_s=1.0,
+                simulated_time_s=1.0)
+    assert s["accuracy_mean"] == pytest.approx(cycles["accuracy"].drop(index=1).mean(),
+                                               rel=1e-12)

@@ -173,3 +173,19 @@ def test_command_line_engines_agree(fmu_dir, tmp_path):
     for column in ("dtheta_pre_deg", "dtheta_post_deg", "fitness_post"):
         assert got["probe.csv"][column].iloc[0] == pytest.approx(
             want["probe.csv"][column].iloc[0], abs=0.05), column
+
+
+def test_triggered_accuracy_statistics_skip_and_count_the_cycles_without_a_swing():
+    """Cycles where eq. (23) is undefined (NaN) are left out of the statistics over cycles and
+    counted; first and last stay as they are."""
+    from dropfoot.studies.experiments import _accuracy_statistics
+
+    acc = np.array([50.0, np.nan, 60.0, 70.0])
+    stats = _accuracy_statistics(acc)
+    defined = acc[np.isfinite(acc)]
+    assert stats["accuracy_mean"] == pytest.approx(defined.mean())
+    assert stats["accuracy_sd"] == pytest.approx(defined.std(ddof=1))
+    assert (stats["accuracy_min"], stats["accuracy_max"]) == (defined.min(), defined.max())
+    assert stats["accuracy_undefined_cycles"] == 1
+    assert stats["accuracy_first"] == acc[0] and stats["accuracy_last"] == acc[-1]
+    assert np.isnan(_accuracy_statistics(np.array([np.nan]))["accuracy_mean"])

@@ -117,3 +117,23 @@ def test_optimize_refuses_the_per_sample_pid_form():
     instead of returning an optimum of gains the law does not use."""
     with pytest.raises(ValueError, match="pid_form = 1"):
         optimize("fes", fixed={"pid_form": 1.0})
+
+
+def test_optimizer_minimises_the_chosen_J_horizon(executor):
+    """The first cycle of a 2-cycle run is the whole of a 1-cycle run, so minimising the
+    ``first``-cycle J over 2 cycles sees the same objective as the mean over 1 cycle: the
+    same seeded search ends at the same optimum, and it records the reading it minimised."""
+    search = {"executor": executor, "fixed": {"t_pc": 0.6}, "popsize": 3, "maxiter": 2}
+    first = optimize("pam", 2, J_horizon="first", **search)
+    one_cycle = optimize("pam", 1, **search)
+    assert first.parameters == one_cycle.parameters
+    assert first.J == one_cycle.J
+    assert first.J_horizon == "first" and first.row()["J_horizon"] == "first"
+    assert "'first'" in first.search
+    total = evaluate_task(Task.of("pam", 2, first.parameters, J_horizon="sum"))["J"]
+    assert total > first.J  # the sum adds the second cycle's positive cost
+
+
+def test_an_unknown_J_horizon_is_refused():
+    with pytest.raises(ValueError, match="J_horizon"):
+        optimize("pam", 1, J_horizon="median")

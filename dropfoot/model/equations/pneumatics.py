@@ -7,8 +7,9 @@ valve 2 to atmosphere; each is driven by a PWM duty cycle in [0, 1].
 Corrections (``docs/equations.md``):
 
 * (8) as printed, ``-(p_a - p)(m3 u + m4 u²)`` *adds* air through the exhaust whenever
-  ``p > p_a``. Orifice flow leaves the PAM and scales with the square root of the pressure drop,
-  like the inflow term: ``-(m3 u2 + m4 u2²) sqrt(p - p_a)``.
+  ``p > p_a``: the sign is corrected. Whether the outflow is then linear in ``p - p_a`` (as
+  printed) or, like the inflow term and orifice flow, its square root is a reading of the paper,
+  the option ``exhaust_law`` (:func:`exhaust_flow`; docs/equations.md §8).
 * (15) puts ``(m1 u + m2 u²)`` under the square root; in (8) it multiplies it. We use (8).
 * ``k`` names both the heat-capacity ratio of (7) and the PAM shape factor of (2): here they are
   ``gamma_air`` and ``k_shape``.
@@ -28,7 +29,7 @@ from typing import Any
 from dropfoot.model.backend import Ops
 from dropfoot.model.equations.smooth import signed_sqrt, smooth_step01
 
-__all__ = ["volume", "mass_flow", "pressure_rate", "supply_absolute"]
+__all__ = ["volume", "exhaust_flow", "mass_flow", "pressure_rate", "supply_absolute"]
 
 
 def supply_absolute(p: Any) -> Any:
@@ -41,13 +42,26 @@ def volume(z: Any, p: Any) -> Any:
     return p.v0 + p.v1 * z
 
 
+def exhaust_flow(u_exhaust: Any, p_abs: Any, p: Any, ops: Ops) -> Any:
+    """Mass flow out of the PAM through the exhaust valve, eq. (8) sign-corrected [kg/s].
+
+    ``exhaust_law`` selects the reading: 1 (default) ``(m3 u + m4 u²) s(p - p_a)`` with the
+    regularised signed square root ``s`` of the inflow term; 0 ``(m3_linear u + m4_linear u²)
+    (p - p_a)``, linear in the pressure difference as eq. (8) prints it. Both laws are evaluated
+    (``ops.if_else``), so the option is a number every backend takes as an input.
+    """
+    u = u_exhaust
+    drop = p_abs - p.p_atm
+    root = (p.m3 * u + p.m4 * u * u) * signed_sqrt(drop, p.sqrt_eps, ops)
+    linear = (p.m3_linear * u + p.m4_linear * u * u) * drop
+    return ops.if_else(p.exhaust_law, root, linear)
+
+
 def mass_flow(u_inflate: Any, u_exhaust: Any, p_abs: Any, p: Any, ops: Ops) -> Any:
     """Net mass flow into the PAM, eq. (8) corrected [kg/s]; ``p_abs`` is absolute [Pa]."""
     inflow = (p.m1 * u_inflate + p.m2 * u_inflate * u_inflate) * signed_sqrt(
         supply_absolute(p) - p_abs, p.sqrt_eps, ops)
-    outflow = (p.m3 * u_exhaust + p.m4 * u_exhaust * u_exhaust) * signed_sqrt(
-        p_abs - p.p_atm, p.sqrt_eps, ops)
-    return inflow - outflow
+    return inflow - exhaust_flow(u_exhaust, p_abs, p, ops)
 
 
 def pressure_rate(p_abs: Any, u_inflate: Any, u_exhaust: Any, z: Any, z_dot: Any, p: Any,
