@@ -26,7 +26,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -36,6 +36,7 @@ from dropfoot.model.plant import (
     PLANT_SUBSYSTEMS,
     CoupledPlant,
 )
+from dropfoot.model.rk4 import rk4_step_timed
 
 __all__ = ["PARAMETER_NAMES", "STATE_NAMES", "STEP_ROWS", "COMMANDS", "GAIT_PARAMETERS",
            "parameter_vector", "symbolic_parameters", "step_function", "generate_source",
@@ -107,17 +108,13 @@ def step_function() -> Any:
     n_plant = len(PARAMETER_NAMES) - len(GAIT_PARAMETERS)
     stiffness, damping = (stance * p[n_plant + i] for i in range(len(GAIT_PARAMETERS)))
 
-    def rhs(x: Any, tau: Any) -> Any:
-        xs = [x[i] for i in range(n_x)]
+    def rhs(xs: Any, tau: Any) -> list:
         commands: list[Any] = [u[0], u[1], u[2], 0.0, ref0 + rate * tau, rate, stiffness,
                                damping]
-        return ca.vertcat(*plant.derivatives(xs, commands))
+        return plant.derivatives(xs, commands)
 
-    k1 = rhs(x0, 0.0)
-    k2 = rhs(x0 + 0.5 * h * k1, 0.5 * h)
-    k3 = rhs(x0 + 0.5 * h * k2, 0.5 * h)
-    k4 = rhs(x0 + h * k3, h)
-    x1 = x0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    # the plant FMUs' RK4 (dropfoot.model.rk4), here on the coupled plant's symbols
+    x1 = ca.vertcat(*rk4_step_timed(rhs, [x0[i] for i in range(n_x)], h))
     return ca.Function("dropfoot_rk4_step", [x0, u, step, p], [x1],
                        ["x0", "u", "step", "p"], ["x1"], {"cse": True})
 
@@ -156,22 +153,30 @@ def find_compiler() -> str | None:
     return None
 
 
-def compile_library(source: str, target: Path, compiler: str) -> None:
-    """Compile ``source`` into the shared library ``target`` (atomically: a concurrent build of
-    the same hash never sees a half-written file)."""
+OPTIMISING_FLAGS: tuple[str, ...] = ("-O3", "-fno-math-errno", "-shared", "-fPIC")
+"""Flags of the compiled closed loop: ``-fno-math-errno`` lets ``sqrt`` be one instruction (the
+same IEEE result, no errno to set)."""
+
+
+def compile_library(source: str, target: Path, compiler: str,
+                    flags: Sequence[str] = OPTIMISING_FLAGS,
+                    timeout: float | None = None) -> None:
+    """Compile ``source`` with ``compiler flags`` into the shared library ``target``,
+    atomically (a temporary file beside it, then ``os.replace``: a concurrent build of the same
+    key never sees a half-written library).
+
+    Raises
+    ------
+    RuntimeError
+        If the compiler fails (the end of its output in the message).
+    """
     target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        src = Path(tmp) / "step.c"
+    with tempfile.TemporaryDirectory(dir=target.parent, prefix="build-") as tmp:
+        src, out = Path(tmp) / f"{target.stem}.c", Path(tmp) / target.name
         src.write_text(source, encoding="utf-8")
-        out = Path(tmp) / target.name
-        # -fno-math-errno: sqrt becomes one instruction (same IEEE result, no errno to set)
-        cmd = [compiler, "-O3", "-fno-math-errno", "-shared", "-fPIC", str(src), "-o", str(out),
-               "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True)
+        cmd = [compiler, *flags, str(src), "-o", str(out), "-lm"]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
         if done.returncode != 0:
             raise RuntimeError(f"compiling generated code failed ({' '.join(cmd)}):\n"
                                f"{done.stderr[-2000:]}")
         os.replace(out, target)
-
-
-_compile = compile_library  # the name other generators import

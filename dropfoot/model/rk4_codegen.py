@@ -34,15 +34,18 @@ casadi is imported inside the functions only: the model layer needs only numpy.
 """
 from __future__ import annotations
 
-import os
-import subprocess
-import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
 from dropfoot.model.backend import casadi_ops
-from dropfoot.model.codegen import cache_dir, find_compiler, generate_source, source_key
+from dropfoot.model.codegen import (
+    cache_dir,
+    compile_library,
+    find_compiler,
+    generate_source,
+    source_key,
+)
 from dropfoot.model.rk4 import GENERATED_CHUNK, generated_name, ramp_substep
 from dropfoot.model.subsystems import Subsystem
 
@@ -138,23 +141,5 @@ def compile_integrator(sub: Subsystem, compiler: str | None = None,
     folder = cache if cache is not None else cache_dir() / "fmu-rk4"
     target = folder / f"{generated_name(sub)}-{key}.so"
     if not target.is_file():
-        _compile(source, target, compiler)
+        compile_library(source, target, compiler, COMPILE_FLAGS, timeout=300)
     return target
-
-
-def _compile(source: str, target: Path, compiler: str) -> None:
-    """``compiler COMPILE_FLAGS`` into ``target``, atomically (a temporary file beside it, then
-    ``os.replace``: a concurrent build of the same key never sees a half-written library).
-
-    :func:`dropfoot.model.codegen._compile` does the same with ``-O3`` and the compiler's default
-    contraction, which can fuse multiply-adds, hence this variant."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent, prefix="build-") as tmp:
-        src, out = Path(tmp) / f"{target.stem}.c", Path(tmp) / target.name
-        src.write_text(source, encoding="utf-8")
-        cmd = [compiler, *COMPILE_FLAGS, str(src), "-o", str(out), "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-        if done.returncode != 0:
-            raise RuntimeError(f"compiling {target.name} failed ({' '.join(cmd)}):\n"
-                               f"{done.stderr[-2000:]}")
-        os.replace(out, target)
