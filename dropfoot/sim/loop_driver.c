@@ -56,27 +56,27 @@ CASADI_SYMBOL_EXPORT int dropfoot_loop_run(long n_samples, long m, double* x, do
     dropfoot_work_free(&law);
     return 2;
   }
+  /* The arguments that stay put: bound once; the sample, its commands and the step per call. */
+  law.arg[0] = &theta;
+  law.arg[1] = pid;
+  law.arg[3] = q;
+  law.res[1] = pid_next;
+  step.arg[0] = x;
+  step.arg[3] = p;
+  step.res[0] = x_next;
   for (k = 0; k < n_samples && !failed; ++k) {
-    const double* sample = samples + DROPFOOT_N_SAMPLE * k;
     double* u = u_out + DROPFOOT_N_U * k;
     theta = x[DROPFOOT_ANKLE_THETA];
-    law.arg[0] = &theta;
-    law.arg[1] = pid;
-    law.arg[2] = sample;
-    law.arg[3] = q;
+    law.arg[2] = samples + DROPFOOT_N_SAMPLE * k;
     law.res[0] = u;
-    law.res[1] = pid_next;
     if (dropfoot_law(law.arg, law.res, law.iw, law.w, 0)) { failed = 1; break; }
     for (d = 0; d < DROPFOOT_N_PID; ++d) pid[d] = pid_next[d];
+    step.arg[1] = u;
     for (j = 0; j < m; ++j) {
       const double* st = steps + DROPFOOT_N_STEP * (k * m + j);
       double* out = x_out + DROPFOOT_N_X * (k * m + j);
       if (st[0] > 0) {
-        step.arg[0] = x;
-        step.arg[1] = u;
         step.arg[2] = st;
-        step.arg[3] = p;
-        step.res[0] = x_next;
         if (dropfoot_rk4_step(step.arg, step.res, step.iw, step.w, 0)) { failed = 1; break; }
         for (d = 0; d < DROPFOOT_N_X; ++d) x[d] = x_next[d];
       }
