@@ -181,7 +181,7 @@ def run_compiled(scenario: Scenario, *, substep: float = DEFAULT_SUBSTEP,
     plan = schedule(float(scenario.cycles), float(gait.cycle_period), float(gait.t_swing),
                     float(p_ctrl.sample_period), float(substep), float(output_interval))
     p, q = parameter_vector(params, gait), controller_vector(name, p_ctrl)
-    loop = compiled_closed_loop(name, plan.steps_per_sample, len(p), len(q))
+    loop = compiled_closed_loop(name, plan.steps_per_sample)
     y0 = np.array(plant.initial_state(), dtype=float)
     states, commands = loop.run(plan.samples, plan.steps, plan.steps_per_sample, y0, p, q)
     # the reference's record at t = 0 holds the first sample's commands

@@ -216,8 +216,9 @@ class EvaluatorLoop:
     compiled = False
     library = None
 
-    def __init__(self, controller: str, m: int, samples: int, n_p: int, n_q: int) -> None:
+    def __init__(self, controller: str, m: int, samples: int) -> None:
         function = closed_loop_function(controller, m, samples)
+        n_p, n_q = len(PARAMETER_NAMES), len(controller_parameter_names(controller))
         self.key = source_key(generate_source(function))
         n_x = len(STATE_NAMES)
         self.m, self.samples = m, samples
@@ -264,20 +265,18 @@ EVALUATOR_SAMPLES = 48
 """Control samples per call of the fallback evaluator (a cycle of 1.1 s at 40 Hz is 44)."""
 
 
-def compiled_closed_loop(controller: str, m: int, n_p: int = len(PARAMETER_NAMES),
-                         n_q: int | None = None) -> NativeLoop | EvaluatorLoop:
+def compiled_closed_loop(controller: str, m: int) -> NativeLoop | EvaluatorLoop:
     """The loop of ``controller`` compiled to C and loaded (cached on disk by the hash of its
     source and per process), or, without a C compiler, the casadi evaluator with a one-line
     warning. ``m``: step slots per sample (the fallback is built for it; the native loop takes
     any)."""
-    n_q = len(controller_parameter_names(controller)) if n_q is None else n_q
     compiler = codegen.find_compiler()  # through the module: tests and benches switch it
     if compiler is not None:
         try:
             return _native(controller, compiler)
         except RuntimeError as failed:  # a broken tool chain: the same numbers, slower
-            return _evaluator(controller, m, n_p, n_q, str(failed).splitlines()[0])
-    return _evaluator(controller, m, n_p, n_q, "no C compiler found")
+            return _evaluator(controller, m, str(failed).splitlines()[0])
+    return _evaluator(controller, m, "no C compiler found")
 
 
 @lru_cache(maxsize=8)
@@ -294,10 +293,10 @@ def _native(controller: str, compiler: str) -> NativeLoop:
 
 
 @lru_cache(maxsize=8)
-def _evaluator(controller: str, m: int, n_p: int, n_q: int, why: str) -> EvaluatorLoop:
+def _evaluator(controller: str, m: int, why: str) -> EvaluatorLoop:
     warnings.warn(f"dropfoot compiled engine: {why}, using the casadi evaluator (same "
                   f"results, slower)", RuntimeWarning, stacklevel=3)
-    return EvaluatorLoop(controller, m, EVALUATOR_SAMPLES, n_p, n_q)
+    return EvaluatorLoop(controller, m, EVALUATOR_SAMPLES)
 
 
 def clear_caches() -> None:
