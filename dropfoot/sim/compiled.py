@@ -34,7 +34,7 @@ from dropfoot.sim.generated import compiled_closed_loop, controller_vector
 from dropfoot.sim.reference import SimulationResult, plant_params
 from dropfoot.system.scenario import Scenario
 
-__all__ = ["run_compiled", "DEFAULT_SUBSTEP", "Schedule", "schedule"]
+__all__ = ["run_compiled", "DEFAULT_SUBSTEP", "Schedule", "schedule", "step_slots"]
 
 DEFAULT_SUBSTEP = 6.25e-4
 """Largest RK4 step [s]: eight steps per 5 ms output interval (accuracy and speed against the
@@ -44,6 +44,12 @@ _MERGE = 1e-9
 """Grid points closer than this [s] are one point (as the reference's grid)."""
 _STEP_BLOCK = 8
 """Steps per sample are rounded up to a multiple of this, so nearby settings share one build."""
+
+
+def step_slots(steps: int) -> int:
+    """Step slots per sample for ``steps`` steps: rounded up to a multiple of
+    :data:`_STEP_BLOCK`, so that nearby settings share one table shape."""
+    return _STEP_BLOCK * int(math.ceil(steps / _STEP_BLOCK))
 
 
 def _grid(t_end: float, output_interval: float, sample_period: float, gait: Any,
@@ -126,7 +132,7 @@ def schedule(cycles: float, cycle_period: float, t_swing: float, sample_period: 
     first_of_sample = np.searchsorted(step_sample, np.arange(n_samples))
     slot = np.arange(len(owner)) - first_of_sample[step_sample]
     m = int(slot.max()) + 1
-    m = _STEP_BLOCK * int(math.ceil(m / _STEP_BLOCK))
+    m = step_slots(m)
     flat = step_sample * m + slot
     table = np.zeros((n_samples * m, len(STEP_ROWS)))
     table[flat] = steps

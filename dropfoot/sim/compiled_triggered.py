@@ -75,7 +75,7 @@ from dropfoot.model.gait_environment import (
 from dropfoot.model.parameters import GAIT, ParameterError, make_params
 from dropfoot.model.plant import CoupledPlant
 from dropfoot.model.timegrid import steps_in
-from dropfoot.sim.compiled import DEFAULT_SUBSTEP
+from dropfoot.sim.compiled import DEFAULT_SUBSTEP, step_slots
 from dropfoot.sim.generated import (
     PID_STATE,
     SAMPLE_ROWS,
@@ -204,7 +204,7 @@ class _Clock:
             raise ParameterError([f"the controller's sample period {sample_period:g} s is not a "
                                   f"multiple of the base step {base_step:g} s"])
         n = substeps(base_step, substep)
-        slots = 8 * math.ceil(per_sample * n / 8)  # a multiple of 8, as compiled.schedule's
+        slots = step_slots(per_sample * n)
         block = np.zeros((slots, len(STEP_ROWS)))
         block[:per_sample * n, STEP_ROWS.index("h")] = base_step / n
         return cls(base_step, per_sample, block, (np.arange(per_sample) + 1) * n - 1)
