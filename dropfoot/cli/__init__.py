@@ -6,6 +6,8 @@ started ends with one line and exit code 130, never a traceback.
 """
 import sys
 
+from dropfoot import _interrupt
+
 __all__ = ["main", "interrupted"]
 
 
@@ -38,12 +40,23 @@ def main(argv=None) -> int:
     after it.
     """
     sys.unraisablehook = _keep_interrupts(sys.unraisablehook)
+    previous_handler = _interrupt.install()
     try:
         from dropfoot.cli.app import main as run
 
-        if _swallowed:
+        if _swallowed or _interrupt.received():
             return interrupted()
         code = run(argv)
-        return interrupted() if _swallowed else code
+        if code != 130 and (_swallowed or _interrupt.received()):  # 130: already reported
+            return interrupted()
+        return code
     except KeyboardInterrupt:
         return interrupted()
+    except Exception:
+        # A Ctrl-C that a C extension turned into another error while it was being imported
+        # (pybind11's "ImportError: initialization failed") is still a Ctrl-C.
+        if _interrupt.received():
+            return interrupted()
+        raise
+    finally:
+        _interrupt.restore(previous_handler)

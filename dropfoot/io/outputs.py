@@ -24,6 +24,7 @@ except ImportError:  # pragma: no cover - Windows: no locking
 
 import numpy as np
 
+from dropfoot import _interrupt
 from dropfoot.control.laws import CONTROLLER_NAMES
 from dropfoot.errors import SettingsError
 
@@ -290,6 +291,7 @@ def staged_output(out_dir: Path | str) -> Iterator[Path]:
         os.mkdir(staging)  # mode 0o777 & ~umask, like the folder it becomes
         _STAGING.add(staging)
         yield staging
+        _interrupt.check()  # a Ctrl-C that a library swallowed publishes nothing
         _move_into_place(staging, target)
     finally:
         _STAGING.discard(staging)

@@ -68,6 +68,43 @@ def test_ctrl_c_in_a_command_exits_130(monkeypatch, capsys):
     assert capsys.readouterr().err == "dropfoot: interrupted\n"
 
 
+def _ctrl_c_swallowed(turned_into: type[BaseException] | None):
+    """A command during which a Ctrl-C comes and a library catches it: it is lost
+    (``turned_into`` None) or re-raised as another error, as pybind11 does while it initialises
+    an extension (``ImportError: initialization failed``)."""
+    def command(argv):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            if turned_into is not None:
+                raise turned_into("initialization failed") from None
+        return 0
+    return command
+
+
+@pytest.mark.parametrize("turned_into", [None, ImportError])
+def test_a_ctrl_c_that_a_library_swallows_still_exits_130(monkeypatch, capsys, turned_into):
+    monkeypatch.setattr(app, "main", _ctrl_c_swallowed(turned_into))
+    before = signal.getsignal(signal.SIGINT)
+    assert dropfoot.cli.main(["params"]) == 130
+    assert capsys.readouterr().err == "dropfoot: interrupted\n"
+    assert signal.getsignal(signal.SIGINT) is before  # the host's handler is back
+
+
+def test_a_swallowed_ctrl_c_publishes_no_output(tmp_path, monkeypatch, capsys):
+    from dropfoot.io.outputs import staged_output
+
+    def command(argv):
+        with staged_output(tmp_path / "out") as staging:
+            (staging / "result.csv").write_text("1\n")
+            _ctrl_c_swallowed(None)(argv)
+        return 0
+
+    monkeypatch.setattr(app, "main", command)
+    assert dropfoot.cli.main(["params"]) == 130
+    assert list(tmp_path.iterdir()) == []
+
+
 def _imported_by(module: str) -> list[str]:
     code = (f"import sys; before = set(sys.modules); import {module}; "
             f"print(sorted(set(sys.modules) - before))")
@@ -80,7 +117,7 @@ def _imported_by(module: str) -> list[str]:
 def test_the_console_script_imports_nothing_before_main_can_catch_ctrl_c():
     """dropfoot.cli (where the console script's main lives) must stay free of imports."""
     assert [m for m in _imported_by("dropfoot.cli") if m.startswith("dropfoot")] == [
-        "dropfoot", "dropfoot._version", "dropfoot.cli"]
+        "dropfoot", "dropfoot._interrupt", "dropfoot._version", "dropfoot.cli"]
 
 
 def test_the_package_imports_nothing_before_the_entry_point():
