@@ -333,15 +333,16 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     from dropfoot.sim.evaluation import evaluate
     from dropfoot.sim.metrics import J_HORIZONS
     from dropfoot.studies.executor import EvaluationError
-    from dropfoot.studies.tuning import TUNED, optimize
+    from dropfoot.studies.tuning import optimize, pid_form_of, tuned_names
     from dropfoot.system.parameter_files import write_parameter_set
     from dropfoot.system.scenario import Scenario
 
     params = parameter_set(args)
     _check_set_for(params, args.controller)
     out = output_folder(args.out)
+    own = params.values("controller") if params.controller == args.controller else {}
     table3 = {p.name: p.default for p in CONTROLLERS[args.controller] if p.name in
-              TUNED[args.controller]}
+              tuned_names(args.controller, pid_form_of(args.controller, own))}
     progress = Progress(enabled=not args.no_progress)
     with progress, make_executor(args) as executor:
         searching = progress.stage(f"optimizing {args.controller}", unit="eval")

@@ -29,7 +29,7 @@ import pandas as pd
 
 from dropfoot.errors import GainsFileError, ParameterError, ParameterSetError
 from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS
-from dropfoot.studies.tuning import TUNED
+from dropfoot.studies.tuning import TUNED, pid_form_of, tuned_names
 from dropfoot.system.parameter_checks import validate_parameters
 from dropfoot.system.parameter_files import read_parameter_set
 
@@ -57,7 +57,9 @@ def own_parameters(controller: str) -> list[str]:
 
 def _checked(path: Path, controller: str, values: Mapping[str, float]) -> dict[str, float]:
     """``values`` when they hold every tuned parameter, in range and consistent."""
-    missing = [n for n in TUNED.get(controller, ()) if n not in values]
+    names = tuned_names(controller, pid_form_of(controller, values)) if controller in TUNED \
+        else ()
+    missing = [n for n in names if n not in values]
     if missing:
         raise GainsFileError(f"gains file '{path}', controller '{controller}': no value for "
                              f"{', '.join(missing)} (every tuned parameter is needed)")

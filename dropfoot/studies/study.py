@@ -102,7 +102,7 @@ from dropfoot.studies.plateau import (
     fitted_change,
 )
 from dropfoot.studies.search_defaults import STUDY_MAXITER, STUDY_POPSIZE
-from dropfoot.studies.tuning import TUNED, hybrid_starts
+from dropfoot.studies.tuning import TUNED, hybrid_starts, pid_form_of, tuned_names
 from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set
 from dropfoot.system.scenario import Scenario
 
@@ -114,8 +114,10 @@ __all__ = ["STUDY_CONTROLLERS", "PARAMETER_COLUMNS", "STUDY_COLUMNS", "FIGURE_FI
 STUDY_CONTROLLERS = ("fes", "pam", "hybrid")
 """The controllers compared, in the order of the rows of ``study.csv``."""
 PARAMETER_COLUMNS: tuple[str, ...] = tuple(dict.fromkeys(
-    name for names in TUNED.values() for name in names))
-"""Every tuned parameter (the union of :data:`dropfoot.studies.tuning.TUNED`, in table order)."""
+    name for form in (0.0, 1.0) for controller in TUNED
+    for name in tuned_names(controller, form)))
+"""Every tuned parameter under either PID form (:func:`dropfoot.studies.tuning.tuned_names`),
+in table order; a controller leaves the others empty."""
 FIGURE_FILES = ("fig7_study.png", "fig8_study.png", "fig9_study.png")
 STUDY_CSV = "study.csv"
 STUDY_JSON = "study.json"
@@ -133,11 +135,15 @@ _LABELS = {"fes": "FES only", "pam": "PAM only", "hybrid": "hybrid"}
 
 
 # ------------------------------------------------------------------------------- parameters
-def paper_parameters(controller: str) -> dict[str, float]:
-    """The paper's Table 3 values of ``controller``'s tuned parameters (our table defaults)."""
-
-    return {p.name: float(p.default) for p in CONTROLLERS[controller]
-            if p.name in TUNED[controller]}
+def paper_parameters(controller: str, pid_form: float | None = None) -> dict[str, float]:
+    """The paper's Table 3 values of ``controller``'s tuned parameters (our table defaults),
+    named for the PID form ``pid_form`` (default: the table's), with ``pid_form`` itself when
+    the controller has a PID."""
+    table = {p.name: float(p.default) for p in CONTROLLERS[controller]}
+    if "pid_form" not in table:
+        return {name: table[name] for name in TUNED[controller]}
+    form = table["pid_form"] if pid_form is None else float(pid_form)
+    return {"pid_form": form, **{name: table[name] for name in tuned_names(controller, form)}}
 
 
 def read_gains_files(paths: Iterable[Path | str],
@@ -206,7 +212,8 @@ def obtain_parameters(controllers: Sequence[str] = STUDY_CONTROLLERS, *,
                 starts += hybrid_starts(*(settings[c].parameters if c in settings else None
                                           for c in ("fes", "pam")),
                                         period=make_params(GAIT, params.values("gait"))
-                                        .cycle_period)
+                                        .cycle_period,
+                                        pid_form=pid_form_of(name, starts[0]))
             started_from = "Table 3" + (f" and the {' and '.join(c.upper() for c in seeds)} "
                                         f"settings" if seeds else "")
             result = tuning.optimize(name, optimize_cycles, executor=executor,

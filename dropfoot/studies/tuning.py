@@ -30,14 +30,44 @@ from dropfoot.sim.metrics import DEFAULT_J_HORIZON, check_horizon
 from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set
 from dropfoot.system.scenario import Scenario
 
-__all__ = ["TUNED", "Task", "evaluate_task", "sweep", "TABLE4", "TABLE5",
+__all__ = ["TUNED", "PER_SAMPLE_GAINS", "tuned_names", "pid_form_of", "search_range", "Task",
+           "evaluate_task", "sweep", "TABLE4", "TABLE5",
            "OptimizationResult", "optimize", "hybrid_starts", "STUDY_OPTIMA"]
 
 TUNED: dict[str, tuple[str, ...]] = {
     name: tuple(p.name for p in tuned(table))
     for name, table in CONTROLLERS.items() if tuned(table)}
 """The parameters eq. (20) is minimised over, per controller (§3.2): those of the controller's
-parameter table that carry a search range."""
+parameter table that carry a search range (the continuous PID form, ``pid_form`` 0; see
+:func:`tuned_names` for the per-sample form)."""
+
+PER_SAMPLE_GAINS: dict[str, str] = {"ki": "ki_sample", "kd": "kd_sample"}
+"""The gains the per-sample PID form (``pid_form`` 1) uses in place of the continuous ones."""
+
+
+def pid_form_of(controller: str, values: Mapping[str, float]) -> float:
+    """The PID form ``values`` select for ``controller`` (its table's default when absent)."""
+    table = {p.name: p.default for p in CONTROLLERS[controller]}
+    return float(values.get("pid_form", table.get("pid_form", 0.0)))
+
+
+def tuned_names(controller: str, pid_form: float = 0.0) -> tuple[str, ...]:
+    """The parameters the optimiser tunes for ``controller`` under the PID form ``pid_form``:
+    :data:`TUNED`, with ``ki_sample``, ``kd_sample`` in place of ``ki``, ``kd`` for the
+    per-sample form (1)."""
+    names = TUNED[controller]
+    if pid_form == 1.0:
+        names = tuple(PER_SAMPLE_GAINS.get(n, n) for n in names)
+    return names
+
+
+def search_range(controller: str, name: str, period: float) -> tuple[float, float]:
+    """The search range of one tuned parameter, valve times up to ``period``. The per-sample
+    gains are searched over the same numbers as the continuous ones: both readings take the
+    numbers of Tables 3-4 at face value, each in its own unit (docs/equations.md §8)."""
+    continuous = {v: k for k, v in PER_SAMPLE_GAINS.items()}.get(name, name)
+    table = {p.name: p for p in CONTROLLERS[controller]}
+    return table[continuous].search_range(period)
 
 STUDY_OPTIMA: dict[str, dict[str, float]] = {
     "fes": {"kp": 1910.697029487869, "ki": 8.829248255327148, "kd": 506.2034668353318},
@@ -188,13 +218,9 @@ class OptimizationResult:
                 "accuracy_cosim": self.accuracy_cosim, "evaluations": self.evaluations}
 
 
-def _bounds(controller: str, period: float) -> list[tuple[float, float]]:
-    """Search range of each tuned parameter of ``controller``, valve times up to ``period``."""
-    return [p.search_range(period) for p in tuned(CONTROLLERS[controller])]
-
-
 def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | None,
-                  period: float | None = None) -> list[dict[str, float]]:
+                  period: float | None = None, pid_form: float = 0.0
+                  ) -> list[dict[str, float]]:
     """Hybrid starting points made of the FES-only and PAM-only optima.
 
     The hybrid law (21) with no inflation (``t_pc = t_pr``) is the FES-only controller, and with
@@ -202,17 +228,19 @@ def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | No
     space; so is their combination. Started from them, the hybrid optimum cannot be worse than
     either single-actuator optimum (the paper's claim that hybrid J is lower is then a question
     of whether the combination helps, not of the optimiser's luck). ``period`` is the gait's
-    cycle period (default: the physiological set's).
+    cycle period (default: the physiological set's); ``pid_form`` names the gains
+    (:func:`tuned_names`).
     """
     if period is None:
         period = _cycle_period(load_parameter_set("physiological"))
+    gains, valves = tuned_names("fes", pid_form), TUNED["pam"]
     starts = []
     if fes is not None:
-        starts.append({**{k: fes[k] for k in TUNED["fes"]}, "t_pc": period, "t_pr": period})
+        starts.append({**{k: fes[k] for k in gains}, "t_pc": period, "t_pr": period})
     if pam is not None:
-        starts.append({"kp": 0.0, "ki": 0.0, "kd": 0.0, **{k: pam[k] for k in TUNED["pam"]}})
+        starts.append({**{k: 0.0 for k in gains}, **{k: pam[k] for k in valves}})
     if fes is not None and pam is not None:
-        starts.append({**{k: fes[k] for k in TUNED["fes"]}, **{k: pam[k] for k in TUNED["pam"]}})
+        starts.append({**{k: fes[k] for k in gains}, **{k: pam[k] for k in valves}})
     return starts
 
 
@@ -275,7 +303,8 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
     popsize, maxiter, seed
         Differential-evolution settings (population ``popsize`` x number of parameters).
     fixed
-        Parameters of :data:`TUNED` held fixed (removed from the search).
+        Tuned parameters held fixed (removed from the search); a ``pid_form`` here (or in the
+        set's values for this controller) selects which gains are tuned (:func:`tuned_names`).
     params
         The parameter set the controller is tuned on (the plant, the gait and, when the set
         carries them for this controller, its other controller values); the valve times range
@@ -292,12 +321,10 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
     params = load_parameter_set(params)  # once, not per candidate
     period = _cycle_period(params)
     fixed = dict(fixed or {})
-    if {**params.values("controller"), **fixed}.get("pid_form", 0.0) != 0.0:
-        # TUNED holds the continuous gains: with the per-sample form they would be ignored.
-        raise ValueError("the tuner searches the continuous PID gains (kp, ki, kd): "
-                         "pid_form = 1 (ki_sample, kd_sample) cannot be tuned yet")
-    names = [n for n in TUNED[controller] if n not in fixed]
-    bounds = [b for n, b in zip(TUNED[controller], _bounds(controller, period)) if n in names]
+    own = params.values("controller") if params.controller == controller else {}
+    pid_form = pid_form_of(controller, {**own, **fixed})
+    names = [n for n in tuned_names(controller, pid_form) if n not in fixed]
+    bounds = [search_range(controller, n, period) for n in names]
     if "t_pc" in fixed and "t_pr" in names:  # the inflation length can only reach the cycle end
         bounds[names.index("t_pr")] = (0.0, period - float(fixed["t_pc"]))
     counter = {"n": 0}

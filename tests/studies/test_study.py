@@ -28,7 +28,8 @@ from dropfoot.studies.study import (
 F_MIN = next(p.default for p in MUSCLE if p.name == "f_min")
 REQUIRED = ("controller", "J", "accuracy_mean", "accuracy_first", "accuracy_last",
             "fatigue_plateau", *PARAMETER_COLUMNS)
-OWN = {"fes": ("kp", "ki", "kd"), "pam": ("t_pc", "t_pr"), "hybrid": PARAMETER_COLUMNS}
+OWN = {"fes": ("kp", "ki", "kd"), "pam": ("t_pc", "t_pr"),
+       "hybrid": ("kp", "ki", "kd", "t_pc", "t_pr")}
 
 
 def _with_study(original):

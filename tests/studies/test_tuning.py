@@ -9,11 +9,14 @@ import pytest
 from dropfoot.studies.executor import LocalExecutor
 from dropfoot.studies.tuning import (
     TABLE5,
+    TUNED,
     Task,
     evaluate_task,
     hybrid_starts,
     optimize,
+    search_range,
     sweep,
+    tuned_names,
 )
 
 
@@ -112,11 +115,32 @@ def test_searches_run_on_the_compiled_engine_and_agree_with_the_reference():
     assert evaluate_task(fast)["J"] == pytest.approx(evaluate_task(truth)["J"], rel=1e-5)
 
 
-def test_optimize_refuses_the_per_sample_pid_form():
-    """The tuner searches kp, ki, kd: with pid_form = 1 those would be ignored, so it says so
-    instead of returning an optimum of gains the law does not use."""
-    with pytest.raises(ValueError, match="pid_form = 1"):
-        optimize("fes", fixed={"pid_form": 1.0})
+def test_per_sample_pid_form_tunes_the_per_sample_gains(executor):
+    """With pid_form = 1 the law reads ki_sample, kd_sample: those are the ones searched (over
+    the same numbers as ki, kd), and the optimum holds them, never the unused ki, kd."""
+    assert tuned_names("fes", 1.0) == ("kp", "ki_sample", "kd_sample")
+    assert tuned_names("hybrid", 0.0) == TUNED["hybrid"]
+    assert search_range("fes", "kd_sample", 1.1) == search_range("fes", "kd", 1.1)
+    start = {"kp": 10.0, "ki_sample": 5.0, "kd_sample": 500.0}
+    J_start = evaluate_task(Task.of("fes", 1, {"pid_form": 1.0, **start}))["J"]
+    result = optimize("fes", 1, executor=executor, starts=[start], fixed={"pid_form": 1.0},
+                      popsize=2, maxiter=1)
+    assert set(result.parameters) == {"pid_form", "kp", "ki_sample", "kd_sample"}
+    assert result.J <= J_start * (1 + 1e-12)
+
+
+def test_per_sample_hybrid_starts_contain_the_single_actuator_laws(executor):
+    """hybrid_starts names the gains of the form asked for; the identities of eq. (21) hold."""
+    fes = {"kp": 10.0, "ki_sample": 5.0, "kd_sample": 500.0}
+    pam = {"t_pc": 0.75, "t_pr": 0.95}
+    no_inflation, no_stimulation, _ = hybrid_starts(fes, pam, pid_form=1.0)
+    assert set(no_stimulation) == {"kp", "ki_sample", "kd_sample", "t_pc", "t_pr"}
+    form = {"pid_form": 1.0}
+    tasks = [Task.of("fes", 1, {**form, **fes}), Task.of("hybrid", 1, {**form, **no_inflation}),
+             Task.of("pam", 1, pam), Task.of("hybrid", 1, {**form, **no_stimulation})]
+    J_fes, J_h_fes, J_pam, J_h_pam = [r["J"] for r in executor.map(evaluate_task, tasks)]
+    assert J_h_fes == pytest.approx(J_fes, rel=1e-9)
+    assert J_h_pam == pytest.approx(J_pam, rel=1e-9)
 
 
 def test_optimizer_minimises_the_chosen_J_horizon(executor):
