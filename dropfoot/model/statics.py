@@ -11,6 +11,12 @@ every angle of the band [-15°, 5°] is a static equilibrium for some pressure i
 ``θ_eq(0) <= -15°`` (the drop-foot ankle hangs below the band unassisted) and
 ``θ_eq(p_max) >= 5°`` (full pressure lifts the foot to the top of the band), with the PAM still
 contracting (``ε < ε_max``) at 5°. ``θ_eq(p)`` rises monotonically with ``p`` and ``r0``.
+
+The narrower reading, that the whole pressure range maps inside the band, agrees with this one
+only at its edges. With the default (knee-flexed) ankle, ``θ_eq(0)`` = -17.5° is the patient's
+and no PAM changes it; the PAM geometry is chosen so that ``θ_eq(p_max)`` = +5.0°, the band's
+top and no further, which makes the paper's 4.5 mm the minimal radius
+(``tests/model/test_plausible_plant.py``).
 """
 from __future__ import annotations
 

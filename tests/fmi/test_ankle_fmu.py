@@ -16,6 +16,12 @@ from dropfoot.model.parameters import ANKLE, make_params
 from dropfoot.model.subsystems import ANKLE_SUBSYSTEM
 
 P = make_params(ANKLE)
+KNEE_EXTENDED = {"knee_flexion": 0.0}
+"""The ramp's torques (8-14 N.m) lift a knee-flexed foot, whose passive moment resists
+dorsiflexion less, to +20 deg with a 10 deg overshoot, where the 1 ms RK4 substep's own
+truncation error (4e-6 rad, 66x smaller at 0.25 ms) hides the extrapolation's. The ramp test is
+of the extrapolation, so it drives the stiffer knee-extended ankle (+7 deg), as it did before
+the knee-flexed default."""
 TORQUES = ["torque_fes", "torque_pam"]
 MEMORY = ["state.previous_torque_fes", "state.previous_torque_pam", "state.previous_step"]
 ANGLES = ["theta", "theta_dot"]
@@ -45,15 +51,15 @@ def _run(fmu: Driven, steps, torques=ramp) -> np.ndarray:
     return np.array(rows)
 
 
-def _exact(steps, held_first: bool) -> np.ndarray:
+def _exact(steps, held_first: bool, p=P) -> np.ndarray:
     """The ankle under the continuous ramp (tight LSODA), the first step held at its start
     value when ``held_first``: the angles at the communication points."""
     def rhs(t, x, hold_at=None):
         u = ramp(t if hold_at is None else hold_at)
         return ANKLE_SUBSYSTEM.derivatives(list(x), [u["torque_fes"], u["torque_pam"], 0.0,
-                                                     0.0, 0.0, 0.0, 0.0], P, MATH)
+                                                     0.0, 0.0, 0.0, 0.0], p, MATH)
 
-    x, t, rows = np.array([P.theta_start, P.theta_dot_start]), 0.0, []
+    x, t, rows = np.array([p.theta_start, p.theta_dot_start]), 0.0, []
     for k, h in enumerate(steps):
         hold = 0.0 if (held_first and k == 0) else None
         sol = solve_ivp(rhs, (t, t + h), x, args=(hold,), method="LSODA", rtol=1e-11,
@@ -69,9 +75,9 @@ def test_extrapolation_is_exact_for_a_linear_ramp(fmu_dir, steps):
     """Torques linear in time, sampled at the communication points: from the second step on the
     FMU integrates the ramp itself, whatever the step sizes (slope = difference of the last two
     points over the step between them); the first step holds. Holding errs ~1000x more."""
-    exact = _exact(steps, held_first=True)
-    extrapolated = _run(_ankle(fmu_dir), steps)
-    held = _run(_ankle(fmu_dir, extrapolate_torques=0.0), steps)
+    exact = _exact(steps, held_first=True, p=make_params(ANKLE, KNEE_EXTENDED))
+    extrapolated = _run(_ankle(fmu_dir, **KNEE_EXTENDED), steps)
+    held = _run(_ankle(fmu_dir, extrapolate_torques=0.0, **KNEE_EXTENDED), steps)
     err_extrapolated = np.abs(extrapolated - exact).max(axis=0)
     err_held = np.abs(held - exact).max(axis=0)
     assert err_extrapolated[0] < 1e-7 and err_extrapolated[1] < 1e-5, err_extrapolated

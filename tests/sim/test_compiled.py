@@ -90,17 +90,20 @@ def _pressure_kpa(result, time: float) -> float:
 
 @pytest.mark.parametrize("origin", [0.0, 1.0])
 def test_valve_origins_give_the_documented_pressures(origin):
-    """Table 5's t_pc = 0, t_pr = 0.4 over the second of two cycles: > 500 kPa 0.1 s after
-    the inflation starts from either origin; from the cycle start the PAM is full at
-    mid-stance, from toe-off it is exhausted there (~0)."""
+    """Table 5's t_pc = 0, t_pr = 0.4 over the second of two cycles: > 500 kPa 0.35 s after
+    the inflation starts from either origin (the valves fill 0 -> 90 % in ~0.3 s); from the
+    cycle start the PAM is full at mid-stance, from toe-off it is venting there (below 10 % of
+    the supply, its exhaust opened 0.37 s before) and exhausted (< 1 kPa) 0.1 s before the
+    next toe-off."""
     period, t_swing = 1.1, 0.66
     result = run_compiled(Scenario("pam", {"controller": {"t_pc": 0.0, "t_pr": 0.4,
                                                           "valve_origin": origin}}, cycles=2))
     inflation = period + origin * t_swing
-    assert _pressure_kpa(result, inflation + 0.1) > 500.0
+    assert _pressure_kpa(result, inflation + 0.35) > 500.0
     mid_stance = _pressure_kpa(result, period + t_swing / 2)
     if origin:
-        assert mid_stance < 1.0
+        assert mid_stance < 60.0
+        assert _pressure_kpa(result, period + t_swing - 0.1) < 1.0
     else:
         assert mid_stance > 500.0
 

@@ -4,7 +4,8 @@
 
 * ``B(q) = I``, no Coriolis term for one degree of freedom; ``J(q) h = τ_ext``.
 * ``g_FL``: passive elastic moment of Riener & Edrich (1999) in its dorsiflexion-positive form,
-  ``exp(a1 - b1 θ) - exp(a2 + b2 θ) + c`` (θ in rad; the published slopes are per degree).
+  ``exp(a1 - b1 θ + k1 φK) - exp(a2 + b2 θ - k2 φK) + c`` (θ and the constant knee flexion φK
+  in rad; the published slopes are per degree).
 * ``g(q)``: gravity of the foot with the shank vertical (as in swing; assumed for all uses),
   ``-m g d cos θ`` (plantarflexing).
 * ``g_FV`` and ``F_d``: viscous damping ``b θ̇``; ``F_s sgn(θ̇)`` regularised with tanh.
@@ -22,9 +23,16 @@ __all__ = ["passive_moment", "gravity_moment", "dissipative_moment", "angular_ac
 
 
 def passive_moment(theta: Any, p: Any, ops: Ops) -> Any:
-    """Passive elastic moment of the ankle [N.m], positive dorsiflexing."""
-    return ops.exp(p.passive_a1 - p.passive_b1 * theta) - ops.exp(
-        p.passive_a2 + p.passive_b2 * theta) + p.passive_c
+    """Passive elastic moment of the ankle [N.m], positive dorsiflexing.
+
+    ``exp(a1 - b1 θ + k1 φK) - exp(a2 + b2 θ - k2 φK) + c`` with the knee flexion
+    ``φK = p.knee_flexion`` [rad]: flexing the knee slackens the gastrocnemius, which crosses
+    both joints, so the dorsiflexion-resisting term shrinks (Riener & Edrich 1999). With
+    ``knee_flexion = 0`` this is exactly the knee-extended law.
+    """
+    knee = p.knee_flexion
+    return ops.exp(p.passive_a1 - p.passive_b1 * theta + p.passive_k1 * knee) - ops.exp(
+        p.passive_a2 + p.passive_b2 * theta - p.passive_k2 * knee) + p.passive_c
 
 
 def gravity_moment(theta: Any, p: Any, ops: Ops) -> Any:
