@@ -412,7 +412,7 @@ def _pid_gains(controller: str, kp: float, ki: float, kd: float) -> tuple[Parame
     """
     table = f"paper Table 3, {controller}"
     return (
-        _p("pid_form", 0.0, "1",
+        _p("pid_form", 1.0, "1",
            "PID form: 0 continuous (ki, kd: per second, seconds); 1 discrete per sample "
            "(ki_sample, kd_sample)", f"interpretation of §3.2 and Tables 3-4 ({READINGS})",
            **OPTION),

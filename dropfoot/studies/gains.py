@@ -61,8 +61,11 @@ def _checked(path: Path, controller: str, values: Mapping[str, float]) -> dict[s
         else ()
     missing = [n for n in names if n not in values]
     if missing:
+        form = ("" if not set(missing) & {"ki_sample", "kd_sample"} else
+                "; the per-sample PID form (pid_form 1) is the default: a file of continuous "
+                "gains ki, kd sets pid_form = 0")
         raise GainsFileError(f"gains file '{path}', controller '{controller}': no value for "
-                             f"{', '.join(missing)} (every tuned parameter is needed)")
+                             f"{', '.join(missing)} (every tuned parameter is needed{form})")
     try:
         validate_parameters({"controller": dict(values)}, controller)
     except ParameterError as exc:

@@ -51,10 +51,12 @@ def pid_form_of(controller: str, values: Mapping[str, float]) -> float:
     return float(values.get("pid_form", table.get("pid_form", 0.0)))
 
 
-def tuned_names(controller: str, pid_form: float = 0.0) -> tuple[str, ...]:
-    """The parameters the optimiser tunes for ``controller`` under the PID form ``pid_form``:
-    :data:`TUNED`, with ``ki_sample``, ``kd_sample`` in place of ``ki``, ``kd`` for the
-    per-sample form (1)."""
+def tuned_names(controller: str, pid_form: float | None = None) -> tuple[str, ...]:
+    """The parameters the optimiser tunes for ``controller`` under the PID form ``pid_form``
+    (default: its table's): :data:`TUNED`, with ``ki_sample``, ``kd_sample`` in place of
+    ``ki``, ``kd`` for the per-sample form (1)."""
+    if pid_form is None:
+        pid_form = pid_form_of(controller, {})
     names = TUNED[controller]
     if pid_form == 1.0:
         names = tuple(PER_SAMPLE_GAINS.get(n, n) for n in names)
@@ -219,7 +221,7 @@ class OptimizationResult:
 
 
 def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | None,
-                  period: float | None = None, pid_form: float = 0.0
+                  period: float | None = None, pid_form: float | None = None
                   ) -> list[dict[str, float]]:
     """Hybrid starting points made of the FES-only and PAM-only optima.
 
@@ -229,18 +231,21 @@ def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | No
     either single-actuator optimum (the paper's claim that hybrid J is lower is then a question
     of whether the combination helps, not of the optimiser's luck). ``period`` is the gait's
     cycle period (default: the physiological set's); ``pid_form`` names the gains
-    (:func:`tuned_names`).
+    (:func:`tuned_names`; default: the table's form) and is part of every start.
     """
     if period is None:
         period = _cycle_period(load_parameter_set("physiological"))
+    if pid_form is None:
+        pid_form = pid_form_of("hybrid", {})
     gains, valves = tuned_names("fes", pid_form), TUNED["pam"]
+    form = {"pid_form": float(pid_form)}
     starts = []
     if fes is not None:
-        starts.append({**{k: fes[k] for k in gains}, "t_pc": period, "t_pr": period})
+        starts.append({**form, **{k: fes[k] for k in gains}, "t_pc": period, "t_pr": period})
     if pam is not None:
-        starts.append({**{k: 0.0 for k in gains}, **{k: pam[k] for k in valves}})
+        starts.append({**form, **{k: 0.0 for k in gains}, **{k: pam[k] for k in valves}})
     if fes is not None and pam is not None:
-        starts.append({**{k: fes[k] for k in gains}, **{k: pam[k] for k in valves}})
+        starts.append({**form, **{k: fes[k] for k in gains}, **{k: pam[k] for k in valves}})
     return starts
 
 

@@ -212,10 +212,11 @@ def test_pid_derivative_survives_a_master_without_feedthrough(fmu_dir):
     doStep(t_k, 1 ms), the pulse is kd (e_k - e_k-1) / T > 0. Recomputing the command after the
     step from the same inputs with the advanced PID (the bug) would give 0 at every sample."""
     kd = 0.5
-    fmu = Driven(fmu_dir / "controller_fes.fmu", params={"kp": 0.0, "ki": 0.0, "kd": kd})
+    gains = {"pid_form": 0.0, "kp": 0.0, "ki": 0.0, "kd": kd}  # the continuous form
+    fmu = Driven(fmu_dir / "controller_fes.fmu", params=gains)
     fmu.initialize()
     law = CONTROLLER_LAWS["fes"]
-    p = make_params(law.parameters, {"kp": 0.0, "ki": 0.0, "kd": kd})
+    p = make_params(law.parameters, gains)
     errors, pulses = [], []
     for k in range(16):  # 0.4 s from swing onset, inside the 0.5 s window
         for i in range(PER_SAMPLE):

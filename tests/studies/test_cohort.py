@@ -106,15 +106,22 @@ def test_gains_files(tmp_path):
     from dropfoot.errors import GainsFileError
 
     good = tmp_path / "optimum_fes.csv"
-    pd.DataFrame([{"controller": "fes", "kp": 200.0, "ki": 4.0, "kd": 50.0, "J": 9.0},
+    pd.DataFrame([{"controller": "fes", "pid_form": 0.0, "kp": 200.0, "ki": 4.0, "kd": 50.0,
+                   "J": 9.0},
                   {"controller": "fes (Table 3)", "kp": 1000.0, "ki": 5.0, "kd": 100.0}]
                  ).to_csv(good, index=False)
     params = co.controller_parameters(["fes", "pam"], [good])
     assert params["fes"]["kp"] == 200.0 and params["fes"]["kd"] == 50.0
+    assert params["fes"]["pid_form"] == 0.0  # continuous gains say so
+    continuous = tmp_path / "continuous.csv"
+    pd.DataFrame([{"controller": "fes", "kp": 200.0, "ki": 4.0, "kd": 50.0}]).to_csv(
+        continuous, index=False)
+    with pytest.raises(GainsFileError, match="ki_sample, kd_sample.*pid_form = 0"):
+        co.controller_parameters(["fes"], [continuous])
     assert params["pam"]["t_pc"] == 0.03  # Table 3
     bad = tmp_path / "bad.csv"
-    pd.DataFrame([{"controller": "fes", "kp": -1.0, "ki": 4.0, "kd": 50.0}]).to_csv(bad,
-                                                                                 index=False)
+    pd.DataFrame([{"controller": "fes", "pid_form": 0.0, "kp": -1.0, "ki": 4.0,
+                   "kd": 50.0}]).to_csv(bad, index=False)
     with pytest.raises(GainsFileError, match="bad.csv.*kp"):
         co.controller_parameters(["fes"], [bad])
     with pytest.raises(GainsFileError, match="no row"):

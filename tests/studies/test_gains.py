@@ -10,7 +10,7 @@ from dropfoot.model.parameter_sets import controller_entries, physiological
 from dropfoot.studies.gains import read_gains, read_gains_file
 from dropfoot.system.parameter_files import write_parameter_set
 
-HYBRID = {"kp": 20.0, "ki": 2.0, "kd": 300.0, "t_pc": 0.1, "t_pr": 0.5}
+HYBRID = {"kp": 20.0, "ki_sample": 2.0, "kd_sample": 300.0, "t_pc": 0.1, "t_pr": 0.5}
 
 
 def _csv(path, rows) -> str:
@@ -27,7 +27,7 @@ def _ssv(path, controller: str, values: dict) -> str:
 def test_a_csv_row_and_an_ssv_give_the_same_gains(tmp_path):
     csv = _csv(tmp_path / "optimum_hybrid.csv",
                [{"controller": "hybrid", **HYBRID, "J": 3.5},
-                {"controller": "hybrid (Table 3)", "kp": 10.0, "ki": 5.0, "kd": 500.0,
+                {"controller": "hybrid (Table 3)", "kp": 10.0, "ki_sample": 5.0, "kd_sample": 500.0,
                  "t_pc": 0.06, "t_pr": 0.69}])
     ssv = _ssv(tmp_path / "optimum_hybrid.ssv", "hybrid", HYBRID)
     from_csv = read_gains_file(csv, ["hybrid"])["hybrid"]
@@ -38,8 +38,9 @@ def test_a_csv_row_and_an_ssv_give_the_same_gains(tmp_path):
 
 
 @pytest.mark.parametrize("rows, needle", [
-    ([{"controller": "fes", "kp": 1.0, "ki": 1.0}], "no value for kd"),
-    ([{"controller": "fes", "kp": 1.0, "ki": 1.0, "kd": "fast"}], "'kd' = 'fast'"),
+    ([{"controller": "fes", "kp": 1.0, "ki_sample": 1.0}], "no value for kd_sample"),
+    ([{"controller": "fes", "kp": 1.0, "ki_sample": 1.0, "kd_sample": "fast"}],
+     "'kd_sample' = 'fast'"),
     ([{"controller": "pam", "t_pc": 0.6, "t_pr": 0.2}], "t_pc"),
     ([{"controller": "pam", "t_pc": 0.1, "t_pr": 0.5}] * 2, "more than one row for 'pam'"),
     ([{"kp": 1.0}], "no 'controller' column"),

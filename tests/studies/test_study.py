@@ -28,8 +28,8 @@ from dropfoot.studies.study import (
 F_MIN = next(p.default for p in MUSCLE if p.name == "f_min")
 REQUIRED = ("controller", "J", "accuracy_mean", "accuracy_first", "accuracy_last",
             "fatigue_plateau", *PARAMETER_COLUMNS)
-OWN = {"fes": ("kp", "ki", "kd"), "pam": ("t_pc", "t_pr"),
-       "hybrid": ("kp", "ki", "kd", "t_pc", "t_pr")}
+OWN = {"fes": ("kp", "ki_sample", "kd_sample"), "pam": ("t_pc", "t_pr"),
+       "hybrid": ("kp", "ki_sample", "kd_sample", "t_pc", "t_pr")}
 
 
 def _with_study(original):
@@ -134,8 +134,8 @@ def _optimum_csv(path, controller: str, values: dict) -> None:
 def test_tiny_optimisation_with_parameter_files(tmp_path, fmu_dir, capsys):
     """PAM optimised with a tiny budget (1 cycle per evaluation, 1 generation); FES and hybrid
     read from optimum_<c>.csv files; a 2-cycle co-simulation of each."""
-    fes = {"kp": 200.0, "ki": 1.0, "kd": 50.0}
-    hybrid = {"kp": 20.0, "ki": 2.0, "kd": 300.0, "t_pc": 0.1, "t_pr": 0.5}
+    fes = {"kp": 200.0, "ki_sample": 1.0, "kd_sample": 50.0}
+    hybrid = {"kp": 20.0, "ki_sample": 2.0, "kd_sample": 300.0, "t_pc": 0.1, "t_pr": 0.5}
     _optimum_csv(tmp_path / "optimum_fes.csv", "fes", fes)
     _optimum_csv(tmp_path / "optimum_hybrid.csv", "hybrid", hybrid)
     out = tmp_path / "study"
@@ -183,8 +183,8 @@ def test_parameter_file_with_valves_out_of_order(tmp_path, capsys):
 
 
 def test_parameter_file_without_an_optimum_row(tmp_path, capsys):
-    pd.DataFrame([{"controller": "fes (Table 3)", "kp": 1.0, "ki": 1.0, "kd": 1.0}]).to_csv(
-        tmp_path / "x.csv", index=False)
+    pd.DataFrame([{"controller": "fes (Table 3)", "kp": 1.0, "ki_sample": 1.0,
+                   "kd_sample": 1.0}]).to_csv(tmp_path / "x.csv", index=False)
     rc = run("--out", str(tmp_path / "o"), "--gains", str(tmp_path / "x.csv"))
     _assert_clean_error(rc, capsys.readouterr().err, "x.csv", "no row")
 
@@ -252,8 +252,9 @@ def test_hybrid_is_optimised_last_and_seeded_with_the_other_settings(monkeypatch
 
     def fake_optimize(name, cycles, *, starts, **_):
         calls.append((name, [dict(s) for s in starts]))
-        found = {"fes": {"kp": 7.0, "ki": 1.0, "kd": 2.0}, "pam": {"t_pc": 0.8, "t_pr": 0.9},
-                 "hybrid": {"kp": 7.0, "ki": 1.0, "kd": 2.0, "t_pc": 0.8, "t_pr": 0.9}}[name]
+        gains = {"kp": 7.0, "ki_sample": 1.0, "kd_sample": 2.0}
+        found = {"fes": gains, "pam": {"t_pc": 0.8, "t_pr": 0.9},
+                 "hybrid": {**gains, "t_pc": 0.8, "t_pr": 0.9}}[name]
         return OptimizationResult(name, found, 1.0, 50.0, 1)
 
     monkeypatch.setattr(tuning, "optimize", fake_optimize)
@@ -261,7 +262,8 @@ def test_hybrid_is_optimised_last_and_seeded_with_the_other_settings(monkeypatch
     assert list(settings) == ["hybrid", "fes", "pam"]
     assert [name for name, _ in calls] == ["fes", "pam", "hybrid"]
     hybrid_starts = calls[-1][1]
-    assert {"kp": 7.0, "ki": 1.0, "kd": 2.0, "t_pc": 0.8, "t_pr": 0.9} in hybrid_starts
+    assert {"pid_form": 1.0, "kp": 7.0, "ki_sample": 1.0, "kd_sample": 2.0, "t_pc": 0.8,
+            "t_pr": 0.9} in hybrid_starts
     assert "FES and PAM settings" in settings["hybrid"].source
     alone = obtain_parameters(("hybrid",), optimize_cycles=1)
     assert "settings" not in alone["hybrid"].source and len(calls[-1][1]) == 1

@@ -56,16 +56,16 @@ def test_optimizer_keeps_valve_order_and_bounds(executor):
     result = optimize("hybrid", 1, executor=executor, popsize=2, maxiter=1)
     p = result.parameters
     assert 0.0 <= p["t_pc"] <= p["t_pr"] <= 1.1
-    assert all(0.0 <= p[k] for k in ("kp", "ki", "kd"))
+    assert all(0.0 <= p[k] for k in tuned_names("hybrid") if k not in ("t_pc", "t_pr"))
     assert math.isfinite(result.J)
 
 
 def test_hybrid_law_contains_the_single_actuator_laws(executor):
     """Eq. (21) with no inflation is the FES-only law, and with zero gains the PAM-only law:
     the hybrid starts built from the two optima cost exactly what the optima cost."""
-    fes = {"kp": 800.0, "ki": 7.0, "kd": 300.0}
+    fes = {"pid_form": 0.0, "kp": 800.0, "ki": 7.0, "kd": 300.0}  # the continuous form
     pam = {"t_pc": 0.75, "t_pr": 0.95}
-    no_inflation, no_stimulation, both = hybrid_starts(fes, pam)
+    no_inflation, no_stimulation, both = hybrid_starts(fes, pam, pid_form=0.0)
     tasks = [Task.of("fes", 1, fes),
              Task.of("hybrid", 1, no_inflation),
              Task.of("pam", 1, pam),
@@ -134,7 +134,7 @@ def test_per_sample_hybrid_starts_contain_the_single_actuator_laws(executor):
     fes = {"kp": 10.0, "ki_sample": 5.0, "kd_sample": 500.0}
     pam = {"t_pc": 0.75, "t_pr": 0.95}
     no_inflation, no_stimulation, _ = hybrid_starts(fes, pam, pid_form=1.0)
-    assert set(no_stimulation) == {"kp", "ki_sample", "kd_sample", "t_pc", "t_pr"}
+    assert set(no_stimulation) == {"pid_form", "kp", "ki_sample", "kd_sample", "t_pc", "t_pr"}
     form = {"pid_form": 1.0}
     tasks = [Task.of("fes", 1, {**form, **fes}), Task.of("hybrid", 1, {**form, **no_inflation}),
              Task.of("pam", 1, pam), Task.of("hybrid", 1, {**form, **no_stimulation})]
