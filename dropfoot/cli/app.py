@@ -472,6 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_executor_options(p)
     set_command(p, _cmd_optimize)
 
+    from dropfoot.cli.calibrate import add_calibrate_parser
     from dropfoot.cli.cohort import add_cohort_parser
     from dropfoot.cli.experiment import add_experiment_parser
     from dropfoot.cli.fmu_env import add_parser as add_fmu_env_parser
@@ -482,6 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_study_parser(sub)
     add_experiment_parser(sub)
     add_cohort_parser(sub)
+    add_calibrate_parser(sub)
     add_fmu_env_parser(sub)
     add_validate_parser(sub)
     add_ssp_parsers(sub)
