@@ -1,7 +1,8 @@
 """The numbers the paper publishes, as data (``data/paper_results.json``), for the calibration,
 the results page and the tests: the §4.1 sizing, Table 3's optimum, the Table 4 and Table 5
-grids of J, the Fig. 9 fatigue plateaus, the Fig. 8 accuracy trends and Table 7's probe
-responses. Nothing here is computed; each entry names where in the paper it is printed."""
+grids of J, the Fig. 9 fatigue plateaus, the Fig. 8 accuracy trends, Table 6's tracking
+accuracies and Table 7's probe responses. Nothing here is computed; each entry names where in
+the paper it is printed."""
 from __future__ import annotations
 
 import functools

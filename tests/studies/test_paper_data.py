@@ -41,3 +41,10 @@ def test_median_abs_log_ratio_of_a_scaled_grid():
     paper = paper_grid(4).J
     assert median_abs_log_ratio(paper * math.e, paper) == pytest.approx(1.0)
     assert median_abs_log_ratio(paper, paper) == 0.0
+
+
+def test_table6_means_are_the_participants_means():
+    table6 = paper_results()["table6"]
+    for k, name in enumerate(table6["columns"]):
+        values = [row[k] for row in table6["participants"]]
+        assert np.mean(values) == pytest.approx(table6["mean"][name], abs=0.05)
