@@ -45,7 +45,6 @@ from dropfoot.model.parameters import (
 )
 from dropfoot.model.statics import check_pam_size
 from dropfoot.sim.evaluation import evaluate
-from dropfoot.sim.metrics import J_HORIZONS
 from dropfoot.studies.paper import median_abs_log_ratio, paper_grid, paper_results, spearman
 from dropfoot.studies.plateau import PLATEAU_TOLERANCE, PLATEAU_WINDOW, fitted_change
 from dropfoot.system.parameter_files import load_parameter_set
@@ -149,6 +148,10 @@ FREE: tuple[FreeParameter, ...] = (
     FreeParameter("ankle", PASSIVE_SCALE, 0.5, 2.0,
                   "the passive moment of Riener & Edrich 1999 is a population fit [recalled]; "
                   "a drop-foot ankle may be up to twice as stiff or half as stiff", log=True),
+    FreeParameter("ankle", "knee_flexion", 40.0 * DEG, 65.0 * DEG,
+                  "the knee flexion the passive moment sees in swing: about 40 deg at toe-off "
+                  "to 60 deg at mid-swing (Perry & Burnfield; docs/equations.md §8, 'Knee "
+                  "angle')"),
     FreeParameter("ankle", "passive_c", 0.0, 3.6,
                   "the offset sets the relaxed angle (-19 deg at 1.79 N.m); 0-3.6 N.m moves it "
                   "by about +-10 deg, the spread of resting drop-foot angles"),
@@ -165,13 +168,16 @@ FREE: tuple[FreeParameter, ...] = (
     FreeParameter("pam_valve", "m4_linear", 2e-7 / _SQRT_MATCH, 5e-6 / _SQRT_MATCH,
                   "exhaust (linear law): m4's range over sqrt(300 kPa)", log=True,
                   exhaust_law=0.0),
-    FreeParameter("pam_valve", "alpha0", 20.0 * DEG, 30.0 * DEG,
-                  "braid angle of McKibben muscles, typically 20-30 deg (Tondu & Lopez 2000)"),
+    FreeParameter("pam_valve", "alpha0", 20.0 * DEG, 35.0 * DEG,
+                  "braid angle of McKibben muscles, typically 20-30 deg (Tondu & Lopez 2000), "
+                  "up to 35 deg: the 25 % contraction real McKibben muscles reach needs 33 deg "
+                  "with k_shape 1.25 (the physiological set's alpha0)"),
     FreeParameter("pam_valve", "k_shape", 1.25, 1.5,
                   "non-cylindrical shape factor 1.25-1.5 (Tondu & Lopez 2000)"),
-    FreeParameter("pam_valve", "theta0", -30.0 * DEG, -10.0 * DEG,
-                  "the 30 cm PAM (r0 and l0 fixed by §4.1) is fitted taut near the bottom of "
-                  "the swing range: toe-off at about -14 to -20 deg, +-10 deg of strapping"),
+    FreeParameter("pam_valve", "theta0", -40.0 * DEG, -10.0 * DEG,
+                  "the 30 cm PAM (r0 and l0 fixed by §4.1) is strapped taut near or below the "
+                  "bottom of the swing range (toe-off at about -14 to -20 deg), so that the "
+                  "braid does not stop plantarflexion: -40 to -10 deg"),
     FreeParameter("pam_valve", "l_f", 0.05, 0.12,
                   "foot anchor on the dorsum of an adult foot, 5-12 cm from the ankle axis"),
     FreeParameter("gait", "contact_stiffness", 50.0, 1000.0,
@@ -199,10 +205,20 @@ def free_for(exhaust_law: float, free: Sequence[FreeParameter] = FREE
 class Reading:
     """One combination of the paper's readings (docs/equations.md §8)."""
 
-    pid_form: float = 0.0
+    pid_form: float = 1.0
     valve_origin: float = 0.0
     exhaust_law: float = 1.0
     J_horizon: str = "mean"
+
+    def controller_defaults(self) -> bool:
+        """Whether the controller readings are the tables' defaults. Only such a reading can
+        be fitted: a parameter set carries plant values (``exhaust_law`` among them), not the
+        controllers' readings, which are global choices argued in docs/equations.md §8, so a
+        set fitted under other ones would not reproduce its fit. The others are screened, as
+        evidence for those defaults."""
+        table = {p.name: p.default for p in CONTROLLERS["hybrid"]}
+        return (self.pid_form, self.valve_origin) == (table["pid_form"],
+                                                      table["valve_origin"])
 
     def label(self) -> str:
         """``pid_form=1 valve_origin=0 exhaust_law=1 J_horizon=first``."""
@@ -222,10 +238,15 @@ class Reading:
         return values
 
 
+SCREENED_HORIZONS = ("mean", "first")
+"""The J horizons screened: the mean per cycle and the first cycle from a rested muscle. A sum
+over the few cycles of a J evaluation is no reading of the paper (its value is set by how many
+cycles we chose to run), so it is left out."""
+
 READINGS: tuple[Reading, ...] = tuple(
     Reading(pid, origin, law, horizon) for pid, origin, law, horizon in
-    itertools.product((0.0, 1.0), (0.0, 1.0), (1.0, 0.0), tuple(J_HORIZONS)))
-"""Every combination: 2 PID forms x 2 valve origins x 2 exhaust laws x 3 horizons."""
+    itertools.product((0.0, 1.0), (0.0, 1.0), (1.0, 0.0), SCREENED_HORIZONS))
+"""Every combination: 2 PID forms x 2 valve origins x 2 exhaust laws x 2 horizons."""
 
 
 @dataclass(frozen=True)
@@ -810,7 +831,10 @@ def calibrate(target_set: str = "paper", *, base: ParameterSet | str = "physiolo
     screened = note(f"screening {len(readings)} readings", len(readings))
     screening = screen(targets, settings, base, readings, executor, free, screened)
     fits = []
-    chosen = screening[:fit_best]
+    chosen = [row for row in screening if row["reading"].controller_defaults()][:fit_best]
+    if not chosen:
+        raise ValueError("no screened reading has the tables' controller readings "
+                         "(pid_form, valve_origin): nothing a parameter set can carry to fit")
     for k, row in enumerate(chosen):
         left = None if budget is None else max(0.0, budget - (clock() - started))
         share = None if left is None else left / (len(chosen) - k)
@@ -930,7 +954,9 @@ def report_record(c: Calibration) -> dict[str, Any]:
         "parameters": [{"name": p.qualified, "lower": p.lower, "upper": p.upper, "log": p.log,
                         "why": p.why, "start": start[p.qualified],
                         "fitted": fitted[p.qualified]} for p in c.problem.free],
-        "screening": [{**asdict(row["reading"]), "loss": row["loss"]} for row in c.screening],
+        "screening": [{**asdict(row["reading"]), "loss": row["loss"],
+                       "fittable": row["reading"].controller_defaults()}
+                      for row in c.screening],
         "fits": [{"reading": asdict(f.problem.reading), "loss": f.loss,
                   "evaluations": f.evaluations, "stopped_by_budget": f.stopped_by_budget}
                  for f in c.fits],
@@ -986,11 +1012,15 @@ def report_markdown(record: Mapping[str, Any]) -> str:
                      f"{' (log)' if p['log'] else ''} | {p['start']:.4g} | {p['fitted']:.4g} | "
                      f"{p['why']} |")
     lines += ["", "## Screening of the readings (loss at the start point)", "",
-              "| pid_form | valve_origin | exhaust_law | J_horizon | loss |",
-              "|---|---|---|---|---|"]
+              "Only readings with the tables' controller readings (`pid_form`, `valve_origin`: "
+              "global choices argued in docs/equations.md §8) are fitted, because a parameter "
+              "set carries plant values only; the others are evidence for those defaults.", "",
+              "| pid_form | valve_origin | exhaust_law | J_horizon | loss | fittable |",
+              "|---|---|---|---|---|---|"]
     for row in record["screening"]:
         lines.append(f"| {row['pid_form']:g} | {row['valve_origin']:g} | {row['exhaust_law']:g} "
-                     f"| {row['J_horizon']} | {_fmt(row['loss'])} |")
+                     f"| {row['J_horizon']} | {_fmt(row['loss'])} | "
+                     f"{_fmt(row.get('fittable', True))} |")
     return "\n".join(lines) + "\n"
 
 

@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from dropfoot.studies.calibration import READINGS, Reading
 from dropfoot.cli.app import main
 from dropfoot.system.parameter_files import load_parameter_set
 
@@ -43,7 +44,10 @@ def test_screening_run_writes_a_usable_set_and_reports(tmp_path, capsys):
     assert rc == 0
     assert "results in" in capsys.readouterr().out
     record = json.loads((tmp_path / "calibration.json").read_text())
-    assert len(record["screening"]) == 24 and record["stopped_by_budget"]
+    assert len(record["screening"]) == len(READINGS) and record["stopped_by_budget"]
+    fitted = Reading(**record["reading"])
+    assert fitted.controller_defaults()  # a set can carry what was fitted
+    assert any(not row["fittable"] for row in record["screening"])  # the rest are evidence
     assert {t["name"] for t in record["targets"]} >= {"table3.J", "fig9.fes"}
     assert all(not row["ours_defined"] for row in record["table5_na_cells"])
     params = load_parameter_set(tmp_path / "paper-fit.ssv")
