@@ -433,7 +433,7 @@ def _valve_times(controller: str, t_pc: float, t_pr: float) -> tuple[Parameter, 
     """The valve times of Table 3 for ``controller`` and the origin they are counted from."""
     table = f"paper Table 3, {controller}"
     return (
-        _p("valve_origin", 0.0, "1",
+        _p("valve_origin", 1.0, "1",
            "Origin of t_pc, t_pr: 0 the cycle start (eq. 21 as printed); 1 toe-off (t_swing), "
            "wrapping past the cycle end", f"interpretation of eq. (21) and Table 5 ({READINGS})",
            **OPTION),

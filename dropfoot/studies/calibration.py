@@ -201,12 +201,15 @@ def free_for(exhaust_law: float, free: Sequence[FreeParameter] = FREE
 # --------------------------------------------------------------------------------------------
 # Readings of the paper (screened, not fitted)
 # --------------------------------------------------------------------------------------------
+_HYBRID_DEFAULTS = {p.name: p.default for p in CONTROLLERS["hybrid"]}
+
+
 @dataclass(frozen=True)
 class Reading:
     """One combination of the paper's readings (docs/equations.md §8)."""
 
-    pid_form: float = 1.0
-    valve_origin: float = 0.0
+    pid_form: float = _HYBRID_DEFAULTS["pid_form"]
+    valve_origin: float = _HYBRID_DEFAULTS["valve_origin"]
     exhaust_law: float = 1.0
     J_horizon: str = "mean"
 
@@ -216,9 +219,8 @@ class Reading:
         controllers' readings, which are global choices argued in docs/equations.md §8, so a
         set fitted under other ones would not reproduce its fit. The others are screened, as
         evidence for those defaults."""
-        table = {p.name: p.default for p in CONTROLLERS["hybrid"]}
-        return (self.pid_form, self.valve_origin) == (table["pid_form"],
-                                                      table["valve_origin"])
+        return (self.pid_form, self.valve_origin) == (_HYBRID_DEFAULTS["pid_form"],
+                                                      _HYBRID_DEFAULTS["valve_origin"])
 
     def label(self) -> str:
         """``pid_form=1 valve_origin=0 exhaust_law=1 J_horizon=first``."""

@@ -84,9 +84,15 @@ monolithic reference, 2 workers, 96 min; started at commit dcabf58). Used by the
 paper's qualitative claims (``tests/integration/test_paper_claims.py``) and reported in
 ``docs/results.md``; rerun that command to refresh them after a model change."""
 
-TABLE4 = {"x": ("kp", (10.0, 100.0, 500.0, 1000.0)), "y": ("kd", (10.0, 100.0, 500.0)),
-          "fixed": {"ki": 5.0}, "controller": "fes"}
-"""The paper's Table 4: FES-only J over kp x kd with ki = 5."""
+def _gain(name: str) -> str:
+    """``name`` (``ki``, ``kd``) as the FES controller's default PID form calls it."""
+    return PER_SAMPLE_GAINS.get(name, name) if pid_form_of("fes", {}) == 1.0 else name
+
+
+TABLE4 = {"x": ("kp", (10.0, 100.0, 500.0, 1000.0)), "y": (_gain("kd"), (10.0, 100.0, 500.0)),
+          "fixed": {_gain("ki"): 5.0}, "controller": "fes"}
+"""The paper's Table 4: FES-only J over kp x kd with ki = 5, the gains named as the default PID
+form reads them (per sample: ``kd_sample``, ``ki_sample``)."""
 TABLE5 = {"x": ("t_pc", (0.0, 0.2, 0.4, 0.6)), "y": ("t_pr", (0.2, 0.4, 0.6, 0.8)),
           "fixed": {}, "controller": "pam"}
 """The paper's Table 5: PAM-only J over t_pc x t_pr (N/A where t_pc > t_pr)."""

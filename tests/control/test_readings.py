@@ -108,5 +108,5 @@ def test_toe_off_origin_needs_the_inflation_within_one_cycle():
     assert any("'t_pr' - 't_pc'" in m for m in controller_consistency(long))
     late = make_params(CONTROLLERS["pam"], {"t_pc": 1.2, "t_pr": 1.3, "valve_origin": 1.0})
     assert any("'t_pc' = 1.2" in m for m in controller_consistency(late))
-    printed = make_params(CONTROLLERS["pam"], {"t_pc": 0.1, "t_pr": 1.5})
+    printed = make_params(CONTROLLERS["pam"], {"t_pc": 0.1, "t_pr": 1.5, "valve_origin": 0.0})
     assert controller_consistency(printed) == []

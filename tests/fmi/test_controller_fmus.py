@@ -56,7 +56,8 @@ def test_controllers_without_pam_keep_it_vented(fmu_dir, name):
 
 def test_pam_valve_timing_with_fractional_switching(fmu_dir):
     """Inflate over [t_pc, t_pr): a switching time inside a period gives a fractional duty."""
-    fmu = Driven(fmu_dir / "controller_pam.fmu", params={"t_pc": 0.11, "t_pr": 0.5}).initialize()
+    fmu = Driven(fmu_dir / "controller_pam.fmu",
+                 params={"t_pc": 0.11, "t_pr": 0.5, "valve_origin": 0.0}).initialize()
     duties = {}
     for k in range(44):
         fmu.set({"cycle_time": k * H})

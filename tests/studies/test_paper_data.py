@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from dropfoot.studies.paper import median_abs_log_ratio, paper_grid, paper_results, spearman
-from dropfoot.studies.tuning import TABLE4, TABLE5
+from dropfoot.studies.tuning import PER_SAMPLE_GAINS, TABLE4, TABLE5
 
 
 @pytest.mark.parametrize("table, spec, cells", [(4, TABLE4, 12), (5, TABLE5, 13)])
@@ -13,8 +13,12 @@ def test_grids_match_the_sweep_definitions(table, spec, cells):
     grid = paper_grid(table)
     assert len(grid.cells()) == cells  # Table 4: 12 cells; Table 5: 13 (three N/A)
     assert grid.rows == spec["x"][0] and grid.row_values == tuple(spec["x"][1])
-    assert grid.columns == spec["y"][0] and grid.column_values == tuple(spec["y"][1])
-    assert grid.controller == spec["controller"] and grid.fixed == spec["fixed"]
+    # the sweep names the gains as the default PID form reads them (kd_sample for kd)
+    assert spec["y"][0] in (grid.columns, PER_SAMPLE_GAINS.get(grid.columns))
+    assert grid.column_values == tuple(spec["y"][1])
+    assert grid.controller == spec["controller"]
+    assert {PER_SAMPLE_GAINS.get(k, k): v for k, v in grid.fixed.items()} == {
+        PER_SAMPLE_GAINS.get(k, k): v for k, v in spec["fixed"].items()}
 
 
 def test_table5_na_pattern_is_t_pc_after_t_pr_and_diagonal_is_no_inflation():
