@@ -18,25 +18,30 @@ set. The result is the casadi Function::
 * ``x1``: the state after ``n`` substeps, each projected (``sub.project``) as in Python;
   ``tau1 = tau0 + dt + ... + dt`` (``n`` additions, the accumulation the Python loop does).
 
-The substep is an SX graph of exactly the Python path's floating-point operations, in its order
-(casadi's simplifications, ``x + 0 -> x``, ``x * x -> sq(x)``, ``-(a b) = (-a) b``, change no
-value). The MX function calls it :data:`CHUNK` times, each call inside a short-circuit
-``if_else(k < n, ...)`` (a C ``if``): the code holds the substep once, and a skipped call costs a
-compare and a copy of the state. That measured 0.54 µs per call of one ankle substep, against
-0.65 µs with 16 calls and 1.3 µs with ``mapaccum`` (whose loop copies every input, ``p``
-included, at every iteration). :func:`compile_integrator` writes the C (``casadi.CodeGenerator``:
-plain C, the entry point ``int fname(const double** arg, double** res, long long* iw, double* w,
-int mem)``) and compiles it without floating-point contraction or fast-math, so that the compiler
-does not reassociate what the Python path computes in order; the math functions are the C
-library's, which Python's :mod:`math` calls too.
+The substep is an SX graph of exactly the Python path's floating-point operations, in its order: it
+is built with casadi's on-the-fly simplification switched off (:func:`_exact_graph`). Some of those
+rewrites change values: ``a * (b / a) -> b`` and ``(a + b) - a -> b`` are identities of real
+numbers, not of floats, and the first one silently turned the PAM's ``z_dot = l0 ε̇`` with ``ε̇ =
+(...) θ̇ / l0`` into ``(...) θ̇``, one rounding fewer than Python, so the library and the Python
+path came apart in the last bit (found in a ramped step, tests/fmi/test_generated_integrator.py).
+The MX function calls it :data:`CHUNK` times, each call inside a short-circuit ``if_else(k < n,
+...)`` (a C ``if``): the code holds the substep once, and a skipped call costs a compare and a copy
+of the state. That measured 0.54 µs per call of one ankle substep, against 0.65 µs with 16 calls and
+1.3 µs with ``mapaccum`` (whose loop copies every input, ``p`` included, at every iteration).
+:func:`compile_integrator` writes the C (``casadi.CodeGenerator``: plain C, the entry point ``int
+fname(const double** arg, double** res, long long* iw, double* w, int mem)``) and compiles it
+without floating-point contraction or fast-math, so that the compiler does not reassociate what the
+Python path computes in order; the math functions are the C library's, which Python's :mod:`math`
+calls too.
 
 casadi is imported inside the functions only: the model layer needs only numpy.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, Iterator
 
 from dropfoot.model.backend import casadi_ops
 from dropfoot.model.codegen import (
@@ -66,8 +71,36 @@ where the target has FMA, e.g. aarch64 or ``-march=native``), no fast-math reass
 libraries compute exactly as ``sin`` and ``cos``; Python calls those two)."""
 
 
+@contextmanager
+def _exact_graph() -> Iterator[None]:
+    """Build casadi SX expressions without on-the-fly simplification, restoring the setting after.
+
+    casadi rewrites an expression as it is built (``casadi::SXElem::binary``): ``x * (y / x)``
+    becomes ``y``, ``(x / 5) / 0.2`` becomes ``x``, ``(x + y) - x`` becomes ``y``, ... In floating
+    point these change the result in the last bit, so the generated C would not compute what the
+    Python path computes from the same equation. With the rewrites off, every operator the Python
+    code applies is one node of the graph, in its order: the one definition of each equation is
+    evaluated, not an algebraically equal one. (Only the code generation turns them off: the
+    optimiser's and MPC's graphs keep them.)
+    """
+    import casadi as ca
+
+    previous = ca.GlobalOptions.getSimplificationOnTheFly()
+    ca.GlobalOptions.setSimplificationOnTheFly(False)
+    try:
+        yield
+    finally:
+        ca.GlobalOptions.setSimplificationOnTheFly(previous)
+
+
 def _substep_function(sub: Subsystem) -> Any:
-    """SX Function ``(z = [x; τ], u0, du, p, dt) -> [x1; τ + dt]``: one projected substep."""
+    """SX Function ``(z = [x; τ], u0, du, p, dt) -> [x1; τ + dt]``: one projected substep,
+    built as the Python path's operations (:func:`_exact_graph`)."""
+    with _exact_graph():
+        return _build_substep_function(sub)
+
+
+def _build_substep_function(sub: Subsystem) -> Any:
     import casadi as ca
 
     n_x, n_u = len(sub.states), len(sub.inputs)

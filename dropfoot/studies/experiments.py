@@ -3,9 +3,10 @@
 ``dropfoot experiment --cycles 60`` runs, for each controller (FES only and hybrid by default),
 one *session*, as the participants of the paper did:
 
-1. **pre probe** (§4.5): seated, PAM vented, no ground contact; the foot rests (2 s), then
-   one stimulation pulse train of 300 us for 1 s; ``dtheta_pre`` is the change in ankle angle from
-   the angle just before the pulse to the peak during it; then the foot rests again;
+1. **pre probe** (§4.5): seated, PAM vented, no ground contact; the foot rests (2 s, and
+   until it has settled), then one stimulation pulse train of 300 us for 1 s; ``dtheta_pre``
+   is the change in ankle angle from the angle just before the pulse to the peak during it;
+   then the foot rests again;
 2. **run** (§4.4): threshold-triggered gait cycles (gait with ``triggered = 1``): a cycle
    starts at swing onset when the falling foot passes ``trigger_angle``, the controller tracks
    the swing, then a pause lets the foot drop; repeated until ``cycles`` cycles have completed,
@@ -21,7 +22,8 @@ Engines (``ExperimentSettings.engine``, recorded in ``experiment.csv``)
     the 1 ms macro step carries its first-order coupling error (the same trigger instants,
     mean accuracy within 0.12 points; docs/engines.md, "Triggered cycles"). The probes always
     run on the plant FMUs: they are open loop (a commanded pulse, which the generated loop has
-    no input for), a fixed 8 s of simulated time per session whatever the number of cycles,
+    no input for), 8 s of simulated time per session whatever the number of cycles (a few
+    more when the foot needs longer to settle before the post probe's pulse),
     and the hand-over through the FMUs' start parameters is what they exercise.
 
 Carry-over between the phases (the choice, and why)
@@ -40,11 +42,19 @@ Carry-over between the phases (the choice, and why)
     FMUs and the gait FMU unchanged; a single co-simulation would need a controller that
     switches to a constant 300 us after the last cycle.
 
-    The probe's rest before the pulse (2 s) lets the foot settle where it hangs, so that pre
-    and post start from nearly the same angle (within 0.05 deg after a 3-cycle FES run; after
-    1 s it was still 0.3 deg higher, which alone lowers ``dtheta``). The muscle recovers a
-    little during it (``d f / d t = (1 - f) / tau_rec``: 4 % of the fatigue ``1 - f`` over 2 s
-    at the defaults), as a participant's does between the last cycle and the probe.
+    The probe's rest before the pulse lets the foot settle where it hangs, so that pre and
+    post start from the same angle: a foot still sinking starts higher and rises less, which
+    alone lowers ``dtheta``. The rest is not a fixed time: it lasts at least ``rest_before``
+    (2 s) and until the foot stays within ``settle_deg`` (0.01 deg) of its resting angle,
+    predicted on the monolithic reference from the hand-over state
+    (:func:`dropfoot.studies.probe.settle_time`). Near rest the foot creeps with the time
+    constant ``(damping + friction_static / omega_eps) / k`` (the regularised static friction
+    is a viscous damping at such speeds), 0.77 s with the default knee-flexed ankle
+    (k = 3.7 N.m/rad); after a 3-cycle FES run the post probe's foot starts 2.4 deg above rest
+    and was still 0.14 deg above it after a fixed 2 s; it now waits 4.0 s. The pre probe
+    starts at rest and waits the 2 s. The muscle recovers a little during the rest
+    (``d f / d t = (1 - f) / tau_rec``: 4 % of the fatigue ``1 - f`` over 2 s at the
+    defaults), as a participant's does between the last cycle and the probe.
 
 Run length
     The compiled engine stops on the gait's events (the gait armed again after cycle ``N``).

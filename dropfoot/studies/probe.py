@@ -15,11 +15,11 @@ from dropfoot.errors import ExperimentError
 from dropfoot.model.parameters import PAM_VALVE, PULSE_WIDTH_LIMITS_US, make_params
 from dropfoot.model.statics import pam_static_torque, static_equilibrium
 from dropfoot.model.timegrid import steps_in
-from dropfoot.sim.reference import plant_params
+from dropfoot.sim.reference import PlantControl, plant_params, simulate_plant
 from dropfoot.system.plant import plant_system
 
-__all__ = ["PlantState", "ProbeSettings", "ProbeResult", "rest_state", "run_probe",
-           "merge_overrides", "plant_namespaces"]
+__all__ = ["PlantState", "ProbeSettings", "ProbeResult", "rest_state", "settle_time",
+           "run_probe", "merge_overrides", "plant_namespaces"]
 
 
 @dataclass(frozen=True)
@@ -91,13 +91,61 @@ def rest_state(plant: Mapping[str, Mapping[str, float]] | None = None) -> PlantS
 
 @dataclass(frozen=True)
 class ProbeSettings:
-    """The fatigue probe: ``rest_before`` s at rest, ``pulse_width`` us for ``duration`` s,
-    then ``rest_after`` s at rest; PAM vented, no ground contact (§4.5)."""
+    """The fatigue probe: at least ``rest_before`` s at rest and until the foot has settled
+    within ``settle_deg`` of its resting angle (:func:`settle_time`), then ``pulse_width`` us
+    for ``duration`` s, then ``rest_after`` s at rest; PAM vented, no ground contact (§4.5)."""
 
     pulse_width: float = PULSE_WIDTH_LIMITS_US[1]
     duration: float = 1.0
     rest_before: float = 2.0
     rest_after: float = 1.0
+    settle_deg: float = 0.01
+    """The pulse starts only once the foot stays within this of its resting angle [deg]:
+    ``dtheta`` is measured from the angle just before the pulse, so a foot still sinking there
+    starts higher and rises less (pre and post probes then compare different starts). 0.01 deg
+    is a thousandth of the 10-40 deg ``dtheta``."""
+    settle_horizon: float = 30.0
+    """Longest rest before the pulse [s]: a foot not settled by then is an error."""
+
+
+def settle_time(start: PlantState, plant: Mapping[str, Mapping[str, float]] | None = None,
+                tolerance_deg: float = ProbeSettings.settle_deg,
+                horizon: float = ProbeSettings.settle_horizon) -> float:
+    """Time [s] after which the resting foot stays within ``tolerance_deg`` of its resting angle
+    (:func:`rest_state`), starting from ``start``: no FES, PAM vented, no ground contact, on the
+    monolithic reference at a 10 ms resolution (rounded up to it); 0 for a foot already there.
+
+    Near rest the foot creeps: its slow time constant is ``(damping + friction_static /
+    omega_eps) / k`` with ``k`` the stiffness of the passive and gravity moments at the resting
+    angle (the regularised static friction acts as a viscous damping at such low speeds). That
+    is 0.77 s with the default knee-flexed ankle (k = 3.7 N.m/rad), 0.54 s with the knee extended.
+
+    Raises
+    ------
+    ExperimentError
+        If the foot has not settled within ``horizon`` s.
+    """
+    rest = rest_state(plant).theta
+    tolerance = math.radians(tolerance_deg)
+    if abs(start.theta - rest) <= tolerance and start.theta_dot == 0.0 and start.pressure == 0.0:
+        return 0.0  # at rest already: nothing moves it (the pre probe's start)
+    p = plant_namespaces(merge_overrides(plant, start.overrides()))
+    span = 4.0
+    while True:
+        span = min(span, horizon)
+        result = simulate_plant(span, lambda t, s: PlantControl(0.0, 0.0, 1.0), params=p,
+                                output_interval=1e-2, rtol=1e-6, atol=1e-8)
+        outside = np.flatnonzero(np.abs(result["ankle.theta"] - rest) > tolerance)
+        if not outside.size:
+            return 0.0
+        if outside[-1] < len(result.time) - 1:  # inside from the next sample to the end
+            return float(result.time[outside[-1] + 1])
+        if span >= horizon:
+            raise ExperimentError(
+                f"the foot has not settled within {tolerance_deg:g} deg of its resting angle "
+                f"{math.degrees(rest):.2f} deg after {horizon:g} s at rest (from "
+                f"{math.degrees(start.theta):.2f} deg): the probe cannot start")
+        span *= 2.0
 
 
 @dataclass
@@ -117,7 +165,8 @@ class ProbeResult:
     timeseries
         The master's table (time from 0 at the probe's start).
     t_on, t_off
-        Pulse start and end [s].
+        Pulse start and end [s]: ``t_on`` is the rest before the pulse, ``rest_before`` or
+        longer when the foot needed longer to settle.
     """
 
     dtheta_deg: float
@@ -154,7 +203,8 @@ def run_probe(fmu_dir: Path | str, start: PlantState, *,
     plant
         The patient's plant parameter overrides (start parameters are set from ``start``).
     probe
-        Pulse and rests.
+        Pulse and rests; the rest before the pulse lasts until the foot has settled
+        (:func:`settle_time`), and at least ``probe.rest_before``.
     base_step
         Macro step [s]; the rests and the pulse must be multiples of it.
     progress
@@ -162,6 +212,10 @@ def run_probe(fmu_dir: Path | str, start: PlantState, *,
     """
 
     n_on = _on_grid(probe.rest_before, base_step, "the probe's rest before the pulse")
+    # The pulse waits until the foot has settled (ProbeSettings.settle_deg), on the grid.
+    n_settle = math.ceil(settle_time(start, plant, probe.settle_deg, probe.settle_horizon)
+                         / base_step - 1e-9)
+    n_on = max(n_on, n_settle)
     n_off = n_on + _on_grid(probe.duration, base_step, "the probe's duration")
     if n_off == n_on:
         raise ExperimentError("the probe's duration must be positive")

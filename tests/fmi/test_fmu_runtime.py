@@ -29,7 +29,24 @@ def _states(name):
 
 
 def test_all_fmus_two_instances_each_in_one_process(fmu_dir):
-    """Two instances of every FMU coexist; each follows its own inputs independently."""
+    """Two instances of every FMU coexist; each follows its own inputs independently.
+
+    Independent: the second instance gives bit for bit what one instance alone gives with its
+    inputs. Following its inputs: it agrees with the reference to 1e-4 of the output's range.
+    The FMU's RK4 error at its default substep is an absolute error, ~2e-5 of the range for the
+    ankle's angle where the regularised friction flips with the velocity within one substep; it
+    does not shrink where the output crosses zero, so a tolerance relative to each value (rtol
+    1e-4, floor 1e-6 of the range) failed there: at four samples where the knee-flexed ankle's
+    angle passes near 0 (the same FMU alone too), and for the knee-extended ankle at scale 1.0.
+    The range is the scale of tests/fmi/test_standard_harness.py's parity check as well.
+    """
+    alone = {}
+    for name in NAMES:
+        inputs, outputs = _io(name)
+        t, u = scenario(name, 1.5, 0.01)
+        fmu = Driven(fmu_dir / f"{name}.fmu", "alone", HOLD.get(name)).initialize()
+        alone[name] = fmu.run(u * 0.5, inputs, outputs, 0.01)
+        fmu.close()
     runs = {}
     live = []
     for name in NAMES:
@@ -44,9 +61,10 @@ def test_all_fmus_two_instances_each_in_one_process(fmu_dir):
         inputs, _ = _io(name)
         t, u = scenario(name, 1.5, 0.01)
         ref = simulate_subsystem(SUBSYSTEMS[name], t, u * 0.5, rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(runs[(name, 0.5)], alone[name])
         first_output = f"{name}.{SUBSYSTEMS[name].outputs[0].name}"
-        np.testing.assert_allclose(runs[(name, 0.5)][:, 0], ref[first_output], rtol=1e-4,
-                                   atol=1e-6 * np.abs(ref[first_output]).max())
+        np.testing.assert_allclose(runs[(name, 0.5)][:, 0], ref[first_output], rtol=0.0,
+                                   atol=1e-4 * np.abs(ref[first_output]).max())
         assert not np.allclose(runs[(name, 1.0)][:, 0], runs[(name, 0.5)][:, 0])
     for *_, fmu in live:
         fmu.close()

@@ -7,6 +7,7 @@ and ramped inputs, random parameters, states and inputs.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import zlib
 from types import SimpleNamespace
@@ -21,6 +22,7 @@ from dropfoot.model.rk4_codegen import INPUT_NAMES, integrator_function
 from dropfoot.model.subsystems import SUBSYSTEMS, Subsystem
 
 NAMES = list(SUBSYSTEMS)
+
 
 def _vector(p: SimpleNamespace, sub: Subsystem) -> list[float]:
     return [getattr(p, par.name) for par in sub.parameters]
@@ -105,3 +107,26 @@ def test_python_path_is_unchanged_by_the_refactor():
         expected = rk4_step(lambda s: sub.derivatives(s, u, p, MATH), expected, 1e-3)
     assert integrate(sub, x, u, None, p, 1e-3, 3) == expected
     assert all(math.isfinite(v) for v in integrate(sub, x, u, [1.0, 0.0, 0.0], p, 1e-3, 3))
+
+
+def test_casadi_rewrites_that_change_values_are_not_applied():
+    """``l0 * (y / l0)`` is not ``y`` in floats (0.3 * (0.023 / 0.3) != 0.023): casadi simplifies
+    it as the graph is built unless the code generation turns that off, which it does (the PAM's
+    ``z_dot = l0 * strain_rate`` had the library and Python one ulp apart). A one-state
+    subsystem whose derivative is that round trip gives Python's numbers, not those of ``y``, and
+    the global casadi setting is left as it was."""
+    import casadi as ca
+
+    real = SUBSYSTEMS["pam_valve"]
+    sub = dataclasses.replace(real, derivatives=lambda x, u, p, ops: [p.l0 * (u[2] / p.l0)],
+                              project=lambda x, p, ops: list(x))
+    p = SimpleNamespace(**{par.name: par.default for par in real.parameters})
+    function = integrator_function(sub, chunk=1)
+    assert ca.GlobalOptions.getSimplificationOnTheFly()
+    u0 = [0.0, 0.0, 0.057, 0.0]
+    python = integrate(sub, [0.0], u0, None, p, 1e-3, 1)[0]
+    simplified = integrate(dataclasses.replace(sub, derivatives=lambda x, u, p, ops: [u[2]]),
+                           [0.0], u0, None, p, 1e-3, 1)[0]
+    assert python != simplified  # 5.6999999999999996e-05, 5.7e-05
+    x1, _ = function([0.0], 0.0, u0, [0.0] * 4, _vector(p, sub), 1e-3, 1)
+    assert float(x1) == python
