@@ -14,7 +14,8 @@ so that the FMUs, which bundle only :mod:`dropfoot.model`, :mod:`dropfoot.contro
 :mod:`dropfoot.fmi`, never import the rest.
 
 The layers, each importing only those below it (checked by import-linter in the tests):
-``cli`` > ``studies`` > ``sim`` > ``system`` | ``io`` > ``fmi`` > ``control`` > ``model``;
+``cli`` > ``studies`` | ``identification`` > ``sim`` > ``system`` | ``io`` > ``fmi`` >
+``control`` > ``model``;
 ``cosim``, the co-simulation master, imports nothing from ``dropfoot``.
 """
 from __future__ import annotations
