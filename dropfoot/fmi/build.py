@@ -45,7 +45,8 @@ from dropfoot._version import __version__
 from dropfoot.model.units import unit_def
 
 __all__ = ["FmuSource", "PLANT_FMUS", "ENVIRONMENT_FMUS", "CONTROLLER_FMUS", "ALL_FMUS",
-           "build_fmu", "build_all", "patch_model_description", "project_root_fmus",
+           "build_fmu", "build_all", "build_mpc_fmu", "MPC_FMU",
+           "MPC_RUNTIME_PACKAGES", "patch_model_description", "project_root_fmus",
            "default_experiment", "runtime_requirements", "FMU_RUNTIME_PACKAGES",
            "REQUIREMENTS_FILE"]
 
@@ -90,6 +91,11 @@ CONTROLLER_FMUS: tuple[FmuSource, ...] = tuple(
               f"dropfoot.control.laws:{n.upper()}_SPEC", "controller")
     for n in ("hybrid", "fes", "pam", "none"))
 ALL_FMUS = PLANT_FMUS + ENVIRONMENT_FMUS + CONTROLLER_FMUS
+MPC_FMU = FmuSource("controller_mpc", "controller/dropfoot_controller_mpc_fmu.py",
+                    "dropfoot.control.mpc.spec:MPC_SPEC", "controller")
+"""The model-predictive controller (issue 13). Not in :data:`ALL_FMUS`: it needs casadi where it
+runs (:data:`MPC_RUNTIME_PACKAGES`) and plugs in by path (``--controller
+build/fmus/controller_mpc.fmu``); built by :func:`build_mpc_fmu`."""
 
 
 def code_hash() -> str:
@@ -170,6 +176,10 @@ def default_experiment(subsystem) -> dict[str, float]:
     step = own.get("sample_period", DEFAULT_MACRO_STEP)
     return {"startTime": 0.0, "stopTime": defaults(GAIT)["cycle_period"], "stepSize": step}
 
+
+MPC_RUNTIME_PACKAGES: tuple[str, ...] = ("numpy", "casadi")
+"""What the MPC FMU's bundled code imports at run time: its prediction model and QP solver are
+casadi's."""
 
 FMU_RUNTIME_PACKAGES: tuple[str, ...] = ("numpy",)
 """Distributions the code bundled in an FMU imports at run time (``dropfoot.model.backend`` and
@@ -354,7 +364,8 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
               dependencies: Mapping[str, Sequence[str]] | None = None,
               starts: Mapping[str, float] | None = None,
               experiment: Mapping[str, float] | None = None,
-              generated_integrator: bool = True) -> Path:
+              generated_integrator: bool = True,
+              packages: Sequence[str] = FMU_RUNTIME_PACKAGES) -> Path:
     """Build one FMU into ``out_dir/<name>.fmu`` and return its path.
 
     ``resources/requirements.txt`` (:func:`runtime_requirements`) goes in with the project files.
@@ -375,7 +386,8 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
         # A top-level project file lands in resources/, where `pythonfmu deploy` looks for it.
         requirements = Path(tmp, "project") / REQUIREMENTS_FILE
         requirements.parent.mkdir()
-        requirements.write_text(runtime_requirements(notes=notes), encoding="utf-8")
+        requirements.write_text(runtime_requirements(packages, notes=notes),
+                                encoding="utf-8")
         with contextlib.redirect_stdout(io.StringIO()):
             built = FmuBuilder.build_FMU(
                 script, dest=tmp,
@@ -420,3 +432,13 @@ def build_all(out_dir: Path | str = Path("build/fmus"),
                                experiment=default_experiment(subsystem),
                                generated_integrator=generated_integrators))
     return paths
+
+
+def build_mpc_fmu(out_dir: Path | str = Path("build/fmus")) -> Path:
+    """Build ``controller_mpc.fmu`` into ``out_dir`` (:data:`MPC_FMU`): the model-predictive
+    controller, whose requirements are :data:`MPC_RUNTIME_PACKAGES`."""
+    spec = _load(MPC_FMU.subsystem)
+    return build_fmu(MPC_FMU, Path(out_dir), subsystem_units(spec),
+                     dependencies=spec.direct_dependencies(), starts=subsystem_starts(spec),
+                     experiment=default_experiment(spec), generated_integrator=False,
+                     packages=MPC_RUNTIME_PACKAGES)

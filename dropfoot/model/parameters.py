@@ -22,6 +22,7 @@ __all__ = [
     "ANKLE",
     "GAIT",
     "CONTROLLERS",
+    "MPC",
     "ALL_TABLES",
     "ParameterError",
     "defaults",
@@ -411,6 +412,71 @@ CONTROLLERS: dict[str, tuple[Parameter, ...]] = {
     "pam": CONTROLLER_COMMON + VALVE_TIMES_PAM,
     "none": CONTROLLER_COMMON,
 }
+
+# --------------------------------------------------------------------------------------------
+# Model-predictive controller (eq. 19, issue 13): horizon, cost, solver budget, estimator.
+# Not one of CONTROLLERS (no compiled law, no FMU in build_all): controller_mpc.fmu plugs in by
+# path (dropfoot.control.mpc, dropfoot.fmi.mpc_slave).
+# --------------------------------------------------------------------------------------------
+MPC_ASSUMED = "assumed: MPC design choice (dropfoot/control/mpc, issue 13)"
+MPC: tuple[Parameter, ...] = CONTROLLER_COMMON + (
+    _p("horizon", 0.5, "s", "Receding horizon t_m of eq. (19): horizon / sample_period "
+       "shooting intervals", "assumed: just longer than swing (0.44 s), so that at toe-off "
+       "the whole swing is predicted (Remark 2: t_m -> T recovers eq. 17)",
+       lower=0.05, upper=2.0),
+    _p("substeps", 2.0, "1", "RK4 steps per sample in the prediction model",
+       "assumed: 1 step (25 ms) diverges; 2 predict a cycle of held commands within 1 deg "
+       "and 5 kPa of 40 steps per sample (tests/control/test_mpc.py)", lower=1.0, upper=10.0),
+    _p("estimator_substeps", 8.0, "1", "RK4 steps per sample in the estimator's model",
+       "assumed: the stance contact (100 rad/s) and toe-off inside a sample need finer steps "
+       "than the prediction for the EKF not to read their error as fatigue "
+       "(tests/control/test_mpc.py)", lower=1.0, upper=40.0),
+    _p("w1", 5.4e4, "1", "Fatigue weight of eq. (19)", "paper §4.3 (as eq. 20)", lower=0.0),
+    _p("w2", 1.35e-3, "1", "Pressure weight of eq. (19), p in kPa", "paper §4.3 (as eq. 20)",
+       lower=0.0),
+    _p("fes_window_only", 0.0, "1", "1: FES only in the first fes_window s of swing (eq. 21's "
+       "window); 0: anywhere (eq. 19 with constraints 18 only)",
+       "eq. (19) has no window; §3.2 adds it for the structured law", **OPTION),
+    _p("reg_pulse", 0.1, "1/s", "Regularisation of the pulse width in the cost: "
+       "reg_pulse (u / u_max)^2 per second", "assumed: numerical, makes the QP strictly "
+       "convex; a full pulse over a whole swing costs 0.04, far below J's terms", lower=0.0),
+    _p("reg_valve", 1e-2, "1/s", "Regularisation of each valve duty in the cost",
+       "assumed: numerical, strictly convex QP; a valve held open costs 1e-2 per s",
+       lower=0.0),
+    _p("max_qp_iter", 100.0, "1", "Iteration cap of the QP solver per sample (work bound)",
+       "assumed: qrqp needs 5-40 iterations from the shifted plan (bench/mpc.py)",
+       lower=1.0, upper=10000.0),
+    _p("qp_solver", 0.0, "1", "QP solver bundled in casadi: 0 qrqp, 1 osqp",
+       MPC_ASSUMED, lower=0.0, upper=1.0, choices=(0.0, 1.0)),
+    _p("deadline", 0.015, "s", "Real time: a solve not done this long after the sample "
+       "instant is abandoned; the shifted previous plan is applied",
+       "assumed: 60 % of the 25 ms sample period, leaving time for I/O", **POSITIVE),
+    _p("realtime", 0.0, "1", "1: enforce the deadline (hosted in real time); 0: run every "
+       "solve to its iteration cap (reproducible simulation)", MPC_ASSUMED, **OPTION),
+    _p("fitness_guess", 1.0, "1", "Estimator: initial fitness estimate",
+       "assumed: a rested muscle (the EKF corrects it while FES acts)", lower=0.0, upper=1.0),
+    _p("sigma_fitness_start", 0.3, "1", "Estimator: initial standard deviation of fitness",
+       "assumed: covers fitness 0.4..1", **POSITIVE),
+    _p("sigma_activation", 2e-3, "1", "Estimator: process noise of activation per sample",
+       "assumed: model error of the activation dynamics", **POSITIVE),
+    _p("sigma_activation_rate", 0.05, "1/s", "Estimator: process noise of da/dt per sample",
+       "assumed: model error of the activation dynamics", **POSITIVE),
+    _p("sigma_fitness", 3e-3, "1", "Estimator: process noise of fitness per sample (a slow "
+       "random walk beside eq. 1)", "assumed: lets the estimate move 0.02 per cycle",
+       **POSITIVE),
+    _p("sigma_pressure", 2e3, "Pa", "Estimator: process noise of pressure per sample",
+       "assumed: valve-flow model error", **POSITIVE, display_unit="kPa"),
+    _p("sigma_theta", 1e-3, "rad", "Estimator: process noise of the angle per sample",
+       "assumed: model error of the ankle", **POSITIVE, display_unit="deg"),
+    _p("sigma_theta_dot", 0.05, "rad/s", "Estimator: process noise of the angular velocity "
+       "per sample", "assumed: model error of the ankle", **POSITIVE, display_unit="deg/s"),
+    _p("noise_theta", 0.018, "rad", "Estimator: measurement noise of the IMU angle (std)",
+       "paper §2: +-1.8 deg uniform, std 1.8/sqrt(3) deg", **POSITIVE, display_unit="deg"),
+    _p("noise_theta_dot", 0.05, "rad/s", "Estimator: measurement noise of the IMU velocity "
+       "(std)", "assumed: gyroscope noise", **POSITIVE, display_unit="deg/s"),
+    _p("noise_pressure", 2e3, "Pa", "Estimator: measurement noise of the pressure sensor "
+       "(std)", "assumed: 0.3 % of the 600 kPa range", **POSITIVE, display_unit="kPa"),
+)
 
 ALL_TABLES: dict[str, tuple[Parameter, ...]] = {
     "muscle": MUSCLE,

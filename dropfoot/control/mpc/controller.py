@@ -1,0 +1,168 @@
+"""The MPC controller, one sample at a time: estimate, then one real-time iteration.
+
+At sample ``k`` (inputs ``θ``, ``θ̇``, cycle time, gauge pressure, as every controller of the
+interface):
+
+1. the EKF predicts over the last sample with the command applied there and its step table,
+   then corrects with the measurements (on the first sample it starts from them);
+2. the RTI solver takes one SQP step of eq. (19) from that estimate over the horizon
+   ``t_m``, the gait taken periodic from the cycle time;
+3. the first command of the plan is returned (and remembered for step 1 of the next sample).
+
+Everything a rollback must restore (estimate, covariance, plan, multipliers, the last command,
+counters) is in :meth:`MpcController.snapshot` as plain lists.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any, Mapping
+
+import numpy as np
+
+from dropfoot.control.mpc.compiled import compiled_function
+from dropfoot.control.mpc.estimator import Ekf, EkfSettings
+from dropfoot.control.mpc.ocp import (
+    FITNESS,
+    CostWeights,
+    Horizon,
+    horizon_samples,
+    horizon_tables,
+    interval_function,
+)
+from dropfoot.control.mpc.rti import QP_SOLVERS, RtiSettings, RtiSolver
+from dropfoot.model.codegen import parameter_vector
+from dropfoot.model.gait import reference_angle
+from dropfoot.model.parameters import GAIT, MPC, make_params
+from dropfoot.model.plant import PLANT_SUBSYSTEMS
+
+__all__ = ["MpcController", "MpcOutput", "model_parameters"]
+
+
+def model_parameters(plant: Mapping[str, Mapping[str, float]] | None = None
+                     ) -> dict[str, SimpleNamespace]:
+    """The prediction model's plant parameters: table defaults with ``plant`` overrides."""
+    plant = plant or {}
+    return {sub.name: make_params(sub.parameters, plant.get(sub.name)) for sub in
+            PLANT_SUBSYSTEMS}
+
+
+@dataclass(frozen=True)
+class MpcOutput:
+    """One sample's commands, the reference, and what the controller reports."""
+
+    pulse_width: float
+    valve_inflate: float
+    valve_exhaust: float
+    theta_ref: float
+    x_hat: tuple[float, ...]
+    solve_time: float
+    overruns: int
+    failures: int
+
+
+class MpcController:
+    """Per-sample MPC of eq. (19) with its estimator.
+
+    Parameters
+    ----------
+    ctrl
+        The MPC's parameters (:data:`dropfoot.model.parameters.MPC`), overrides or namespace.
+    plant
+        Overrides of the prediction model's plant parameters (the patient as identified).
+    gait
+        Overrides of the gait parameters the model needs beyond the controller's timing (the
+        contact's stiffness and damping).
+    compiled
+        Compile the model functions when a C compiler is found.
+    """
+
+    def __init__(self, ctrl: Mapping[str, float] | SimpleNamespace | None = None,
+                 plant: Mapping[str, Mapping[str, float]] | None = None,
+                 gait: Mapping[str, float] | None = None, compiled: bool = True) -> None:
+        self.ctrl = ctrl if isinstance(ctrl, SimpleNamespace) else make_params(MPC, ctrl)
+        c = self.ctrl
+        model = model_parameters(plant)
+        self.gait = make_params(GAIT, {**(gait or {}), "cycle_period": c.cycle_period,
+                                       "t_swing": c.t_swing})
+        self.p = parameter_vector(model, self.gait)
+        self.horizon = Horizon(horizon_samples(c.horizon, c.sample_period), int(c.substeps),
+                               c.sample_period)
+        weights = CostWeights(c.w1, c.w2, c.reg_pulse, c.reg_valve, c.u_max,
+                              model["pam_valve"].p_atm)
+        muscle, pam = model["muscle"], model["pam_valve"]
+        bounds = ((0.0, -np.inf, muscle.f_min, pam.p_atm, -np.inf, -np.inf),
+                  (1.0, np.inf, 1.0, pam.p_atm + pam.p_supply, np.inf, np.inf))
+        settings = RtiSettings(int(c.max_qp_iter), QP_SOLVERS[int(c.qp_solver)], c.deadline,
+                               bool(c.realtime), muscle.u_threshold + muscle.u_corner, bounds)
+        self.rti = RtiSolver(self.horizon, self.p, weights, settings, compiled)
+        # The estimator's model: the same plant over one sample in finer RK4 steps (one
+        # interval per sample is cheap); the stiff stance contact and toe-off inside a sample
+        # are what the coarse prediction gets least right, and the filter would read that
+        # error as a change of fitness.
+        self.estimator_horizon = Horizon(1, int(c.estimator_substeps), c.sample_period)
+        interval, _ = compiled_function(interval_function(self.estimator_horizon.substeps),
+                                        compiled)
+        self.ekf = Ekf(interval, self.p, EkfSettings.from_parameters(c, model["muscle"],
+                                                                     model["pam_valve"]))
+        self.started = False
+        self.last_u = np.zeros(3)
+        self.last_table = np.zeros((4, self.estimator_horizon.substeps))
+
+    @property
+    def engine(self) -> str:
+        """``"compiled"`` or ``"evaluator"``: how the model functions run."""
+        return self.rti.engine
+
+    def sample(self, theta: float, theta_dot: float, cycle_time: float,
+               pressure: float) -> MpcOutput:
+        """Commands for the sample starting now (see the module docstring)."""
+        measured = np.array([theta, theta_dot, pressure], dtype=float)
+        data = horizon_tables(self.horizon, cycle_time, self.gait, self.ctrl)
+        if self.started:
+            self.ekf.predict(self.last_u, self.last_table)
+            self.ekf.update(measured)
+        else:
+            self.ekf.start(measured, self.ctrl.fitness_guess, self.ctrl.sigma_fitness_start)
+            self.started = True
+        u = self.rti.step(self.ekf.x.copy(), data)
+        self.last_u = u
+        self.last_table = horizon_tables(self.estimator_horizon, cycle_time, self.gait,
+                                         self.ctrl)["tables"]
+        stats = self.rti.stats
+        return MpcOutput(float(u[0]), float(u[1]), float(u[2]),
+                         float(reference_angle(cycle_time, self.gait.cycle_period)),
+                         tuple(float(v) for v in self.ekf.x), stats.last_time, stats.overruns,
+                         stats.failures)
+
+    @property
+    def fitness_estimate(self) -> float:
+        """The estimator's current fitness."""
+        return float(self.ekf.x[FITNESS])
+
+    # -- rollback ------------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """Everything the next samples depend on, as JSON-able lists."""
+        rti = self.rti
+        return {"started": self.started, "last_u": self.last_u.tolist(),
+                "last_table": self.last_table.tolist(), "x_hat": self.ekf.x.tolist(),
+                "cov": self.ekf.cov.tolist(),
+                "x_plan": None if rti.x_plan is None else rti.x_plan.tolist(),
+                "u_plan": None if rti.u_plan is None else rti.u_plan.tolist(),
+                "lam_g": rti.lam_g.tolist(), "lam_x": rti.lam_x.tolist(),
+                "counters": [rti.stats.ticks, rti.stats.overruns, rti.stats.failures]}
+
+    def restore(self, state: Mapping[str, Any]) -> None:
+        """Return to a :meth:`snapshot`."""
+        rti = self.rti
+        self.started = bool(state["started"])
+        self.last_u = np.asarray(state["last_u"], float)
+        self.last_table = np.asarray(state["last_table"], float)
+        self.ekf.x = np.asarray(state["x_hat"], float)
+        self.ekf.cov = np.asarray(state["cov"], float)
+        rti.x_plan = None if state["x_plan"] is None else np.asarray(state["x_plan"], float)
+        rti.u_plan = None if state["u_plan"] is None else np.asarray(state["u_plan"], float)
+        rti.lam_g = np.asarray(state["lam_g"], float)
+        rti.lam_x = np.asarray(state["lam_x"], float)
+        rti.stats.ticks, rti.stats.overruns, rti.stats.failures = (int(v) for v in
+                                                                   state["counters"])

@@ -1,0 +1,294 @@
+"""The optimal control problem of eq. (19) over the plant's own equations, and its QP data.
+
+Prediction model
+    The coupled plant (:class:`dropfoot.model.plant.CoupledPlant`, six states
+    :data:`~dropfoot.model.codegen.STATE_NAMES`: activation, its rate, fitness, absolute PAM
+    pressure, ankle angle and velocity) with the ground contact inside, one shooting interval per
+    control sample: ``substeps`` classic RK4 steps of
+    :func:`dropfoot.model.codegen.step_function` (no equation is written here). Each step reads
+    its row of a *step table* (:data:`~dropfoot.model.codegen.STEP_ROWS`: length, the contact
+    reference at its start and its slope, the fraction of the step in stance), tabulated per tick
+    from the cycle time by :func:`horizon_tables`: the gait is assumed periodic over the horizon.
+
+Decision variables
+    Multiple shooting, interleaved ``[x0, u0, x1, u1, ..., x_N]`` (the order of structure
+    exploiting solvers such as hpipm), scaled by :data:`X_SCALE` and :data:`U_SCALE` so that
+    Pa, us and rad meet in the QP as numbers of order one. The commands of interval ``k`` are
+    held over it (the controller's zero-order hold): pulse width [us], inflate and exhaust duty.
+
+Cost (eq. 19) on the shooting nodes ``t_k + j T`` (``j = 1..N``, the rectangle rule; node 0 is
+    fixed by the estimate): ``(θ_ref - θ)²`` in degrees where the node is in swing, ``w1 (1 -
+    fit)²``, ``w2 p²`` in kPa, each times the sample period, plus small regularisations of the
+    commands (parameters ``reg_pulse``, ``reg_valve``). The cost is quadratic in the states, so
+    its Gauss-Newton Hessian is exact: the only approximation of one real-time iteration is
+    the linearised dynamics.
+
+Constraints (18) and the valve relaxation
+    ``0 <= u <= u_max`` (0 outside the FES window of eq. 21 when ``fes_window_only``), duties in
+    [0, 1] and ``inflate + exhaust <= 1``: within one 25 ms period the two valves can then be
+    opened one after the other, never together (the relaxation of eq. 8 the plant models). The
+    pressure bound of (18) holds by the plant itself (supply <= 600 kPa, relief and collapse
+    gates), so it is not a QP constraint that linearisation error could make infeasible.
+
+casadi is imported at module level: only the MPC (and its FMU) imports this module.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from dropfoot.model.codegen import (
+    COMMANDS,
+    PARAMETER_NAMES,
+    STATE_NAMES,
+    STEP_ROWS,
+    step_function,
+)
+from dropfoot.model.gait import reference_angle, reference_rate
+
+__all__ = ["X_SCALE", "U_SCALE", "N_X", "N_U", "Horizon", "horizon_samples",
+           "interval_function", "shooting_function", "horizon_tables", "QpLayout",
+           "cost_terms", "PULSE", "INFLATE", "EXHAUST"]
+
+N_X = len(STATE_NAMES)
+N_U = COMMANDS
+PULSE, INFLATE, EXHAUST = range(N_U)
+ACTIVATION, ACTIVATION_RATE, FITNESS, PRESSURE, THETA, THETA_DOT = range(N_X)
+if STATE_NAMES != ("muscle.activation", "muscle.activation_rate", "muscle.fitness",
+                   "pam_valve.pressure_abs", "ankle.theta", "ankle.theta_dot"):
+    raise RuntimeError(f"the MPC expects the plant states in this order, got {STATE_NAMES}")
+
+X_SCALE = np.array([1.0, 10.0, 1.0, 1e5, 0.2, 2.0])
+"""Typical magnitude of each state (activation, 1/s, fitness, Pa, rad, rad/s): the QP's
+variables are the states divided by it."""
+U_SCALE = np.array([100.0, 1.0, 1.0])
+"""Typical magnitude of each command (us, duty, duty)."""
+
+_DEG = 180.0 / math.pi
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """Discretisation of the horizon: ``samples`` shooting intervals of ``period`` seconds,
+    each ``substeps`` RK4 steps."""
+
+    samples: int
+    substeps: int
+    period: float
+
+    @property
+    def n_w(self) -> int:
+        """Number of decision variables."""
+        return (self.samples + 1) * N_X + self.samples * N_U
+
+
+def horizon_samples(horizon: float, period: float) -> int:
+    """Shooting intervals of a horizon ``t_m`` [s] at the sample period (at least 1)."""
+    return max(1, int(round(horizon / period)))
+
+
+def interval_function(substeps: int) -> Any:
+    """SX Function ``(x, u, table[4 x substeps], p) -> (x_next, A, B)``: one sample of the
+    plant, the commands held, and its Jacobians ``dx_next/dx``, ``dx_next/du``."""
+    step = step_function()
+    x = ca.SX.sym("x", N_X)
+    u = ca.SX.sym("u", N_U)
+    table = ca.SX.sym("table", len(STEP_ROWS), substeps)
+    p = ca.SX.sym("p", len(PARAMETER_NAMES))
+    x_next = x
+    for j in range(substeps):
+        x_next = step(x_next, u, table[:, j], p)
+    return ca.Function(f"dropfoot_mpc_interval_{substeps}", [x, u, table, p],
+                       [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)],
+                       ["x", "u", "table", "p"], ["x_next", "A", "B"], {"cse": True})
+
+
+def shooting_function(horizon: Horizon) -> Any:
+    """:func:`interval_function` over the ``N`` intervals of the horizon at once
+    (``map``, serial): inputs ``X[n_x x N]``, ``U[n_u x N]``, ``tables[4 x N*M]``, ``p``."""
+    one = interval_function(horizon.substeps)
+    n, m = horizon.samples, horizon.substeps
+    mapped = one.map(n)
+    x = ca.MX.sym("X", N_X, n)
+    u = ca.MX.sym("U", N_U, n)
+    tables = ca.MX.sym("tables", len(STEP_ROWS), n * m)
+    p = ca.MX.sym("p", len(PARAMETER_NAMES))
+    x_next, a, b = mapped(x, u, tables, ca.repmat(p, 1, n))
+    return ca.Function(f"dropfoot_mpc_shooting_{n}x{m}", [x, u, tables, p], [x_next, a, b],
+                       ["X", "U", "tables", "p"], ["X_next", "A", "B"])
+
+
+def _cycle_times(cycle_time: float, times: np.ndarray, cycle_period: float) -> np.ndarray:
+    """Cycle times ``times`` seconds after ``cycle_time``, wrapped into the next cycles (the
+    gait assumed periodic over the horizon), rounded to the nanosecond as the gait does."""
+    return np.round(np.mod(cycle_time + times, cycle_period), 9)
+
+
+def _stance_fraction(tau: np.ndarray, h: float, gait: Any) -> np.ndarray:
+    """Fraction of each step ``[τ, τ + h)`` in stance (``[0, t_swing)`` of this cycle or the
+    next). The contact law is linear in its stiffness and damping, so a step that toe-off (or
+    heel strike) splits gets the contact averaged over it: a flag at the step's midpoint put
+    the stiff contact's release up to half a step off, which the estimator read as a change of
+    fitness."""
+    end = tau + h
+    this = np.clip(np.minimum(end, gait.t_swing) - tau, 0.0, None)
+    nxt = np.clip(np.minimum(end, gait.cycle_period + gait.t_swing) - gait.cycle_period,
+                  0.0, None)
+    return np.minimum((this + nxt) / h, 1.0)
+
+
+def horizon_tables(horizon: Horizon, cycle_time: float, gait: Any, ctrl: Any
+                   ) -> dict[str, np.ndarray]:
+    """The time-varying data of one tick: step tables, node references, cost weights and the
+    pulse-width bound of each interval.
+
+    Parameters
+    ----------
+    horizon
+        The discretisation.
+    cycle_time
+        Cycle time of the current sample [s].
+    gait
+        ``cycle_period``, ``t_swing``, and the contact's ``contact_stiffness`` and
+        ``contact_damping`` are in the parameter vector (stance flag only here).
+    ctrl
+        The MPC's parameters (``fes_window_only``, ``fes_window``, ``u_max``).
+
+    Returns
+    -------
+    dict
+        ``tables`` ``(4, N*M)``; ``theta_ref`` and ``swing`` at the nodes ``1..N``; ``u_max``
+        per interval.
+    """
+    n, m, period = horizon.samples, horizon.substeps, horizon.period
+    h = period / m
+    starts = (np.arange(n * m) * h)
+    tau = _cycle_times(cycle_time, starts, gait.cycle_period)
+    tables = np.vstack([np.full(n * m, h), reference_angle(tau, gait.cycle_period),
+                        reference_rate(tau, gait.cycle_period),
+                        _stance_fraction(tau, h, gait)])
+    nodes = _cycle_times(cycle_time, np.arange(1, n + 1) * period, gait.cycle_period)
+    interval = _cycle_times(cycle_time, np.arange(n) * period, gait.cycle_period)
+    window = np.ones(n)
+    if ctrl.fes_window_only:
+        end = min(gait.t_swing + ctrl.fes_window, gait.cycle_period)
+        window = ((interval >= gait.t_swing) & (interval < end)).astype(float)
+    return {"tables": tables, "theta_ref": reference_angle(nodes, gait.cycle_period),
+            "swing": (nodes >= gait.t_swing).astype(float), "u_max": ctrl.u_max * window}
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the cost (eq. 19 and the regularisation)."""
+
+    w1: float
+    w2: float
+    reg_pulse: float
+    reg_valve: float
+    u_max: float
+    p_atm: float
+
+
+def cost_terms(theta: np.ndarray, theta_ref: np.ndarray, swing: np.ndarray,
+               fitness: np.ndarray, pressure_abs: np.ndarray, period: float,
+               weights: CostWeights) -> dict[str, float]:
+    """The three terms of eq. (19) on node values (the rectangle rule of the OCP): tracking
+    [deg² s] over the swing nodes, ``w1 ∫ (1 - fit)²``, ``w2 ∫ p²`` with p in kPa."""
+    error = _DEG * (np.asarray(theta_ref) - np.asarray(theta))
+    gauge_kpa = (np.asarray(pressure_abs) - weights.p_atm) / 1e3
+    return {"tracking": float(period * np.sum(np.asarray(swing) * error ** 2)),
+            "fatigue": float(weights.w1 * period * np.sum((1.0 - np.asarray(fitness)) ** 2)),
+            "pressure": float(weights.w2 * period * np.sum(gauge_kpa ** 2))}
+
+
+class QpLayout:
+    """The structure of the QP of one real-time iteration, in the scaled deviations ``dz``
+    from the current plan: ``min ½ dzᵀ H dz + gᵀ dz`` subject to ``lba <= A dz <= uba`` and
+    ``lbx <= dz <= ubx``.
+
+    Rows of ``A``: the linearised dynamics of each interval (``n_x`` equalities), then one
+    valve row per interval (``inflate + exhaust <= 1``). ``H`` is diagonal. The sparsity is
+    fixed; :meth:`a_values` fills the nonzeros from the Jacobians in that order.
+    """
+
+    def __init__(self, horizon: Horizon) -> None:
+        self.horizon = horizon
+        n = horizon.samples
+        self.block = N_X + N_U
+        self.n_w = horizon.n_w
+        self.n_g = n * (N_X + 1)
+        self.x_index = np.array([[k * self.block + i for i in range(N_X)] for k in range(n + 1)])
+        self.u_index = np.array([[k * self.block + N_X + j for j in range(N_U)]
+                                 for k in range(n)])
+        rows, cols = [], []
+        for k in range(n):
+            for i in range(N_X):  # row k*n_x + i: A_k dx_k + B_k du_k - dx_{k+1}
+                r = k * N_X + i
+                rows += [r] * (N_X + N_U + 1)
+                cols += list(self.x_index[k]) + list(self.u_index[k]) + [self.x_index[k + 1][i]]
+        for k in range(n):
+            r = n * N_X + k
+            rows += [r, r]
+            cols += [self.u_index[k][INFLATE], self.u_index[k][EXHAUST]]
+        self.a_sparsity = ca.Sparsity.triplet(self.n_g, self.n_w, rows, cols)
+        self.h_sparsity = ca.Sparsity.diag(self.n_w)
+        # map our triplets onto casadi's column-major nonzero order
+        dense = np.full((self.n_g, self.n_w), -1, dtype=int)
+        dense[rows, cols] = np.arange(len(rows))
+        sp_rows, sp_cols = self.a_sparsity.get_triplet()
+        self._order = dense[np.asarray(sp_rows), np.asarray(sp_cols)]
+        self._x_scale = np.tile(X_SCALE, (n, 1))
+        self._u_scale = np.tile(U_SCALE, (n, 1))
+
+    def a_values(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Nonzeros of the constraint matrix from the Jacobians ``a[k] = dx_{k+1}/dx_k``
+        ``(N, n_x, n_x)`` and ``b[k]`` ``(N, n_x, n_u)`` in physical units (scaled here)."""
+        n = self.horizon.samples
+        inv = 1.0 / X_SCALE
+        a_s = a * inv[None, :, None] * X_SCALE[None, None, :]
+        b_s = b * inv[None, :, None] * U_SCALE[None, None, :]
+        per_row = np.concatenate([a_s, b_s, -np.ones((n, N_X, 1))], axis=2)
+        triplets = np.concatenate([per_row.reshape(-1), np.tile(U_SCALE[[INFLATE, EXHAUST]], n)])
+        return triplets[self._order]
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States ``(N+1, n_x)`` and commands ``(N, n_u)`` (physical units) of a scaled
+        vector ``w``."""
+        return w[self.x_index] * X_SCALE, w[self.u_index] * U_SCALE
+
+    def pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The scaled vector of states ``(N+1, n_x)`` and commands ``(N, n_u)``."""
+        w = np.empty(self.n_w)
+        w[self.x_index] = x / X_SCALE
+        w[self.u_index] = u / U_SCALE
+        return w
+
+    def cost(self, x: np.ndarray, u: np.ndarray, data: dict[str, np.ndarray],
+             weights: CostWeights) -> tuple[np.ndarray, np.ndarray]:
+        """Diagonal Hessian and gradient of the cost at the plan ``(x, u)`` in the scaled
+        deviations (exact: the cost is quadratic)."""
+        period = self.horizon.period
+        h = np.full(self.n_w, 1e-9)  # a floor on the states the cost does not see
+        g = np.zeros(self.n_w)
+        nodes = x[1:]
+        wt = 2.0 * period * data["swing"]
+        c = _DEG * X_SCALE[THETA]
+        ix = self.x_index[1:]
+        h[ix[:, THETA]] += wt * c * c
+        g[ix[:, THETA]] += -wt * c * _DEG * (data["theta_ref"] - nodes[:, THETA])
+        wf = 2.0 * period * weights.w1
+        h[ix[:, FITNESS]] += wf * X_SCALE[FITNESS] ** 2
+        g[ix[:, FITNESS]] += -wf * X_SCALE[FITNESS] * (1.0 - nodes[:, FITNESS])
+        wp = 2.0 * period * weights.w2
+        kpa = X_SCALE[PRESSURE] / 1e3
+        h[ix[:, PRESSURE]] += wp * kpa * kpa
+        g[ix[:, PRESSURE]] += wp * kpa * (nodes[:, PRESSURE] - weights.p_atm) / 1e3
+        wu = 2.0 * period * np.array([weights.reg_pulse / weights.u_max ** 2,
+                                      weights.reg_valve, weights.reg_valve])
+        h[self.u_index] += wu * U_SCALE ** 2
+        g[self.u_index] += wu * U_SCALE * u
+        return h, g

@@ -1,0 +1,295 @@
+"""Real-time iteration (Diehl et al. 2005): one Gauss-Newton SQP step of the OCP per sample.
+
+Per tick, deterministic work: shift the previous plan one sample (warm start: the last
+command repeated, the last state propagated), evaluate the shooting function and its
+Jacobians once (:func:`~dropfoot.control.mpc.ocp.shooting_function`, compiled C when a
+compiler is there), assemble the QP (:class:`~dropfoot.control.mpc.ocp.QpLayout`) and solve it
+with a QP solver bundled in casadi (qrqp, an active-set solver; or osqp) under an iteration
+cap, warm-started from the shifted multipliers. The full step is taken (no line search).
+
+Deadline: when ``realtime`` is on, the QP runs in a worker thread (casadi releases the GIL while
+it evaluates) and the caller waits at most until ``deadline`` after the tick began; a solve
+still running then is abandoned (its late result discarded, the worker left to finish), the
+shifted previous plan is applied and the overrun counted. A QP that fails or hits its cap
+without a usable answer also falls back to the shifted plan (counted as ``failures``). Without
+``realtime`` every solve runs to its iteration cap: the same numbers on every run.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import casadi as ca
+import numpy as np
+
+from dropfoot.control.mpc.compiled import compiled_function
+from dropfoot.control.mpc.ocp import (
+    EXHAUST,
+    INFLATE,
+    N_U,
+    N_X,
+    PULSE,
+    U_SCALE,
+    X_SCALE,
+    CostWeights,
+    Horizon,
+    QpLayout,
+    interval_function,
+    shooting_function,
+)
+
+__all__ = ["RtiSettings", "RtiStats", "RtiSolver", "QP_SOLVERS", "clip_commands"]
+
+QP_SOLVERS = ("qrqp", "osqp")
+"""QP solvers by the ``qp_solver`` option's value (0, 1)."""
+
+
+@dataclass(frozen=True)
+class RtiSettings:
+    """Budget of one tick."""
+
+    max_qp_iter: int = 100
+    qp_solver: str = "qrqp"
+    deadline: float = 0.015
+    realtime: bool = False
+    pulse_probe: float = 0.0
+    """Pulse width [us] at which the pulse's column of ``B`` is taken where the plan has less
+    (see :meth:`RtiSolver._qp_arguments`); 0: at the plan."""
+    state_bounds: tuple[tuple[float, ...], tuple[float, ...]] = (
+        (0.0, -np.inf, 0.0, 0.0, -np.inf, -np.inf), (1.0, np.inf, 1.0, np.inf, np.inf, np.inf))
+    """Lower and upper bounds of the planned states (see :meth:`RtiSolver._projected`)."""
+
+
+@dataclass
+class RtiStats:
+    """What the solver did: ticks, overruns, failures, and each tick's solve time [s] and QP
+    iterations (kept for the benchmark; a list of floats, cheap)."""
+
+    ticks: int = 0
+    overruns: int = 0
+    failures: int = 0
+    solve_times: list[float] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
+    last_time: float = 0.0
+    last_status: str = ""
+
+
+def clip_commands(u: np.ndarray, u_max: float) -> np.ndarray:
+    """Commands forced onto constraints (18) and the valve rule: pulse width in ``[0,
+    u_max]``, duties in [0, 1], ``inflate + exhaust <= 1`` (both scaled down if not). The QP
+    meets them to its tolerance; this removes its round-off before anything is applied."""
+    out = np.array(u, dtype=float)
+    out[PULSE] = min(max(out[PULSE], 0.0), u_max)
+    out[INFLATE] = min(max(out[INFLATE], 0.0), 1.0)
+    out[EXHAUST] = min(max(out[EXHAUST], 0.0), 1.0)
+    total = out[INFLATE] + out[EXHAUST]
+    if total > 1.0:
+        out[INFLATE] /= total
+        out[EXHAUST] = 1.0 - out[INFLATE]
+    return out
+
+
+def _qp_options(name: str, max_iter: int) -> dict[str, Any]:
+    if name == "qrqp":
+        return {"max_iter": max_iter, "print_iter": False, "print_header": False,
+                "print_info": False, "error_on_fail": False, "print_time": False}
+    if name == "osqp":
+        return {"osqp": {"max_iter": max_iter, "verbose": False, "polish": True,
+                         "eps_abs": 1e-6, "eps_rel": 1e-6},
+                "warm_start_primal": True, "warm_start_dual": True,
+                "error_on_fail": False, "print_time": False}
+    raise ValueError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {name!r}")
+
+
+class RtiSolver:
+    """The RTI solver of one horizon.
+
+    Parameters
+    ----------
+    horizon
+        Discretisation (:class:`~dropfoot.control.mpc.ocp.Horizon`).
+    p
+        Plant and contact parameter vector (:func:`~dropfoot.model.codegen.parameter_vector`).
+    weights
+        Cost weights.
+    settings
+        Iteration cap, QP solver, deadline.
+    compiled
+        Use the compiled shooting function when a C compiler is there (else, or False,
+        casadi's evaluator: the same numbers).
+    """
+
+    def __init__(self, horizon: Horizon, p: np.ndarray, weights: CostWeights,
+                 settings: RtiSettings = RtiSettings(), compiled: bool = True) -> None:
+        self.horizon, self.p, self.weights, self.settings = horizon, np.asarray(p), weights, \
+            settings
+        self.layout = QpLayout(horizon)
+        self.shooting, self.engine = compiled_function(shooting_function(horizon), compiled)
+        self.interval, _ = compiled_function(interval_function(horizon.substeps), compiled)
+        self.qp = ca.conic("dropfoot_mpc_qp", settings.qp_solver,
+                           {"h": self.layout.h_sparsity, "a": self.layout.a_sparsity},
+                           _qp_options(settings.qp_solver, settings.max_qp_iter))
+        self.stats = RtiStats()
+        self.x_plan: np.ndarray | None = None
+        self.u_plan: np.ndarray | None = None
+        self.lam_g = np.zeros(self.layout.n_g)
+        self.lam_x = np.zeros(self.layout.n_w)
+        self._worker: threading.Thread | None = None
+        self.qp_hook: Callable[[], None] | None = None
+        """Called in the solving thread before each QP (tests force a slow solve with it)."""
+
+    # -- plan ----------------------------------------------------------------------------------
+    def initialise(self, x0: np.ndarray, data: dict[str, np.ndarray]) -> None:
+        """A first plan: the PAM vented, no FES, the states simulated from ``x0``."""
+        n = self.horizon.samples
+        u = np.zeros((n, N_U))
+        u[:, EXHAUST] = 1.0
+        x = np.empty((n + 1, N_X))
+        x[0] = x0
+        m = self.horizon.substeps
+        for k in range(n):
+            nxt, _, _ = self.interval(x[k], u[k], data["tables"][:, k * m:(k + 1) * m], self.p)
+            x[k + 1] = np.asarray(nxt).ravel()
+        self.x_plan, self.u_plan = x, u
+        self.lam_g[:] = 0.0
+        self.lam_x[:] = 0.0
+
+    def shifted(self, data: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """The previous plan one sample on: the last command repeated, the last state
+        propagated one interval with it (the warm start and the fallback of a tick)."""
+        assert self.x_plan is not None and self.u_plan is not None
+        x = np.vstack([self.x_plan[1:], self.x_plan[-1:]])
+        u = np.vstack([self.u_plan[1:], self.u_plan[-1:]])
+        u[:, PULSE] = np.minimum(u[:, PULSE], data["u_max"])
+        return x, u
+
+    def _shift_multipliers(self) -> None:
+        n, block = self.horizon.samples, N_X + N_U
+        dyn = self.lam_g[:n * N_X].reshape(n, N_X)
+        valve = self.lam_g[n * N_X:]
+        self.lam_g = np.concatenate([np.vstack([dyn[1:], dyn[-1:]]).ravel(),
+                                     np.append(valve[1:], valve[-1])])
+        self.lam_x = np.concatenate([self.lam_x[block:], self.lam_x[-block:]])[:self.layout.n_w]
+
+    # -- one tick ------------------------------------------------------------------------------
+    def step(self, x_hat: np.ndarray, data: dict[str, np.ndarray]) -> np.ndarray:
+        """One real-time iteration from the state estimate ``x_hat``; returns the command to
+        apply now (clipped onto the constraints) and keeps the new plan."""
+        start = time.perf_counter()
+        self.stats.ticks += 1
+        if self.x_plan is None:
+            self.initialise(x_hat, data)
+            x_bar, u_bar = self.x_plan, self.u_plan
+        else:
+            x_bar, u_bar = self.shifted(data)
+            self._shift_multipliers()
+        assert x_bar is not None and u_bar is not None
+        qp_args = self._qp_arguments(x_hat, x_bar, u_bar, data)
+        if qp_args is None:  # the plan left the model's domain: start again from the estimate
+            self.stats.failures += 1
+            self.initialise(x_hat, data)
+            x_bar, u_bar = self.x_plan, self.u_plan
+            assert x_bar is not None and u_bar is not None
+            qp_args = self._qp_arguments(x_hat, x_bar, u_bar, data)
+        if qp_args is None:
+            raise RuntimeError("the MPC's prediction from the estimate is not finite")
+        result, status, iterations = self._solve(qp_args, start)
+        elapsed = time.perf_counter() - start
+        self.stats.solve_times.append(elapsed)
+        self.stats.iterations.append(iterations)
+        self.stats.last_time, self.stats.last_status = elapsed, status
+        if result is None:
+            self.x_plan, self.u_plan = x_bar, u_bar  # the shifted plan, applied as it is
+            self.x_plan[0] = x_hat
+        else:
+            dx, du = self.layout.unpack(np.asarray(result["x"]).ravel())
+            self.x_plan, self.u_plan = self._projected(x_bar + dx), u_bar + du
+            self.lam_g = np.asarray(result["lam_a"]).ravel()
+            self.lam_x = np.asarray(result["lam_x"]).ravel()
+        return clip_commands(self.u_plan[0], float(data["u_max"][0]))
+
+    def _projected(self, x: np.ndarray) -> np.ndarray:
+        """The planned states clipped onto the model's invariant set (fitness in [f_min, 1],
+        activation in [0, 1], pressure within the supply): a full Gauss-Newton step on the
+        linearised model can overshoot it, and the model is not meant to be evaluated there."""
+        low, high = self.settings.state_bounds
+        return np.clip(x, low, high)
+
+    def _qp_arguments(self, x_hat: np.ndarray, x_bar: np.ndarray, u_bar: np.ndarray,
+                      data: dict[str, np.ndarray]) -> dict[str, Any] | None:
+        """The QP at the plan ``(x_bar, u_bar)`` with the initial state fixed to ``x_hat``;
+        None when the model is not finite along the plan."""
+        lay, n = self.layout, self.horizon.samples
+        x_next, a, b = self.shooting(x_bar[:-1].T, u_bar.T, data["tables"], self.p)
+        x_next = np.asarray(x_next).T
+        if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(np.asarray(a)))
+                and np.all(np.isfinite(np.asarray(b)))):
+            return None
+        a = np.asarray(a).reshape(N_X, n, N_X).transpose(1, 0, 2)  # columns stacked per k
+        b = np.asarray(b).reshape(N_X, n, N_U).transpose(1, 0, 2)
+        below = u_bar[:, PULSE] < self.settings.pulse_probe
+        if np.any(below):
+            # Below the recruitment threshold the pulse has no effect at all, so its
+            # derivative there is 0 and a plan without FES could never leave it. Where the plan
+            # is below, the pulse's column of B is the sensitivity at the probe (the start of
+            # the recruitment curve's linear part): a one-sided secant of the dead zone.
+            probe = u_bar.copy()
+            probe[below, PULSE] = self.settings.pulse_probe
+            _, _, b_probe = self.shooting(x_bar[:-1].T, probe.T, data["tables"], self.p)
+            b_probe = np.asarray(b_probe).reshape(N_X, n, N_U).transpose(1, 0, 2)
+            b[below, :, PULSE] = b_probe[below, :, PULSE]
+        defect = (x_next - x_bar[1:]) / X_SCALE  # A dx + B du - dx_next = -defect
+        valve_room = 1.0 - u_bar[:, INFLATE] - u_bar[:, EXHAUST]
+        lba = np.concatenate([-defect.ravel(), np.full(n, -np.inf)])
+        uba = np.concatenate([-defect.ravel(), valve_room])
+        lbx, ubx = np.full(lay.n_w, -np.inf), np.full(lay.n_w, np.inf)
+        fixed = (x_hat - x_bar[0]) / X_SCALE
+        lbx[lay.x_index[0]] = ubx[lay.x_index[0]] = fixed
+        u_low = np.zeros((n, N_U))
+        u_high = np.column_stack([data["u_max"], np.ones(n), np.ones(n)])
+        lbx[lay.u_index] = (u_low - u_bar) / U_SCALE
+        ubx[lay.u_index] = (u_high - u_bar) / U_SCALE
+        h, g = lay.cost(x_bar, u_bar, data, self.weights)
+        x0 = np.zeros(lay.n_w)
+        x0[lay.x_index[0]] = fixed
+        return {"h": ca.DM(lay.h_sparsity, h), "g": g,
+                "a": ca.DM(lay.a_sparsity, lay.a_values(a, b)), "lba": lba, "uba": uba,
+                "lbx": lbx, "ubx": ubx, "x0": x0, "lam_a0": self.lam_g, "lam_x0": self.lam_x}
+
+    def _solve(self, args: dict[str, Any], start: float
+               ) -> tuple[dict[str, Any] | None, str, int]:
+        """The QP's result, or None for the fallback, its status and its iteration count."""
+        if not self.settings.realtime:
+            return self._checked(self._call(args))
+        if self._worker is not None and self._worker.is_alive():
+            self.stats.overruns += 1  # the last abandoned solve still holds the solver
+            return None, "overrun (solver busy)", 0
+        box: dict[str, Any] = {}
+        worker = threading.Thread(target=lambda: box.update(out=self._call(args)), daemon=True)
+        worker.start()
+        worker.join(max(0.0, self.settings.deadline - (time.perf_counter() - start)))
+        if worker.is_alive():
+            self._worker = worker
+            self.stats.overruns += 1
+            return None, "overrun", 0
+        return self._checked(box["out"])
+
+    def _call(self, args: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+        if self.qp_hook is not None:
+            self.qp_hook()
+        result = self.qp(**args)
+        return result, self.qp.stats()
+
+    def _checked(self, out: tuple[dict[str, Any], dict[str, Any]]
+                 ) -> tuple[dict[str, Any] | None, str, int]:
+        result, stats = out
+        iterations = int(stats.get("iter_count", stats.get("iter", 0)) or 0)
+        status = str(stats.get("return_status", ""))
+        usable = bool(stats.get("success", False)) and np.all(np.isfinite(
+            np.asarray(result["x"])))
+        if not usable:
+            self.stats.failures += 1
+            return None, f"failed ({status})", iterations
+        return result, status, iterations

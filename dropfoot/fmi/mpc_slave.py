@@ -1,0 +1,125 @@
+"""FMU adapter of the MPC (:mod:`dropfoot.control.mpc`): sampled, zero-order hold, with the
+semantics of the other controller FMUs (:mod:`dropfoot.fmi.controller_slave`).
+
+Samples are taken at ``t_k = k sample_period``. At a sample instant whose sample has not been
+taken, reading an output runs the sample from the inputs currently set (direct feedthrough);
+``fmi2DoStep`` takes every sample in ``[t, t + h)`` and holds the last one's outputs. A sample
+computed at a read is kept with the inputs it used, so the step that follows commits it
+instead of solving again; inputs changed after the read make the step solve again from the
+controller's state before the read. The estimator, plan and counters are part of the FMU state
+(get/set FMU state, serialisable), beside the ``state.*`` locals.
+"""
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+from pythonfmu.enums import Fmi2Status
+
+from dropfoot.control.laws import controller_consistency
+from dropfoot.control.mpc.spec import MpcSpec
+from dropfoot.fmi.slave import TableSlave
+from dropfoot.model.timegrid import first_sample_from, sample_at
+
+__all__ = ["MpcSlave", "mpc_consistency"]
+
+_TIME, _LAST, _HELD = 0, 1, 2
+_SNAPSHOT = "__mpc__"
+"""Key of the controller's own state in the FMU state."""
+
+
+def mpc_consistency(p: Any) -> list[str]:
+    """The controllers' checks and a horizon of at least one sample."""
+    problems = controller_consistency(p)
+    if p.horizon < p.sample_period:
+        problems.append(f"parameter 'horizon' = {p.horizon!r} s: allowed horizon >= "
+                        f"sample_period ({p.sample_period!r} s)")
+    for name in ("substeps", "estimator_substeps"):
+        if getattr(p, name) != int(getattr(p, name)):
+            problems.append(f"parameter '{name}' = {getattr(p, name)!r}: allowed an integer")
+    return problems
+
+
+class MpcSlave(TableSlave):
+    """Base of ``controller_mpc.fmu``; the script sets :attr:`spec`."""
+
+    spec: ClassVar[MpcSpec]
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._start_time = 0.0
+        self._mpc: Any = None
+        self._pending: tuple[tuple, list[float], dict] | None = None
+        """``(key, outputs, controller state before)`` of a sample computed at a read."""
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._start_time = float(start_time or 0.0)
+
+    def _consistency(self, p):
+        return mpc_consistency(p)
+
+    def _initial_state(self, p):
+        held = [float(s.start) for s in self.spec.outputs]
+        last = first_sample_from(self._start_time, p.sample_period) - 1
+        return [self._start_time, float(last)] + held
+
+    def exit_initialization_mode(self):
+        super().exit_initialization_mode()
+        from dropfoot.control.mpc.controller import MpcController  # casadi: only here
+
+        self._mpc = MpcController(self._p)
+        self._pending = None
+        self.log(f"{self.instance_name}: MPC with {self._mpc.horizon.samples} shooting "
+                 f"intervals, model functions on the {self._mpc.engine} engine, QP solver "
+                 f"{self._mpc.rti.settings.qp_solver}")
+
+    def _sample(self, k: int) -> list[float]:
+        """Outputs of sample ``k`` from the inputs set now (computed once per inputs)."""
+        key = (k, tuple(self._u))
+        if self._pending is not None:
+            if self._pending[0] == key:
+                return self._pending[1]
+            self._mpc.restore(self._pending[2])  # new inputs: solve again from before
+        before = self._mpc.snapshot()
+        theta, theta_dot, cycle_time, pressure = self._u
+        out = self._mpc.sample(theta, theta_dot, cycle_time, pressure)
+        values = [out.pulse_width, out.valve_inflate, out.valve_exhaust, out.theta_ref,
+                  out.x_hat[2], out.x_hat[0], out.solve_time, float(out.overruns),
+                  float(out.failures)]
+        self._pending = (key, values, before)
+        return values
+
+    def _compute_outputs(self):
+        x = self._x
+        k = sample_at(x[_TIME], self._p.sample_period)
+        if k is not None and k > x[_LAST]:
+            return self._sample(k)
+        return x[_HELD:]
+
+    def _advance(self, current_time, step_size):
+        x, period = list(self._x), self._p.sample_period
+        first = max(first_sample_from(current_time, period), int(x[_LAST]) + 1)
+        for k in range(first, first_sample_from(current_time + step_size, period)):
+            x[_HELD:] = self._sample(k)
+            self._pending = None  # taken: committed
+            x[_LAST] = float(k)
+            if x[_HELD + 7] > self._x[_HELD + 7]:
+                self.log(f"{self.instance_name} at t = {k * period:g} s: solve passed the "
+                         f"deadline; the shifted previous plan applied", Fmi2Status.warning)
+        x[_TIME] = current_time + step_size
+        return x
+
+    # -- get/set FMU state: the controller's own state beside the variables ------------------
+    def _get_fmu_state(self):
+        state = super()._get_fmu_state()
+        if self._mpc is not None:
+            state[_SNAPSHOT] = (self._pending[2] if self._pending is not None
+                                else self._mpc.snapshot())
+        return state
+
+    def _set_fmu_state(self, state):
+        state = dict(state)
+        snapshot = state.pop(_SNAPSHOT, None)
+        super()._set_fmu_state(state)
+        if snapshot is not None and self._mpc is not None:
+            self._mpc.restore(snapshot)
+            self._pending = None

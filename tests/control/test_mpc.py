@@ -1,0 +1,253 @@
+"""The model-predictive controller of eq. (19) in the monolithic closed loop (issue 13).
+
+The plant is the reference (scipy, tight tolerance); the MPC sees only θ, θ̇, the gauge pressure
+and the cycle time. The comparison with the PID hybrid uses the same plant, gait, cost
+(:func:`dropfoot.sim.metrics.cycle_metrics`, eq. 20's units) and horizon reading (the mean per
+cycle over the same cycles).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from dropfoot.control.laws import CONTROLLER_LAWS, controller_sample  # noqa: E402
+from dropfoot.control.mpc import ocp  # noqa: E402
+from dropfoot.control.mpc.compiled import compiled_function  # noqa: E402
+from dropfoot.control.mpc.controller import MpcController, model_parameters  # noqa: E402
+from dropfoot.control.mpc.estimator import Ekf, EkfSettings  # noqa: E402
+from dropfoot.control.mpc.rti import RtiSettings, RtiSolver  # noqa: E402
+from dropfoot.control.pid import PidState  # noqa: E402
+from dropfoot.model.codegen import parameter_vector  # noqa: E402
+from dropfoot.model.parameters import GAIT, MPC, PRESSURE_LIMITS_PA, make_params  # noqa: E402
+from dropfoot.sim.closed_loop import reference_closed_loop  # noqa: E402
+from dropfoot.sim.evaluation import reference_table  # noqa: E402
+from dropfoot.sim.metrics import cycle_metrics, horizon_cost  # noqa: E402
+from dropfoot.sim.mpc_loop import sample_array, sampled_closed_loop  # noqa: E402
+
+CYCLES = 3
+GAIT_P = make_params(GAIT)
+CTRL_P = make_params(MPC)
+PERIOD = CTRL_P.sample_period
+PER_CYCLE = int(round(GAIT_P.cycle_period / PERIOD))  # 44 samples
+
+
+@pytest.fixture(scope="module")
+def mpc_run():
+    """Three cycles of the default MPC on the default patient."""
+    controller = MpcController()
+    result, record = sampled_closed_loop(controller.sample, CYCLES)
+    return controller, result, record
+
+
+def _held(m: int, n: int = PER_CYCLE, start: float = 0.5) -> np.ndarray:
+    """States over ``n`` samples of a held command sequence (FES and an inflation in swing)
+    predicted with ``m`` RK4 steps per sample."""
+    horizon = ocp.Horizon(n, m, PERIOD)
+    interval = ocp.interval_function(m)
+    data = ocp.horizon_tables(horizon, start, GAIT_P, CTRL_P)
+    p = parameter_vector(model_parameters(), GAIT_P)
+    x = np.array([0.0, 0.0, 1.0, 101325.0, -0.2, 0.0])
+    states = [x]
+    for k in range(n):
+        u = [150.0 if k > 10 else 0.0, 1.0 if 10 < k < 25 else 0.0, 0.0 if 10 < k < 25 else 1.0]
+        x = np.asarray(interval(x, u, data["tables"][:, k * m:(k + 1) * m], p)[0]).ravel()
+        states.append(x)
+    return np.array(states)
+
+
+def test_prediction_model_with_two_substeps_follows_a_fine_integration():
+    """The default prediction (2 RK4 steps per 25 ms sample) stays within 1 deg and 5 kPa of
+    40 steps per sample over a whole cycle of held commands (stance, toe-off, FES, PAM)."""
+    fine, coarse = _held(40), _held(int(CTRL_P.substeps))
+    assert np.degrees(np.abs(coarse[:, ocp.THETA] - fine[:, ocp.THETA]).max()) < 1.0
+    assert np.abs(coarse[:, ocp.PRESSURE] - fine[:, ocp.PRESSURE]).max() < 5e3
+    assert np.abs(coarse[:, ocp.FITNESS] - fine[:, ocp.FITNESS]).max() < 1e-6
+
+
+def test_constraints_18_and_the_valve_rule_hold_at_every_sample(mpc_run):
+    """Every applied command: 0 <= u <= 300 us, duties in [0, 1], inflate + exhaust <= 1
+    (never both valves open at once); the pressure stays in 0..600 kPa at every recorded
+    instant; the metrics count no violation."""
+    _, result, record = mpc_run
+    pulse = sample_array(record, "pulse_width")
+    inflate = sample_array(record, "valve_inflate")
+    exhaust = sample_array(record, "valve_exhaust")
+    assert len(pulse) == CYCLES * PER_CYCLE  # t = 0 .. t_end - T
+    assert np.all((pulse >= 0.0) & (pulse <= 300.0))
+    assert np.all((inflate >= 0.0) & (inflate <= 1.0) & (exhaust >= 0.0) & (exhaust <= 1.0))
+    assert np.all(inflate + exhaust <= 1.0)
+    pressure = result["pam_valve.pressure"]
+    assert np.all((pressure >= PRESSURE_LIMITS_PA[0] - 1e-3)
+                  & (pressure <= PRESSURE_LIMITS_PA[1] + 1e-3))
+    assert cycle_metrics(reference_table(result), GAIT_P)["violations"].sum() == 0
+
+
+def test_mpc_cost_is_not_above_the_optimised_pid_hybrid(mpc_run):
+    """J of eq. (20) (mean per cycle over the same three cycles, same patient and plant) of the
+    MPC is at most the PID hybrid's at its documented optimum (STUDY_OPTIMA, 60 cycles).
+
+    Measured: MPC 0.53 (0.27, 0.34, 0.97 per cycle), PID hybrid 86.9 (its optimum uses no
+    FES). The MPC stimulates in short bursts and shapes the PAM pressure sample by sample (both
+    valves shut to hold it), which eq. (21)'s one inflation per cycle cannot. Its 0.5 s horizon
+    does not see the fatigue it leaves behind: its per-cycle J grows with the fatigue (6.4 at
+    cycle 6, 81 at cycle 30, 160 at cycle 54), so over the paper's 60 cycles its mean is 80.7,
+    barely below the PID's 86.9, and beyond them it would lose (no terminal fatigue cost)."""
+    from dropfoot.studies.tuning import STUDY_OPTIMA
+
+    _, result, _ = mpc_run
+    mpc = horizon_cost(cycle_metrics(reference_table(result), GAIT_P))
+    pid_run = reference_closed_loop("hybrid", CYCLES, controller_params=STUDY_OPTIMA["hybrid"])
+    pid = horizon_cost(cycle_metrics(reference_table(pid_run), GAIT_P))
+    assert mpc["J"] <= pid["J"], (mpc, pid)
+
+
+def test_the_solver_reports_no_overrun_and_a_bounded_number_of_qp_failures(mpc_run):
+    """Simulation mode (realtime = 0): no overrun is ever counted, a solve every sample, and a
+    failed QP (the shifted plan applied) is rare."""
+    controller, _, record = mpc_run
+    stats = controller.rti.stats
+    assert stats.ticks == len(record.samples) and stats.overruns == 0
+    assert stats.failures <= 0.05 * stats.ticks
+
+
+def _pid_driven_estimate(cycles: int, fitness: float):
+    """The EKF running beside the Table-3 PID hybrid (which stimulates every swing) on a
+    patient of true initial ``fitness``, guessed 1.0: true and estimated fitness per sample."""
+    model = model_parameters()
+    p = parameter_vector(model, GAIT_P)
+    substeps = int(CTRL_P.estimator_substeps)
+    interval, _ = compiled_function(ocp.interval_function(substeps))
+    ekf = Ekf(interval, p, EkfSettings.from_parameters(CTRL_P, model["muscle"],
+                                                      model["pam_valve"]))
+    law = CONTROLLER_LAWS["hybrid"]
+    pid_params = make_params(law.parameters)
+    one = ocp.Horizon(1, substeps, PERIOD)
+    memory: dict = {"pid": PidState()}
+    estimates = []
+
+    def controller(theta, theta_dot, cycle_time, pressure):
+        measured = np.array([theta, theta_dot, pressure])
+        if "u" in memory:
+            ekf.predict(memory["u"], memory["table"])
+            ekf.update(measured)
+        else:
+            ekf.start(measured, 1.0, CTRL_P.sigma_fitness_start)
+        commands, memory["pid"] = controller_sample(law, pid_params, memory["pid"], theta,
+                                                    cycle_time, PERIOD)
+        memory["u"] = np.array([commands.pulse_width, commands.valve_inflate,
+                                commands.valve_exhaust])
+        memory["table"] = ocp.horizon_tables(one, cycle_time, GAIT_P, CTRL_P)["tables"]
+        estimates.append(ekf.x[ocp.FITNESS])
+        return commands
+
+    _, record = sampled_closed_loop(controller, cycles,
+                                    plant={"muscle": {"fitness_start": fitness}})
+    return np.array([s.fitness for s in record.samples]), np.array(estimates)
+
+
+def test_estimator_converges_from_a_wrong_initial_fitness_within_one_cycle():
+    """Guess 1.0, truth 0.7: by the end of the first cycle (one stimulated swing) the estimate
+    is within 0.01 of the truth and stays there through the next two cycles (measured: 0.003)."""
+    true, estimate = _pid_driven_estimate(3, 0.7)
+    assert abs(estimate[0] - true[0]) > 0.25  # it did start wrong
+    error = np.abs(estimate - true)
+    assert error[PER_CYCLE - 1] < 0.01
+    assert error[PER_CYCLE:].max() < 0.01
+
+
+def test_fes_window_option_confines_the_stimulation_to_eq_21s_window():
+    """Without the fatigue weight the MPC stimulates; with fes_window_only it does so only in
+    the first fes_window seconds of swing (and never beyond 300 us)."""
+    controller = MpcController({"w1": 0.0, "fes_window_only": 1.0})
+    _, record = sampled_closed_loop(controller.sample, 1)
+    pulse = sample_array(record, "pulse_width")
+    cycle_time = np.round(np.arange(len(pulse)) * PERIOD, 9) % GAIT_P.cycle_period
+    window = (cycle_time >= GAIT_P.t_swing) & (cycle_time < GAIT_P.t_swing + CTRL_P.fes_window)
+    assert pulse[window].max() > 10.0
+    assert np.all(pulse[~window] == 0.0) and pulse.max() <= 300.0
+
+
+def _solver(**settings) -> tuple[RtiSolver, dict]:
+    controller = MpcController()
+    solver = RtiSolver(controller.horizon, controller.p, controller.rti.weights,
+                       RtiSettings(**settings))
+    data = ocp.horizon_tables(controller.horizon, 0.7, controller.gait, controller.ctrl)
+    return solver, data
+
+
+X_SWING = np.array([0.0, 0.0, 1.0, 101325.0 + 50e3, -0.25, -1.0])
+"""A foot dropping in early swing, PAM at 50 kPa."""
+
+
+def test_overrun_applies_the_shifted_plan_and_reports_it():
+    """realtime = 1: a solve forced past the deadline (a 60 ms pause before the QP) is
+    abandoned; the command applied is the previous plan's next one, the overrun is counted,
+    the next tick (solver still busy) falls back again, and once the solver is free the ticks
+    solve again."""
+    solver, data = _solver(deadline=1.0, realtime=True)
+    solver.step(X_SWING, data)  # the first plan, at a deadline no loaded machine misses
+    solver.step(X_SWING, data)
+    assert solver.stats.overruns == 0
+    solver.settings = replace(solver.settings, deadline=0.010)
+    expected = solver.u_plan[1].copy()
+    solver.qp_hook = lambda: time.sleep(0.060)
+    start = time.perf_counter()
+    applied = solver.step(X_SWING, data)
+    assert time.perf_counter() - start < 0.040  # the host was not held for the slow solve
+    solver.qp_hook = None
+    assert solver.stats.overruns == 1 and solver.stats.last_status == "overrun"
+    np.testing.assert_array_equal(applied, expected)
+    solver.step(X_SWING, data)
+    assert solver.stats.overruns == 2 and "busy" in solver.stats.last_status
+    time.sleep(0.080)
+    solver.settings = replace(solver.settings, deadline=1.0)  # no loaded machine misses it
+    solver.step(X_SWING, data)
+    assert solver.stats.overruns == 2 and solver.stats.last_status != "overrun"
+
+
+def test_simulation_mode_ignores_the_deadline_and_repeats_exactly():
+    """realtime = 0: a slow solve is waited for (no overrun), and two solvers given the same
+    ticks return the same commands to the last bit."""
+    slow, data = _solver(deadline=0.001, realtime=False)
+    slow.qp_hook = lambda: time.sleep(0.005)
+    other, _ = _solver()
+    for _ in range(5):
+        np.testing.assert_array_equal(slow.step(X_SWING, data), other.step(X_SWING, data))
+    assert slow.stats.overruns == 0
+
+
+def test_snapshot_and_restore_replay_the_same_commands():
+    """The controller's snapshot (what the FMU saves with get FMU state) replays exactly."""
+    controller = MpcController()
+    inputs = [(-0.2 - 0.01 * k, -0.3, round(0.6 + k * PERIOD, 9), 1e4 * k) for k in range(12)]
+    for row in inputs[:4]:
+        controller.sample(*row)
+    saved = controller.snapshot()
+    first = [controller.sample(*row) for row in inputs[4:]]
+    controller.restore(saved)
+    again = [controller.sample(*row) for row in inputs[4:]]
+    assert [o.pulse_width for o in first] == [o.pulse_width for o in again]
+    assert [o.valve_inflate for o in first] == [o.valve_inflate for o in again]
+    assert [o.x_hat for o in first] == [o.x_hat for o in again]
+
+
+def test_estimator_converges_in_the_mpcs_own_loop_within_one_cycle():
+    """Guess 1.0, truth 0.7, the MPC driving (it stimulates in short bursts only): within 0.01
+    by the end of the first cycle and 0.005 over the next two (measured: 0.003, then < 1e-3).
+    With the prediction's 2 RK4 steps per sample in the filter instead of
+    ``estimator_substeps`` = 8 the stance contact's error read as fatigue: 0.15 after one
+    cycle, 0.05 after two."""
+    controller = MpcController()
+    _, record = sampled_closed_loop(controller.sample, 3,
+                                    plant={"muscle": {"fitness_start": 0.7}})
+    true = np.array([s.fitness for s in record.samples])
+    estimate = np.array([s.output.x_hat[ocp.FITNESS] for s in record.samples])
+    error = np.abs(estimate - true)
+    assert error[0] > 0.25
+    assert error[PER_CYCLE - 1] < 0.01
+    assert error[PER_CYCLE:].max() < 0.005
