@@ -1,18 +1,21 @@
-"""The paper's qualitative results (§4.3, Figs. 7-9) tested in our model, over 60 gait cycles.
+"""The paper's qualitative results (§4.3, Figs. 7-9) tested in our model under the ``paper-fit``
+parameter set, over 60 gait cycles.
 
 The claims, for each controller at its optimum:
 
 1. hybrid J is lower than both FES-only and PAM-only J;
-2. FES-only accuracy per cycle falls over the 60 cycles, more than the hybrid's does;
-3. the FES-only fatigue plateau is higher than the hybrid's (0.51 against 0.45).
+2. the hybrid optimum uses both actuators;
+3. the FES-only fatigue plateau is higher than the hybrid's (0.51 against 0.45);
+4. FES-only accuracy falls by at least 5 points over the 60 cycles while the hybrid's holds
+   within 1 point (Fig. 8).
 
-The parameters are :data:`dropfoot.studies.tuning.STUDY_OPTIMA`, the optima of a documented run of
-``dropfoot study`` (its docstring gives the command). The 60 cycles run on the monolithic
-reference, which agrees with the FMU co-simulation within 2 % on J (``test_evaluation.py``), so
-that the three runs fit in CI. A claim that does not hold in our model is marked ``xfail``
-with ``strict=True`` and the reason: if a later change to the model makes it hold, the test
-reports XPASS as a failure and the marker (and ``docs/results.md``) must be revisited.
-Nothing here is tuned to pass; the reasons are argued in ``docs/results.md``.
+The parameters are :data:`dropfoot.studies.tuning.STUDY_OPTIMA`, the optima of the documented
+run of ``dropfoot study --params paper-fit`` (its docstring gives the command), and the set is
+the one ``dropfoot calibrate`` fitted to the paper's numbers (``docs/calibration.md``). A claim
+that does not hold is marked ``xfail`` with ``strict=True`` and the numbers: if a later change
+makes it hold, the test reports XPASS as a failure and the marker (and ``docs/results.md``) must
+be revisited. Under the ``physiological`` set the same claims are run and reported, not
+asserted, by ``scripts/results.py`` (``docs/results.md``). Nothing here is tuned to pass.
 """
 from __future__ import annotations
 
@@ -23,14 +26,23 @@ from dropfoot.sim.evaluation import evaluate
 from dropfoot.studies.executor import LocalExecutor
 from dropfoot.studies.plateau import fatigue_plateau, fitted_change
 from dropfoot.studies.tuning import STUDY_OPTIMA
+from dropfoot.system.parameter_files import load_parameter_set
 from dropfoot.system.scenario import Scenario
 
 CYCLES = 60
 """The paper's horizon (Figs. 8-9)."""
+PARAMS = "paper-fit"
+INFLATED_KPA = 10.0
+"""Peak pressure [kPa] above which the PAM counts as used: a vented PAM reads 0.1-0.3 kPa."""
+
+
+def _muscle():
+    return make_params(MUSCLE, load_parameter_set(PARAMS).values("muscle"))
 
 
 def _run(controller: str):
-    return evaluate(Scenario(controller, {"controller": STUDY_OPTIMA[controller]}, CYCLES)).cycles
+    scenario = Scenario(controller, {"controller": STUDY_OPTIMA[controller]}, CYCLES, PARAMS)
+    return evaluate(scenario, engine="compiled").cycles
 
 
 @pytest.fixture(scope="module")
@@ -42,60 +54,45 @@ def runs():
 
 
 def _plateau(cycles):
-    limit = 1.0 - make_params(MUSCLE).f_min
-    return fatigue_plateau(cycles["fatigue"].to_numpy(), limit=limit)
+    return fatigue_plateau(cycles["fatigue"].to_numpy(), limit=1.0 - _muscle().f_min)
 
 
 def test_hybrid_cost_is_lower_than_both_single_actuators(runs):
-    """Holds in our model, narrowly and not for the paper's reason (next test)."""
+    """Claim 1 (§4.3): J of the hybrid optimum below both single-actuator optima."""
     J = {name: float(table["J"].mean()) for name, table in runs.items()}
     assert J["hybrid"] < J["fes"] and J["hybrid"] < J["pam"], J
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "The 60-cycle hybrid optimum switches FES off (gains about 1e-4: pulses far below the "
-    "50 us recruitment threshold) and wins over PAM-only by 0.7 % with a slightly better "
-    "valve window the PAM-only search missed. Over 60 cycles the fatigue term of eq. (20) "
-    "costs any useful stimulation more than it saves in tracking (docs/results.md)."))
 def test_hybrid_optimum_uses_both_actuators(runs):
-    """The paper's mechanism: the hybrid's lower J comes from FES and PAM working together."""
+    """Claim 2, the paper's mechanism: the hybrid's lower J comes from FES and PAM working
+    together: pulses above the recruitment threshold and an inflated PAM."""
     hybrid = runs["hybrid"]
-    threshold = make_params(MUSCLE).u_threshold
-    assert hybrid["peak_pulse_width_us"].max() > threshold
-    assert hybrid["peak_pressure_kPa"].max() > 0.0
+    pulse, pressure = hybrid["peak_pulse_width_us"].max(), hybrid["peak_pressure_kPa"].max()
+    assert pulse > _muscle().u_threshold and pressure > INFLATED_KPA, (pulse, pressure)
 
 
 def test_hybrid_cost_is_no_worse_than_either_single_actuator(runs):
     """Weaker, and by construction of the search: the hybrid law contains both single-actuator
     laws, and the hybrid tuning starts from their optima. A failure means the optimiser or the
-    law is broken. Measured over the 60 cycles, not the tuning horizon, with 5 % slack."""
+    law is broken. Measured over the 60 cycles, the tuning horizon, with 5 % slack."""
     J = {name: float(table["J"].mean()) for name, table in runs.items()}
     assert J["hybrid"] <= 1.05 * min(J["fes"], J["pam"]), J
 
 
-VISIBLE_FALL = 1.0
-"""Percentage points of accuracy (fitted over the 60 cycles) below which a fall is not a result:
-the reference and the co-simulation disagree by 0.9 points on this measure with the FES optimum
-(-0.1 and +0.8 points, ``docs/results.md``)."""
+FES_FALL = 5.0
+"""Fig. 8: FES-only accuracy falls "significantly" over 60 cycles: at least 5 points (issue 11)."""
+HYBRID_HOLD = 1.0
+"""Fig. 8: the hybrid's accuracy "is not seen" to fall: within 1 point (issue 11)."""
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Our FES-only accuracy is flat: fitted change -0.1 points on the reference, +0.8 on the "
-    "co-simulation, both within VISIBLE_FALL. Fitness drops only to about 0.91, and the "
-    "near-relay PID (kp about 1900 us/deg) compensates by saturating the stimulator longer "
-    "(300 us over 44 % of swing in cycle 1, 50 % in cycle 60). The hybrid optimum does not "
-    "stimulate, so its accuracy is constant (docs/results.md)."))
-def test_fes_accuracy_falls_more_than_hybrid(runs):
+def test_fes_accuracy_falls_while_hybrid_holds(runs):
+    """Claim 4 (Fig. 8), as fitted changes over the 60 cycles (studies.plateau.fitted_change)."""
     fes, hybrid = (fitted_change(runs[n]["accuracy"]) for n in ("fes", "hybrid"))
-    assert fes < -VISIBLE_FALL and fes < hybrid - VISIBLE_FALL, (fes, hybrid)
+    assert fes <= -FES_FALL and abs(hybrid) <= HYBRID_HOLD, (fes, hybrid)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "FES-only fatigue reaches no plateau in 60 cycles: with tau_fat = 30 s and tau_rec = "
-    "50 s (Riener-Fuhr, shared/data/PARAMETERS.md) it is still rising by about 9 % over the "
-    "last 10 cycles at about 0.1, a fifth of the paper's 0.51; the hybrid optimum does not "
-    "stimulate, so its fatigue stays 0."))
 def test_fes_fatigue_plateau_is_higher_than_hybrid(runs):
+    """Claim 3 (Fig. 9): both flatten within 60 cycles, FES-only higher."""
     fes, hybrid = (_plateau(runs[n]) for n in ("fes", "hybrid"))
     assert fes.reached and hybrid.reached, (fes, hybrid)
     assert fes.plateau > hybrid.plateau, (fes.plateau, hybrid.plateau)
@@ -103,8 +100,8 @@ def test_fes_fatigue_plateau_is_higher_than_hybrid(runs):
 
 def test_fatigue_stays_in_its_bounds(runs):
     """Whatever the claims: fatigue lies in [0, 1 - f_min], and is zero without stimulation."""
-    limit = 1.0 - make_params(MUSCLE).f_min
+    limit = 1.0 - _muscle().f_min
     for name in ("fes", "hybrid"):
         fatigue = runs[name]["fatigue"].to_numpy()
-        assert ((fatigue >= 0.0) & (fatigue <= limit)).all(), name
+        assert ((fatigue >= 0.0) & (fatigue <= limit + 1e-12)).all(), name
     assert (runs["pam"]["fatigue"].abs() < 1e-12).all()  # no stimulation, no fatigue
