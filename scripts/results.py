@@ -67,6 +67,7 @@ from dropfoot import __version__  # noqa: E402
 from dropfoot.errors import DropfootError, ParameterSetError  # noqa: E402
 from dropfoot.fmi.build import source_commit  # noqa: E402
 from dropfoot.fmi.library import ensure_fmus  # noqa: E402
+from dropfoot.io.outputs import json_safe  # noqa: E402
 from dropfoot.model.parameter_sets import ParameterSet  # noqa: E402
 from dropfoot.model.parameters import (  # noqa: E402
     GAIT,
@@ -88,9 +89,9 @@ from dropfoot.sim.metrics import (  # noqa: E402
 )
 from dropfoot.studies.executor import Executor, make_executor  # noqa: E402
 from dropfoot.studies.experiments import (  # noqa: E402
-    _session_task,
     experiment_table,
     probe_table,
+    session_task,
 )
 from dropfoot.studies.paper import (  # noqa: E402
     median_abs_log_ratio,
@@ -378,7 +379,7 @@ def run_experiment(params: ParameterSet, opts: Options, executor: Executor,
     """The triggered experiment of §4.4-4.5 with the Table 3 settings (Tables 6-7)."""
     tasks = [(ExperimentSettings.of(c, opts.cycles, table3_gains(c), engine=ENGINE,
                                     params=params), str(fmu_dir)) for c in EXPERIMENT_RUN]
-    sessions = executor.map(_session_task, tasks, description="experiment")
+    sessions = executor.map(session_task, tasks, description="experiment")
     table6 = experiment_table(sessions).set_index("controller")
     table7 = probe_table(sessions).set_index("controller")
     keep6 = ("cycles", "accuracy_mean", "accuracy_first", "accuracy_last", "accuracy_min",
@@ -535,19 +536,6 @@ def judge_claims(found: Mapping[str, Any]) -> list[dict[str, Any]]:
 # =============================================================================================
 # Writing
 # =============================================================================================
-def json_safe(value: Any) -> Any:
-    """NaN and infinities as None (strict JSON), numpy scalars and tuples as plain values."""
-    if isinstance(value, Mapping):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

@@ -84,10 +84,10 @@ def _cmd_experiment(args) -> int:
     from dropfoot.model.parameters import ParameterError
     from dropfoot.studies.executor import EvaluationError
     from dropfoot.studies.experiments import (
-        _session_task,
         experiment_table,
         probe_table,
         run_session,
+        session_task,
         write_experiment,
     )
 
@@ -121,7 +121,7 @@ def _cmd_experiment(args) -> int:
                 with make_executor(args) as executor:
                     stage = progress.stage(f"simulating {len(sessions_settings)} sessions",
                                            total=len(sessions_settings), unit="session")
-                    sessions = executor.map(_session_task,
+                    sessions = executor.map(session_task,
                                             [(s, str(fmu_dir)) for s in sessions_settings],
                                             progress=stage, description="experiment")
         except (ExperimentError, ParameterError, WiringError) as exc:

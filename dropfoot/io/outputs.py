@@ -35,12 +35,13 @@ SYSTEM_SSD = "SystemStructure.ssd"
 """The wiring of the run as SSP 1.0, readable by other SSP tools and by ``cosim.read_ssd``."""
 
 
-def _json_safe(value: Any) -> Any:
-    """NaN/inf become None (strict JSON), numpy scalars plain numbers."""
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
+def json_safe(value: Any) -> Any:
+    """``value`` for strict JSON: NaN and infinities as None, numpy scalars and tuples as plain
+    values, mapping keys as strings."""
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
@@ -55,7 +56,7 @@ def write_provenance(path: Path, info: Mapping[str, Any]) -> Path:
     from dropfoot.fmi.build import source_commit
 
     record = {**dict(info), "commit": source_commit(), "version": __version__}
-    path.write_text(json.dumps(_json_safe(record), indent=2, allow_nan=False) + "\n",
+    path.write_text(json.dumps(json_safe(record), indent=2, allow_nan=False) + "\n",
                     encoding="utf-8")
     return path
 
@@ -86,7 +87,7 @@ def write_run_files(run: Any, folder: Path) -> list[Path]:
         paths.append(write_ssd(run.system, folder / SYSTEM_SSD))
     run.cycles.to_csv(folder / CYCLES_CSV, index=False)
     paths.append(folder / CYCLES_CSV)
-    text = json.dumps(_json_safe(run.summary), indent=2, allow_nan=False) + "\n"
+    text = json.dumps(json_safe(run.summary), indent=2, allow_nan=False) + "\n"
     (folder / SUMMARY_JSON).write_text(text, encoding="utf-8")
     paths.append(folder / SUMMARY_JSON)
     gait = _gait(run.settings)

@@ -1029,13 +1029,13 @@ def report_markdown(record: Mapping[str, Any]) -> str:
 def write_calibration(c: Calibration, folder: Path | str) -> list[Path]:
     """Write ``paper-fit.ssv``, ``calibration.json`` and ``calibration.md`` into ``folder``."""
     from dropfoot._version import __version__
-    from dropfoot.io.outputs import _json_safe
+    from dropfoot.io.outputs import json_safe
     from dropfoot.system.parameter_files import write_parameter_set
 
     folder = Path(folder)
     record = {**report_record(c), "version": __version__}
     ssv = write_parameter_set(c.parameter_set(), folder / "paper-fit.ssv")
-    text = json.dumps(_json_safe(record), indent=2, allow_nan=False)  # strict JSON: NaN -> null
+    text = json.dumps(json_safe(record), indent=2, allow_nan=False)  # strict JSON: NaN -> null
     (folder / "calibration.json").write_text(text + "\n", encoding="utf-8")
     (folder / "calibration.md").write_text(report_markdown(record), encoding="utf-8")
     return [ssv, folder / "calibration.json", folder / "calibration.md"]

@@ -106,7 +106,8 @@ from dropfoot.studies.probe import (
 )
 from dropfoot.studies.triggered import ExperimentSettings, TriggeredRun, run_triggered
 
-__all__ = ["EXPERIMENT_CONTROLLERS", "ControllerSession", "run_session", "session_provenance",
+__all__ = ["EXPERIMENT_CONTROLLERS", "ControllerSession", "run_session", "session_task",
+           "session_provenance",
            "experiment_table",
            "probe_table", "cycles_table", "accuracy_figure", "probe_figure", "write_experiment"]
 
@@ -170,7 +171,7 @@ def run_session(settings: ExperimentSettings, fmu_dir: Path | str,
     return ControllerSession(settings, pre, run, post, _time.perf_counter() - started)
 
 
-def _session_task(task: tuple[ExperimentSettings, str]) -> ControllerSession:
+def session_task(task: tuple[ExperimentSettings, str]) -> ControllerSession:
     """Executor entry point (top level, picklable): one session."""
     settings, fmu_dir = task
     return run_session(settings, fmu_dir)

@@ -85,7 +85,7 @@ from dropfoot._version import __version__
 from dropfoot.errors import StudyError
 from dropfoot.fmi.build import source_commit
 from dropfoot.fmi.library import ensure_fmus
-from dropfoot.io.outputs import _json_safe, prepare_output_dir
+from dropfoot.io.outputs import json_safe, prepare_output_dir
 from dropfoot.io.plots import HLine, new_figure, per_cycle_figure, place_legend, save_figure
 from dropfoot.io.progress import Progress
 from dropfoot.model.parameters import CONTROLLERS, GAIT, MUSCLE, make_params
@@ -443,7 +443,7 @@ def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
         "version": __version__,
     }
     path = out / STUDY_JSON
-    path.write_text(json.dumps(_json_safe(info), indent=2, allow_nan=False) + "\n",
+    path.write_text(json.dumps(json_safe(info), indent=2, allow_nan=False) + "\n",
                     encoding="utf-8")
     return path
 
