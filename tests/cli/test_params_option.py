@@ -20,9 +20,9 @@ from dropfoot.cli.app import build_parser, main
 from dropfoot.model.parameter_sets import physiological
 from dropfoot.studies.gains import read_gains
 from dropfoot.system.parameter_files import (
-    PAPER_FIT_FILE,
     PARAMETER_SET,
     read_parameter_set,
+    write_paper_fit_placeholder,
     write_parameter_set,
 )
 from dropfoot.system.scenario import Scenario
@@ -99,12 +99,12 @@ def test_a_bad_set_file_is_one_line_naming_file_parameter_and_range(capsys, tmp_
     one_line_error(rc, err, str(bad), "tau_fat", "allowed 0 < tau_fat [s]")
 
 
-def test_paper_fit_is_refused_until_calibrated(capsys, tmp_path):
-    if not read_parameter_set(PAPER_FIT_FILE).placeholder:
-        pytest.skip("paper-fit has been calibrated")
+def test_a_placeholder_set_is_refused_with_one_line(capsys, tmp_path):
+    placeholder = write_paper_fit_placeholder(tmp_path / "placeholder.ssv")
     rc, _, err = run(capsys, "sweep", "--table", "5", "--out", tmp_path / "o",
-                     "--params", "paper-fit")
-    one_line_error(rc, err, "paper-fit", "not calibrated")
+                     "--params", placeholder)
+    one_line_error(rc, err, "placeholder.ssv", "not calibrated")
+    assert not (tmp_path / "o").exists()
 
 
 def test_size_pam_checks_the_sets_pam(capsys, patient):

@@ -21,7 +21,11 @@ import pytest
 
 from dropfoot.model.parameter_sets import Entry, physiological
 from dropfoot.studies.paper import paper_grid, paper_results
-from dropfoot.system.parameter_files import PAPER_FIT_FILE, read_parameter_set, write_parameter_set
+from dropfoot.system.parameter_files import (
+    read_parameter_set,
+    write_paper_fit_placeholder,
+    write_parameter_set,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "results.py"
@@ -61,8 +65,15 @@ def two_sets(tmp_path_factory, fmu_dir, fit_file) -> tuple[str, dict]:
 
 
 @pytest.fixture(scope="module")
-def placeholder(tmp_path_factory, fmu_dir) -> tuple[str, dict]:
-    return _generate(tmp_path_factory.mktemp("placeholder"), fmu_dir)
+def placeholder_file(tmp_path_factory) -> Path:
+    """A placeholder paper-fit (what the package shipped before its calibration)."""
+    return write_paper_fit_placeholder(tmp_path_factory.mktemp("ph") / "paper-fit.ssv")
+
+
+@pytest.fixture(scope="module")
+def placeholder(tmp_path_factory, fmu_dir, placeholder_file) -> tuple[str, dict]:
+    return _generate(tmp_path_factory.mktemp("placeholder"), fmu_dir, "--paper-fit",
+                     str(placeholder_file))
 
 
 def _section(page: str, heading: str) -> str:
@@ -209,10 +220,10 @@ def test_paper_columns_are_paper_results(two_sets):
         assert pairs == [(p[pre], p[pre + 1]) for p in paper["table7"]["participants"]]
 
 
-def test_placeholder_paper_fit_gives_not_calibrated_columns(placeholder):
+def test_placeholder_paper_fit_gives_not_calibrated_columns(placeholder, placeholder_file):
     page, results = placeholder
-    reason = read_parameter_set(PAPER_FIT_FILE).placeholder
-    assert reason  # the package's set is still a placeholder
+    reason = read_parameter_set(placeholder_file).placeholder
+    assert reason
     fit = results["sets"]["paper-fit"]
     assert fit == {"calibrated": False, "placeholder": reason,
                    "parameter_set": fit["parameter_set"]}

@@ -4,6 +4,7 @@ starts from a set (precedence ``--set`` > ``--params`` > defaults, picklable, ha
 from __future__ import annotations
 
 import hashlib
+import json
 import pickle
 from dataclasses import FrozenInstanceError, replace
 from pathlib import Path
@@ -29,10 +30,12 @@ from dropfoot.system.parameter_files import (
     load_parameter_set,
     paper_fit_placeholder,
     read_parameter_set,
+    write_paper_fit_placeholder,
     write_parameter_set,
 )
 from dropfoot.system.scenario import Scenario
 
+ROOT = Path(__file__).resolve().parents[2]
 SCHEMA = Path(fmpy.__file__).parent / "ssp" / "schema" / "SystemStructureParameterValues.xsd"
 NS = {"ssv": cosim.ssv.SSV_NS, "ssc": cosim.ssv.SSC_NS}
 
@@ -64,32 +67,48 @@ def test_physiological_is_every_table_default_with_its_source():
     assert Scenario("hybrid", cycles=1).overrides() == {}  # nothing differs from the FMUs
 
 
-def test_paper_fit_ships_as_a_placeholder_equal_to_physiological():
-    """Until the calibration fills it, paper-fit.ssv holds the physiological values, says so for
-    every value, and is marked a placeholder."""
-    shipped = read_parameter_set(PAPER_FIT_FILE)
-    if not shipped.placeholder:
-        pytest.skip("paper-fit has been calibrated: no longer a placeholder")
+def test_a_placeholder_holds_the_physiological_values_and_says_so(tmp_path):
+    """What paper-fit.ssv held until the calibration filled it (and what
+    write_paper_fit_placeholder writes): the physiological values, each saying that it is not
+    calibrated, and the set marked a placeholder."""
+    path = write_paper_fit_placeholder(tmp_path / "placeholder.ssv")
+    written = read_parameter_set(path)
     phys = {e.qualified: (e.value, e.unit) for e in physiological().entries}
-    assert {e.qualified: (e.value, e.unit) for e in shipped.entries} == phys, (
-        "the tables changed: regenerate paper-fit.ssv (paper_fit_placeholder's docstring)")
+    assert {e.qualified: (e.value, e.unit) for e in written.entries} == phys
     assert all(e.provenance.startswith("not calibrated yet: equals physiological")
-               for e in shipped.entries)
-    assert shipped.entries == paper_fit_placeholder().entries
-    root = etree.parse(str(PAPER_FIT_FILE)).getroot()
+               for e in written.entries)
+    assert written.entries == paper_fit_placeholder().entries and written.placeholder
+    root = etree.parse(str(path)).getroot()
     assert root.find(f"ssv:Annotations/ssc:Annotation[@type='{PLACEHOLDER}']", NS) is not None
 
 
-def test_a_placeholder_is_refused_for_a_run_with_a_clear_message():
-    shipped = read_parameter_set(PAPER_FIT_FILE)
-    if not shipped.placeholder:
-        pytest.skip("paper-fit has been calibrated")
+def test_shipped_paper_fit_is_the_calibration_and_says_so():
+    """The built-in paper-fit is the reviewed output of dropfoot calibrate: it runs, every value
+    it changes from physiological says it was fitted, every other value keeps physiological's
+    provenance, and its fitted values are those of the calibration's report."""
+    shipped = load_parameter_set("paper-fit")
+    assert not shipped.placeholder
+    phys = {e.qualified: e for e in physiological().entries}
+    fitted = {e.qualified: e.value for e in shipped.entries
+              if e.provenance.startswith("fitted to paper targets by dropfoot calibrate")}
+    assert fitted
+    for e in shipped.entries:
+        if e.qualified not in fitted:
+            assert (e.value, e.provenance) == (phys[e.qualified].value,
+                                               phys[e.qualified].provenance), e.qualified
+    report = json.loads((ROOT / "docs" / "paper-fit-calibration.json").read_text())
+    in_report = {p["name"]: p["fitted"] for p in report["parameters"] if p["name"] in fitted}
+    assert in_report and all(fitted[k] == pytest.approx(v, rel=1e-12)
+                             for k, v in in_report.items())
+
+
+def test_a_placeholder_is_refused_for_a_run_with_a_clear_message(tmp_path):
+    path = write_paper_fit_placeholder(tmp_path / "placeholder.ssv")
     with pytest.raises(ParameterSetError) as caught:
-        load_parameter_set("paper-fit")
-    assert "'paper-fit'" in str(caught.value) and "not calibrated" in str(caught.value)
-    assert "physiological" in str(caught.value)
+        load_parameter_set(path)
+    assert "not calibrated" in str(caught.value) and "physiological" in str(caught.value)
     with pytest.raises(ParameterSetError, match="not calibrated"):
-        Scenario("hybrid", cycles=1, params=shipped)
+        Scenario("hybrid", cycles=1, params=read_parameter_set(path))
 
 
 @pytest.mark.parametrize("spec, needle", [
