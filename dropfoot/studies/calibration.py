@@ -116,8 +116,9 @@ _SQRT_MATCH = math.sqrt(EXHAUST_MATCH_PA)
 """The linear exhaust coefficients are the square-root ones over sqrt(300 kPa): the same flow at
 half the supply (parameters.EXHAUST_MATCH_PA), so both readings search the same flows."""
 
-_FILL = ("a fill of the 9 mm x 30 cm PAM to 600 kPa in 0.02-0.5 s (tens to a few hundred ms, "
-         "PARAMETERS.md; the fill time scales as 1/m)")
+_FILL = ("fully open, the valve fills the 9 mm x 30 cm PAM from 0 to 90 % of 600 kPa in "
+         "0.2-0.4 s (a slow PAM, paper §1; the plant's plausibility range, "
+         "tests/model/test_plausible_plant.py; the fill time scales as 1/(m1 + m2))")
 
 FREE: tuple[FreeParameter, ...] = (
     FreeParameter("muscle", "tau_fat", 1.0, 60.0,
@@ -142,9 +143,9 @@ FREE: tuple[FreeParameter, ...] = (
     FreeParameter("muscle", "omega_n", 9.7, 17.6,
                   "double real poles at 1.55-2.8 Hz (Baratta & Solomonow 1990), 16.8 rad/s "
                   "(Mugge et al. 2010)"),
-    FreeParameter("muscle", "force_max", 250.0, 900.0,
-                  "with the 3.7 cm moment arm: 9-33 N.m, around the 10-15 N.m maximal FES "
-                  "dorsiflexion torque and the 600 N of public models"),
+    FreeParameter("muscle", "force_max", 270.0, 405.0,
+                  "with the 3.7 cm moment arm: 10-15 N.m, the maximal dorsiflexion torque of "
+                  "surface FES (PARAMETERS.md; the plant's plausibility range)"),
     FreeParameter("ankle", PASSIVE_SCALE, 0.5, 2.0,
                   "the passive moment of Riener & Edrich 1999 is a population fit [recalled]; "
                   "a drop-foot ankle may be up to twice as stiff or half as stiff", log=True),
@@ -155,17 +156,19 @@ FREE: tuple[FreeParameter, ...] = (
     FreeParameter("ankle", "passive_c", 0.0, 3.6,
                   "the offset sets the relaxed angle (-19 deg at 1.79 N.m); 0-3.6 N.m moves it "
                   "by about +-10 deg, the spread of resting drop-foot angles"),
-    FreeParameter("pam_valve", "m1", 4e-7, 1e-5, f"inflow, linear in duty: {_FILL}", log=True),
-    FreeParameter("pam_valve", "m2", 2e-7, 5e-6, f"inflow, quadratic in duty: half of m1's "
+    FreeParameter("pam_valve", "m1", 3.9e-7, 7.75e-7, f"inflow, linear in duty: {_FILL}",
+                  log=True),
+    FreeParameter("pam_valve", "m2", 1.9e-7, 3.9e-7, f"inflow, quadratic in duty: half of m1's "
                   f"range ({_FILL})", log=True),
-    FreeParameter("pam_valve", "m3", 4e-7, 1e-5, "exhaust (square-root law), linear in duty: "
-                  "about as fast as the fill", log=True, exhaust_law=1.0),
-    FreeParameter("pam_valve", "m4", 2e-7, 5e-6, "exhaust (square-root law), quadratic in "
+    FreeParameter("pam_valve", "m3", 3.9e-7, 7.75e-7, "exhaust (square-root law), linear in "
+                  "duty: m1's range, so that the exhaust stays within about a factor 2 of the "
+                  "fill (the plant's plausibility range)", log=True, exhaust_law=1.0),
+    FreeParameter("pam_valve", "m4", 1.9e-7, 3.9e-7, "exhaust (square-root law), quadratic in "
                   "duty: half of m3's range", log=True, exhaust_law=1.0),
-    FreeParameter("pam_valve", "m3_linear", 4e-7 / _SQRT_MATCH, 1e-5 / _SQRT_MATCH,
+    FreeParameter("pam_valve", "m3_linear", 3.9e-7 / _SQRT_MATCH, 7.75e-7 / _SQRT_MATCH,
                   "exhaust (linear law): m3's range over sqrt(300 kPa), the same flows at half "
                   "the supply", log=True, exhaust_law=0.0),
-    FreeParameter("pam_valve", "m4_linear", 2e-7 / _SQRT_MATCH, 5e-6 / _SQRT_MATCH,
+    FreeParameter("pam_valve", "m4_linear", 1.9e-7 / _SQRT_MATCH, 3.9e-7 / _SQRT_MATCH,
                   "exhaust (linear law): m4's range over sqrt(300 kPa)", log=True,
                   exhaust_law=0.0),
     FreeParameter("pam_valve", "alpha0", 20.0 * DEG, 35.0 * DEG,
@@ -356,13 +359,39 @@ def _grid_targets(table: int, weight: float) -> list[Target]:
             for r, c, J in cells]
 
 
+def _no_inflation_cell(grid) -> tuple[float, float, float]:
+    """A cell of Table 5's diagonal (t_pc = t_pr: no inflation, the unassisted J)."""
+    return next(cell for cell in grid.cells() if cell[0] == cell[1])
+
+
+def _table5_relative_targets(weight: float) -> list[Target]:
+    """Table 5's inflations relative to its own no-inflation J, in log ratio.
+
+    Table 5's absolute numbers are out of any plant's reach: its no-inflation J of 1815 is the
+    tracking term alone (no FES, no pressure), which over the 0.44 s swing needs an RMS error of
+    about 64 deg, beyond the ankle's whole range; ours is 100-111. What a plant can show is how
+    much each inflation changes J against no inflation, so that is what is fitted; the absolute
+    cells are reported (weight 0).
+    """
+    grid = paper_grid(5)
+    _, _, unassisted = _no_inflation_cell(grid)
+    cells = [(r, c, J) for r, c, J in grid.cells() if r != c]
+    return [Target("table5rel" + _cell_name(5, grid, r, c)[len("table5"):],
+                   f"pam-only J at t_pc {r:g}, t_pr {c:g} over no inflation",
+                   paper_results()["table5"]["where"], J / unassisted,
+                   "J of the cell over J with no inflation (t_pc = t_pr), same reading",
+                   kind="log", scale=0.3, weight=weight / len(cells))
+            for r, c, J in cells]
+
+
 def paper_targets() -> tuple[Target, ...]:
     """Every number of the paper the calibration fits to (Table 7 excepted: see the module
     doc), from :func:`~dropfoot.studies.paper.paper_results`.
 
-    Weights: each of Tables 4 and 5 weighs 4 in all (its cells share it), the other targets
-    1 or 2; residual scales are the issue's tolerances (0.3 in log J, 0.03 in fatigue, points
-    of accuracy, degrees of angle).
+    Weights: each of Tables 4 and 5 weighs 4 in all (its cells share it; Table 5's as ratios to
+    its no-inflation J, :func:`_table5_relative_targets`), the other targets 1 or 2; residual
+    scales are the issue's tolerances (0.3 in log J, 0.03 in fatigue, points of accuracy,
+    degrees of angle).
     """
     data = paper_results()
     s, t3, fat, acc = data["sizing"], data["table3"], data["fatigue_plateaus"], \
@@ -385,7 +414,8 @@ def paper_targets() -> tuple[Target, ...]:
                "mean of eq. (23) over the cycles of the J evaluation", scale=2.0, weight=2.0,
                unit="%"),
         *_grid_targets(4, 4.0),
-        *_grid_targets(5, 4.0),
+        *_grid_targets(5, 0.0),  # reported; fitted relative to no inflation (next)
+        *_table5_relative_targets(4.0),
         Target("fig9.fes", f"FES-only fatigue after {n} cycles", fat["where"], fat["fes"],
                f"1 - fitness at the end of cycle {n}, fes with Table 3's gains", scale=0.03,
                weight=2.0),
@@ -510,6 +540,19 @@ def _grid_cells(problem: Problem, plant, table: int, wanted: set[str]) -> dict[s
     return found
 
 
+def _table5_cells(problem: Problem, plant, wanted: set[str]) -> dict[str, float]:
+    """Table 5's cells and, for the ``table5rel`` targets, each over the no-inflation J."""
+    grid = paper_grid(5)
+    r0, c0, _ = _no_inflation_cell(grid)
+    relative = {n for n in wanted if n.startswith("table5rel")}
+    absolute = {n.replace("table5rel", "table5", 1) for n in relative}
+    found = _grid_cells(problem, plant, 5, wanted | absolute | {_cell_name(5, grid, r0, c0)})
+    unassisted = found[_cell_name(5, grid, r0, c0)]
+    for name in relative:
+        found[name] = found[name.replace("table5rel", "table5", 1)] / unassisted
+    return found
+
+
 def _long_runs(problem: Problem, plant, wanted: set[str]) -> dict[str, float]:
     gains = paper_results()["table3"]["gains"]
     found = {}
@@ -545,9 +588,10 @@ def observe(problem: Problem, u: Sequence[float]) -> dict[str, float]:
     if "table3" in groups:
         hybrid = _J(problem, plant, "hybrid", paper_results()["table3"]["gains"]["hybrid"])
         found.update({"table3.J": hybrid["J"], "table3.accuracy": hybrid["accuracy"]})
-    for table in (4, 5):
-        if f"table{table}" in groups:
-            found.update(_grid_cells(problem, plant, table, wanted))
+    if "table4" in groups:
+        found.update(_grid_cells(problem, plant, 4, wanted))
+    if groups & {"table5", "table5rel"}:
+        found.update(_table5_cells(problem, plant, wanted))
     if "long" in groups:
         found.update(_long_runs(problem, plant, wanted))
     return {name: float(found.get(name, math.nan)) for name in wanted}

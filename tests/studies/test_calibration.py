@@ -31,8 +31,9 @@ from dropfoot.system.parameter_files import load_parameter_set
 FAST = Settings(j_cycles=1, long_cycles=12)
 """Short runs: J from the first cycle, Fig. 8/9 over 12 cycles (enough for the window)."""
 READING = Reading(J_horizon="first")
-TRUE = {"muscle.tau_fat": 8.0, "pam_valve.m1": 4e-6}
-"""The generating point: each well away from its default (30 s, 2e-6). tau_rec is left out:
+TRUE = {"muscle.tau_fat": 8.0, "pam_valve.m1": 7.0e-7}
+"""The generating point: each well away from its default (30 s, 5e-7), inside its bounds
+(m1: 3.9e-7 .. 7.75e-7, a plausible fill time). tau_rec is left out:
 over 12 cycles the plateaus trade it against tau_fat (tau_fat 7.14 s, tau_rec 18.3 s scores a
 loss of 2e-6 against tau_fat 8 s, tau_rec 30 s), and 30 cycles, which separate them, would make
 the test three times as slow."""
