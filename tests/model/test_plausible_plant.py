@@ -34,9 +34,45 @@ from dropfoot.model.statics import (
     minimal_pam_radius,
 )
 from dropfoot.model.subsystems import MUSCLE_SUBSYSTEM, PAM_VALVE_SUBSYSTEM
+from dropfoot.system.parameter_files import load_parameter_set
 
 ANGLES = np.radians(np.linspace(-45.0, 30.0, 151))
 KNEE_EXTENDED = {"knee_flexion": 0.0}
+SETS = ("physiological", "paper-fit")
+"""The plant must be plausible under both built-in sets (issue 11): the literature defaults and
+the calibration's fit to the paper (whose bounds are these ranges, studies/calibration.py)."""
+
+
+PAPER_FIT_FINDINGS = {
+    "test_full_pressure_reaches_the_top_of_the_band": (
+        "paper-fit does not keep the §4.1 band reachable: 600 kPa holds the foot at +0.9 deg, "
+        "not +5 deg (resting -18.9 deg). The calibration traded the sizing targets (residuals "
+        "-3.9 and -4.1 deg, docs/paper-fit-calibration.md) for Tables 3-5 and Figs. 8-9: with "
+        "a stiffer passive ankle (scale 1.97) the PAM geometry allowed by its bounds cannot "
+        "lift the foot that far"),
+    "test_peak_fes_torque_is_that_of_surface_stimulation": (
+        "paper-fit's rested TA peaks at 8.5 N.m over a 1 s, 300 us burst, below 10-15 N.m: "
+        "its force (277 N, 10.3 N.m at full activation) is inside the range, but the fatigue "
+        "the calibration needs for the paper's 0.5 plateaus (tau_fat 1.04 s) and its slower "
+        "activation (omega_n 9.97 rad/s) fatigue the muscle while its torque rises"),
+}
+"""What the calibrated set does not make plausible, with the numbers (strict xfails: a new
+calibration that fixes one turns it into a failure to revisit)."""
+
+
+@pytest.fixture(params=SETS)
+def plant(request) -> dict[str, dict[str, float]]:
+    """``{component: values}`` of one built-in set's plant; a known finding of paper-fit
+    (:data:`PAPER_FIT_FINDINGS`) marks the test a strict xfail."""
+    reason = PAPER_FIT_FINDINGS.get(request.node.originalname)
+    if request.param == "paper-fit" and reason:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=reason))
+    params = load_parameter_set(request.param)
+    return {c: params.values(c) for c in ("muscle", "pam_valve", "ankle")}
+
+
+def _check(plant):
+    return check_pam_size(pam_overrides=plant["pam_valve"], ankle_overrides=plant["ankle"])
 
 
 def _normative_swing_range() -> tuple[float, float]:
@@ -93,7 +129,7 @@ def test_knee_flexion_slackens_the_dorsiflexion_resisting_term():
 
 
 # ---------------------------------------------------------------------------- the §4.1 sizing
-def test_resting_angle_in_swing_is_physiological():
+def test_resting_angle_in_swing_is_physiological(plant):
     """At 0 kPa (no FES, no ground) the foot hangs where passive moment and gravity balance.
 
     * above the lowest normative swing angle: a relaxed foot in mid-swing (knee flexed) does not
@@ -105,10 +141,12 @@ def test_resting_angle_in_swing_is_physiological():
       threshold between cycles and the next cycle starts.
     """
     lowest, _ = _normative_swing_range()
-    resting = check_pam_size().theta_unassisted
+    resting = _check(plant).theta_unassisted
     assert lowest < resting <= BAND_LOW, math.degrees(resting)
     assert resting < defaults(GAIT)["trigger_angle"]
-    assert check_pam_size(ankle_overrides=KNEE_EXTENDED).theta_unassisted < lowest
+    extended = {**plant["ankle"], **KNEE_EXTENDED}
+    assert check_pam_size(pam_overrides=plant["pam_valve"],
+                          ankle_overrides=extended).theta_unassisted < lowest
 
 
 def test_full_pressure_holds_the_foot_at_the_top_of_the_band():
@@ -122,6 +160,14 @@ def test_full_pressure_holds_the_foot_at_the_top_of_the_band():
     assert P_MAX == PRESSURE_LIMITS_PA[1]
 
 
+def test_full_pressure_reaches_the_top_of_the_band(plant):
+    """§4.1 under either set: the whole band is reachable (statics' reading) and so is the
+    normative swing peak."""
+    check = _check(plant)
+    assert check.satisfied, check.describe()
+    assert check.theta_full >= _normative_swing_range()[1], check.describe()
+
+
 def test_the_papers_radius_is_what_the_section_4_1_calculation_gives():
     """'l0 and r0 were calculated to satisfy' the band: with our geometry the smallest radius
     that does is the paper's 4.5 mm (within 0.5 %), not a much smaller one."""
@@ -131,10 +177,10 @@ def test_the_papers_radius_is_what_the_section_4_1_calculation_gives():
 
 # ------------------------------------------------------------------------------------ valves
 def _crossing_time(duties: list[float], start_gauge: float, target_gauge: float,
-                   theta: float) -> float:
+                   theta: float, pam: dict | None = None) -> float:
     """Time [s] for the PAM pressure to go from one gauge pressure to another with the valve
     duties held and the ankle (hence the PAM's length) still."""
-    p = make_params(PAM_VALVE)
+    p = make_params(PAM_VALVE, pam)
 
     def rhs(t, x):
         return PAM_VALVE_SUBSYSTEM.derivatives(x, [*duties, theta, 0.0], p, MATH)
@@ -155,10 +201,10 @@ hundred ms of a tubing-limited PAM (PARAMETERS.md) and slower than the 0.1 s of 
 valves, which a PAM, 'limited in terms of speed of actuation' (paper §1), does not reach."""
 
 
-def test_fill_time_is_that_of_a_slow_pam():
+def test_fill_time_is_that_of_a_slow_pam(plant):
     """Inflate valve fully open at the PAM's length with the foot hanging in swing."""
-    swing_length = check_pam_size().theta_unassisted
-    fill = _crossing_time([1.0, 0.0], 0.0, 0.9 * P_MAX, swing_length)
+    swing_length = _check(plant).theta_unassisted
+    fill = _crossing_time([1.0, 0.0], 0.0, 0.9 * P_MAX, swing_length, plant["pam_valve"])
     assert FILL_RANGE_S[0] <= fill <= FILL_RANGE_S[1], fill
     # ... and still shorter than a swing, so that a PAM inflated at toe-off helps in it.
     gait = defaults(GAIT)
@@ -166,17 +212,16 @@ def test_fill_time_is_that_of_a_slow_pam():
 
 
 @pytest.mark.parametrize("law", [0.0, 1.0], ids=["linear", "square-root"])
-def test_exhaust_is_of_the_order_of_the_fill(law):
+def test_exhaust_is_of_the_order_of_the_fill(law, plant):
     """Exhaust valve fully open, 600 kPa -> 10 %: within a factor 2 of the fill time, under
     either exhaust law of eq. (8)."""
-    p = make_params(PAM_VALVE)
-    theta = check_pam_size().theta_unassisted
-    fill = _crossing_time([1.0, 0.0], 0.0, 0.9 * P_MAX, theta)
+    p = make_params(PAM_VALVE, plant["pam_valve"])
+    theta = _check(plant).theta_unassisted
+    fill = _crossing_time([1.0, 0.0], 0.0, 0.9 * P_MAX, theta, plant["pam_valve"])
+    exhausting = make_params(PAM_VALVE, {**plant["pam_valve"], "exhaust_law": law})
 
     def rhs(t, x):
-        return PAM_VALVE_SUBSYSTEM.derivatives(x, [0.0, 1.0, theta, 0.0],
-                                               make_params(PAM_VALVE, {"exhaust_law": law}),
-                                               MATH)
+        return PAM_VALVE_SUBSYSTEM.derivatives(x, [0.0, 1.0, theta, 0.0], exhausting, MATH)
 
     def reached(t, x):
         return x[0] - (p.p_atm + 0.1 * P_MAX)
@@ -192,10 +237,10 @@ FES_TORQUE_RANGE = (10.0, 15.0)
 """Peak dorsiflexion torque of surface FES [N.m] (PARAMETERS.md [assumed])."""
 
 
-def test_peak_fes_torque_is_that_of_surface_stimulation():
-    """The largest pulse width from a rested muscle, held for 1 s (fatigue then is small and
-    only lowers the torque): the peak torque over the ankle's range is 10-15 N.m."""
-    p = make_params(MUSCLE)
+def test_peak_fes_torque_is_that_of_surface_stimulation(plant):
+    """The largest pulse width from a rested muscle, held for 1 s (fatigue then only lowers
+    the torque): the peak torque over the ankle's range is 10-15 N.m."""
+    p = make_params(MUSCLE, plant["muscle"])
     u_max = PULSE_WIDTH_LIMITS_US[1]
 
     def rhs(t, x):
