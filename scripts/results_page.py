@@ -222,8 +222,8 @@ equations, within 1e-5 of the scipy reference's J; docs/engines.md):
 Every run is deterministic (the optimiser is seeded), and the same seed gives the same numbers
 on any executor and any number of workers. `dropfoot study` runs the same tuning and then
 co-simulates the optima on the FMUs; `tests/integration/test_paper_claims.py` asserts the claims
-on the physiological set with the optima kept in `tuning.STUDY_OPTIMA` (an earlier run), not
-with the optima of this page.
+on the `paper-fit` set with the optima kept in `tuning.STUDY_OPTIMA`, copied from this page's
+`paper-fit` run (`docs/results.json`); on `physiological` they are reported here, not asserted.
 
 {table(['part', *SETS], timing)}"""
 

@@ -72,17 +72,19 @@ def search_range(controller: str, name: str, period: float) -> tuple[float, floa
     return table[continuous].search_range(period)
 
 STUDY_OPTIMA: dict[str, dict[str, float]] = {
-    "fes": {"kp": 1910.697029487869, "ki": 8.829248255327148, "kd": 506.2034668353318},
-    "pam": {"t_pc": 0.7794523552852957, "t_pr": 0.893780778664666},
-    "hybrid": {"kp": 0.000139433861797961, "ki": 8.106648126967938e-05,
-               "kd": 0.00015324739512368517, "t_pc": 0.7823892670231146,
-               "t_pr": 0.8906691283323007},
+    "fes": {"kp": 0.0, "ki_sample": 0.0, "kd_sample": 1000.0},
+    "pam": {"t_pc": 0.03481542078600751, "t_pr": 0.16578915053609394},
+    "hybrid": {"kp": 0.0, "ki_sample": 0.0, "kd_sample": 7.750517392206402e-05,
+               "t_pc": 0.0372534819170007, "t_pr": 0.16783074435840997},
 }
-"""Each controller's optimum of J over the paper's 60-cycle horizon, from the documented run
-``dropfoot study --cycles 60 --optimize-cycles 60 --seed 1`` (popsize 4, 4 generations,
-monolithic reference, 2 workers, 96 min; started at commit dcabf58). Used by the tests of the
-paper's qualitative claims (``tests/integration/test_paper_claims.py``) and reported in
-``docs/results.md``; rerun that command to refresh them after a model change."""
+"""Each controller's optimum of J (mean per cycle) over the paper's 60-cycle horizon on the
+``paper-fit`` set, with the default readings (per-sample PID, valve times from toe-off): the
+study's tuning (``studies.study.obtain_parameters``, the defaults of
+``studies.search_defaults``, seed 1, compiled engine) as run by
+``.venv/bin/python scripts/results.py --out docs/results.md --workers 2``, which
+``dropfoot study --params paper-fit --cycles 60 --workers 2`` repeats. Used by the tests of the
+paper's qualitative claims (``tests/integration/test_paper_claims.py``); rerun after a change
+of the model or of paper-fit and copy the optima from ``docs/results.json``."""
 
 def _gain(name: str) -> str:
     """``name`` (``ki``, ``kd``) as the FES controller's default PID form calls it."""

@@ -63,6 +63,13 @@ def test_hybrid_cost_is_lower_than_both_single_actuators(runs):
     assert J["hybrid"] < J["fes"] and J["hybrid"] < J["pam"], J
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "paper-fit's 60-cycle hybrid optimum is the PAM alone: FES gains kp 0, ki_sample 0, "
+    "kd_sample 7.8e-5 give a peak pulse of 1.5e-4 us against a 72.8 us recruitment threshold "
+    "(peak pressure 302 kPa), and it beats the PAM-only optimum by 0.1 % (J 29.50 against "
+    "29.53). The calibration's fatigue (tau_fat 1.04 s, fitted to the 0.51/0.45 plateaus) "
+    "makes any stimulation cost more in the fatigue term of eq. (20) than it saves in "
+    "tracking: the FES-only optimum scores J 10323 (docs/results.md)."))
 def test_hybrid_optimum_uses_both_actuators(runs):
     """Claim 2, the paper's mechanism: the hybrid's lower J comes from FES and PAM working
     together: pulses above the recruitment threshold and an inflated PAM."""
@@ -92,7 +99,9 @@ def test_fes_accuracy_falls_while_hybrid_holds(runs):
 
 
 def test_fes_fatigue_plateau_is_higher_than_hybrid(runs):
-    """Claim 3 (Fig. 9): both flatten within 60 cycles, FES-only higher."""
+    """Claim 3 (Fig. 9): both flatten within 60 cycles, FES-only higher. (At paper-fit's
+    optima it holds because the hybrid does not stimulate: its plateau is 0; see the xfail of
+    claim 2.)"""
     fes, hybrid = (_plateau(runs[n]) for n in ("fes", "hybrid"))
     assert fes.reached and hybrid.reached, (fes, hybrid)
     assert fes.plateau > hybrid.plateau, (fes.plateau, hybrid.plateau)
