@@ -7,7 +7,8 @@ The public API (:mod:`dropfoot.api`)::
     run = dropfoot.simulate(dropfoot.Scenario("hybrid", cycles=2))
     run.summary["J"]; run.cycles; run.timeseries; run.write("out/run")
 
-``simulate``, ``evaluate``, ``optimize``, ``build_fmus``, ``validate_fmu``, :class:`Scenario`,
+``simulate``, ``evaluate``, ``optimize``, ``build_fmus``, ``validate_fmu``, ``clinic`` and
+``identify`` (a patient's model from clinical tests), :class:`Scenario`,
 :class:`Run`, and the parameter sets: :class:`ParameterSet`, ``load_parameter_set`` (a
 built-in name or an ``.ssv`` file) and ``write_parameter_set``. They are loaded on first use,
 so that the FMUs, which bundle only :mod:`dropfoot.model`, :mod:`dropfoot.control` and
@@ -23,10 +24,11 @@ from __future__ import annotations
 from dropfoot._version import __version__
 
 __all__ = ["__version__", "Scenario", "Run", "simulate", "evaluate", "optimize", "build_fmus",
-           "validate_fmu", "ParameterSet", "load_parameter_set", "write_parameter_set"]
+           "validate_fmu", "ParameterSet", "load_parameter_set", "write_parameter_set",
+           "identify", "clinic"]
 
 _API = {"Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu", "ParameterSet",
-        "load_parameter_set", "write_parameter_set"}
+        "load_parameter_set", "write_parameter_set", "identify", "clinic"}
 
 
 def __getattr__(name: str) -> object:  # PEP 562: the API is imported on first use

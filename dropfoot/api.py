@@ -22,7 +22,8 @@ from dropfoot.system.parameter_files import ParamsSpec, load_parameter_set, writ
 from dropfoot.system.scenario import Scenario
 
 __all__ = ["Run", "simulate", "evaluate", "optimize", "build_fmus", "validate_fmu",
-           "ParameterSet", "load_parameter_set", "write_parameter_set"]
+           "ParameterSet", "load_parameter_set", "write_parameter_set", "identify", "clinic",
+           "Identified", "Clinic", "virtual_patient"]
 
 DEFAULT_FMU_DIR = Path("build/fmus")
 
@@ -224,3 +225,237 @@ def validate_fmu(path: Path | str, role: str | None = None) -> Any:
     from dropfoot.system.validate import validate
 
     return validate(path, role)
+
+
+# ------------------------------------------------------------------ identification (issue 12)
+@dataclass
+class Identified:
+    """A patient's model identified from clinical tests (what :func:`identify` returns).
+
+    Attributes
+    ----------
+    parameter_set : ParameterSet
+        The identified values, each with its provenance (test, file, 95 % CI); the rest from
+        the base set. ``write_parameter_set`` saves it; ``--params`` loads it.
+    identification : dropfoot.identification.procedure.Identification
+        Every test's fit: ``.results[test].fit.values``, ``.interval(name)``, accuracies.
+    J_check : float
+        J of eq. (20) of the hybrid controller on the set, 2 cycles of the compiled closed
+        loop (the set runs).
+    settings : dict
+        What was run (data, tests, split, CI method, seed, base set).
+    """
+
+    parameter_set: ParameterSet
+    identification: Any
+    J_check: float
+    settings: dict[str, Any]
+
+    @property
+    def accuracy(self) -> pd.DataFrame:
+        """One row per test: eq. (22) fitting and prediction accuracy (Tables 1-2)."""
+        from dropfoot.identification.report import accuracy_table
+
+        return accuracy_table(self.identification)
+
+    @property
+    def parameters(self) -> pd.DataFrame:
+        """One row per fitted value: value, 95 % CI, how it was found, status."""
+        from dropfoot.identification.report import parameter_table
+
+        return parameter_table(self.identification)
+
+    def write(self, out: Path | str, report: Path | str | None = None) -> list[Path]:
+        """Write the set to ``out`` (``.ssv``, atomically) and the report (accuracy.csv,
+        parameters.csv, residual plots, identification.json) into ``report`` (default
+        ``<out>_report`` beside it, staged). Returns the files written."""
+        from dropfoot.identification.report import write_report
+        from dropfoot.io.outputs import staged_output, write_provenance
+
+        out = Path(out)
+        report = Path(report) if report is not None else out.with_name(f"{out.stem}_report")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with staged_output(report) as staging:
+            written = write_report(self.identification, staging)
+            write_provenance(staging / "identification.json",
+                             {**self.settings, "out": str(out), "J_check": self.J_check})
+            # last in the block: a set that cannot be written publishes no report either
+            write_parameter_set(self.parameter_set, out)
+        return [report / p.name for p in written] + [report / "identification.json", out]
+
+
+def identify(data: Path | str | Sequence[Path | str], out: Path | str | None = None, *,
+             params: ParamsSpec = "physiological", tests: Sequence[str] | None = None,
+             split: float = 0.5, ci: Literal["auto", "bootstrap", "jacobian"] = "auto",
+             samples: int | None = None, seed: int = 0, name: str = "identified",
+             report: Path | str | None = None,
+             progress: Callable[[str], None] | None = None) -> Identified:
+    """Identify a patient's model from clinical test data (Definition 1 of the paper).
+
+    Parameters
+    ----------
+    data : path or sequence of paths
+        A folder of ``<test>.csv`` files, or files named after their tests (formats:
+        docs/identification.md).
+    out : path, optional
+        Write the parameter set there (``.ssv``) and the report beside it
+        (:meth:`Identified.write`); nothing is written when the run fails.
+    params : ParameterSet, str or path
+        The set that starts the fits and keeps every value not identified.
+    tests : sequence of str, optional
+        Only these tests (default: every file found).
+    split : float
+        Share of the trials (or rows) fitted for the fitting accuracy; the rest is predicted.
+    ci : {"auto", "bootstrap", "jacobian"}
+        Confidence intervals: a seeded bootstrap (trials resampled, or residual blocks), the
+        Jacobian's (assume independent residuals: too narrow for the dynamic tests), or
+        ``auto``: bootstrap where there are at least 3 trials or blocks.
+    samples : int, optional
+        Bootstrap refits per test (default 100).
+    seed : int
+        Seed of the bootstrap.
+    name : str
+        Name of the parameter set.
+    report : path, optional
+        Report folder (default ``<out>_report``).
+    progress : callable, optional
+        Called with a line saying what starts.
+
+    Returns
+    -------
+    Identified
+
+    Raises
+    ------
+    dropfoot.identification.data.DataError
+        Bad data: one line naming the file, line and column.
+    dropfoot.identification.procedure.IdentificationError
+        A fit that fails, inconsistent values, or a set that does not run in closed loop.
+    dropfoot.errors.ParameterSetError
+        A bad ``params``.
+
+    Examples
+    --------
+    >>> found = dropfoot.identify("clinic/", "patient.ssv")          # doctest: +SKIP
+    >>> found.parameters[["parameter", "value", "ci_low", "ci_high"]]  # doctest: +SKIP
+    """
+    from dropfoot.identification.data import read_protocol
+    from dropfoot.identification.procedure import (
+        BOOTSTRAP_SAMPLES,
+        check_closed_loop,
+        identified_set,
+    )
+    from dropfoot.identification.procedure import identify as run_identification
+
+    base = load_parameter_set(params)
+    samples = BOOTSTRAP_SAMPLES if samples is None else samples
+    sources = [data] if isinstance(data, (str, Path)) else list(data)
+    protocol = read_protocol(sources, tests)
+    ident = run_identification(protocol, base, split, progress=progress, ci=ci,
+                               samples=samples, seed=seed)
+    found = identified_set(ident, name)
+    if progress:
+        progress("checking the set in closed loop")
+    settings = {"data": [str(d) for d in sources], "tests": list(ident.results),
+                "split": split, "ci": ci, "bootstrap_samples": samples, "seed": seed,
+                "ci_by_test": {t: r.fit.ci for t, r in ident.results.items()},
+                "coupled_passes": ident.coupled_passes,
+                "coupled_converged": ident.coupled_converged, "base": base.provenance()}
+    result = Identified(found, ident, check_closed_loop(found), settings)
+    if out is not None:
+        result.write(out, report)
+    return result
+
+
+def virtual_patient(seed: int) -> ParameterSet:
+    """Patient ``seed`` of the virtual population (the distributions of ``dropfoot
+    cohort``): its sampled values, the rest physiological."""
+    from dropfoot.model.parameter_sets import physiological
+    from dropfoot.studies.population import patient_overrides, sample_patient
+
+    return physiological().with_values(
+        patient_overrides(sample_patient(seed)),
+        f"virtual patient of seed {seed} (dropfoot.studies.population)",
+        name=f"patient-{seed}", description=f"virtual patient of seed {seed}: the sampled "
+        f"values of dropfoot.studies.population, the rest physiological")
+
+
+@dataclass
+class Clinic:
+    """The tests of a virtual clinic (what :func:`clinic` returns).
+
+    Attributes
+    ----------
+    truth : ParameterSet
+        The patient the tests ran on.
+    records : dict
+        ``{test: {column: array}}`` with a ``trial`` column, as written to ``<test>.csv``.
+    seed : int
+        Seed of the sensor noise and the protocols' random levels.
+    """
+
+    truth: ParameterSet
+    records: dict[str, Any]
+    seed: int
+
+    def write(self, out: Path | str) -> list[Path]:
+        """``<test>.csv`` per test, ``truth.ssv`` and ``clinic.json`` into ``out`` (staged:
+        nothing half-written). Returns the files written."""
+        from dropfoot.identification.clinic import (
+            TRUTH_FILE,
+            Sensors,
+            sensors_record,
+            write_clinic,
+        )
+        from dropfoot.io.outputs import staged_output, write_provenance
+
+        out = Path(out)
+        with staged_output(out) as staging:
+            names = [p.name for p in write_clinic(self.records, staging, {
+                "patient": self.truth.name, "noise seed": self.seed,
+                "generated by": "dropfoot clinic"})]
+            write_parameter_set(self.truth, staging / TRUTH_FILE)
+            write_provenance(staging / "clinic.json", {
+                "patient": self.truth.name, "seed": self.seed, "tests": list(self.records),
+                "sensors": sensors_record(Sensors()), "truth": TRUTH_FILE})
+        return [out / n for n in names + [TRUTH_FILE, "clinic.json"]]
+
+
+def clinic(patient: int | ParamsSpec, out: Path | str | None = None, *, seed: int = 0,
+           tests: Sequence[str] | None = None) -> Clinic:
+    """Run the seven tests of Definition 1 on a virtual patient, as a clinic records them.
+
+    Parameters
+    ----------
+    patient : int, ParameterSet, str or path
+        A seed of the virtual population (:func:`virtual_patient`) or a parameter set.
+    out : path, optional
+        Write the tests there (:meth:`Clinic.write`).
+    seed : int
+        Seed of the sensor noise and of the protocols' random levels and phases.
+    tests : sequence of str, optional
+        Which tests (default all; names in docs/identification.md).
+
+    Returns
+    -------
+    Clinic
+
+    Examples
+    --------
+    >>> visit = dropfoot.clinic(7, "clinic/")                 # doctest: +SKIP
+    >>> found = dropfoot.identify("clinic/", "patient.ssv")   # doctest: +SKIP
+    """
+    from dropfoot.errors import SettingsError
+    from dropfoot.identification.clinic import PROTOCOLS, Sensors, run_clinic
+
+    if isinstance(patient, bool):
+        raise SettingsError(f"patient must be a seed or a parameter set, got {patient!r}")
+    truth = virtual_patient(patient) if isinstance(patient, int) else load_parameter_set(patient)
+    unknown = [t for t in (tests or ()) if t not in PROTOCOLS]
+    if unknown:
+        raise SettingsError(f"unknown test(s) {', '.join(unknown)} (known: "
+                            f"{', '.join(PROTOCOLS)})")
+    visit = Clinic(truth, run_clinic(truth, seed, Sensors(), tests), seed)
+    if out is not None:
+        visit.write(out)
+    return visit

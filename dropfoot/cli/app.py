@@ -44,18 +44,27 @@ MAX_AXIS_VALUES = 100
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    """``dropfoot build``: every FMU into a staging folder, then the complete set into place."""
+    """``dropfoot build``: every FMU (or one controller, from a parameter set) into a staging
+    folder, then into place."""
     from dropfoot.errors import SettingsError
-    from dropfoot.fmi.build import build_all
+    from dropfoot.fmi.build import build_all, build_controller
     from dropfoot.io.outputs import staged_output
     from dropfoot.io.progress import Progress
 
+    if args.params is not None and args.controller is None:
+        raise UserError(f"--params '{args.params}' sets a controller's start values: give "
+                        f"--controller hybrid|fes|pam|none with it")
+    plan = _controller_build_plan(args) if args.controller else None
     out = Path(args.out)
     progress = Progress(enabled=not args.no_progress)
     try:
         with progress, staged_output(out) as staging:
-            progress.stage(f"building the FMUs into {out}")
-            names = [path.name for path in build_all(staging)]
+            if plan is None:
+                progress.stage(f"building the FMUs into {out}")
+                names = [path.name for path in build_all(staging)]
+            else:
+                progress.stage(f"building {plan['file_name']}.fmu into {out}")
+                names = [build_controller(args.controller, staging, **plan).name]
     except SettingsError as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:
@@ -63,7 +72,38 @@ def _cmd_build(args: argparse.Namespace) -> int:
     progress.done()
     for name in names:
         print(f"built {out / name}")
+    if plan is not None and plan["values"]:
+        shown = ", ".join(f"{k}={v:.6g}" for k, v in plan["values"].items())
+        print(f"start values from {args.params}: {shown}")
     return 0
+
+
+def _controller_build_plan(args: argparse.Namespace) -> dict:
+    """What ``build --controller [--params]`` builds: the file name, the start values (the
+    set's controller values when they are for this controller, its gait timing) and the set's
+    provenance, every check done before anything is built."""
+    import re
+
+    from dropfoot.model.parameters import BOUND_TO_GAIT
+
+    stem = f"controller_{args.controller}"
+    if args.params is None:
+        return {"file_name": stem, "values": None}
+    params = parameter_set(args)
+    if params.values("controller") and params.controller != args.controller:
+        raise UserError(f"--params '{args.params}': its controller values are for "
+                        f"'{params.controller}', not for --controller {args.controller}")
+    _check_set_for(params, args.controller)
+    gait = params.values("gait")
+    values = {name: gait[name] for name in BOUND_TO_GAIT if name in gait}
+    values.update(params.values("controller"))
+    # Named after the set, never controller_<name>.fmu: a tuned FMU must not shadow the
+    # default one that simulate/optimize bind their own values to.
+    label = Path(params.path).stem if params.path else params.name
+    label = re.sub(r"[^A-Za-z0-9_-]+", "_", label)
+    record = {"name": params.name, "path": params.path, "sha256": params.sha256}
+    return {"file_name": f"{stem}_{label}", "values": values, "parameter_set": record,
+            "parameter_file": Path(params.path) if params.path else None}
 
 
 def _cmd_params(args: argparse.Namespace) -> int:
@@ -403,6 +443,15 @@ def build_parser() -> argparse.ArgumentParser:
                                    "interrupted build leaves the folder as it was.")
     p.add_argument("--out", default="build/fmus", metavar="DIR",
                    help="output folder (default: build/fmus)")
+    from dropfoot.control.laws import CONTROLLER_NAMES
+
+    p.add_argument("--controller", choices=list(CONTROLLER_NAMES),
+                   help="build only this controller FMU (controller_<name>.fmu)")
+    p.add_argument("--params", default=None, metavar="NAME|FILE.ssv",
+                   help="with --controller: start the FMU's parameters from this set (its "
+                        "controller values, e.g. optimum_hybrid.ssv of 'dropfoot optimize', "
+                        "and its gait timing), recorded in the FMU; written as "
+                        "controller_<name>_<set>.fmu, for the device runtime")
     add_progress_option(p)
     set_command(p, _cmd_build)
 

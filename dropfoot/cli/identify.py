@@ -20,6 +20,8 @@ from dropfoot.errors import UserError
 __all__ = ["add_parsers"]
 
 SPLIT = Bounds(0.0, 0.95, open_lower=True)
+BOOTSTRAP = Bounds(20, 10000, integer=True)
+"""Bootstrap refits per test: fewer than 20 leave no 2.5 % tail to read."""
 """The share fitted: something must be left to predict."""
 PAPER_SHORTCUTS = ("irc_free", "pam_joint", "pam_volume", "valve_flow")
 """Section 4.2: theta in place of h for test 2, fatigue constants from the literature (no
@@ -44,20 +46,15 @@ def _report_dir(args: argparse.Namespace, out: Path) -> Path:
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
-    """``dropfoot identify``: read, fit in order, then write the report and the set."""
+    """``dropfoot identify``: read, fit in order, check the set in closed loop, then write the
+    report and the set."""
     import pandas as pd
 
+    from dropfoot import api
     from dropfoot.errors import ParameterSetError, SettingsError
-    from dropfoot.identification.data import DataError, read_protocol
-    from dropfoot.identification.procedure import (
-        IdentificationError,
-        identified_set,
-        identify,
-    )
-    from dropfoot.identification.report import accuracy_table, parameter_table, write_report
-    from dropfoot.io.outputs import staged_output, write_provenance
+    from dropfoot.identification.data import DataError
+    from dropfoot.identification.procedure import IdentificationError
     from dropfoot.io.progress import Progress
-    from dropfoot.system.parameter_files import write_parameter_set
 
     out = Path(args.out)
     if out.suffix.lower() != ".ssv":
@@ -70,53 +67,47 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     progress = Progress(enabled=not args.no_progress)
     with progress:
         try:
-            protocol = read_protocol(args.data, tests)
-            ident = identify(protocol, base, args.split,
-                             progress=lambda name: progress.stage(f"fitting {name}"))
-            params = identified_set(ident, args.name)
+            found = api.identify(args.data, params=base, tests=tests, split=args.split,
+                                 ci=args.ci, samples=args.bootstrap_samples, seed=args.seed,
+                                 name=args.name, progress=progress.stage)
         except (DataError, IdentificationError, ParameterSetError) as exc:
             raise UserError(" ".join(str(exc).split())) from None
         progress.stage("writing the report and the parameter set")
+        found.settings["paper_shortcuts"] = args.paper_shortcuts
         try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            with staged_output(report) as staging:
-                write_report(ident, staging)
-                write_provenance(staging / "identification.json", {
-                    "data": [str(d) for d in args.data], "tests": list(ident.results),
-                    "split": args.split, "paper_shortcuts": args.paper_shortcuts,
-                    "base": base.provenance(), "out": str(out)})
-            write_parameter_set(params, out)
+            found.write(out, report)
         except (OSError, SettingsError) as exc:
             raise UserError(f"cannot write '{out}' or '{report}': "
                             f"{getattr(exc, 'strerror', None) or exc}") from None
         progress.done()
     with pd.option_context("display.float_format", "{:.4g}".format, "display.width", 200):
-        table = accuracy_table(ident)
-        print(table[["test", "name", "scored_on", "fitting_accuracy", "prediction_accuracy",
-                     "split"]].to_string(index=False))
+        print(found.accuracy[["test", "name", "scored_on", "fitting_accuracy",
+                              "prediction_accuracy", "split"]].to_string(index=False))
         print()
-        pars = parameter_table(ident)
-        print(pars[["parameter", "value", "ci_low", "ci_high", "status"]].to_string(index=False))
+        print(found.parameters[["parameter", "value", "ci_low", "ci_high",
+                                "status"]].to_string(index=False))
+    print()
+    for test, how in found.settings["ci_by_test"].items():
+        print(f"95 % CI of {test}: {how}")
+    if not found.identification.coupled_converged:
+        print(f"note: tests 2-3 had not settled after {found.identification.coupled_passes} "
+              f"passes")
+    print(f"closed-loop check (hybrid, 2 cycles, compiled): J = {found.J_check:.4g}")
     print(f"parameter set: {out}; report: {report}")
     return 0
 
 
 def _patient(text: str):
     """The truth of ``--patient``: a seed of the virtual population, or an .ssv file."""
+    from dropfoot import api
     from dropfoot.errors import ParameterSetError
-    from dropfoot.model.parameter_sets import physiological
-    from dropfoot.studies.population import patient_overrides, sample_patient
     from dropfoot.system.parameter_files import load_parameter_set
 
     text = text.strip()
     if text.isdigit():
         seed = int(text)
         SEED.parse("--patient", "patient", seed)
-        return physiological().with_values(
-            patient_overrides(sample_patient(seed)),
-            f"virtual patient of seed {seed} (dropfoot.studies.population)",
-            name=f"patient-{seed}", description=f"virtual patient of seed {seed}: the "
-            f"sampled values of dropfoot.studies.population, the rest physiological")
+        return api.virtual_patient(seed)
     try:
         return load_parameter_set(text)
     except ParameterSetError as exc:
@@ -126,17 +117,10 @@ def _patient(text: str):
 
 def _cmd_clinic(args: argparse.Namespace) -> int:
     """``dropfoot clinic``: run the tests on the patient, write CSVs and the truth."""
+    from dropfoot import api
     from dropfoot.errors import SettingsError
-    from dropfoot.identification.clinic import (
-        TRUTH_FILE,
-        Sensors,
-        run_clinic,
-        sensors_record,
-        write_clinic,
-    )
-    from dropfoot.io.outputs import staged_output, write_provenance
+    from dropfoot.identification.clinic import TRUTH_FILE
     from dropfoot.io.progress import Progress
-    from dropfoot.system.parameter_files import write_parameter_set
 
     truth = _patient(args.patient)
     tests = _tests_option(args.tests)
@@ -144,20 +128,15 @@ def _cmd_clinic(args: argparse.Namespace) -> int:
     progress = Progress(enabled=not args.no_progress)
     with progress:
         progress.stage(f"running the tests on {truth.name}")
-        records = run_clinic(truth, args.seed, Sensors(), tests)
+        visit = api.clinic(truth, seed=args.seed, tests=tests)
         try:
-            with staged_output(out) as staging:
-                write_clinic(records, staging, {"patient": truth.name, "noise seed": args.seed,
-                                                "generated by": "dropfoot clinic"})
-                write_parameter_set(truth, staging / TRUTH_FILE)
-                write_provenance(staging / "clinic.json", {
-                    "patient": args.patient, "seed": args.seed, "tests": list(records),
-                    "sensors": sensors_record(Sensors()), "truth": TRUTH_FILE})
+            visit.write(out)
         except (OSError, SettingsError) as exc:
             raise UserError(f"cannot write into '{out}': "
                             f"{getattr(exc, 'strerror', None) or exc}") from None
         progress.done()
-    print(f"{len(records)} tests of {truth.name} in {out} (ground truth: {out / TRUTH_FILE})")
+    print(f"{len(visit.records)} tests of {truth.name} in {out} (ground truth: "
+          f"{out / TRUTH_FILE})")
     return 0
 
 
@@ -184,6 +163,15 @@ def add_parsers(sub) -> None:
                         "from the literature, f_FL/f_FV omitted (fits irc_free, pam_joint, "
                         "pam_volume, valve_flow)")
     p.add_argument("--name", default="identified", help="name of the parameter set")
+    p.add_argument("--ci", choices=["auto", "bootstrap", "jacobian"], default="auto",
+                   help="95 %% confidence intervals: bootstrap (seeded refits to resampled "
+                        "data: trials when there are >= 10, else blocks of residuals; irc and "
+                        "fatigue jointly), jacobian (assumes independent residuals), or auto "
+                        "(default): bootstrap where there are >= 3 trials or blocks, else "
+                        "jacobian; the report states which (docs/identification.md)")
+    add_number(p, "--bootstrap-samples", BOOTSTRAP, default=100, metavar="N",
+               help="bootstrap refits per test (default: 100)")
+    add_number(p, "--seed", SEED, default=0, help="seed of the bootstrap (default: 0)")
     add_params_option(p, help="the set that starts the fits and keeps every value not "
                               "identified: physiological (default), paper-fit or an .ssv file")
     add_progress_option(p)

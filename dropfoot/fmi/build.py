@@ -20,6 +20,12 @@ Each plant FMU also carries its RK4 substeps as generated C, compiled at build t
 ``requirements.txt`` says so in a comment): without a C compiler the FMU is built without it and
 runs the same substeps in Python.
 
+A controller FMU can also be built from a parameter set (:func:`build_controller`, ``dropfoot
+build --controller NAME --params FILE.ssv``): its parameters then start at the set's values,
+declared in the modelDescription and carried in ``resources/start_values.json`` (read by
+:class:`~dropfoot.fmi.slave.TableSlave`), with the set's file as ``resources/parameters.ssv`` and
+its name, path and SHA-256 in the description and the vendor annotation.
+
 Each FMU is written to a temporary file and moved into place, so a failed build leaves no
 half-written FMU behind.
 """
@@ -28,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import importlib.metadata
 import io
+import json
 import os
 import re
 import shutil
@@ -48,7 +55,7 @@ __all__ = ["FmuSource", "PLANT_FMUS", "ENVIRONMENT_FMUS", "CONTROLLER_FMUS", "AL
            "build_fmu", "build_all", "build_mpc_fmu", "MPC_FMU",
            "MPC_RUNTIME_PACKAGES", "patch_model_description", "project_root_fmus",
            "default_experiment", "runtime_requirements", "FMU_RUNTIME_PACKAGES",
-           "REQUIREMENTS_FILE"]
+           "REQUIREMENTS_FILE", "build_controller", "controller_source", "PARAMETERS_FILE"]
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
@@ -164,17 +171,21 @@ at 6.25 ms; the table in docs/cosimulation.md), with the ankle's contact law and
 extrapolation."""
 
 
-def default_experiment(subsystem) -> dict[str, float]:
+def default_experiment(subsystem, values: Mapping[str, float] | None = None
+                       ) -> dict[str, float]:
     """``DefaultExperiment`` attributes of an FMU spec: one gait cycle from t = 0.
 
     The step is the one the FMU is meant to run at: a spec with a ``sample_period`` parameter
     (the controllers, 40 Hz) runs at that period, every other at the master's default macro step.
+    ``values`` (an FMU built from a parameter set) replace the defaults: its own cycle period
+    and sample period.
     """
     from dropfoot.model.parameters import GAIT, defaults
 
-    own = defaults(subsystem.parameters)
+    own = {**defaults(subsystem.parameters), **(values or {})}
     step = own.get("sample_period", DEFAULT_MACRO_STEP)
-    return {"startTime": 0.0, "stopTime": defaults(GAIT)["cycle_period"], "stepSize": step}
+    period = own.get("cycle_period", defaults(GAIT)["cycle_period"])
+    return {"startTime": 0.0, "stopTime": period, "stepSize": step}
 
 
 MPC_RUNTIME_PACKAGES: tuple[str, ...] = ("numpy", "casadi")
@@ -230,7 +241,8 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
                             dependencies: Mapping[str, Sequence[str]] | None = None,
                             starts: Mapping[str, float] | None = None,
                             experiment: Mapping[str, float] | None = None,
-                            role: str | None = None) -> bytes:
+                            role: str | None = None,
+                            parameter_set: Mapping[str, str] | None = None) -> bytes:
     """Add unit definitions, variable units and initial unknowns to a modelDescription.xml.
 
     ``dependencies`` maps outputs to the inputs they depend on directly; it is written into
@@ -238,7 +250,9 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
     ``starts`` rewrites start values with Python's shortest round-trip form: pythonfmu writes 16
     significant digits, which turns 0.69 into 0.6899999999999999.
     ``experiment`` replaces the ``DefaultExperiment`` attributes (see :func:`default_experiment`);
-    ``role`` is recorded in the vendor annotation.
+    ``role`` is recorded in the vendor annotation; so is ``parameter_set`` (``name``, ``path``,
+    ``sha256`` of the set an FMU's start values came from), which the model description's
+    ``description`` also states.
 
     Raises
     ------
@@ -247,6 +261,10 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
     """
     root = ET.fromstring(xml_text)
     root.set("version", version)
+    if parameter_set:  # provenance in the one place every FMI tool shows
+        own = (root.get("description") or "").rstrip(". ")
+        root.set("description", f"{own}. Start values from parameter set "
+                                f"{_set_label(parameter_set)}.".lstrip(". "))
     variables = root.find("ModelVariables")
     used: dict[str, set[str]] = {}
     output_indices = []
@@ -299,7 +317,10 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
     vendor = ET.Element("VendorAnnotations")
     tool = ET.SubElement(vendor, "Tool", name="dropfoot")
     build = {"version": version, "commit": commit, **({"role": role} if role else {})}
-    ET.SubElement(tool, "Build", build)
+    build_element = ET.SubElement(tool, "Build", build)
+    if parameter_set:  # inside Build: the schema allows one element per Tool
+        ET.SubElement(build_element, "ParameterSet",
+                      {k: str(v) for k, v in parameter_set.items() if v})
     root.insert(list(root).index(variables), vendor)
 
     structure = root.find("ModelStructure")
@@ -320,6 +341,14 @@ def patch_model_description(xml_text: bytes, units: Mapping[str, tuple[str, str 
     pretty = minidom.parseString(ET.tostring(root, encoding="utf-8")).toprettyxml(
         indent="  ", encoding="UTF-8")
     return b"\n".join(line for line in pretty.splitlines() if line.strip())
+
+
+def _set_label(parameter_set: Mapping[str, str]) -> str:
+    """``'tuned' (tuned.ssv, sha256 1a2b3c4d5e6f...)``: how a description names a set."""
+    where = [parameter_set[k] for k in ("path",) if parameter_set.get(k)]
+    if parameter_set.get("sha256"):
+        where.append(f"sha256 {parameter_set['sha256'][:12]}...")
+    return f"'{parameter_set.get('name')}'" + (f" ({', '.join(where)})" if where else "")
 
 
 def _rewrite_zip_member(fmu: Path, member: str, data: bytes) -> None:
@@ -365,8 +394,10 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
               starts: Mapping[str, float] | None = None,
               experiment: Mapping[str, float] | None = None,
               generated_integrator: bool = True,
-              packages: Sequence[str] = FMU_RUNTIME_PACKAGES) -> Path:
-    """Build one FMU into ``out_dir/<name>.fmu`` and return its path.
+              packages: Sequence[str] = FMU_RUNTIME_PACKAGES,
+              parameter_set: Mapping[str, str] | None = None,
+              file_name: str | None = None) -> Path:
+    """Build one FMU into ``out_dir/<file_name or name>.fmu`` and return its path.
 
     ``resources/requirements.txt`` (:func:`runtime_requirements`) goes in with the project files.
     A plant FMU gets its generated integrator (:mod:`dropfoot.fmi.rk4_build`) unless
@@ -399,7 +430,8 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
             xml = zf.read("modelDescription.xml")
         xml = patch_model_description(xml, units, commit=commit or source_commit(),
                                       dependencies=dependencies, starts=starts,
-                                      experiment=experiment, role=source.role)
+                                      experiment=experiment, role=source.role,
+                                      parameter_set=parameter_set)
         _rewrite_zip_member(built, "modelDescription.xml", xml)
         # -- native wrapper hook: pythonfmu's prebuilt linux64 binary crashes C hosts at exit;
         # put our exit shim in front of it (native/fmi_shim/README.md).
@@ -408,7 +440,7 @@ def build_fmu(source: FmuSource, out_dir: Path, units: Mapping[str, tuple[str, s
         # -- end of native wrapper hook
         if library is not None:  # the plant's RK4 substeps in generated C (docs/cosimulation.md)
             install_integrator(built, plant, library)
-        target = out_dir / f"{source.name}.fmu"
+        target = out_dir / f"{file_name or source.name}.fmu"
         with replaced_atomically(target) as staged:
             shutil.copyfile(built, staged)
     # pythonfmu leaves the script's folder on sys.path; keep the caller's path clean.
@@ -432,6 +464,80 @@ def build_all(out_dir: Path | str = Path("build/fmus"),
                                experiment=default_experiment(subsystem),
                                generated_integrator=generated_integrators))
     return paths
+
+
+PARAMETERS_FILE = "parameters.ssv"
+"""``resources/parameters.ssv`` of an FMU built from a parameter set: the set's file as given
+(provenance of every value, the plant it was tuned on)."""
+
+
+def controller_source(controller: str) -> FmuSource:
+    """The :class:`FmuSource` of one of our controllers (``hybrid``, ``fes``, ``pam``,
+    ``none``).
+
+    Raises
+    ------
+    KeyError
+        An unknown name.
+    """
+    source = next((s for s in CONTROLLER_FMUS if s.name == f"controller_{controller}"), None)
+    if source is None:
+        known = ", ".join(s.name.removeprefix("controller_") for s in CONTROLLER_FMUS)
+        raise KeyError(f"unknown controller '{controller}' (known: {known})")
+    return source
+
+
+def build_controller(controller: str, out_dir: Path | str,
+                     values: Mapping[str, float] | None = None,
+                     parameter_set: Mapping[str, str] | None = None,
+                     parameter_file: Path | None = None, file_name: str | None = None) -> Path:
+    """Build one controller FMU, its parameters starting from ``values``.
+
+    Parameters
+    ----------
+    controller
+        ``hybrid``, ``fes``, ``pam`` or ``none``.
+    out_dir
+        Folder of the FMU.
+    values
+        ``{FMU parameter: value}`` (gains, valve times, ``cycle_period``, ``t_swing``...): the
+        start values its modelDescription declares and ``resources/start_values.json`` carries
+        (the slave reads them); the others keep the table defaults. None: every default.
+    parameter_set
+        ``name``, ``path`` and ``sha256`` of the set ``values`` came from, recorded in the
+        modelDescription (description and vendor annotation).
+    parameter_file
+        The set's file, bundled as ``resources/parameters.ssv``.
+    file_name
+        Stem of the ``.fmu`` (default ``controller_<controller>``).
+
+    Raises
+    ------
+    KeyError
+        An unknown controller or parameter name.
+    """
+    from dropfoot.fmi.slave import START_VALUES_FILE
+
+    source = controller_source(controller)
+    spec = _load(source.subsystem)
+    values = {k: float(v) for k, v in (values or {}).items()}
+    unknown = sorted(set(values) - {p.name for p in spec.parameters})
+    if unknown:
+        raise KeyError(f"controller '{controller}' has no parameter(s) {', '.join(unknown)}")
+    starts = {**subsystem_starts(spec), **values}
+    with tempfile.TemporaryDirectory(prefix="dropfoot_params_") as tmp:
+        extra = []
+        if values:
+            extra.append(Path(tmp, START_VALUES_FILE))
+            extra[-1].write_text(json.dumps({"parameters": values, "parameter_set": dict(
+                parameter_set or {})}, indent=1) + "\n", encoding="utf-8")
+        if parameter_file is not None:
+            extra.append(Path(tmp, PARAMETERS_FILE))
+            shutil.copyfile(parameter_file, extra[-1])
+        return build_fmu(source, Path(out_dir), subsystem_units(spec), extra_project_files=extra,
+                         dependencies=spec.direct_dependencies(), starts=starts,
+                         experiment=default_experiment(spec, values),
+                         parameter_set=parameter_set, file_name=file_name)
 
 
 def build_mpc_fmu(out_dir: Path | str = Path("build/fmus")) -> Path:

@@ -23,7 +23,9 @@ environment and the controllers have slaves of their own in :mod:`dropfoot.fmi.g
 """
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, ClassVar, Sequence
 
@@ -38,9 +40,37 @@ from dropfoot.model.parameters import check_ranges
 from dropfoot.model.rk4 import integrate
 from dropfoot.model.subsystems import Subsystem
 
-__all__ = ["TableSlave", "SubsystemSlave", "STATE_PREFIX", "pin_script_namespace"]
+__all__ = ["TableSlave", "SubsystemSlave", "STATE_PREFIX", "pin_script_namespace",
+           "START_VALUES_FILE", "read_start_values"]
 
 STATE_PREFIX = "state."
+
+START_VALUES_FILE = "start_values.json"
+"""``resources/start_values.json``: ``{"parameters": {name: value}}``, the start values an FMU
+built from a parameter set (``dropfoot build --params``) carries in place of the table
+defaults; its modelDescription declares the same values."""
+
+
+def read_start_values(resources: str | Path | None, parameters: Sequence[Any]) -> dict[str, float]:
+    """The start values of ``resources/start_values.json`` (empty when there is none).
+
+    Raises
+    ------
+    ValueError
+        A name that is not one of ``parameters``, or a value that is not a number: the FMU
+        would otherwise run on values its modelDescription does not declare.
+    """
+    if resources is None:
+        return {}
+    path = Path(resources) / START_VALUES_FILE
+    if not path.is_file():
+        return {}
+    given = json.loads(path.read_text(encoding="utf-8")).get("parameters", {})
+    known = {p.name for p in parameters}
+    unknown = sorted(set(given) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown parameter(s) {', '.join(unknown)}")
+    return {name: float(value) for name, value in given.items()}
 
 _SCRIPT_NAMESPACES: list[dict] = []
 
@@ -75,8 +105,11 @@ class TableSlave(Fmi2Slave):
         super().__init__(**kwargs)
         spec = self.spec
         self.description = spec.description
+        # An FMU built from a parameter set starts from the set's values (the ones its
+        # modelDescription declares), every other parameter from the table default.
+        starts = read_start_values(kwargs.get("resources"), spec.parameters)
         for par in spec.parameters:
-            setattr(self, par.name, float(par.default))
+            setattr(self, par.name, starts.get(par.name, float(par.default)))
             self.register_variable(Real(par.name, causality=Fmi2Causality.parameter,
                                         variability=Fmi2Variability.fixed,
                                         description=f"{par.description}. Source: {par.source}"))

@@ -8,14 +8,15 @@ calibration of the paper's targets can use :class:`Bounded`, :func:`least_square
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy import optimize, stats
 
 __all__ = ["Bounded", "FitResult", "least_squares_fit", "accuracy", "split_rows",
-           "provenance_text", "RANK_TOLERANCE"]
+           "provenance_text", "RANK_TOLERANCE", "block_length", "block_resample",
+           "with_bootstrap", "MIN_UNITS"]
 
 RANK_TOLERANCE = 1e-7
 """Singular values of the column-scaled Jacobian below this fraction of the largest are
@@ -55,6 +56,10 @@ class FitResult:
     nfev: int
     status: int
     message: str
+    bounds: dict[str, tuple[float, float]] | None = None
+    """Bootstrap percentile intervals (:func:`with_bootstrap`); None: the Jacobian's."""
+    ci: str = "jacobian"
+    """How the intervals were found: ``jacobian`` or ``bootstrap over <units>``."""
 
     @property
     def converged(self) -> bool:
@@ -62,8 +67,10 @@ class FitResult:
         return self.status > 0
 
     def interval(self, name: str) -> tuple[float, float]:
-        """The 95 % confidence interval of ``name``."""
+        """The 95 % confidence interval of ``name`` (a bootstrap's may be asymmetric)."""
         v, h = self.values[name], self.half_width[name]
+        if self.bounds is not None and math.isfinite(h):
+            return self.bounds[name]
         return v - h, v + h
 
     def identified(self, name: str, relative: float = 0.5) -> bool:
@@ -142,6 +149,62 @@ def _intervals(jac: np.ndarray, s2: float, dof: int) -> tuple[np.ndarray, np.nda
     corr[undetermined, :] = np.nan
     corr[:, undetermined] = np.nan
     return half, corr
+
+
+MIN_UNITS = 3
+"""Fewest resampling units (trials, or residual blocks) a bootstrap is run with."""
+
+
+def block_length(residuals: np.ndarray, segments: Sequence[slice]) -> int:
+    """Block length [samples] of a moving-block bootstrap of ``residuals``.
+
+    The larger of ``n^(1/3)`` (the usual rate for a moving-block bootstrap, ``n`` the longest
+    segment) and the lag at which the residuals' autocorrelation, pooled over ``segments``
+    (trials), first drops below 0.1: blocks must outlast the correlation that the Jacobian's
+    intervals ignore.
+    """
+    n = max(s.stop - s.start for s in segments)
+    centred = [residuals[s] - residuals[s].mean() for s in segments]
+    power = sum(float(r @ r) for r in centred)
+    lag = 1
+    while power > 0.0 and lag < n // 2:
+        acf = sum(float(r[:-lag] @ r[lag:]) for r in centred if r.size > lag) / power
+        if acf < 0.1:
+            break
+        lag += 1
+    return max(int(math.ceil(n ** (1.0 / 3.0))), lag)
+
+
+def block_resample(residuals: np.ndarray, segments: Sequence[slice], length: int,
+                   rng: np.random.Generator) -> np.ndarray:
+    """Residuals rebuilt segment by segment from random blocks of ``length`` consecutive
+    residuals of the same segment (moving-block bootstrap: the serial correlation within a
+    block is kept)."""
+    out = np.empty_like(residuals)
+    for s in segments:
+        r = residuals[s]
+        size = min(length, r.size)
+        starts = rng.integers(0, r.size - size + 1, int(math.ceil(r.size / size)))
+        out[s] = np.concatenate([r[k:k + size] for k in starts])[:r.size]
+    return out
+
+
+def with_bootstrap(fit: FitResult, draws: Sequence[Mapping[str, float]], how: str
+                   ) -> FitResult:
+    """``fit`` with the 95 % percentile intervals of bootstrap ``draws`` (refits to resampled
+    data), ``half_width`` the larger side (so ``value +- half_width`` covers the interval).
+    A parameter the Jacobian finds undetermined keeps its infinite interval: resampling cannot
+    make it identifiable."""
+    bounds, half = {}, {}
+    for name in fit.names:
+        v = fit.values[name]
+        sample = np.array([d[name] for d in draws], dtype=float)
+        lo, hi = (float(q) for q in np.percentile(sample, [2.5, 97.5]))
+        lo, hi = min(lo, v), max(hi, v)
+        bounds[name] = (lo, hi)
+        half[name] = (max(hi - v, v - lo) if math.isfinite(fit.half_width[name])
+                      else math.inf)
+    return replace(fit, half_width=half, bounds=bounds, ci=how)
 
 
 def accuracy(measured: np.ndarray, model: np.ndarray) -> float:

@@ -42,16 +42,18 @@ def _status(value: float, half: float) -> str:
 
 
 def parameter_table(ident: Identification) -> pd.DataFrame:
-    """One row per fitted value (nuisances included): value, 95 % CI and whether the data
-    determine it (``identified``, ``poorly identified``: CI wider than +-50 %, or ``not
-    identifiable``: a near-null direction of the Jacobian)."""
+    """One row per fitted value (nuisances included): value, 95 % CI (``ci`` says how it was
+    found: the Jacobian's, or a bootstrap's, percentile and possibly asymmetric) and whether
+    the data determine it (``identified``, ``poorly identified``: CI wider than +-50 %, or
+    ``not identifiable``: a near-null direction of the Jacobian)."""
     rows = []
     for name, r in ident.results.items():
         for key in r.fit.names:
             v, h = r.fit.values[key], r.fit.half_width[key]
-            rows.append({"parameter": key, "test": name, "value": v, "ci_low": v - h,
-                         "ci_high": v + h, "half_width": h, "status": _status(v, h),
-                         "written": "." in key})
+            low, high = r.fit.interval(key)
+            rows.append({"parameter": key, "test": name, "value": v, "ci_low": low,
+                         "ci_high": high, "half_width": h, "status": _status(v, h),
+                         "ci": r.fit.ci, "written": "." in key})
     return pd.DataFrame(rows)
 
 
