@@ -52,6 +52,7 @@ def _cmd_cohort(args) -> int:
         write_cohort,
     )
     from dropfoot.studies.executor import EvaluationError
+    from dropfoot.studies.mpc_runs import MPC_CONTROLLER, MPC_ENGINE
 
     params = parameter_set(args)
     try:
@@ -81,6 +82,7 @@ def _cmd_cohort(args) -> int:
                 write_cohort(patients, results, staging, cycles=args.cycles, provenance={
                     "n": args.n, "seed": args.seed, "cycles": args.cycles,
                     "controllers": controllers, "engine": args.engine,
+                    **({"mpc_engine": MPC_ENGINE} if MPC_CONTROLLER in controllers else {}),
                     "gains_files": [str(g) for g in args.gains], "gains": gains,
                     "parameter_set": params.without_controller().provenance()})
         except (OSError, SettingsError) as exc:
@@ -137,7 +139,9 @@ def add_cohort_parser(subparsers) -> None:
     add_number(p, "--cycles", EVALUATION_CYCLES, default=5, metavar="N",
                help="gait cycles per evaluation (default: 5)")
     p.add_argument("--controllers", default="fes,pam,hybrid", metavar="LIST",
-                   help="comma-separated, from fes, pam, hybrid, none (default: fes,pam,hybrid)")
+                   help="comma-separated, from fes, pam, hybrid, none, mpc (default: "
+                        "fes,pam,hybrid; mpc: the model-predictive controller of eq. 19 on the "
+                        "reference plant, docs/mpc.md)")
     add_params_option(p)
     add_gains_option(p, "default: the paper's Table 3")
     add_engine_option(p)

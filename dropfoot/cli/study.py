@@ -32,13 +32,16 @@ controller values, if any, are not used (give the file to --gains for those).
 Writes DIR/study.csv (one row per controller), DIR/cycles_<controller>.csv, DIR/study.json and
 DIR/fig7_study.png, fig8_study.png, fig9_study.png. fatigue_plateau is the final fatigue when it
 changed by at most 2 % of it over the last 10 cycles, else NaN (plateau_reached false); see
-docs/results.md.
+docs/results.md. With --with-mpc a fourth row, mpc: the model-predictive controller of eq. (19)
+(table defaults, dropfoot params; it predicts the --params patient), run on the reference plant
+with the same metrics (docs/mpc.md); without it the outputs are the three controllers' only.
 
 examples:
   dropfoot study --cycles 60 --out out/study
   dropfoot study --cycles 60 --out out/study --no-optimize
   dropfoot study --cycles 60 --out out/study --gains out/opt/optimum_fes.csv
   dropfoot study --cycles 60 --out out/study --params my-patient.ssv --no-optimize
+  dropfoot study --cycles 60 --out out/study --no-optimize --with-mpc
 """
 
 
@@ -76,7 +79,8 @@ def _cmd_study(args) -> int:
                                    optimize_cycles=args.optimize_cycles, popsize=args.popsize,
                                    maxiter=args.maxiter, seed=args.seed, engine=args.engine,
                                    executor=executor,
-                                   fmu_dir=args.fmu_dir, progress=progress)
+                                   fmu_dir=args.fmu_dir, progress=progress,
+                                   with_mpc=args.with_mpc)
         except (StudyError, GainsFileError, SettingsError, ParameterError, WiringError,
                 CosimError, EvaluationError) as exc:
             raise UserError(one_line(exc)) from None
@@ -119,6 +123,9 @@ def add_study_parser(subparsers) -> None:
                help="gait cycles per evaluation of the optimiser (default: --cycles, the "
                     "horizon the controllers are scored on)")
     add_search_options(p, popsize=STUDY_POPSIZE, maxiter=STUDY_MAXITER)
+    p.add_argument("--with-mpc", action="store_true",
+                   help="add the model-predictive controller (eq. 19) as a row 'mpc', run on "
+                        "the reference plant (docs/mpc.md)")
     add_engine_option(p)
     add_fmu_dir_option(p)
     add_executor_options(p)

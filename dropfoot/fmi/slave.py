@@ -77,9 +77,14 @@ class TableSlave(Fmi2Slave):
         self.description = spec.description
         for par in spec.parameters:
             setattr(self, par.name, float(par.default))
+            # A dotted name (the MPC's model.muscle.tau_fat) is one attribute, not a path
+            accessors = {} if "." not in par.name else {
+                "getter": lambda n=par.name: getattr(self, n),
+                "setter": lambda v, n=par.name: setattr(self, n, v)}
             self.register_variable(Real(par.name, causality=Fmi2Causality.parameter,
                                         variability=Fmi2Variability.fixed,
-                                        description=f"{par.description}. Source: {par.source}"))
+                                        description=f"{par.description}. Source: {par.source}",
+                                        **accessors), nested=False)
         self._u = [float(sig.start) for sig in spec.inputs]
         for i, sig in enumerate(spec.inputs):
             self.register_variable(

@@ -477,6 +477,9 @@ MPC: tuple[Parameter, ...] = CONTROLLER_COMMON + (
     _p("w1", 5.4e4, "1", "Fatigue weight of eq. (19)", "paper §4.3 (as eq. 20)", lower=0.0),
     _p("w2", 1.35e-3, "1", "Pressure weight of eq. (19), p in kPa", "paper §4.3 (as eq. 20)",
        lower=0.0),
+    _p("w_fatigue_terminal", 0.0, "1", "Terminal fatigue cost w (1 - fit) at the end of the "
+       "horizon: the fatigue a plan leaves to the cycles beyond it", "assumed: see "
+       "docs/mpc.md (0: eq. 19 as written)", lower=0.0),
     _p("fes_window_only", 0.0, "1", "1: FES only in the first fes_window s of swing (eq. 21's "
        "window); 0: anywhere (eq. 19 with constraints 18 only)",
        "eq. (19) has no window; §3.2 adds it for the structured law", **OPTION),
@@ -527,6 +530,7 @@ ALL_TABLES: dict[str, tuple[Parameter, ...]] = {
     "ankle": ANKLE,
     "gait": GAIT,
     **{f"controller_{name}": table for name, table in CONTROLLERS.items()},
+    "controller_mpc": MPC,
 }
 
 

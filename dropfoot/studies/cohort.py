@@ -55,6 +55,7 @@ from dropfoot.sim.evaluation import reference_table
 from dropfoot.sim.metrics import cycle_metrics, cycle_segments
 from dropfoot.studies.executor import SerialExecutor
 from dropfoot.studies.gains import own_parameters, read_gains
+from dropfoot.studies.mpc_runs import MPC_CONTROLLER, MpcTask, run_mpc_task
 from dropfoot.studies.population import (
     DISTRIBUTIONS,
     distributions_table,
@@ -68,8 +69,10 @@ __all__ = ["COHORT_CONTROLLERS", "METRICS", "controller_parameters",
            "CohortTask", "evaluate_patient", "run_cohort", "summarize", "boxplots",
            "write_cohort"]
 
-COHORT_CONTROLLERS = ("fes", "pam", "hybrid", "none")
-"""Controllers a cohort can be scored with (Table 3 parameters unless ``--gains`` says)."""
+COHORT_CONTROLLERS = ("fes", "pam", "hybrid", "none", MPC_CONTROLLER)
+"""Controllers a cohort can be scored with (Table 3 parameters unless ``--gains`` says; the
+MPC, ``mpc``, only when asked for: its table defaults, on the reference plant,
+:mod:`dropfoot.studies.mpc_runs`)."""
 
 
 METRICS = {"accuracy": "accuracy_mean", "J": "J", "fatigue": "fatigue_final",
@@ -92,9 +95,11 @@ def controller_parameters(controllers: Sequence[str],
     dropfoot.errors.GainsFileError
         A bad file, or one controller in two files.
     """
+    tabled = [c for c in controllers if c in CONTROLLERS]  # the MPC has no gains to read
     chosen = {c: {p.name: p.default for p in CONTROLLERS[c] if p.name in own_parameters(c)}
-              for c in controllers}
-    for controller, setting in read_gains(gains_files, controllers).items():
+              for c in tabled}
+    chosen.update({c: {} for c in controllers if c not in CONTROLLERS})
+    for controller, setting in read_gains(gains_files, tabled).items():
         chosen[controller].update(setting.parameters)
     return chosen
 
@@ -114,6 +119,14 @@ class CohortTask:
     patient: int
     scenario: Scenario
     engine: str = "compiled"
+    controller: str | None = None
+    """The row's controller when it is not the scenario's: ``mpc``, run on the scenario's
+    patient (whose controller is then ``none``, a carrier of the patient only)."""
+
+    @property
+    def row_controller(self) -> str:
+        """The controller named in the row."""
+        return self.controller or self.scenario.controller
 
 
 def evaluate_patient(task: CohortTask) -> dict[str, float]:
@@ -135,14 +148,18 @@ def evaluate_patient(task: CohortTask) -> dict[str, float]:
 
     scenario = task.scenario
     plant = scenario.plant()
-    if task.engine == "compiled":
-        result = run_compiled(scenario)
+    if task.controller == MPC_CONTROLLER:  # the reference plant whatever the engine
+        run = run_mpc_task(MpcTask.from_scenario(scenario))
+        df, cycles = run["table"], run["cycles"]
     else:
-        result = reference_closed_loop(scenario.controller, scenario.cycles, plant=plant,
-                                       gait=scenario.component("gait") or None,
-                                       controller_params=scenario.component("controller"))
-    df = reference_table(result)
-    cycles = cycle_metrics(df, scenario.gait)
+        if task.engine == "compiled":
+            result = run_compiled(scenario)
+        else:
+            result = reference_closed_loop(scenario.controller, scenario.cycles, plant=plant,
+                                           gait=scenario.component("gait") or None,
+                                           controller_params=scenario.component("controller"))
+        df = reference_table(result)
+        cycles = cycle_metrics(df, scenario.gait)
     last = cycle_segments(df)[-1][1]
     t = df["time"].to_numpy()[last]
     # The reference records each command with the interval that ends at its sample.
@@ -223,6 +240,10 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
     for _, row in patients.iterrows():
         plant = patient_overrides({k: float(row[k]) for k in names})
         for controller in controllers:
+            if controller == MPC_CONTROLLER:
+                scenario = Scenario("none", dict(plant), int(cycles), params)
+                tasks.append(CohortTask(int(row["patient"]), scenario, engine, controller))
+                continue
             scenario = Scenario(controller, {**plant, "controller": chosen[controller]},
                                 int(cycles), params)
             tasks.append(CohortTask(int(row["patient"]), scenario, engine))
@@ -233,7 +254,7 @@ def run_cohort(n: int, seed: int = 1, cycles: int = 5,
         patient = patients.iloc[task.patient]
         rows.append({"patient": task.patient, "seed": patient["seed"],
                      **{k: float(patient[k]) for k in names},
-                     "controller": task.scenario.controller, **values,
+                     "controller": task.row_controller, **values,
                      **{f"controller.{k}": v
                         for k, v in sorted(task.scenario.component("controller").items())}})
     return patients, pd.DataFrame(rows)

@@ -17,13 +17,20 @@
    (:func:`dropfoot.sim.cosimulation.run_simulation`, 1 ms Jacobi, the defaults of ``dropfoot
    simulate``), scored per cycle by :func:`dropfoot.sim.metrics.cycle_metrics`.
 
-and writes into ``DIR``:
+and, with ``with_mpc`` (``--with-mpc``), adds the model-predictive controller of eq. (19) as a
+fourth row ``mpc`` (:mod:`dropfoot.studies.mpc_runs`: no gains to obtain; simulated on the
+reference plant with the per-sample MPC, predicting the ``--params`` patient, and scored by the
+same per-cycle metrics, J under the same horizon reading). Without it the rows and files are
+those of the three controllers only.
+
+It writes into ``DIR``:
 
 * ``fig7_study.png``: ankle angle over the **last** cycle for the three controllers, with the
   reference (as the paper's Fig. 7);
 * ``fig8_study.png``: tracking accuracy of eq. (23) per cycle, one line per controller (Fig. 8);
-* ``fig9_study.png``: fatigue ``1 - fitness`` per cycle for FES and hybrid, each one's plateau
-  marked, or, where there is none, its final value and the extrapolated asymptote (Fig. 9);
+* ``fig9_study.png``: fatigue ``1 - fitness`` per cycle for FES and hybrid (and the MPC), each
+  one's plateau marked, or, where there is none, its final value and the extrapolated
+  asymptote (Fig. 9);
 * ``study.csv``: one row per controller (columns below); ``cycles_<controller>.csv``: the
   per-cycle table of each run; ``study.json``: the settings and the definitions used.
 
@@ -94,6 +101,7 @@ from dropfoot.sim.metrics import cycle_segments
 from dropfoot.studies import tuning
 from dropfoot.studies.executor import SerialExecutor
 from dropfoot.studies.gains import ControllerSetting, read_gains
+from dropfoot.studies.mpc_runs import MPC_CONTROLLER, MPC_ENGINE, MpcTask, mpc_summary, run_mpc_task
 from dropfoot.studies.plateau import (
     PLATEAU_TOLERANCE,
     PLATEAU_WINDOW,
@@ -130,8 +138,9 @@ STUDY_COLUMNS = (
     "violations", "cycles", "J_tuning", "tuning_cycles", "evaluations", "wall_time_s",
 )
 """Columns of ``study.csv``, in order."""
-_COLOURS = {"fes": "tab:orange", "pam": "tab:blue", "hybrid": "tab:green"}
-_LABELS = {"fes": "FES only", "pam": "PAM only", "hybrid": "hybrid"}
+_COLOURS = {"fes": "tab:orange", "pam": "tab:blue", "hybrid": "tab:green",
+            MPC_CONTROLLER: "tab:purple"}
+_LABELS = {"fes": "FES only", "pam": "PAM only", "hybrid": "hybrid", MPC_CONTROLLER: "MPC"}
 
 
 # ------------------------------------------------------------------------------- parameters
@@ -312,7 +321,8 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
               maxiter: int = STUDY_MAXITER, seed: int = 1, engine: str = "compiled",
               executor=None, fmu_dir: Path | str = Path("build/fmus"),
               progress: Progress | None = None,
-              params: ParamsSpec = "physiological") -> StudyResult:
+              params: ParamsSpec = "physiological", with_mpc: bool = False,
+              mpc: Mapping[str, float] | None = None) -> StudyResult:
     """Obtain each controller's parameters, co-simulate ``cycles`` cycles, write the results.
 
     Parameters
@@ -342,6 +352,9 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     params
         The parameter set of every optimisation and co-simulation (default ``physiological``);
         its controller values, if any, are not used: gains come from ``gains_files``.
+    with_mpc, mpc
+        Add the MPC's row (:mod:`dropfoot.studies.mpc_runs`), with ``mpc`` overrides of its
+        parameters (:data:`dropfoot.model.parameters.MPC`; default: the table's).
 
     Returns
     -------
@@ -390,8 +403,12 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
                                   total=len(tasks), unit="run")
     outcomes = executor.map(run_cosim_task, tasks, progress=cosimulating,
                             description="study co-simulation")
-    progress.stage("writing the tables and figures")
     results = dict(zip(controllers, outcomes))
+    if with_mpc:
+        settings, results = _with_mpc_row(settings, results, Scenario(
+            "none", {}, int(cycles), params), mpc, executor, progress)
+    progress.stage("writing the tables and figures")
+    controllers = list(results)
     limit = 1.0 - make_params(MUSCLE, params.values("muscle")).f_min
     plateaus = {c: fatigue_plateau(results[c]["cycles"]["fatigue"], limit=limit)
                 for c in controllers}
@@ -415,9 +432,31 @@ def run_study(out_dir: Path | str, cycles: int = 60, *,
     files.append(_write_json(result, out, cycles=cycles, optimize=optimize,
                              optimize_cycles=optimize_cycles, popsize=popsize, maxiter=maxiter,
                              seed=seed, engine=engine, executor=executor, fmu_dir=fmu_dir,
-                             params=params))
+                             params=params, mpc=dict(mpc or {}) if with_mpc else None))
     result.files = files
     return result
+
+
+def _with_mpc_row(settings: dict[str, ControllerSetting], results: dict[str, Any],
+                  patient: Scenario, mpc: Mapping[str, float] | None, executor: Any,
+                  progress: Progress) -> tuple[dict[str, ControllerSetting], dict[str, Any]]:
+    """The settings and outcomes with the MPC's appended (see :mod:`dropfoot.studies.mpc_runs`):
+    its outcome has the keys of :func:`run_cosim_task`'s, its J the same horizon reading."""
+    stage = progress.stage(f"MPC over {patient.cycles} cycles", total=1, unit="run")
+    task = MpcTask.from_scenario(patient, mpc)
+    (run,) = executor.map(run_mpc_task, [task], progress=stage, description="study MPC")
+    # the other rows' reading of J (the co-simulation's summary), so that the rows compare
+    horizon = next((r["summary"].get("J_horizon", "mean") for r in results.values()), "mean")
+    segments = cycle_segments(run["table"])
+    rows = segments[-1][1] if segments else np.arange(0)
+    columns = [c for c in _KEPT_COLUMNS if c in run["table"].columns]
+    outcome = {"cycles": run["cycles"],
+               "last_cycle": run["table"].iloc[rows][columns].reset_index(drop=True),
+               "summary": mpc_summary(run["cycles"], run["wall_time_s"], horizon)}
+    source = (f"MPC of eq. (19), {'table defaults' if not mpc else f'overrides {dict(mpc)}'}"
+              f" ({MPC_ENGINE}; QP failures {run['failures']}/{run['ticks']})")
+    return ({**settings, MPC_CONTROLLER: ControllerSetting(MPC_CONTROLLER, {}, source)},
+            {**results, MPC_CONTROLLER: outcome})
 
 
 def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
@@ -442,6 +481,8 @@ def _write_json(result: StudyResult, out: Path, **options: Any) -> Path:
         "commit": source_commit(),
         "version": __version__,
     }
+    if options.get("mpc") is not None:  # only when asked for: the three-row file is unchanged
+        info["mpc"] = {"overrides": options["mpc"], "engine": MPC_ENGINE}
     path = out / STUDY_JSON
     path.write_text(json.dumps(_json_safe(info), indent=2, allow_nan=False) + "\n",
                     encoding="utf-8")
@@ -488,7 +529,8 @@ def fig7_study(last_cycle: Mapping[str, pd.DataFrame], out_dir: Path | str, *,
     ax.set_xlabel("time in gait cycle [s]")
     ax.set_ylabel("ankle angle, dorsiflexion + [deg]")
     which = f"cycle {cycle_number} (the last)" if cycle_number is not None else "last cycle"
-    ax.set_title(f"Tracking over {which}: FES, PAM and hybrid")
+    extra = " (and MPC)" if MPC_CONTROLLER in last_cycle else ""
+    ax.set_title(f"Tracking over {which}: FES, PAM and hybrid{extra}")
     ax.grid(True, alpha=0.3)
     place_legend(ax)
     return save_figure(fig, out_dir, FIGURE_FILES[0])
@@ -519,8 +561,10 @@ def _plateau_marks(plateau: FatiguePlateau, label: str, colour: str | None, last
 
 
 def fig9_study(cycles: Mapping[str, pd.DataFrame], plateaus: Mapping[str, FatiguePlateau],
-               out_dir: Path | str, controllers: Sequence[str] = ("fes", "hybrid")) -> Path:
-    """Fatigue per cycle of FES and hybrid, each plateau marked (as Fig. 9).
+               out_dir: Path | str,
+               controllers: Sequence[str] = ("fes", "hybrid", MPC_CONTROLLER)) -> Path:
+    """Fatigue per cycle of FES and hybrid (and the MPC when it ran), each plateau marked
+    (as Fig. 9).
 
     A reached plateau is drawn as a dashed line at its value from its onset cycle, with a
     marker at the onset; a run without a plateau gets a cross at its final value and, where it

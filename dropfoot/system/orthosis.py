@@ -6,7 +6,9 @@ has one setting. The controller reads the IMU's angle (``gait.theta_measured``) 
 velocity and PAM pressure, and drives the stimulator and the valves; the gait environment gives
 the ankle the inputs of the ground-contact law (reference angle and rate, the stiffness and
 damping acting now), which the ankle evaluates inside its integration. ``ankle.torque_ext`` is
-left free for any other external moment.
+left free for any other external moment. A controller FMU with prediction-model parameters
+(``model.<component>.<name>``, the MPC's) gets the plant's and the gait contact's values bound
+to them, so that it predicts the patient the plant FMUs simulate.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from pathlib import Path
 from typing import Mapping
 
 from cosim.ssp import Component, Connection, System
+from dropfoot.control.mpc.spec import model_bindings
 from dropfoot.model.parameters import BOUND_TO_GAIT, GAIT, make_params
 from dropfoot.model.timegrid import steps_in
 from dropfoot.system.controller_interface import check_controller
@@ -57,7 +60,7 @@ def orthosis_system(fmu_dir: Path | str, controller_fmu: Path | str,
         ``{component: {parameter: value}}``. ``controller.cycle_period`` and
         ``controller.t_swing`` are taken from the gait's values; setting them apart is an error.
     """
-    check_controller(controller_fmu)
+    interface = check_controller(controller_fmu)
     parameters = {k: dict(v) for k, v in (parameters or {}).items()}
     clash = set(BOUND_TO_GAIT) & set(parameters.get(CONTROLLER, {}))
     if clash:
@@ -66,6 +69,10 @@ def orthosis_system(fmu_dir: Path | str, controller_fmu: Path | str,
     gait = make_params(GAIT, parameters.get("gait"))
     parameters.setdefault(CONTROLLER, {}).update(cycle_period=gait.cycle_period,
                                                   t_swing=gait.t_swing)
+    # A model-based controller (the MPC) predicts with the patient the plant FMUs simulate;
+    # a model value set on the controller itself wins (a deliberately mismatched model).
+    for name, value in model_bindings(interface.variables, parameters).items():
+        parameters[CONTROLLER].setdefault(name, value)
     fmu_dir = Path(fmu_dir).resolve()
     sources = {c: fmu_dir / f"{c}.fmu" for c in ("gait", *PLANT_COMPONENTS)}
     sources[CONTROLLER] = Path(controller_fmu).resolve()

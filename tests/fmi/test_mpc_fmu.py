@@ -123,3 +123,84 @@ def test_short_cosimulation_with_the_plant_fmus(mpc_fmu, fmu_dir):
     cycles = run.cycles
     assert len(cycles) == 1 and int(cycles["violations"].sum()) == 0
     assert cycles["accuracy"].iloc[0] > 0.0
+
+
+PATIENT = {"muscle": {"u_threshold": 65.0, "tau_fat": 15.0, "fitness_start": 0.8},
+           "ankle": {"inertia": 0.025, "damping": 1.1}, "gait": {"contact_stiffness": 150.0}}
+"""A non-default patient (recruitment, fatigue, foot, ground contact)."""
+
+
+def _model_params(patient) -> dict[str, float]:
+    from dropfoot.control.mpc.spec import model_parameter_name
+
+    return {model_parameter_name(c, k): v for c, values in patient.items()
+            for k, v in values.items()}
+
+
+def _fmu_samples(fmu_path, params, n: int = 40):
+    fmu = Driven(fmu_path, params=params).initialize()
+    rows = []
+    for k in range(n):
+        fmu.set(dict(zip(INPUTS, _inputs(20 + k))))
+        rows.append(fmu.get(COMMANDS + ["fitness_estimate", "activation_estimate"]))
+        fmu.step(H)
+    fmu.close()
+    return np.array(rows)
+
+
+def _controller_samples(patient, n: int = 40):
+    from dropfoot.control.mpc.controller import MpcController
+
+    gait = patient.get("gait", {})
+    controller = MpcController(plant={c: v for c, v in patient.items() if c != "gait"},
+                               gait=gait)
+    rows = []
+    for k in range(n):
+        theta, theta_dot, cycle_time, pressure = _inputs(20 + k)
+        out = controller.sample(theta, theta_dot, cycle_time, pressure)
+        rows.append([out.pulse_width, out.valve_inflate, out.valve_exhaust, out.theta_ref,
+                     out.x_hat[2], out.x_hat[0]])
+    return np.array(rows)
+
+
+def test_the_fmus_prediction_model_is_the_patient_set_on_its_model_parameters(mpc_fmu):
+    """``model.<component>.<name>`` parameters set on the FMU are the patient the MPC predicts:
+    40 samples of the FMU equal (1e-9) those of ``MpcController(plant=patient)`` fed the same
+    inputs, and differ from the default patient's (the model did change what it computes)."""
+    got = _fmu_samples(mpc_fmu, _model_params(PATIENT))
+    np.testing.assert_allclose(got, _controller_samples(PATIENT), rtol=1e-9, atol=1e-9)
+    default = _controller_samples({})
+    assert np.abs(got - default).max() > 1e-3
+
+
+def test_the_fmu_declares_every_plant_parameter_with_the_tables_default_and_unit(mpc_fmu):
+    """Every muscle, PAM/valve and ankle parameter and the gait's contact stiffness and damping
+    is an FMU parameter ``model.<component>.<name>`` with its table's default and unit."""
+    from fmpy import read_model_description
+
+    from dropfoot.model.parameters import ANKLE, GAIT, MUSCLE, PAM_VALVE
+
+    declared = {v.name: v for v in read_model_description(str(mpc_fmu)).modelVariables}
+    tables = {"muscle": MUSCLE, "pam_valve": PAM_VALVE, "ankle": ANKLE,
+              "gait": [p for p in GAIT if p.name.startswith("contact_")]}
+    for component, table in tables.items():
+        for p in table:
+            v = declared[f"model.{component}.{p.name}"]
+            assert v.causality == "parameter" and float(v.start) == p.default
+            assert (v.unit or v.declaredType.unit) == p.unit
+
+
+def test_the_orthosis_binds_the_patient_to_the_mpcs_model_parameters(mpc_fmu, tmp_path):
+    """Wiring the MPC FMU into the orthosis with a patient's values binds them to its
+    ``model.*`` parameters (so ``--params patient.ssv`` reaches the prediction); a model value
+    set on the controller itself is kept (a deliberately mismatched model)."""
+    from dropfoot.system.orthosis import orthosis_system
+
+    system = orthosis_system(tmp_path, mpc_fmu, {
+        **{c: dict(v) for c, v in PATIENT.items()},
+        "controller": {"model.ankle.damping": 0.9}})
+    bound = system.components["controller"].parameters
+    assert bound["model.muscle.tau_fat"] == 15.0 and bound["model.muscle.u_threshold"] == 65.0
+    assert bound["model.gait.contact_stiffness"] == 150.0
+    assert bound["model.ankle.inertia"] == 0.025 and bound["model.ankle.damping"] == 0.9
+    assert "model.pam_valve.p_supply" not in bound  # not given: the FMU's default

@@ -140,7 +140,7 @@ def test_command_line(tmp_path, capsys):
     assert "fes" in capsys.readouterr().out
     table = pd.read_csv(out / "cohort.csv")
     assert len(table) == 4 and (out / "cohort_boxplots.png").stat().st_size > 0
-    for argv, needle in ((["--n", "0"], "--n"), (["--controllers", "fes,mpc"], "mpc"),
+    for argv, needle in ((["--n", "0"], "--n"), (["--controllers", "fes,lqr"], "lqr"),
                          (["--gains", str(tmp_path / "missing.csv")], "missing.csv"),
                          (["--params", str(tmp_path / "optimum_fes.csv")], "--gains"),
                          (["--scheduler", " "], "scheduler")):
@@ -166,3 +166,22 @@ def test_a_cohort_patient_scores_alike_on_the_compiled_engine_and_the_reference(
     assert compiled["accuracy_mean"] == pytest.approx(reference["accuracy_mean"], abs=1e-3)
     assert compiled["fatigue_final"] == pytest.approx(reference["fatigue_final"], abs=1e-6)
     assert compiled["violations"] == reference["violations"]
+
+
+def test_the_mpc_is_an_optional_cohort_controller_predicting_each_patient():
+    """``mpc`` among the controllers: one row per patient, scored by the same metrics; each
+    patient's row is the MPC run on (and predicting) that patient alone, and two patients
+    differ. Not asked for, the default controllers have no such row."""
+    from dropfoot.studies.mpc_runs import MpcTask, run_mpc_task
+
+    patients, results = co.run_cohort(2, 1, 1, ("hybrid", "mpc"))
+    mpc = results[results["controller"] == "mpc"]
+    assert list(mpc["patient"]) == [0, 1] and int(mpc["violations"].sum()) == 0
+    assert np.isfinite(mpc[["J", "accuracy_mean", "fatigue_final",
+                            "fatigue_fixed_point"]].to_numpy()).all()
+    names = [d.name for d in population.DISTRIBUTIONS]
+    plant = population.patient_overrides({k: float(patients.iloc[1][k]) for k in names})
+    alone = run_mpc_task(MpcTask(plant, {}, 1))["cycles"]
+    assert mpc["J"].iloc[1] == pytest.approx(float(alone["J"].mean()), rel=1e-9)
+    assert mpc["J"].iloc[0] != mpc["J"].iloc[1]
+    assert "mpc" not in set(co.run_cohort(1, 1, 1, ("pam",))[1]["controller"])

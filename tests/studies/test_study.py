@@ -295,3 +295,41 @@ def test_optimiser_tunes_over_the_study_cycles_on_the_chosen_engine(tmp_path, fm
     assert info["optimizer"]["optimize_cycles"] == 2
     assert info["optimizer"]["engine"] == "reference"
     assert "reference engine" in info["controllers"]["pam"]["source"]
+
+
+def test_without_mpc_the_study_has_no_mpc_row_or_file(table3_study):
+    """The MPC is optional: a study not asked for it writes the three rows and files only."""
+    out, table = table3_study
+    assert "mpc" not in table.index and not (out / "cycles_mpc.csv").exists()
+    assert "mpc" not in __import__("json").loads((out / "study.json").read_text())
+
+
+def test_with_mpc_the_study_adds_an_mpc_row_scored_alike(tmp_path, fmu_dir):
+    """``with_mpc``: a row ``mpc`` after the others, its J the mean per cycle (the other rows'
+    reading) of its own per-cycle table, that table the one the MPC gives on the same patient
+    through :func:`dropfoot.sim.mpc_loop.sampled_closed_loop` (the study's patient reached its
+    prediction model), and its settings recorded in study.json."""
+    import json
+
+    from dropfoot.control.mpc.controller import MpcController
+    from dropfoot.model.parameter_sets import physiological
+    from dropfoot.sim.evaluation import reference_table
+    from dropfoot.sim.metrics import cycle_metrics
+    from dropfoot.sim.mpc_loop import sampled_closed_loop
+    from dropfoot.studies.study import run_study
+
+    patient = {"muscle": {"tau_fat": 20.0, "u_threshold": 60.0}}
+    params = physiological().with_values(patient, "a test patient")
+    result = run_study(tmp_path, 1, controllers=("pam",), optimize=False, fmu_dir=fmu_dir,
+                       with_mpc=True, params=params)
+    table = result.table.set_index("controller")
+    assert list(table.index) == ["pam", "mpc"]
+    cycles = pd.read_csv(tmp_path / "cycles_mpc.csv")
+    assert table.loc["mpc", "J"] == pytest.approx(cycles["J"].mean(), rel=1e-12)
+    assert table.loc["mpc", "J_horizon"] == table.loc["pam", "J_horizon"] == "mean"
+    assert table.loc["mpc", "violations"] == 0 and np.isnan(table.loc["mpc", "kp"])
+    controller = MpcController(plant=patient)
+    run_, _ = sampled_closed_loop(controller.sample, 1, plant=patient)
+    alone = cycle_metrics(reference_table(run_), make_params(GAIT))
+    np.testing.assert_allclose(cycles["J"], alone["J"], rtol=1e-9)
+    assert json.loads((tmp_path / "study.json").read_text())["mpc"]["overrides"] == {}

@@ -89,7 +89,7 @@ class MpcController:
         self.horizon = Horizon(horizon_samples(c.horizon, c.sample_period), int(c.substeps),
                                c.sample_period)
         weights = CostWeights(c.w1, c.w2, c.reg_pulse, c.reg_valve, c.u_max,
-                              model["pam_valve"].p_atm)
+                              model["pam_valve"].p_atm, c.w_fatigue_terminal)
         muscle, pam = model["muscle"], model["pam_valve"]
         bounds = ((0.0, -np.inf, muscle.f_min, pam.p_atm, -np.inf, -np.inf),
                   (1.0, np.inf, 1.0, pam.p_atm + pam.p_supply, np.inf, np.inf))

@@ -23,6 +23,13 @@ Cost (eq. 19) on the shooting nodes ``t_k + j T`` (``j = 1..N``, the rectangle r
     its Gauss-Newton Hessian is exact: the only approximation of one real-time iteration is
     the linearised dynamics.
 
+Terminal fatigue cost
+    ``fatigue_terminal (1 - fit_N)`` on the last node (parameter ``w_fatigue_terminal``): eq.
+    (19) over a horizon much shorter than the fatigue time constants sees the fatigue a plan
+    causes only while it lasts in the horizon; the fatigue left behind costs the later cycles
+    tracking (a tired muscle needs longer pulses) and ``w1 (1 - fit)²``. Linear, so the QP
+    stays diagonal and its Gauss-Newton Hessian exact.
+
 Constraints (18) and the valve relaxation
     ``0 <= u <= u_max`` (0 outside the FES window of eq. 21 when ``fes_window_only``), duties in
     [0, 1] and ``inflate + exhaust <= 1``: within one 25 ms period the two valves can then be
@@ -191,6 +198,11 @@ class CostWeights:
     reg_valve: float
     u_max: float
     p_atm: float
+    fatigue_terminal: float = 0.0
+    """Weight of the terminal fatigue cost ``fatigue_terminal (1 - fit_N)`` at the last node:
+    the value of the fatigue a plan leaves to the cycles beyond the horizon (linear: the
+    quadratic ``w1 (1 - fit)²`` has no slope at a rested muscle, so on its own it lets the
+    first cycles tire the muscle for free)."""
 
 
 def cost_terms(theta: np.ndarray, theta_ref: np.ndarray, swing: np.ndarray,
@@ -287,6 +299,8 @@ class QpLayout:
         kpa = X_SCALE[PRESSURE] / 1e3
         h[ix[:, PRESSURE]] += wp * kpa * kpa
         g[ix[:, PRESSURE]] += wp * kpa * (nodes[:, PRESSURE] - weights.p_atm) / 1e3
+        # the terminal fatigue cost, linear in the last node's fitness (no Hessian term)
+        g[self.x_index[-1][FITNESS]] += -weights.fatigue_terminal * X_SCALE[FITNESS]
         wu = 2.0 * period * np.array([weights.reg_pulse / weights.u_max ** 2,
                                       weights.reg_valve, weights.reg_valve])
         h[self.u_index] += wu * U_SCALE ** 2

@@ -40,7 +40,7 @@ from dropfoot.control.mpc.ocp import (
     shooting_function,
 )
 
-__all__ = ["RtiSettings", "RtiStats", "RtiSolver", "QP_SOLVERS", "clip_commands"]
+__all__ = ["RtiSettings", "RtiStats", "RtiSolver", "QP_SOLVERS", "clip_commands", "clip_plan"]
 
 QP_SOLVERS = ("qrqp", "osqp")
 """QP solvers by the ``qp_solver`` option's value (0, 1)."""
@@ -89,6 +89,12 @@ def clip_commands(u: np.ndarray, u_max: float) -> np.ndarray:
         out[INFLATE] /= total
         out[EXHAUST] = 1.0 - out[INFLATE]
     return out
+
+
+def clip_plan(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """:func:`clip_commands` on every interval of a plan ``(N, n_u)``, with the pulse bound
+    ``u_max[k]`` of each interval."""
+    return np.array([clip_commands(row, float(bound)) for row, bound in zip(u, u_max)])
 
 
 def _qp_options(name: str, max_iter: int) -> dict[str, Any]:
@@ -205,7 +211,10 @@ class RtiSolver:
             self.x_plan[0] = x_hat
         else:
             dx, du = self.layout.unpack(np.asarray(result["x"]).ravel())
-            self.x_plan, self.u_plan = self._projected(x_bar + dx), u_bar + du
+            # The QP meets the command bounds to its tolerance only: kept in the plan, that
+            # round-off would reach the plant through the shifted fallback of an overrun.
+            self.x_plan = self._projected(x_bar + dx)
+            self.u_plan = clip_plan(u_bar + du, data["u_max"])
             self.lam_g = np.asarray(result["lam_a"]).ravel()
             self.lam_x = np.asarray(result["lam_x"]).ravel()
         return clip_commands(self.u_plan[0], float(data["u_max"][0]))

@@ -3,18 +3,81 @@
 The inputs, the first four outputs and the bound parameters are those of every controller
 (:data:`dropfoot.control.laws.CONTROLLER_INPUTS`, :data:`~dropfoot.control.laws.
 CONTROLLER_OUTPUTS`); the other outputs expose the estimator (fitness and activation) and the
-solver (time of the last solve, overruns of the deadline, failed QPs). No casadi here: the
-build reads this spec for the units.
+solver (time of the last solve, overruns of the deadline, failed QPs). Beside the MPC's own
+parameters (:data:`dropfoot.model.parameters.MPC`) the FMU has the prediction model's
+(:data:`MODEL_PARAMETERS`, ``model.<component>.<name>``), which
+:func:`dropfoot.system.orthosis.orthosis_system` binds to the patient's plant values. No
+casadi here: the build reads this spec for the units.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Iterable, Mapping
 
 from dropfoot.control.laws import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
-from dropfoot.model.parameters import MPC, Parameter
+from dropfoot.model.parameters import ANKLE, GAIT, MPC, MUSCLE, PAM_VALVE, Parameter
 from dropfoot.model.subsystems import Signal
 
-__all__ = ["MpcSpec", "MPC_SPEC", "MPC_REPORTS"]
+__all__ = ["MpcSpec", "MPC_SPEC", "MPC_REPORTS", "MODEL_PREFIX", "MODEL_PARAMETERS",
+           "MODEL_GAIT_PARAMETERS", "model_parameter_name", "split_model_parameters",
+           "model_bindings"]
+
+MODEL_PREFIX = "model."
+"""Prefix of the prediction model's parameters in the FMU: ``model.<component>.<name>``."""
+MODEL_GAIT_PARAMETERS = ("contact_stiffness", "contact_damping")
+"""The gait parameters the prediction model reads (the stance contact)."""
+_MODEL_TABLES: dict[str, tuple[Parameter, ...]] = {
+    "muscle": MUSCLE, "pam_valve": PAM_VALVE, "ankle": ANKLE,
+    "gait": tuple(p for p in GAIT if p.name in MODEL_GAIT_PARAMETERS)}
+
+
+def model_parameter_name(component: str, name: str) -> str:
+    """The FMU name of a prediction-model parameter: ``model.muscle.tau_fat``."""
+    return f"{MODEL_PREFIX}{component}.{name}"
+
+
+MODEL_PARAMETERS: tuple[Parameter, ...] = tuple(
+    replace(p, name=model_parameter_name(component, p.name), search=None,
+            description=f"Prediction model, {component}: {p.description} (the patient the "
+                        f"MPC assumes; the orthosis binds it to {component}.{p.name})")
+    for component, table in _MODEL_TABLES.items() for p in table)
+"""The plant (and contact) parameters the MPC predicts with, as FMU parameters: an
+identified patient's set reaches the prediction model through them (table defaults, the same
+as the plant FMUs')."""
+
+
+def split_model_parameters(values: Mapping[str, float]
+                           ) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
+    """``{"model.muscle.tau_fat": 40, ...}`` -> ``({"muscle": {"tau_fat": 40}}, gait)``: the
+    plant overrides and the gait (contact) overrides of the prediction model; other names are
+    left out."""
+    plant: dict[str, dict[str, float]] = {}
+    gait: dict[str, float] = {}
+    for key, value in values.items():
+        if not key.startswith(MODEL_PREFIX):
+            continue
+        component, _, name = key[len(MODEL_PREFIX):].partition(".")
+        if component == "gait":
+            gait[name] = float(value)
+        else:
+            plant.setdefault(component, {})[name] = float(value)
+    return plant, gait
+
+
+def model_bindings(names: Iterable[str], parameters: Mapping[str, Mapping[str, float]]
+                   ) -> dict[str, float]:
+    """Values for a controller FMU's ``model.*`` parameters among ``names`` from the plant and
+    gait components' ``parameters`` (``{component: {name: value}}``): the patient the
+    co-simulation runs is the one the MPC predicts. Names whose component value is not given
+    keep the FMU's default (the table's, as the plant FMU's)."""
+    bound = {}
+    for key in names:
+        if not key.startswith(MODEL_PREFIX):
+            continue
+        component, _, name = key[len(MODEL_PREFIX):].partition(".")
+        if name in parameters.get(component, {}):
+            bound[key] = float(parameters[component][name])
+    return bound
 
 MPC_REPORTS: tuple[Signal, ...] = (
     Signal("fitness_estimate", "1", "Estimated muscle fitness f_it (EKF, clamped to "
@@ -34,7 +97,7 @@ class MpcSpec:
     name: str = "controller_mpc"
     description: str = ("Model-predictive controller of eq. (19): RTI on the shared plant "
                         "equations, EKF of activation and fitness")
-    parameters: tuple[Parameter, ...] = MPC
+    parameters: tuple[Parameter, ...] = MPC + MODEL_PARAMETERS
     inputs: tuple[Signal, ...] = CONTROLLER_INPUTS
     outputs: tuple[Signal, ...] = CONTROLLER_OUTPUTS + MPC_REPORTS
     states: tuple[Signal, ...] = (
