@@ -308,8 +308,10 @@ def identify(data: Path | str | Sequence[Path | str], out: Path | str | None = N
         Share of the trials (or rows) fitted for the fitting accuracy; the rest is predicted.
     ci : {"auto", "bootstrap", "jacobian"}
         Confidence intervals: a seeded bootstrap (trials resampled, or residual blocks), the
-        Jacobian's (assume independent residuals: too narrow for the dynamic tests), or
-        ``auto``: bootstrap where there are at least 3 trials or blocks.
+        Jacobian's (assume independent residuals; tests 2-3 from their joint fit), or
+        ``auto``: bootstrap where there are at least 3 trials or blocks. On three clinic seeds
+        they covered the truth about equally (docs/identification.md); the bootstrap costs N
+        refits per test.
     samples : int, optional
         Bootstrap refits per test (default 100).
     seed : int
