@@ -70,6 +70,7 @@ from dropfoot.fmi.library import ensure_fmus  # noqa: E402
 from dropfoot.io.outputs import json_safe  # noqa: E402
 from dropfoot.model.parameter_sets import ParameterSet  # noqa: E402
 from dropfoot.model.parameters import (  # noqa: E402
+    CONTROLLERS,
     GAIT,
     MUSCLE,
     PAM_VALVE,
@@ -417,7 +418,8 @@ def set_facts(params: ParameterSet) -> dict[str, float]:
     """The set's values that the page's reasoning quotes (gait timing, muscle constants)."""
     gait = make_params(GAIT, params.values("gait"))
     muscle = make_params(MUSCLE, params.values("muscle"))
-    return {"cycle_period": gait.cycle_period, "t_swing": gait.t_swing,
+    origin = {p.name: p.default for p in CONTROLLERS["pam"]}["valve_origin"]
+    return {"cycle_period": gait.cycle_period, "t_swing": gait.t_swing, "valve_origin": origin,
             **{k: float(getattr(muscle, k)) for k in (
                 "tau_fat", "tau_rec", "f_min", "lambda_f", "force_max", "moment_arm",
                 "u_threshold", "u_saturation")}}

@@ -120,15 +120,25 @@ def usable(results: Mapping[str, Any]) -> list[str]:
     return [s for s in SETS if results["sets"][s]["calibrated"]]
 
 
+def _from_toe_off(facts: Mapping[str, float]) -> bool:
+    """Whether the valve times count from toe-off (``valve_origin`` 1, docs/equations.md §8)."""
+    return facts.get("valve_origin", 0.0) == 1.0
+
+
 def window_text(t_pc: float, t_pr: float, facts: Mapping[str, float]) -> str:
-    """``0.78–0.89 s (in swing)``: where an inflation window lies in the gait cycle."""
-    swing = (facts["t_swing"], facts["cycle_period"])
+    """``0.78–0.89 s (in swing)``: where an inflation window lies in the gait cycle, its times
+    counted from the valve-time origin (from toe-off the window may wrap past the cycle end)."""
+    t_swing, period = facts["t_swing"], facts["cycle_period"]
     if t_pr <= t_pc:
         return "none (t_pc = t_pr: no inflation)"
-    in_swing = max(0.0, min(t_pr, swing[1]) - max(t_pc, swing[0])) / (t_pr - t_pc)
+    shift = t_swing if _from_toe_off(facts) else 0.0
+    start, end = t_pc + shift, t_pr + shift
+    # the swing of this cycle and, for a window reaching past the cycle end, of none after it
+    in_swing = max(0.0, min(end, period) - max(start, t_swing)) / (t_pr - t_pc)
     where = ("in swing" if in_swing > 0.99 else "in stance" if in_swing < 0.01
              else f"{in_swing:.0%} of it in swing")
-    return f"{num(t_pc, 3)}–{num(t_pr, 3)} s ({where})"
+    origin = " after toe-off" if shift else ""
+    return f"{num(t_pc, 3)}–{num(t_pr, 3)} s{origin} ({where})"
 
 
 def actuators_text(run: Mapping[str, Any]) -> str:
@@ -497,13 +507,21 @@ def _grid_findings(results: Mapping[str, Any], g4, g5) -> str:
         lines.append(f"  * **Table 4, equal cells.** {_equal_cells_text(J4, g4)}")
         lines.append(f"  * **Table 5, no inflation.** {_diagonal_text(J5, g5)}")
         lines.append(f"  * **Table 5, inflation.** {_inflation_text(J5, g5, grids['table5'])}")
+    facts = results["sets"][usable(results)[0]]["facts"] if usable(results) else {}
+    if _from_toe_off(facts):
+        valves = (f"the grid's valve times count from toe-off (`valve_origin` 1): its "
+                  f"inflations start in swing and those longer than the "
+                  f"{num(facts['cycle_period'] - facts['t_swing'], 3)} s swing go on into the "
+                  f"next stance, where the ground contact holds the foot and the pressure buys "
+                  f"no tracking")
+    else:
+        valves = (f"an inflation that ends by {num(max(g5.column_values))} s lies mostly in "
+                  f"stance, where the ground contact holds the foot, so it buys little "
+                  f"tracking for much pressure, and every inflation of the grid starts by "
+                  f"{num(max(g5.row_values))} s")
     lines += ["", f"As of this model, cells equal to many digits in Table 4 mean the "
-              f"stimulator saturates, so the gains stop mattering; and an inflation that ends by "
-              f"{num(max(g5.column_values))} s lies mostly in stance, where the ground contact "
-              f"holds the foot, so it buys little tracking for much pressure: only an inflation "
-              f"inside swing can pay off, and every inflation of the grid starts by "
-              f"{num(max(g5.row_values))} s (where the optima inflate is in the notes under "
-              f"Table 3)."]
+              f"stimulator saturates, so the gains stop mattering; and {valves} (where the "
+              f"optima inflate is in the notes under Table 3)."]
     return "\n".join(lines)
 
 
