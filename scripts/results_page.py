@@ -614,6 +614,7 @@ def reasons_section(results: Mapping[str, Any]) -> str:
     kp_fes = paper["table3"]["gains"]["fes"]["kp"]
     u_max = PULSE_WIDTH_LIMITS_US[1]
     sets = usable(results)
+    facts_any = results["sets"][sets[0]]["facts"] if sets else None
     fatigue_rows = [[f"`{s}`", *[num(results["sets"][s]["facts"][k], 3) for k in
                                  ("tau_fat", "tau_rec", "f_min", "lambda_f", "force_max",
                                   "moment_arm", "u_threshold", "u_saturation")]] for s in sets]
@@ -639,6 +640,9 @@ def reasons_section(results: Mapping[str, Any]) -> str:
     fatigue_table = (table(["set", "τ_fat [s]", "τ_rec [s]", "f_min", "λ_f", "force_max [N]",
                             "moment arm [m]", "u_threshold [µs]", "u_saturation [µs]"],
                            fatigue_rows) if sets else "")
+    unassisted = _no_inflation_J()
+    swing = facts_any["cycle_period"] - facts_any["t_swing"] if facts_any else math.nan
+    needed_rms = math.sqrt(unassisted / swing) if facts_any else math.nan
     return f"""## Why our numbers differ
 
 The numbers these reasons rest on, per set:
@@ -675,7 +679,18 @@ The numbers these reasons rest on, per set:
 5. **The tuning horizon decides which actuator wins** (as of this model): over a few cycles
    fatigue has hardly begun and FES tracks best; over many, its fatigue term grows. A horizon
    shorter than the study's is the wrong objective, which is why the optima above are tuned
-   over the cycles they are scored on."""
+   over the cycles they are scored on.
+6. **Table 5's scale is out of any plant's reach.** Its no-inflation J, {num(unassisted)}, is the
+   tracking term alone (no FES, no pressure): over a swing of {num(swing, 3)} s it needs an
+   RMS error of {num(needed_rms, 3)}°, more than the ankle's whole swing range. The calibration
+   therefore fits Table 5 relative to its own no-inflation J (docs/calibration.md); the size of
+   our cells is a finding, not a residual to fit."""
+
+
+def _no_inflation_J() -> float:
+    """The paper's Table 5 J with no inflation (its diagonal, t_pc = t_pr)."""
+    grid = paper_grid(5)
+    return next(J for r, c, J in grid.cells() if r == c)
 
 
 def _diagonal_accuracy(found: Mapping[str, Any]) -> float:
