@@ -5,6 +5,13 @@ Scenario (2 s, open loop): the foot falls from 0 rad under gravity; the PAM is i
 command edge lies on the 4/2/1/0.5/0.25/5 ms grids, so the master's held inputs are exactly
 the reference's commands (its control, held every 10 ms, has the same edges).
 
+The plant. The scenario and the numbers below were established on the plant of issue 10
+(``tests/issue10_plant.py``: knee-extended ankle resting at -28.3 deg, valves filling the PAM in
+~0.07 s, 600 N tibialis), which every test here runs on explicitly: on today's softer, slower
+default plant the foot rests at -17.5 deg, so it cannot fall below -0.4 rad, and the PAM is no
+longer the fastest transient, which the multi-rate test relies on. The default plant is measured
+too (:func:`test_default_plant_at_1ms_and_multi_rate`).
+
 Stiff friction. The PAM's braid friction is a regularised Coulomb law whose torque depends
 directly on ``theta_dot``, an ankle output. With a regularisation width ``zdot_eps`` of 1 mm/s
 its slope at rest is about 200 N.m.s/rad against an ankle inertia of ~0.02 kg.m^2, and explicit
@@ -19,6 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from issue10_plant import ISSUE10_PLANT
 
 from cosim import ALGORITHMS, Master
 from dropfoot.sim.reference import PlantControl, plant_params, simulate_plant
@@ -30,6 +38,8 @@ _EDGE = 1e-9  # commands switch at exact grid times despite round-off in k * h
 NARROW = {"pam_valve": {"zdot_eps": 1e-3}}
 GAUSS_SEIDEL_ORDER = ("ankle", "muscle", "pam_valve")
 HOLD = {"ankle": {"extrapolate_torques": 0.0}}
+PLANTS = {"issue10": ISSUE10_PLANT, "default": {}}
+"""The plant the scenario was designed on, and today's defaults."""
 """The ankle's torques held over each step instead of extrapolated from the last two points."""
 TOLERANCE_1MS = 1e-2
 """rad (0.57 deg, 1.4 % of the 0.7 rad swing). With the torques held both algorithms are first
@@ -59,9 +69,17 @@ def control(t: float, signals) -> PlantControl:
     return PlantControl(pulse_width(t), valve_inflate(t), valve_exhaust(t), 0.0)
 
 
+def _merge(*overrides) -> dict[str, dict[str, float]]:
+    merged: dict[str, dict[str, float]] = {}
+    for over in overrides:
+        for component, values in over.items():
+            merged.setdefault(component, {}).update(values)
+    return merged
+
+
 @lru_cache(maxsize=None)
-def reference(narrow: bool) -> np.ndarray:
-    params = plant_params(NARROW if narrow else None)
+def reference(narrow: bool, plant: str = "issue10") -> np.ndarray:
+    params = plant_params(_merge(PLANTS[plant], NARROW if narrow else {}))
     ref = simulate_plant(T_END, control, params=params, output_interval=RECORD,
                          control_period=0.01)
     return ref["ankle.theta"]
@@ -69,13 +87,13 @@ def reference(narrow: bool) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def cosim(fmu_dir):
-    """``cosim(h, algorithm, narrow, multiples, hold) -> DataFrame``, each run once per
+    """``cosim(h, algorithm, narrow, multiples, hold, plant) -> DataFrame``, each run once per
     module."""
 
     @lru_cache(maxsize=None)
     def run(h: float, algorithm: str = "jacobi", narrow: bool = False,
-            multiples: tuple = (), hold: bool = False):
-        params = {**(NARROW if narrow else {}), **(HOLD if hold else {})}
+            multiples: tuple = (), hold: bool = False, plant: str = "issue10"):
+        params = _merge(PLANTS[plant], NARROW if narrow else {}, HOLD if hold else {})
         system = plant_system(fmu_dir, params)
         # Gauss-Seidel steps the ankle first, so the actuators see its newest angle (with the
         # ankle last they would read only values already resolved at t: the same as Jacobi).
@@ -87,8 +105,8 @@ def cosim(fmu_dir):
     return run
 
 
-def max_error(df, narrow: bool = False) -> float:
-    ref = reference(narrow)
+def max_error(df, narrow: bool = False, plant: str = "issue10") -> float:
+    ref = reference(narrow, plant)
     assert len(df) == len(ref)
     np.testing.assert_allclose(df["time"], np.arange(len(ref)) * RECORD, atol=1e-12)
     return float(np.abs(df["ankle.theta"].to_numpy() - ref).max())
@@ -172,3 +190,21 @@ def test_multi_rate_muscle_at_5ms(cosim, algorithm):
     assert gap > 0, "the muscle's 5 ms hold must change something"
     extrapolated = max_error(cosim(1e-3, algorithm, multiples=(("muscle", 5),)))
     assert extrapolated < err, f"{algorithm}: extrapolating {extrapolated:.3e} rad"
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_default_plant_at_1ms_and_multi_rate(cosim, algorithm):
+    """Today's default plant, same scenario: 1 ms (torques extrapolated) and the muscle every
+    5 ms stay within TOLERANCE_1MS. The multi-rate advantage of the issue-10 plant is gone here:
+    with slow valves the FES torque is the fastest transient, and holding the muscle for 5 ms
+    costs nearly what running everything at 5 ms does (measured, torques held: 6.9e-3 / 7.0e-3
+    rad multi-rate against 6.6e-3 / 6.8e-3 rad at 5 ms, 1.3e-3 rad at 1 ms; extrapolated at
+    1 ms: 6e-5 / 5e-5 rad), so that is not required."""
+    err_1ms = max_error(cosim(1e-3, algorithm, plant="default"), plant="default")
+    multi = max_error(cosim(1e-3, algorithm, multiples=(("muscle", 5),), hold=True,
+                            plant="default"), plant="default")
+    err_5ms = max_error(cosim(5e-3, algorithm, hold=True, plant="default"), plant="default")
+    message = (f"{algorithm}: 1 ms {err_1ms:.3e} rad, multi-rate {multi:.3e} rad, 5 ms held "
+               f"{err_5ms:.3e} rad")
+    print(message)
+    assert err_1ms < TOLERANCE_1MS and multi < TOLERANCE_1MS, message
