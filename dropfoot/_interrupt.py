@@ -29,11 +29,15 @@ def on_sigint(signum: int, frame: object) -> None:
 
 def install() -> object:
     """Make :func:`on_sigint` the SIGINT handler; return the one it replaces, for
-    :func:`restore`. Outside the main thread, where ``signal`` allows no handler, nothing
-    changes and ``None`` is returned."""
+    :func:`restore`. Nothing changes, and ``None`` is returned, outside the main thread (where
+    ``signal`` allows no handler) and when SIGINT is ignored: a process started with SIGINT
+    ignored (a background job of a shell script, ``nohup``) keeps ignoring it, as Python
+    itself does."""
     global _received
     _received = False
     try:
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            return None
         return signal.signal(signal.SIGINT, on_sigint)
     except ValueError:  # not the main thread
         return None

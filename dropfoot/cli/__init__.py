@@ -6,8 +6,6 @@ started ends with one line and exit code 130, never a traceback.
 """
 import sys
 
-from dropfoot import _interrupt
-
 __all__ = ["main", "interrupted"]
 
 
@@ -36,12 +34,17 @@ def main(argv=None) -> int:
     """Entry point of the ``dropfoot`` console script; returns the exit code.
 
     See :func:`dropfoot.cli.app.main`; this one also turns a Ctrl-C during the imports into
-    exit code 130, including one that Python swallowed in a callback: the command does not start
-    after it.
+    exit code 130, including one that Python swallowed in a callback and one that a library
+    swallowed or turned into another error (:mod:`dropfoot._interrupt`, imported here, not at
+    the top, so that this function exists before anything is imported): the command does not
+    start after it, and its outputs are not published.
     """
     sys.unraisablehook = _keep_interrupts(sys.unraisablehook)
-    previous_handler = _interrupt.install()
+    previous_handler = None
     try:
+        from dropfoot import _interrupt
+
+        previous_handler = _interrupt.install()
         from dropfoot.cli.app import main as run
 
         if _swallowed or _interrupt.received():
@@ -55,8 +58,15 @@ def main(argv=None) -> int:
     except Exception:
         # A Ctrl-C that a C extension turned into another error while it was being imported
         # (pybind11's "ImportError: initialization failed") is still a Ctrl-C.
-        if _interrupt.received():
+        if _received():
             return interrupted()
         raise
     finally:
-        _interrupt.restore(previous_handler)
+        if previous_handler is not None:
+            sys.modules["dropfoot._interrupt"].restore(previous_handler)
+
+
+def _received() -> bool:
+    """Whether :mod:`dropfoot._interrupt` (if it was imported) recorded a Ctrl-C."""
+    module = sys.modules.get("dropfoot._interrupt")
+    return bool(module is not None and module.received())

@@ -57,10 +57,12 @@ Errors
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
 import os
 import pickle
 import signal
+import threading
 import uuid
 from concurrent.futures.process import BrokenProcessPool
 from typing import (
@@ -325,6 +327,30 @@ def _default_workers() -> int:
     return os.cpu_count() or 1
 
 
+@contextlib.contextmanager
+def _quiet_cancelled_future_race() -> Iterator[None]:
+    """Silence one race of CPython's ProcessPoolExecutor (3.11): when workers are killed while
+    ``shutdown(cancel_futures=True)`` cancels the pending futures, its manager thread may try to
+    set the broken-pool error on a future already cancelled and die with ``InvalidStateError``,
+    printing a traceback after our one-line Ctrl-C message. Nothing is lost: those futures are
+    cancelled on purpose. Any other thread exception is reported as usual."""
+    from concurrent.futures import InvalidStateError
+    from concurrent.futures.process import _ExecutorManagerThread
+
+    previous = threading.excepthook
+
+    def hook(args) -> None:
+        if not (issubclass(args.exc_type, InvalidStateError)
+                and isinstance(args.thread, _ExecutorManagerThread)):
+            previous(args)
+
+    threading.excepthook = hook
+    try:
+        yield
+    finally:
+        threading.excepthook = previous
+
+
 def _ignore_sigint() -> None:
     """Worker initialiser: a Ctrl-C in the terminal reaches every process of the group; the
     workers leave it to the parent, which stops them (no traceback per worker)."""
@@ -442,7 +468,8 @@ class LocalExecutor(_ExecutorBase):
             # (pid -> Process) has been there since Python 3.2.
             for process in list((getattr(pool, "_processes", None) or {}).values()):
                 process.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)
+            with _quiet_cancelled_future_race():
+                pool.shutdown(wait=True, cancel_futures=True)
 
 
 # --------------------------------------------------------------------------------------------

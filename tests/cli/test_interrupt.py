@@ -21,6 +21,13 @@ SWEEP = ["sweep", "--table", "5", "--x", "t_pc=0.3,0.5", "--y", "t_pr=0.5,0.9", 
          "--engine", "reference"]  # the slow engine: long enough to be interrupted
 
 
+def _as_in_a_terminal() -> None:
+    """Child set-up: SIGINT at its default disposition, as under an interactive shell. A test
+    run started in the background of a script inherits SIGINT ignored, and a process started
+    so keeps ignoring it (Python's rule, and ours: test_an_inherited_ignored_sigint_is_kept)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 PACKAGE_INIT = ("/bin/dropfoot", "/dropfoot/__init__.py")
 """The console script and the package's __init__: they run before dropfoot.cli.main exists."""
 
@@ -82,8 +89,18 @@ def _ctrl_c_swallowed(turned_into: type[BaseException] | None):
     return command
 
 
+@pytest.fixture
+def terminal_sigint():
+    """Python's SIGINT handler, as an interactive run has it (a test run started in the
+    background of a script inherits SIGINT ignored, which the entry point keeps)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.parametrize("turned_into", [None, ImportError])
-def test_a_ctrl_c_that_a_library_swallows_still_exits_130(monkeypatch, capsys, turned_into):
+def test_a_ctrl_c_that_a_library_swallows_still_exits_130(monkeypatch, capsys, turned_into,
+                                                          terminal_sigint):
     monkeypatch.setattr(app, "main", _ctrl_c_swallowed(turned_into))
     before = signal.getsignal(signal.SIGINT)
     assert dropfoot.cli.main(["params"]) == 130
@@ -91,7 +108,8 @@ def test_a_ctrl_c_that_a_library_swallows_still_exits_130(monkeypatch, capsys, t
     assert signal.getsignal(signal.SIGINT) is before  # the host's handler is back
 
 
-def test_a_swallowed_ctrl_c_publishes_no_output(tmp_path, monkeypatch, capsys):
+def test_a_swallowed_ctrl_c_publishes_no_output(tmp_path, monkeypatch, capsys,
+                                                terminal_sigint):
     from dropfoot.io.outputs import staged_output
 
     def command(argv):
@@ -117,7 +135,7 @@ def _imported_by(module: str) -> list[str]:
 def test_the_console_script_imports_nothing_before_main_can_catch_ctrl_c():
     """dropfoot.cli (where the console script's main lives) must stay free of imports."""
     assert [m for m in _imported_by("dropfoot.cli") if m.startswith("dropfoot")] == [
-        "dropfoot", "dropfoot._interrupt", "dropfoot._version", "dropfoot.cli"]
+        "dropfoot", "dropfoot._version", "dropfoot.cli"]
 
 
 def test_the_package_imports_nothing_before_the_entry_point():
@@ -133,7 +151,8 @@ def test_ctrl_c_right_after_start_never_shows_a_traceback(tmp_path, delays):
     for i, delay in enumerate(delays):
         out = tmp_path / f"out{i}"
         proc = subprocess.Popen([str(SCRIPT), *SWEEP, "--workers", "1", "--out", str(out)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_as_in_a_terminal)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
@@ -152,7 +171,8 @@ def test_ctrl_c_stops_the_worker_processes_at_once(tmp_path):
     proc = subprocess.Popen([str(SCRIPT), *SWEEP, "--workers", "2", "--out",
                              str(tmp_path / "out")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # its own process group, as in a shell
+                            start_new_session=True,  # its own process group, as in a shell
+                            preexec_fn=_as_in_a_terminal)
     try:
         assert proc.stderr.readline().startswith("table 5: evaluating 4 grid points")
         time.sleep(3.0)  # the workers are started and evaluating
@@ -197,3 +217,15 @@ def test_a_ctrl_c_python_swallowed_in_a_callback_still_exits_130(monkeypatch, ca
     assert cli_package.main(["params"]) == 130
     assert ran == [["params"]]
     assert capsys.readouterr().err.strip().splitlines()[-1] == "dropfoot: interrupted"
+
+
+def test_an_inherited_ignored_sigint_is_kept(monkeypatch, capsys):
+    """A process started with SIGINT ignored (a background job of a script, nohup) keeps
+    ignoring it: the entry point installs no handler of its own, and puts nothing back."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        monkeypatch.setattr(app, "main", lambda argv: 0)
+        assert dropfoot.cli.main(["params"]) == 0
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
