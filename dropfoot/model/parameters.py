@@ -340,8 +340,9 @@ ANKLE: tuple[Parameter, ...] = (
        "the last two communication points; 0 holds them",
        "assumed: numerical; the actuator torques are continuous (activation and pressure are "
        "states); with the contact evaluated in the ankle, extrapolating them cut the largest "
-       "error against the reference at 5 ms steps from 0.75 to 0.21 deg (two hybrid cycles, "
-       "docs/cosimulation.md)", lower=0.0, upper=1.0),
+       "error against the reference at 5 ms steps from 0.75 to 0.21 deg on issue 10's plant "
+       "(two hybrid cycles; 0.90 to 0.33 deg on the default plant, docs/cosimulation.md)",
+       lower=0.0, upper=1.0),
 )
 
 # --------------------------------------------------------------------------------------------
