@@ -106,3 +106,31 @@ def test_a_broken_archive_in_libcosim_is_reported(archive, tmp_path):
     with pytest.raises(LibcosimError, match="libcosim failed") as info:
         run_libcosim(broken, 0.01, ["ankle.theta"])
     assert "ankle" in str(info.value)
+
+
+MPC_AGREEMENT_S = 0.3
+"""s: the MPC FMU in libcosim and in our master, the same algorithm, agree to round-off over the
+first 0.3 s. Later a round-off difference (2e-16 us of pulse width at 0.515 s) is amplified by the
+QP's active set (the plan switches), to 0.5 deg by the cycle's end: the optimiser, not a
+difference of wiring or timing (docs/mpc.md)."""
+
+
+def test_the_mpc_fmu_runs_in_libcosim_as_in_our_master(fmu_dir, tmp_path):
+    """The third-party master runs the MPC controller FMU (casadi inside) over the exported
+    archive, step for step as our master does in libcosim's algorithm."""
+    from dropfoot.fmi.build import build_mpc_fmu
+
+    mpc = build_mpc_fmu(tmp_path / "fmus")
+    archive = export_orthosis_ssp(tmp_path / "mpc.ssp", Scenario(str(mpc), cycles=1),
+                                  base_step=1e-3, fmu_dir=fmu_dir)
+    record = ["ankle.theta", "controller.pulse_width", "controller.valve_exhaust"]
+    theirs = _on_time(run_libcosim(archive, MPC_AGREEMENT_S, record))
+    with open_ssp(archive) as system, Master(system, system.experiment.step_size,
+                                             record=record, feedthrough=False) as master:
+        ours = _on_time(master.run(MPC_AGREEMENT_S))
+    common = theirs.index.intersection(ours.index)
+    assert len(common) >= 0.99 * MPC_AGREEMENT_S / 1e-3
+    assert theirs.loc[common, "controller.pulse_width"].max() > 0  # the MPC commands
+    for column in record:
+        np.testing.assert_allclose(theirs.loc[common, column], ours.loc[common, column],
+                                   rtol=0, atol=SAME_ALGORITHM_TOL, err_msg=column)
