@@ -640,7 +640,7 @@ def reasons_section(results: Mapping[str, Any]) -> str:
     fatigue_table = (table(["set", "τ_fat [s]", "τ_rec [s]", "f_min", "λ_f", "force_max [N]",
                             "moment arm [m]", "u_threshold [µs]", "u_saturation [µs]"],
                            fatigue_rows) if sets else "")
-    unassisted = _no_inflation_J()
+    _, _, unassisted = paper_grid(5).diagonal_cell()
     swing = facts_any["cycle_period"] - facts_any["t_swing"] if facts_any else math.nan
     needed_rms = math.sqrt(unassisted / swing) if facts_any else math.nan
     return f"""## Why our numbers differ
@@ -685,12 +685,6 @@ The numbers these reasons rest on, per set:
    RMS error of {num(needed_rms, 3)}°, more than the ankle's whole swing range. The calibration
    therefore fits Table 5 relative to its own no-inflation J (docs/calibration.md); the size of
    our cells is a finding, not a residual to fit."""
-
-
-def _no_inflation_J() -> float:
-    """The paper's Table 5 J with no inflation (its diagonal, t_pc = t_pr)."""
-    grid = paper_grid(5)
-    return next(J for r, c, J in grid.cells() if r == c)
 
 
 def _diagonal_accuracy(found: Mapping[str, Any]) -> float:

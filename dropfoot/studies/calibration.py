@@ -47,6 +47,7 @@ from dropfoot.model.statics import check_pam_size
 from dropfoot.sim.evaluation import evaluate
 from dropfoot.studies.paper import median_abs_log_ratio, paper_grid, paper_results, spearman
 from dropfoot.studies.plateau import PLATEAU_TOLERANCE, PLATEAU_WINDOW, fitted_change
+from dropfoot.studies.tuning import PER_SAMPLE_GAINS
 from dropfoot.system.parameter_files import load_parameter_set
 from dropfoot.system.scenario import Scenario
 
@@ -235,7 +236,7 @@ class Reading:
         (``ki_sample``, ``kd_sample``) under ``pid_form`` 1, and the readings the controller has.
         """
         names = {p.name for p in CONTROLLERS[controller]}
-        rename = {"ki": "ki_sample", "kd": "kd_sample"} if self.pid_form == 1.0 else {}
+        rename = PER_SAMPLE_GAINS if self.pid_form == 1.0 else {}
         values = {rename.get(k, k): float(v) for k, v in gains.items()}
         for option in ("pid_form", "valve_origin"):
             if option in names:
@@ -359,11 +360,6 @@ def _grid_targets(table: int, weight: float) -> list[Target]:
             for r, c, J in cells]
 
 
-def _no_inflation_cell(grid) -> tuple[float, float, float]:
-    """A cell of Table 5's diagonal (t_pc = t_pr: no inflation, the unassisted J)."""
-    return next(cell for cell in grid.cells() if cell[0] == cell[1])
-
-
 def _table5_relative_targets(weight: float) -> list[Target]:
     """Table 5's inflations relative to its own no-inflation J, in log ratio.
 
@@ -374,7 +370,7 @@ def _table5_relative_targets(weight: float) -> list[Target]:
     cells are reported (weight 0).
     """
     grid = paper_grid(5)
-    _, _, unassisted = _no_inflation_cell(grid)
+    _, _, unassisted = grid.diagonal_cell()
     cells = [(r, c, J) for r, c, J in grid.cells() if r != c]
     return [Target("table5rel" + _cell_name(5, grid, r, c)[len("table5"):],
                    f"pam-only J at t_pc {r:g}, t_pr {c:g} over no inflation",
@@ -543,7 +539,7 @@ def _grid_cells(problem: Problem, plant, table: int, wanted: set[str]) -> dict[s
 def _table5_cells(problem: Problem, plant, wanted: set[str]) -> dict[str, float]:
     """Table 5's cells and, for the ``table5rel`` targets, each over the no-inflation J."""
     grid = paper_grid(5)
-    r0, c0, _ = _no_inflation_cell(grid)
+    r0, c0, _ = grid.diagonal_cell()
     relative = {n for n in wanted if n.startswith("table5rel")}
     absolute = {n.replace("table5rel", "table5", 1) for n in relative}
     found = _grid_cells(problem, plant, 5, wanted | absolute | {_cell_name(5, grid, r0, c0)})

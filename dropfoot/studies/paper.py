@@ -43,6 +43,11 @@ class PaperGrid:
         return [(r, c, float(self.J[i, j])) for i, r in enumerate(self.row_values)
                 for j, c in enumerate(self.column_values) if not math.isnan(self.J[i, j])]
 
+    def diagonal_cell(self) -> tuple[float, float, float]:
+        """The first numeric cell whose row and column values are equal (Table 5's t_pc =
+        t_pr: no inflation, the unassisted J)."""
+        return next(cell for cell in self.cells() if cell[0] == cell[1])
+
 
 def paper_grid(table: int) -> PaperGrid:
     """Table 4 (FES-only J over kp x kd) or Table 5 (PAM-only J over t_pc x t_pr)."""
