@@ -165,10 +165,12 @@ def subsystem_starts(subsystem) -> dict[str, float]:
 
 DEFAULT_MACRO_STEP = 5e-3
 """The master's default macro step [s] (``dropfoot simulate --base-step``), which every FMU's
-``DefaultExperiment`` declares unless the FMU samples at a period of its own: the largest step
-that keeps the 60-cycle hybrid run within 0.3° of the monolithic reference (0.21° at 5 ms, 1.4°
-at 6.25 ms; the table in docs/cosimulation.md), with the ankle's contact law and torque
-extrapolation."""
+``DefaultExperiment`` declares unless the FMU samples at a period of its own: chosen as the
+largest step that kept the 60-cycle hybrid run within 0.3° of the monolithic reference on issue
+10's plant (0.21° at 5 ms, 1.4° at 6.25 ms), with the ankle's contact law and torque
+extrapolation. On the default (plausible) plant it is 0.39° at 5 ms, 22x real time, and 0.057°
+at 2.5 ms (two cycles): the PAM's braid friction couples to the ankle's speed across the FMU
+boundary (docs/cosimulation.md)."""
 
 
 def default_experiment(subsystem, values: Mapping[str, float] | None = None
