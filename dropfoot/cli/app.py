@@ -265,7 +265,8 @@ def _add_simulate(sub) -> None:
     add_number(p, "--base-step", BASE_STEP, default=DEFAULT_MACRO_STEP, metavar="S",
                help="macro step of the master in s; must divide the controller's sample "
                     "period (0.025 s) and the 0.005 s recording interval (default: "
-                    f"{DEFAULT_MACRO_STEP:g}, within 0.3 deg of the monolithic reference)")
+                    f"{DEFAULT_MACRO_STEP:g}, about 0.4 deg from the monolithic reference on the "
+                    "default plant; 0.0025 for 0.06 deg: docs/cosimulation.md)")
     p.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default="jacobi",
                    help="coupling scheme of the master (default: jacobi)")
     add_progress_option(p)
