@@ -38,8 +38,9 @@ as it is):
 
 The result is the table the co-simulation's master records (a row every macro step, the same
 column names: plant outputs, ``gait.*``, ``controller.*``), so
-:func:`dropfoot.studies.triggered.triggered_cycle_metrics` scores both alike. :class:`ReferenceLoop`
-is the same loop on scipy (ground truth of the tests), behind the same driver.
+:func:`dropfoot.sim.triggered_metrics.triggered_cycle_metrics` scores both alike.
+:class:`ReferenceLoop` is the same loop on scipy (ground truth of the tests), behind the same
+driver.
 """
 from __future__ import annotations
 
