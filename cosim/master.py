@@ -10,6 +10,14 @@ Usage::
     with Master(system, base_step=1e-3) as m, CsvWriter("run.csv", m.units()) as writer:
         m.run(600.0, sink=writer.append)
 
+    # stepped by the caller: read outputs and set inputs between macro steps
+    with Master(system, base_step=1e-3, inputs={"muscle.pulse_width": 0.0}) as m:
+        with m.session() as s:
+            while s.t < 2.0:
+                theta = s.value("ankle.theta")
+                s.set_input("muscle.pulse_width", 200.0 if theta < -0.2 else 0.0)
+                s.step()
+
 Schedule
     Macro steps of ``base_step``; component ``c`` has communication step ``H_c = multiples[c] *
     base_step`` (default multiple 1) and steps at every master time ``t = k * base_step`` with
@@ -50,6 +58,13 @@ Initialisation
     mode, one ``fmi2SetReal`` of the bound parameters, exit initialisation mode. Then the outputs
     are read and propagated through the connections ``init_passes`` times (default 2: enough
     when no output depends on an input through more than one FMU with direct feedthrough).
+
+Stepping
+    :meth:`Master.session` instantiates and initialises the FMUs and returns a
+    :class:`Session`, which makes one macro step per :meth:`Session.step` with the same calls
+    in the same order as :meth:`Master.run` (bit for bit the same rows); between steps the
+    caller reads the recorded variables at the current time and replaces the values of
+    unconnected inputs (:class:`Session` says exactly when they act).
 
 Recording
     Every ``record_interval`` (a multiple of ``base_step``), from the exchange table after the
@@ -100,7 +115,7 @@ from dataclasses import dataclass, field
 from numbers import Real
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Any, Callable, Literal, Mapping, Sequence, Union, cast, overload
+from typing import Any, Callable, Iterable, Literal, Mapping, Sequence, Union, cast, overload
 
 import pandas as pd
 
@@ -110,9 +125,9 @@ from cosim.interface import Interface
 from cosim.results import CsvWriter, read_csv, write_csv
 from cosim.ssp import System, read_ssd
 from cosim.wiring import check as check_wiring
-from cosim.wiring import split_name
+from cosim.wiring import split_name, wiring_problems
 
-__all__ = ["Master", "ALGORITHMS", "CHUNK_ROWS", "write_csv", "read_csv", "CsvWriter"]
+__all__ = ["Master", "Session", "ALGORITHMS", "CHUNK_ROWS", "write_csv", "read_csv", "CsvWriter"]
 
 ALGORITHMS = ("jacobi", "gauss-seidel")
 CHUNK_ROWS = 2000
@@ -378,6 +393,7 @@ class Master:
         self._tmp: tempfile.TemporaryDirectory | None = None
         self._unzipped: dict[Path, str] = {}
         self.logs: dict[str, list[str]] = {}
+        self._session: Session | None = None
 
     # -- set-up ---------------------------------------------------------------------------------
     @staticmethod
@@ -427,9 +443,12 @@ class Master:
             units[qualified] = self.interfaces[component].variables[variable].unit
         return units
 
-    def _slots(self) -> list[_Slot]:
+    def _slots(self, inputs: Mapping[str, Callable[[float], float]] | None = None
+               ) -> list[_Slot]:
         """Fresh run-time slots in stepping order, every value reference list computed once;
-        also sets the ``(slot, index)`` of each recorded variable."""
+        also sets the ``(slot, index)`` of each recorded variable and the feedthrough order.
+        ``inputs`` replaces the master's ``inputs`` (a session's)."""
+        inputs = self.inputs if inputs is None else inputs
         slots = {}
         for name in self.sequence:
             comp, iface = self.system.components[name], self.interfaces[name]
@@ -444,28 +463,38 @@ class Master:
             dst.in_vrs.append(dst.interface.variables[conn.end_connector].value_reference)
             dst.in_names.append(conn.end_connector)
             dst.links.append((src, src.output_slot(conn.start_connector)))
-        for qualified, func in self.inputs.items():
+        for qualified, func in inputs.items():
             component, variable = split_name(qualified)
-            slot = slots[component]
-            slot.in_vrs.append(slot.interface.variables[variable].value_reference)
-            slot.in_names.append(variable)
-            slot.externals.append(func)
+            self._add_external(slots[component], variable, func)
         self._record_map = []
         for qualified in self.record:
             component, variable = split_name(qualified)
             self._record_map.append((slots[component], slots[component].output_slot(variable)))
         for slot in slots.values():
-            driven = set(slot.in_names)
-            for variable, index in slot.out_index.items():
-                direct = driven.intersection(slot.interface.direct_inputs(variable))
-                if self.feedthrough and direct:
-                    slot.ft_index.append(index)
-                    slot.ft_vrs.append(slot.out_vrs[index])
-                else:
-                    slot.state_index.append(index)
-                    slot.state_vrs.append(slot.out_vrs[index])
+            self._classify(slot)
         self._ft_order = self._feedthrough_order(list(slots.values()))
         return list(slots.values())
+
+    @staticmethod
+    def _add_external(slot: _Slot, variable: str, func: Callable[[float], float]) -> None:
+        """Drive input ``variable`` of ``slot`` from ``func(t)`` (after its connected inputs)."""
+        slot.in_vrs.append(slot.interface.variables[variable].value_reference)
+        slot.in_names.append(variable)
+        slot.externals.append(func)
+
+    def _classify(self, slot: _Slot) -> None:
+        """Split the outputs read from ``slot`` into feedthrough (depending directly on a driven
+        input) and the others."""
+        slot.ft_index, slot.ft_vrs, slot.state_index, slot.state_vrs = [], [], [], []
+        driven = set(slot.in_names)
+        for variable, index in slot.out_index.items():
+            direct = driven.intersection(slot.interface.direct_inputs(variable))
+            if self.feedthrough and direct:
+                slot.ft_index.append(index)
+                slot.ft_vrs.append(slot.out_vrs[index])
+            else:
+                slot.state_index.append(index)
+                slot.state_vrs.append(slot.out_vrs[index])
 
     def _feedthrough_order(self, slots: Sequence[_Slot]) -> list[_Slot]:
         """Components with direct feedthrough in the order of the feedthrough pass.
@@ -783,20 +812,76 @@ class Master:
             raise ValueError(f"t_end must be >= 0, got {t_end!r}")
         if int(chunk_rows) < 1:
             raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows!r}")
+        self._refuse_if_session_open("run")
         slots = self._slots()
         recorder = _Recorder(self._frame, sink, int(chunk_rows))
         with _DeferredSigint() as sigint:
             try:
-                for slot in slots:
-                    self._load(slot)
-                    self._initialize(slot)
-                    sigint.deliver()
-                self._initial_exchange(slots)
+                self._start(slots, sigint)
                 self._simulate(slots, n_steps, recorder, progress, sigint)
                 recorder.flush()
             finally:
                 self._free(slots)
         return recorder.table()
+
+    def _start(self, slots: Sequence[_Slot], sigint: _DeferredSigint) -> None:
+        """Instantiate and initialise ``slots`` (a pending SIGINT is delivered after each) and
+        propagate the initial outputs."""
+        for slot in slots:
+            self._load(slot)
+            self._initialize(slot)
+            sigint.deliver()
+        self._initial_exchange(slots)
+
+    def _refuse_if_session_open(self, what: str) -> None:
+        # a run or a second session would rebuild the slots, feedthrough order and record map
+        # the open session steps with
+        if self._session is not None and not self._session.closed:
+            raise RuntimeError(f"cannot {what}: a session of this master is open (leave its "
+                               f"'with' block or call Session.close() first)")
+
+    def session(self, inputs: Mapping[str, InputValue] | None = None) -> "Session":
+        """Instantiate and initialise the FMUs for stepping one macro step at a time.
+
+        The session is at t = 0 on return; :meth:`Session.step` advances it, and the values
+        of the recorded variables can be read and the external inputs changed between steps
+        (see :class:`Session`). Stepped to ``t_end`` with the same inputs it produces the rows
+        :meth:`run` records, bit for bit. One session per master at a time; :meth:`run` is
+        refused while it is open.
+
+        Parameters
+        ----------
+        inputs
+            Unconnected inputs for this session, added to (or replacing the values of) the
+            master's ``inputs``: ``{"<component>.<input>": float | callable(t) -> float}``.
+
+        Returns
+        -------
+        Session
+            A context manager: leaving ``with`` (or :meth:`Session.close`) frees the instances.
+
+        Raises
+        ------
+        WiringError
+            An input that does not exist, is not an input or is driven by a connection.
+        CosimError
+            When instantiation or initialisation fails (every instance is freed first).
+        RuntimeError
+            When another session of this master is open.
+        """
+        self._refuse_if_session_open("open a session")
+        merged = dict(self.inputs)
+        merged.update({k: _as_function(v, k) for k, v in (inputs or {}).items()})
+        self._check_inputs(merged)
+        self._session = Session(self, merged)
+        return self._session
+
+    def _check_inputs(self, inputs: Iterable[str]) -> None:
+        """Refuse external inputs that are unknown, not inputs, or already driven."""
+        problems = wiring_problems(self.system, self.interfaces, inputs=list(inputs),
+                                   multiples=self.multiples, order=self.order)
+        if problems:
+            raise WiringError(problems)
 
     def _simulate(self, slots: Sequence[_Slot], n_steps: int, recorder: _Recorder,
                   progress: Progress | None, sigint: _DeferredSigint) -> None:
@@ -823,11 +908,14 @@ class Master:
 
     # -- resources --------------------------------------------------------------------------------
     def close(self) -> None:
-        """Remove the extracted FMUs (the instances are already freed after each run).
+        """Remove the extracted FMUs (the instances are already freed after each run; an open
+        session is closed first).
 
         pythonfmu FMUs append their ``resources`` folder to the host's ``sys.path`` when
         loaded; those entries point into the removed folder and are dropped too.
         """
+        if self._session is not None:
+            self._session.close()
         if self._tmp is not None:
             roots = {self._tmp.name, str(Path(self._tmp.name).resolve())}
             sys.path[:] = [p for p in sys.path
@@ -837,6 +925,226 @@ class Master:
         self._unzipped.clear()
 
     def __enter__(self) -> "Master":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class Session:
+    """A co-simulation stepped by its caller, one macro step at a time (:meth:`Master.session`).
+
+    Time
+        After ``k`` steps the session is at ``t = k * base_step`` (:attr:`t`, the same float
+        :meth:`Master.run` computes). :meth:`step` runs the macro step ``[t, t + base_step]``
+        exactly as :meth:`Master.run` does: the feedthrough pass at ``t``, then every due
+        component steps (Jacobi or Gauss-Seidel, multi-rate) with its inputs held over its step.
+    Values
+        :meth:`value` and :meth:`values` are the recorded variables (``Master(record=...)``,
+        default every output) at ``t``, from the exchange table after the feedthrough pass at
+        ``t``: the row :meth:`Master.run` records at ``t``. The pass is made when first needed
+        (a read or a step) and made again, from the table as it was before it, when an input
+        changed since, so the values always agree with the inputs set now.
+    Inputs
+        :meth:`set_input` replaces the value of an unconnected input (a number, or a
+        ``callable(t)`` as in ``inputs=``). It is evaluated at ``t`` and held over the next
+        step, as ``inputs=`` values are: setting ``u`` at ``t = k h`` before each step is
+        :meth:`Master.run` with an input ``f`` that has ``f(k h) = u`` (bit for bit,
+        ``tests/cosim/test_cosim_session.py``). An input the master does not drive yet is
+        checked (it must exist and be unconnected), then driven from the next step on, its
+        outputs' direct feedthrough taken into account; before that the FMU used its start
+        value.
+    Ctrl-C and errors
+        In the main thread SIGINT is held back during each call and delivered between macro
+        steps (see the module docstring). An error (:class:`~cosim.errors.CosimError`) or an
+        interrupt inside a call frees every instance, as :meth:`Master.run` does, and closes
+        the session before the exception reaches the caller.
+
+    A session is not thread-safe: a caller that steps it from several threads holds a lock.
+    """
+
+    def __init__(self, master: Master, inputs: Mapping[str, Callable[[float], float]]):
+        self._master = master
+        self._inputs = dict(inputs)
+        self._slots = master._slots(self._inputs)
+        self._by_name = {slot.name: slot for slot in self._slots}
+        self._externals = {name: self._external_slot(name) for name in self._inputs}
+        self._recorded = dict(zip(master.record, master._record_map))
+        self._k = 0
+        self._passed: dict[str, list[float]] | None = None  # the feedthrough pass at k, if made
+        self._before_pass: list[tuple[list[float], list[float]]] = []
+        self.closed = False
+        self._guarded(lambda sigint: master._start(self._slots, sigint))
+
+    def _external_slot(self, name: str) -> tuple[_Slot, int]:
+        """The slot an external input belongs to and its index in ``slot.externals`` (which
+        come after the connected inputs)."""
+        component, variable = split_name(name)
+        slot = self._by_name[component]
+        return slot, slot.in_names.index(variable) - len(slot.links)
+
+    # -- state ----------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulation time [s]: ``steps * base_step``."""
+        return self._k * self._master.base_step
+
+    @property
+    def steps(self) -> int:
+        """Macro steps made so far."""
+        return self._k
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The unconnected inputs the session drives, ``"<component>.<input>"``."""
+        return tuple(self._inputs)
+
+    @property
+    def record(self) -> list[str]:
+        """The variables :meth:`value` reads (the master's ``record``)."""
+        return list(self._master.record)
+
+    # -- stepping -------------------------------------------------------------------------------
+    def step(self, n: int = 1) -> float:
+        """Make ``n`` macro steps (default one); return the new :attr:`t`.
+
+        Raises
+        ------
+        CosimError
+            When an FMI call fails; the session is closed first.
+        KeyboardInterrupt
+            On Ctrl-C, delivered between macro steps; the session is closed first.
+        """
+        if isinstance(n, bool) or int(n) != n or n < 0:
+            raise ValueError(f"n must be a whole number of steps >= 0, got {n!r}")
+        self._require_open()
+        if n:
+            self._guarded(lambda sigint: self._run_steps(int(n), sigint))
+        return self.t
+
+    def advance_to(self, t: float) -> int:
+        """Step to the last grid time ``k * base_step <= t`` (never backwards); return the
+        number of steps made (0 when ``t`` is not ahead of the next grid time)."""
+        h = self._master.base_step
+        ratio = float(t) / h
+        if not math.isfinite(ratio):
+            raise ValueError(f"t must be a finite time [s], got {t!r}")
+        target = math.floor(ratio + _GRID_TOL * max(1.0, abs(ratio)))
+        n = max(0, target - self._k)
+        self.step(n)
+        return n
+
+    def _run_steps(self, n: int, sigint: _DeferredSigint) -> None:
+        master = self._master
+        for _ in range(n):
+            sigint.deliver()
+            master._macro_step(self._slots, self._k, self._pass())
+            self._k += 1
+            self._passed, self._before_pass = None, []
+
+    def _pass(self) -> dict[str, list[float]]:
+        """The feedthrough pass at the current step, made once per step and set of inputs."""
+        if self._passed is None:
+            if self._before_pass:  # again after an input changed: from the table before it
+                for slot, (latest, current) in zip(self._slots, self._before_pass):
+                    slot.latest, slot.current = latest, current
+            else:  # the exchange replaces these lists and never changes them in place
+                self._before_pass = [(slot.latest, slot.current) for slot in self._slots]
+            self._passed = self._master._feedthrough_pass(self._k)
+        return self._passed
+
+    # -- values and inputs ----------------------------------------------------------------------
+    def value(self, name: str) -> float:
+        """The recorded variable ``name`` (``"<component>.<variable>"``) at :attr:`t`."""
+        if name not in self._recorded:
+            raise ValueError(f"'{name}' is not recorded by this master (record: "
+                             f"{', '.join(self._master.record)})")
+        self._ensure_pass()
+        slot, index = self._recorded[name]
+        return slot.current[index]
+
+    def values(self) -> dict[str, float]:
+        """``{variable: value}`` of every recorded variable at :attr:`t`, in ``record`` order
+        (the row :meth:`Master.run` records at :attr:`t`, without ``time``)."""
+        self._ensure_pass()
+        return {name: slot.current[index] for name, (slot, index) in self._recorded.items()}
+
+    def set_input(self, name: str, value: InputValue) -> None:
+        """Drive the unconnected input ``name`` from ``value`` (a number, or ``callable(t)``)
+        from the current time on (see the class docstring).
+
+        Raises
+        ------
+        WiringError
+            ``name`` is not an input of a component, or a connection drives it.
+        ValueError
+            ``value`` is neither a number nor a callable.
+        """
+        self._require_open()
+        func = _as_function(value, name)
+        if name in self._externals:
+            slot, index = self._externals[name]
+            slot.externals[index] = func
+        else:
+            self._master._check_inputs([*self._inputs, name])
+            self._drive(name, func)
+        self._inputs[name] = func
+        if self._passed is not None:
+            self._passed = None  # the values at t must follow the new input: pass again
+
+    def _drive(self, name: str, func: Callable[[float], float]) -> None:
+        """Add an external input to a running component: its batched calls are bound again
+        and the feedthrough order recomputed (an algebraic loop is refused, nothing changed)."""
+        master = self._master
+        component, variable = split_name(name)
+        slot = self._by_name[component]
+        master._add_external(slot, variable, func)
+        master._classify(slot)
+        try:
+            order = master._feedthrough_order(self._slots)
+        except WiringError:
+            del slot.in_vrs[-1], slot.in_names[-1], slot.externals[-1]
+            master._classify(slot)
+            raise
+        master._ft_order = order
+        slot.calls = master._call(slot, self.t, "bind", bind_step_calls, slot.slave,
+                                  master._call_path(master.calls, master.fmi_call_logger),
+                                  slot.step, slot.in_vrs, slot.out_vrs, slot.ft_vrs,
+                                  slot.state_vrs)
+        self._externals[name] = self._external_slot(name)
+
+    # -- resources ------------------------------------------------------------------------------
+    def _ensure_pass(self) -> None:
+        self._require_open()
+        if self._passed is None:
+            self._guarded(lambda sigint: self._pass())
+
+    def _require_open(self) -> None:
+        if self.closed:
+            raise RuntimeError("the session is closed (its FMU instances are freed)")
+
+    def _guarded(self, action: Callable[[_DeferredSigint], object]) -> None:
+        """Run ``action`` with SIGINT held back; on any failure or interrupt, close the
+        session (free the instances) before the exception reaches the caller."""
+        try:
+            with _DeferredSigint() as sigint:
+                try:
+                    action(sigint)
+                except BaseException:
+                    self.close()  # under the deferral, as Master.run frees
+                    raise
+        except BaseException:
+            self.close()  # a SIGINT delivered on leaving the deferral
+            raise
+
+    def close(self) -> None:
+        """Terminate and free every instance (idempotent); the master's ``logs`` keep their
+        log lines."""
+        if not self.closed:
+            self.closed = True
+            self._master._free(self._slots)
+
+    def __enter__(self) -> "Session":
         return self
 
     def __exit__(self, *exc) -> None:
