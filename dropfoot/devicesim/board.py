@@ -63,7 +63,8 @@ class _Sample(Protocol):
 class Patient(Protocol):
     """What the board needs of the virtual patient (``dropfoot.devicesim.patient``)."""
 
-    def set_valves(self, inflate_duty: float, exhaust_duty: float) -> None: ...
+    def set_valves(self, inflate_duty: float, exhaust_duty: float, *,
+                   now: float | None = None) -> None: ...
 
     def sample(self, now: float) -> _Sample: ...
 
@@ -332,7 +333,7 @@ class BoardEmulator:
             return
         self._t0 = now
         self._out += b"\x00"   # a delimiter first: the host drops whatever preceded it
-        self.patient.set_valves(0.0, 1.0)   # failsafe until the first command
+        self.patient.set_valves(0.0, 1.0, now=now)   # failsafe until the first command
         self._emit(Hello(), now)
 
     @property
@@ -350,10 +351,10 @@ class BoardEmulator:
         if now - self._last_command + _EPS >= self.command_timeout:
             self.failsafe = True
             self._duties = (0.0, 1.0)
-            self.patient.set_valves(0.0, 1.0)
+            self.patient.set_valves(0.0, 1.0, now=now)
         elif now - self._period_start + _EPS >= self._period and self._duties != (0.0, 0.0):
             self._duties = (0.0, 0.0)
-            self.patient.set_valves(0.0, 0.0)
+            self.patient.set_valves(0.0, 0.0, now=now)
 
     def _command(self, frame: CommandFrame, now: float) -> None:
         self.commands += 1
@@ -361,7 +362,9 @@ class BoardEmulator:
         self._last_command = self._period_start = now
         self._period = frame.period_us * 1e-6
         self._duties = effective_duties(frame.inflate_duty, frame.exhaust_duty)
-        self.patient.set_valves(*self._duties)
+        # ``now``: the patient advances to this instant first, so the duty acts from the
+        # command's arrival, not from the next sensor sample (up to 10 ms later)
+        self.patient.set_valves(*self._duties, now=now)
 
     def _sense(self, now: float) -> None:
         if self._fault_on(self.faults.silence_after, now):

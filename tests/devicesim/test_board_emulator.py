@@ -51,7 +51,8 @@ class FakePatient:
         self.samples = 0
         self._sample = sample or Sample()
 
-    def set_valves(self, inflate_duty: float, exhaust_duty: float) -> None:
+    def set_valves(self, inflate_duty: float, exhaust_duty: float, *,
+                   now: float | None = None) -> None:
         self.valves.append((inflate_duty, exhaust_duty))
 
     def sample(self, now: float) -> Sample:
