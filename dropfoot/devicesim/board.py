@@ -190,6 +190,11 @@ class BoardEmulator:
         Interval between heartbeats [s].
     faults : BoardFaults
         Faults to inject.
+    wait_for_host : bool
+        Stay silent (no frames, the patient's clock not started) until the host's first
+        Hello. ``dropfoot device-sim`` sets it: the session, and the virtual patient's standing
+        phase, begin when the runtime connects, as a clinician starts a session with the
+        patient standing once the system is up.
 
     Attributes
     ----------
@@ -205,7 +210,7 @@ class BoardEmulator:
 
     def __init__(self, patient: Patient, *, sensor_period: float = 0.01,
                  command_timeout: float = 0.1, heartbeat_period: float = 0.1,
-                 faults: BoardFaults | None = None) -> None:
+                 faults: BoardFaults | None = None, wait_for_host: bool = False) -> None:
         for name, value in (("sensor_period", sensor_period),
                             ("command_timeout", command_timeout),
                             ("heartbeat_period", heartbeat_period)):
@@ -216,6 +221,7 @@ class BoardEmulator:
         self.command_timeout = command_timeout
         self.heartbeat_period = heartbeat_period
         self.faults = faults or BoardFaults()
+        self._host_seen = not wait_for_host
         self._rng = random.Random(self.faults.seed)
         self._reader = FrameReader()
         self._writer = FrameWriter()
@@ -237,9 +243,14 @@ class BoardEmulator:
     # -- the pure interface ------------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> None:
         """Take bytes from the host at ``now``: commands start valve periods."""
+        frames = self._reader.feed(data)
+        if not self._host_seen:
+            if not any(isinstance(frame, Hello) for frame in frames):
+                return
+            self._host_seen = True
         self._start(now)
         self._advance(now)
-        for frame in self._reader.feed(data):
+        for frame in frames:
             if isinstance(frame, CommandFrame):
                 self._command(frame, now)
             elif isinstance(frame, Hello):
@@ -247,6 +258,8 @@ class BoardEmulator:
 
     def poll(self, now: float) -> bytes:
         """The bytes the board sends at ``now`` (possibly none)."""
+        if not self._host_seen:
+            return b""
         self._start(now)
         if self.closed(now):
             return b""
@@ -269,6 +282,8 @@ class BoardEmulator:
 
     def next_event(self, now: float) -> float:
         """The next time :meth:`poll` has something to do (for :meth:`serve`'s waits)."""
+        if not self._host_seen:   # nothing until the host's bytes wake the serving thread
+            return now + 0.05
         if self._t0 is None:
             return now
         times = [self._started + self._next_sensor * self.sensor_period,

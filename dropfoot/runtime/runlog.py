@@ -82,6 +82,7 @@ TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
     "clamps": ("TEXT", "", "JSON list: rules that changed a command"),
     "stim_ack_latency": ("REAL", "s", "Stimulator acknowledgement latency of the last command"),
     "board_errors": ("INTEGER", "1", "CRC/sequence errors of the board link at this tick"),
+    "tick_work": ("REAL", "s", "From the tick's start to its commands sent and its row ready"),
 }
 """The ``ticks`` table: every key :meth:`RunLog.append_tick` accepts (missing ones are NULL)."""
 

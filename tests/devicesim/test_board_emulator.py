@@ -341,3 +341,18 @@ def test_board_link_over_a_serial_like_object():
     finally:
         link.close()
     assert not link.alive and not link.send_heartbeat()
+
+
+def test_a_board_waiting_for_its_host_is_silent_until_the_hello():
+    """With ``wait_for_host`` the board sends nothing and leaves the patient alone (its clock
+    unstarted) until the host's Hello; then it streams as from power-up."""
+    patient = FakePatient()
+    board = BoardEmulator(patient, wait_for_host=True)
+    assert board.poll(0.0) == b"" and board.poll(0.5) == b""
+    board.receive(encode(CommandFrame(1.0, 0.0), 0), 0.6)   # a command is not a hello
+    assert board.poll(0.7) == b"" and patient.valves == [] and patient.samples == 0
+    board.receive(encode(Hello(), 1), 1.0)
+    reader = FrameReader()
+    frames = reader.feed(board.poll(1.0) + board.poll(1.1))
+    assert any(isinstance(f, SensorFrame) for f in frames)
+    assert patient.valves[0] == (0.0, 1.0)   # failsafe from its start, as at power-up

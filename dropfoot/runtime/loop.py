@@ -1,0 +1,504 @@
+"""The device runtime's 40 Hz loop: sensors in, controller FMU, supervisor, commands out, log.
+
+One tick every ``sample_period`` on absolute deadlines (``time.perf_counter_ns``; a deadline is
+never moved by a late tick). A tick that starts a whole period or more after its deadline does
+not run late: the deadlines it passed are counted as missed and the loop waits for the next
+one. Each tick:
+
+1. reads the newest sensor frame of the I/O board (and its age), turns the two IMU pitches into
+   the ankle angle (zeroed at the standing calibration) and its rate, and advances the gait
+   cycle detector (the §4.4 trigger on the measured angle, or the footswitch);
+2. calls the controller FMU in its own process, within its budget (:mod:`.controller_host`);
+3. hands everything to the supervisor (:mod:`.supervisor`), which returns the commands;
+4. sends them: valve duties to the board, pulse width and current to the stimulator client
+   (its own process, :mod:`.stimulator`);
+5. commits the tick to the run log (:mod:`.runlog`).
+
+No command reaches a device except the supervisor's. After SAFE_STOP (a fault, a signal, or
+the end of the run) the loop keeps sending the safe commands for ``linger_ticks`` while the
+stimulator client pauses and ends the stimulation, then closes everything.
+
+Time: with ``clock_scale`` s (the virtual patient's simulation seconds per wall second, for
+hardware-in-the-loop on a scaled clock), a period lasts ``sample_period / clock_scale`` wall
+seconds and every time the loop logs or compares is device time (wall time times the scale).
+The stimulator client's own timeouts stay in wall time, as the device's watchdog is.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from dropfoot._version import __version__
+from dropfoot.runtime.controller_host import ControllerHost
+from dropfoot.runtime.gait_events import (
+    AnkleAngle,
+    CyclePosition,
+    FootswitchCycles,
+    StandingCalibration,
+    TriggeredCycles,
+)
+from dropfoot.runtime.limits import PatientLimits
+from dropfoot.runtime.runlog import RunLog
+from dropfoot.runtime.supervisor import (
+    SAFE_COMMANDS,
+    Commands,
+    Fault,
+    Observation,
+    State,
+    Supervisor,
+    TickResult,
+)
+
+__all__ = ["RuntimeSettings", "RunOutcome", "RuntimeStartError", "run_runtime", "Devices",
+           "CYCLE_SOURCES"]
+
+CYCLE_SOURCES = ("angle", "footswitch")
+"""Where the gait cycle comes from: the §4.4 trigger on the measured angle, or heel strikes."""
+
+
+@dataclass(frozen=True)
+class RuntimeSettings:
+    """One run of the device runtime.
+
+    Attributes
+    ----------
+    controller
+        The controller FMU (any FMU that honours the controller interface).
+    limits
+        The patient's limits (:func:`~dropfoot.runtime.limits.load_limits`).
+    cycles
+        Gait cycles to run; the run ends safely after the last one.
+    parameters
+        Start values of the controller FMU by name (gains, gait timing).
+    gait
+        Gait timing of the cycle detector by name (``cycle_period``, ``t_swing``,
+        ``trigger_angle``, ``pause``); ``cycle_period`` and ``t_swing`` default to the
+        controller's.
+    cycle_source
+        ``angle`` (the §4.4 trigger) or ``footswitch``.
+    sample_period
+        The control period [s] (40 Hz, the stimulator's interval).
+    controller_budget
+        Longest controller call [s]: an overrun is a controller fault.
+    calibration_s
+        Standing calibration before arming [s] (the IMU mount offsets are averaged over it).
+    clock_scale
+        Device seconds per wall second (1: real time).
+    max_time_s
+        The run stops (safely) after this long in any case [device s]; default: the cycles'
+        time plus a minute.
+    linger_ticks
+        Ticks of safe commands sent after SAFE_STOP, while the stimulator stops.
+    """
+
+    controller: Path
+    limits: PatientLimits
+    cycles: int
+    parameters: Mapping[str, float] = field(default_factory=dict)
+    gait: Mapping[str, float] = field(default_factory=dict)
+    cycle_source: str = "angle"
+    sample_period: float = 0.025
+    controller_budget: float = 0.020
+    calibration_s: float = 1.0
+    clock_scale: float = 1.0
+    max_time_s: float | None = None
+    linger_ticks: int = 8
+
+    def __post_init__(self) -> None:
+        if self.cycle_source not in CYCLE_SOURCES:
+            raise ValueError(f"cycle_source = {self.cycle_source!r}; allowed "
+                             f"{', '.join(CYCLE_SOURCES)}")
+        if not self.cycles >= 1:
+            raise ValueError(f"cycles = {self.cycles!r}; allowed >= 1")
+        if not self.clock_scale > 0:
+            raise ValueError(f"clock_scale = {self.clock_scale!r}; allowed > 0")
+
+
+@dataclass
+class Devices:
+    """The two device links: the I/O board (:class:`~dropfoot.runtime.board_link.BoardLink`)
+    and the stimulator client (:class:`~dropfoot.runtime.stimulator.StimulatorProcess`)."""
+
+    board: Any
+    stimulator: Any
+
+
+@dataclass
+class RunOutcome:
+    """How a run ended."""
+
+    ticks: int
+    missed_ticks: int
+    cycles: int
+    state: str
+    reasons: list[str]
+    log: Path
+
+    @property
+    def completed(self) -> bool:
+        """The cycles asked for ran, and nothing but the end of the run stopped it."""
+        return self.reasons == ["completed"]
+
+
+class _Signals:
+    """SIGINT and SIGTERM become a fault of the next tick (never an exception mid-tick)."""
+
+    def __init__(self) -> None:
+        self.received: str | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> "_Signals":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[sig] = signal.signal(sig, self._note)
+            except ValueError:  # not the main thread: the caller handles signals
+                pass
+        return self
+
+    def _note(self, signum: int, frame: Any) -> None:
+        self.received = signal.Signals(signum).name
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+class _Clock:
+    """Device time [s] from ``perf_counter_ns``, and waiting for a deadline."""
+
+    def __init__(self, scale: float) -> None:
+        self.scale = scale
+        self._t0 = time.perf_counter_ns()
+
+    def now(self) -> float:
+        return (time.perf_counter_ns() - self._t0) * 1e-9 * self.scale
+
+    def wait_until(self, deadline: float) -> None:
+        # sleep to within half a millisecond, then yield in short sleeps: a busy wait would
+        # take a core from the device emulators and the controller's process
+        while True:
+            left = (deadline - self.now()) / self.scale
+            if left <= 0:
+                return
+            time.sleep(left - 5e-4 if left > 1e-3 else 5e-5)
+
+
+def _gait_values(settings: RuntimeSettings, host: ControllerHost) -> dict[str, float]:
+    """The detector's gait timing: the settings', else the controller's parameters."""
+    values = dict(settings.gait)
+    for name in ("cycle_period", "t_swing"):
+        if name not in values:
+            own = settings.parameters.get(name, host._start_value(name))
+            if own is not None:
+                values[name] = float(own)
+    return values
+
+
+class _Tick:
+    """What one tick measured and decided (the run log's row)."""
+
+    def __init__(self, k: int, t: float, lateness: float, missed: int) -> None:
+        self.row: dict[str, Any] = {"tick": k, "t": t, "lateness": lateness,
+                                    "missed_ticks": missed}
+
+
+class RuntimeLoop:
+    """The loop of one run (see the module docstring); :func:`run_runtime` drives it."""
+
+    def __init__(self, settings: RuntimeSettings, devices: Devices, host: ControllerHost,
+                 log: RunLog) -> None:
+        self.s = settings
+        self.devices = devices
+        self.host = host
+        self.log = log
+        gait = _gait_values(settings, host)
+        self.gait = gait
+        cycle_period = gait.get("cycle_period", 1.1)
+        t_swing = gait.get("t_swing", 0.66)
+        self.supervisor = Supervisor(settings.limits, cycle_period, t_swing,
+                                     settings.sample_period)
+        self.calibration = StandingCalibration(
+            max(1, round(settings.calibration_s / 0.01)))
+        self.angle: AnkleAngle | None = None
+        self.cycles: TriggeredCycles | FootswitchCycles = (
+            TriggeredCycles(gait) if settings.cycle_source == "angle"
+            else FootswitchCycles(cycle_period))
+        self.cycle_period = cycle_period
+        self.position = CyclePosition(cycle_period, -1, False)
+        self._board_errors = 0
+        self._stim_issues = 0
+        self._last_frame_t: int | None = None
+        self._ack_latency: float | None = None
+        self._commands = SAFE_COMMANDS
+
+    # -- sensors ----------------------------------------------------------------------------
+    def _sense(self, now: float, tick: _Tick) -> tuple[float | None, float | None,
+                                                      float | None, float | None]:
+        frame, received = self.devices.board.latest()
+        if frame is None:
+            return None, None, None, None
+        age = now - received * self.s.clock_scale if math.isfinite(received) else math.inf
+        tick.row.update(sensor_age=age, shank_pitch=frame.shank_pitch,
+                        foot_pitch=frame.foot_pitch, shank_rate=frame.shank_rate,
+                        foot_rate=frame.foot_rate, footswitch=int(frame.footswitch),
+                        pressure=frame.pressure)
+        fresh = frame.t_us != self._last_frame_t
+        self._last_frame_t = frame.t_us
+        if self.angle is None:
+            if fresh and self.calibration.add(frame.shank_pitch, frame.foot_pitch):
+                self.angle = AnkleAngle(self.calibration.offset)
+                self.log.event("calibrated", {"offset_rad": self.calibration.offset}, now)
+            return None, None, frame.pressure, age
+        theta, theta_dot = self.angle.update(frame.t_us * 1e-6, frame.shank_pitch,
+                                             frame.foot_pitch, frame.shank_rate, frame.foot_rate)
+        if self.s.cycle_source == "angle":
+            self.position = self.cycles.update(now, theta)  # type: ignore[arg-type]
+        else:
+            self.position = self.cycles.update(now, frame.footswitch)  # type: ignore[arg-type]
+        tick.row.update(theta=theta, theta_dot=theta_dot, cycle_time=self.position.cycle_time,
+                        cycle_index=self.position.cycle_index)
+        return theta, theta_dot, frame.pressure, age
+
+    # -- the links' faults ------------------------------------------------------------------
+    def _link_faults(self, tick: _Tick) -> list[Fault]:
+        faults: list[Fault] = []
+        errors = self.devices.board.errors()
+        counted = errors.crc_errors + errors.framing_errors + errors.seq_gaps
+        tick.row["board_errors"] = counted
+        for _ in range(max(0, counted - self._board_errors)):
+            faults.append(Fault("crc", "board link: corrupt frame or sequence gap"))
+        self._board_errors = counted
+        if errors.io_errors:
+            faults.append(Fault("board", f"board link: {errors.io_error or 'I/O error'}"))
+        issues = self.devices.stimulator.errors()
+        for issue in issues[self._stim_issues:]:
+            faults.append(Fault("stimulator", f"{issue.kind}: {issue.message}"))
+        self._stim_issues = len(issues)
+        for ack in self.devices.stimulator.poll_acks():
+            if ack.round_trip_s is not None:
+                self._ack_latency = ack.round_trip_s
+        tick.row["stim_ack_latency"] = self._ack_latency
+        return faults
+
+    # -- the controller ---------------------------------------------------------------------
+    def _control(self, k: int, inputs: Mapping[str, float] | None, tick: _Tick
+                 ) -> tuple[Mapping[str, float] | None, list[Fault]]:
+        if inputs is None or self.supervisor.state is State.INIT:
+            return None, []
+        result = self.host.step(k * self.s.sample_period, inputs)
+        tick.row.update({f"in_{name}": value for name, value in inputs.items()})
+        tick.row["controller_call"] = result.call_time_s
+        outputs = result.outputs
+        if outputs is not None:
+            tick.row.update({f"out_{name}": value for name, value in outputs.items()})
+        if result.fault:
+            tick.row["controller_fault"] = result.fault
+            return outputs, [Fault("controller", result.fault)]
+        return outputs, []
+
+    # -- the commands -----------------------------------------------------------------------
+    def _send(self, commands: Commands) -> None:
+        # the board first: venting the PAM does not wait for the stimulator's pipe
+        board, stimulator = self.devices.board, self.devices.stimulator
+        board.send_command(commands.inflate, commands.exhaust,
+                           round(self.s.sample_period * 1e6))
+        if commands != self._commands or commands.stimulating:
+            stimulator.update(commands.pulse_width_us, commands.current_mA)
+        self._commands = commands
+
+    def tick(self, k: int, now: float, lateness: float, missed: int,
+             extra_faults: list[Fault]) -> TickResult:
+        """One tick at controller time ``k * sample_period``, device time ``now``."""
+        tick = _Tick(k, now, lateness, missed)
+        theta, theta_dot, pressure, age = self._sense(now, tick)
+        faults = self._link_faults(tick) + extra_faults
+        inputs = None
+        if theta is not None and theta_dot is not None and pressure is not None:
+            inputs = {"theta": theta, "theta_dot": theta_dot,
+                      "cycle_time": self.position.cycle_time, "pressure": pressure}
+        outputs, controller_faults = self._control(k, inputs, tick)
+        observation = Observation(now=now, cycle_time=self.position.supervisor_time,
+                                  theta=theta, theta_dot=theta_dot, pressure=pressure,
+                                  sensor_age=age, outputs=outputs,
+                                  faults=faults + controller_faults)
+        result = self.supervisor.tick(observation)
+        if result.state is State.INIT and self.angle is not None and \
+                self.devices.stimulator.ready:
+            self.supervisor.arm()
+        self._send(result.commands)
+        c = result.commands
+        tick.row.update(cmd_pulse_width=c.pulse_width_us, cmd_current=c.current_mA,
+                        cmd_inflate=c.inflate, cmd_exhaust=c.exhaust,
+                        state=self.supervisor.state.value, reasons=list(result.reasons),
+                        clamps=list(result.clamps))
+        tick.row["tick_work"] = self._clock_now() - now
+        self.log.append_tick(tick.row)
+        if self.supervisor.state is not result.previous_state:
+            self.log.event("state", {"from": result.previous_state.value,
+                                     "to": self.supervisor.state.value,
+                                     "reasons": list(self.supervisor.reasons)}, now)
+        return result
+
+    _clock_now: Callable[[], float] = staticmethod(time.monotonic)  # replaced by run()
+
+    def done(self) -> bool:
+        """The last cycle asked for has ended."""
+        p = self.position
+        return p.cycle_index >= self.s.cycles or (
+            p.cycle_index == self.s.cycles - 1 and p.cycle_time >= self.cycle_period)
+
+    def run(self, clock: _Clock, signals: _Signals) -> RunOutcome:
+        """Tick until the cycles are done or SAFE_STOP, then linger and stop the devices."""
+        self._clock_now = clock.now  # type: ignore[method-assign]
+        period = self.s.sample_period
+        limit = self.s.max_time_s or (self.s.cycles * self.cycle_period * 3 + 60.0)
+        k = missed_total = 0
+        linger = None
+        while True:
+            deadline = k * period
+            clock.wait_until(deadline)
+            now = clock.now()
+            late = now - deadline
+            if late >= period:  # never run late: skip to the next deadline ahead
+                skipped = int(late // period)
+                k += skipped
+                missed_total += skipped
+                continue
+            extra = []
+            if signals.received:
+                extra.append(Fault("signal", signals.received))
+            if now > limit and self.supervisor.state is not State.SAFE_STOP:
+                self.supervisor.stop(f"time limit {limit:g} s")
+            self.tick(k, now, late, missed_total, extra)
+            if self.supervisor.state is not State.SAFE_STOP and self.done():
+                self.supervisor.stop("completed")
+                self.log.event("state", {"to": "SAFE_STOP", "reasons": ["completed"]}, now)
+            if self.supervisor.state is State.SAFE_STOP:
+                if linger is None:
+                    linger = self.s.linger_ticks
+                    self.devices.stimulator.safe_stop()
+                linger -= 1
+                if linger <= 0:
+                    break
+            k += 1
+        cycles = max(0, self.position.cycle_index + (0 if not self.done() else 1))
+        return RunOutcome(ticks=k + 1, missed_ticks=missed_total, cycles=min(cycles,
+                                                                             self.s.cycles),
+                          state=self.supervisor.state.value,
+                          reasons=list(self.supervisor.reasons), log=self.log.path)
+
+
+def run_metadata(settings: RuntimeSettings, host: ControllerHost,
+                 ports: Mapping[str, str]) -> dict[str, Any]:
+    """What the run log's meta table records of a run."""
+    from importlib.metadata import version
+
+    import fmpy
+
+    return {
+        "controller_fmu": str(settings.controller),
+        "controller_guid": host.guid,
+        "controller_sha256": host.sha256,
+        "controller_parameters": dict(settings.parameters),
+        "limits": settings.limits.as_dict(),
+        "gait": dict(settings.gait),
+        "cycle_source": settings.cycle_source,
+        "cycles": settings.cycles,
+        "sample_period": settings.sample_period,
+        "controller_budget": settings.controller_budget,
+        "clock_scale": settings.clock_scale,
+        "ports": dict(ports),
+        "versions": {"dropfoot": __version__, "fmpy": fmpy.__version__,
+                     "pysciencemode": version("pysciencemode")},
+        "settings": json.loads(json.dumps(asdict(settings), default=str)),
+    }
+
+
+class RuntimeStartError(RuntimeError):
+    """A device or the controller did not come up; nothing was stimulated."""
+
+
+def _wait_for_stimulator(stimulator: Any, log: RunLog) -> None:
+    """Until the stimulator client is ready (its own start timeout bounds the wait)."""
+    while not stimulator.ready:
+        issues = stimulator.errors()
+        if issues:
+            log.event("stimulator_failed", [f"{i.kind}: {i.message}" for i in issues])
+            raise RuntimeStartError("stimulator did not start: "
+                                    + "; ".join(f"{i.kind}: {i.message}" for i in issues))
+        time.sleep(0.01)
+
+
+def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable[[], Any],
+                log_dir: Path | str, ports: Mapping[str, str] | None = None) -> RunOutcome:
+    """Host the controller FMU on the devices for ``settings.cycles`` cycles.
+
+    The slow parts come up first, the controller's process and the stimulator client; the I/O
+    board's link is opened last, so the standing calibration is measured once everything
+    else is ready.
+
+    Parameters
+    ----------
+    settings
+        The run.
+    stimulator
+        The stimulator client, not started
+        (:class:`~dropfoot.runtime.stimulator.StimulatorProcess`).
+    open_board
+        Opens the board link (:class:`~dropfoot.runtime.board_link.BoardLink`).
+    log_dir
+        Folder of the run log (``run.sqlite``; refused when one is there).
+    ports
+        The devices' ports, for the log.
+
+    Returns
+    -------
+    RunOutcome
+        Ticks, missed ticks, completed cycles, the final state and why.
+
+    Raises
+    ------
+    RuntimeStartError
+        The stimulator did not start (the log says why).
+    """
+    host = ControllerHost(settings.controller, settings.parameters, settings.sample_period,
+                          settings.controller_budget)
+    log = RunLog.create(log_dir)
+    board = None
+    try:
+        log.write_meta(run_metadata(settings, host, ports or {}))
+        host.start()
+        log.event("controller_started", {"pid": host.pid})
+        stimulator.start()
+        _wait_for_stimulator(stimulator, log)
+        log.event("stimulator_started", {"pid": stimulator.pid})
+        board = open_board()
+        devices = Devices(board, stimulator)
+        loop = RuntimeLoop(settings, devices, host, log)
+        with _Signals() as signals:
+            outcome = loop.run(_Clock(settings.clock_scale), signals)
+        log.event("end", {"state": outcome.state, "reasons": outcome.reasons,
+                          "missed_ticks": outcome.missed_ticks})
+        return outcome
+    finally:
+        _close(stimulator, board, host, log)
+
+
+def _close(stimulator: Any, board: Any, host: ControllerHost, log: RunLog) -> None:
+    """Stop everything, the stimulator first (amplitude 0, end), whatever happened before."""
+    try:
+        stimulator.safe_stop()
+        stimulator.join(1.0)
+    finally:
+        try:
+            if board is not None:
+                board.send_command(0.0, 1.0)
+                board.close()
+        finally:
+            host.close()
+            log.close()
