@@ -525,6 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from dropfoot.cli.calibrate import add_calibrate_parser
     from dropfoot.cli.cohort import add_cohort_parser
+    from dropfoot.cli.device import add_parsers as add_device_parsers
     from dropfoot.cli.experiment import add_experiment_parser
     from dropfoot.cli.fmu_env import add_parser as add_fmu_env_parser
     from dropfoot.cli.identify import add_parsers as add_identify_parsers
@@ -540,6 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_validate_parser(sub)
     add_ssp_parsers(sub)
     add_identify_parsers(sub)
+    add_device_parsers(sub)
 
     p = sub.add_parser("size-pam", help="check the PAM radius against Section 4.1",
                        description="Check by static torque balance (eqs. 2, 3, 10 with passive "

@@ -39,6 +39,7 @@ from __future__ import annotations
 import hashlib
 import math
 import multiprocessing
+import os
 import shutil
 import signal
 import tempfile
@@ -119,6 +120,12 @@ class ControllerHost:
         Longest wait for one call [s] before the call is an overrun.
     start_timeout
         Longest wait for the child to load and initialise the FMU [s].
+    inject
+        Fault injection for hardware-in-the-loop tests (``dropfoot hil --fault``):
+        ``(kind, t)`` makes the child misbehave from controller time ``t`` on as a faulty FMU
+        would, in the same process: ``raise`` (an exception), ``nan`` (NaN outputs),
+        ``sleep`` (past the budget), ``abort`` (``os.abort()``). The FMUs of
+        ``tests/runtime/faulty_controllers`` do the same from inside an FMU.
 
     Raises
     ------
@@ -136,7 +143,8 @@ class ControllerHost:
 
     def __init__(self, fmu_path: Path | str, parameters: Mapping[str, float] | None = None,
                  sample_period: float = 0.025, budget: float = 0.020,
-                 start_timeout: float = 60.0) -> None:
+                 start_timeout: float = 60.0,
+                 inject: tuple[str, float] | None = None) -> None:
         from dropfoot.system.controller_interface import check_controller
 
         self.fmu_path = Path(fmu_path)
@@ -150,6 +158,10 @@ class ControllerHost:
         self.budget = float(budget)
         self.start_timeout = float(start_timeout)
         self.parameters = self._checked(dict(parameters or {}))
+        if inject is not None and inject[0] not in INJECTABLE:
+            raise ControllerHostError(f"inject = {inject[0]!r}; allowed "
+                                      f"{', '.join(INJECTABLE)}")
+        self.inject = inject
         self.fault: str | None = None
         """The fault that stopped the child (latched), None while it runs."""
         self._process: Any = None
@@ -210,7 +222,7 @@ class ControllerHost:
                                 for k, v in self.parameters.items()],
                  "inputs": [variables[k].value_reference for k in INPUTS],
                  "outputs": [variables[k].value_reference for k in OUTPUTS],
-                 "sample_period": self.sample_period}
+                 "sample_period": self.sample_period, "inject": self.inject}
         context = multiprocessing.get_context("spawn")
         parent, child = context.Pipe(duplex=True)
         self._process = context.Process(target=_child_main, args=(child, setup),
@@ -360,6 +372,7 @@ def _child_main(conn: Any, setup: dict[str, Any]) -> None:
         return
     conn.send(("ready", None))
     period, in_vrs, out_vrs = setup["sample_period"], setup["inputs"], setup["outputs"]
+    inject = setup.get("inject")
     fmu_time = 0.0
     while True:
         try:
@@ -371,6 +384,11 @@ def _child_main(conn: Any, setup: dict[str, Any]) -> None:
             return
         _, t, values = request
         try:
+            if inject is not None and t >= inject[1] - 1e-9:
+                _misbehave(inject[0])
+                if inject[0] == "nan":
+                    conn.send(("ok", [math.nan] * len(out_vrs)))
+                    continue
             if t > fmu_time + 1e-6 * period:  # missed ticks: hold the last inputs over them
                 slave.doStep(currentCommunicationPoint=fmu_time,
                              communicationStepSize=t - fmu_time)
@@ -385,6 +403,20 @@ def _child_main(conn: Any, setup: dict[str, Any]) -> None:
             conn.send(("error", _explain(exc, log)))
             return
         conn.send(("ok", list(outputs)))
+
+
+INJECTABLE = ("raise", "nan", "sleep", "abort")
+"""The faults :class:`ControllerHost` can inject (``inject``)."""
+
+
+def _misbehave(kind: str) -> None:
+    """An injected fault, as a faulty FMU would behave in this process."""
+    if kind == "raise":
+        raise RuntimeError("injected fault: the controller raised")
+    if kind == "sleep":
+        time.sleep(3600.0)
+    if kind == "abort":
+        os.abort()
 
 
 def _load(setup: dict[str, Any], log: deque[str]) -> tuple[Any, Any]:

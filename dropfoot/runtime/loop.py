@@ -94,6 +94,10 @@ class RuntimeSettings:
         time plus a minute.
     linger_ticks
         Ticks of safe commands sent after SAFE_STOP, while the stimulator stops.
+    controller_fault
+        Fault injection for hardware-in-the-loop tests: ``(kind, t)`` of
+        :class:`~dropfoot.runtime.controller_host.ControllerHost` (``inject``), ``t`` in
+        controller time [s].
     """
 
     controller: Path
@@ -108,6 +112,7 @@ class RuntimeSettings:
     clock_scale: float = 1.0
     max_time_s: float | None = None
     linger_ticks: int = 8
+    controller_fault: tuple[str, float] | None = None
 
     def __post_init__(self) -> None:
         if self.cycle_source not in CYCLE_SOURCES:
@@ -467,7 +472,7 @@ def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable
         The stimulator did not start (the log says why).
     """
     host = ControllerHost(settings.controller, settings.parameters, settings.sample_period,
-                          settings.controller_budget)
+                          settings.controller_budget, inject=settings.controller_fault)
     log = RunLog.create(log_dir)
     board = None
     try:

@@ -59,7 +59,7 @@ def triggered_cycle_metrics(df: pd.DataFrame, gait_params: Any,
     pressure = df["pam_valve.pressure"].to_numpy()
     pulse = df["controller.pulse_width"].to_numpy()
     rows = []
-    for c in range(int(max(index.max(), -1)) + 1):
+    for c in range(int(index.max(initial=-1)) + 1):  # none in an empty table
         own = np.flatnonzero(index == c)
         run = own[swing[own]]
         if run.size == 0:

@@ -1,0 +1,503 @@
+"""The device commands: ``device-sim`` (emulated devices on pseudo-terminals), ``runtime``
+(the controller FMU hosted on the devices), ``hil`` (both at once) and ``report`` (a run log
+as a simulation's files). See ``docs/runtime.md``."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from dropfoot.cli.options import (
+    Bounds,
+    add_fmu_dir_option,
+    add_number,
+    add_params_option,
+    component_assignments,
+    set_command,
+)
+from dropfoot.errors import UserError
+
+__all__ = ["add_parsers", "HIL_FAULTS"]
+
+CYCLES = Bounds(1, 10000, integer=True)
+CLOCK_SCALE = Bounds(0.05, 4.0)
+"""Device seconds per wall second: below 1 gives a loaded machine room; above 4 the virtual
+patient (1 ms steps of four FMUs) cannot keep up on this machine."""
+SECONDS = Bounds(0.0, 86400.0)
+NOISE_DEG = Bounds(0.0, 10.0)
+LATENCY = Bounds(0.0, 0.5)
+FAULT_AT = Bounds(0.0, 3600.0)
+
+HIL_FAULTS: dict[str, str] = {
+    "port-closed": "the I/O board closes its port",
+    "garbage": "the I/O board sends random bytes",
+    "crc": "the I/O board corrupts the CRC of every frame",
+    "seq-gap": "the I/O board skips sequence numbers",
+    "sensor-silence": "the I/O board stops sending sensor frames",
+    "stimulator-no-ack": "the stimulator stops acknowledging",
+    "stimulator-error": "the stimulator answers with an error code",
+    "controller-raise": "the controller process raises",
+    "controller-nan": "the controller returns NaN",
+    "controller-sleep": "the controller sleeps past its budget",
+    "controller-abort": "the controller process calls abort()",
+    "sigterm": "the runtime receives SIGTERM",
+}
+"""``dropfoot hil --fault KIND``: what goes wrong, ``--fault-at`` seconds after the board's
+session starts (the runtime's connection)."""
+
+
+# ---------------------------------------------------------------------------------- device-sim
+def _board_faults(args: argparse.Namespace):
+    from dropfoot.devicesim.board import BoardFaults
+    from dropfoot.errors import SettingsError
+
+    items = list(args.board_fault)
+    items += [f"latency={args.latency}", f"jitter={args.jitter}", f"seed={args.seed}"]
+    try:
+        return BoardFaults.parse(items)
+    except SettingsError as exc:
+        raise UserError(f"--board-fault: {exc}") from None
+
+
+def _stimulator_faults(args: argparse.Namespace):
+    from dropfoot.devicesim.rehastim import StimulatorFaults
+
+    values: dict[str, float] = {}
+    known = ("no_ack_after", "garbage_after", "error_ack_after", "error_code", "latency")
+    for item in args.stimulator_fault:
+        name, sep, value = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in known:
+            raise UserError(f"--stimulator-fault '{item}': expected NAME=VALUE with NAME one "
+                            f"of {', '.join(known)}")
+        try:
+            values[name] = float(value) if name == "latency" else int(value)
+        except ValueError:
+            raise UserError(f"--stimulator-fault '{item}': {value!r} is not a number") from None
+    try:
+        return StimulatorFaults(**values)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise UserError(f"--stimulator-fault: {exc}") from None
+
+
+def _patient(args: argparse.Namespace):
+    import math
+
+    from dropfoot.devicesim.patient import PatientOptions, VirtualPatient
+    from dropfoot.errors import SettingsError
+    from dropfoot.fmi.library import ensure_fmus
+
+    fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda m: print(m, file=sys.stderr))
+    overrides = {"muscle": component_assignments(args.muscle, "--muscle", "muscle")}
+    try:
+        options = PatientOptions(fmu_dir=fmu_dir, parameter_set=args.params,
+                                 overrides={k: v for k, v in overrides.items() if v},
+                                 mode=args.mode, clock_scale=args.clock_scale,
+                                 noise_amplitude=math.radians(args.noise_deg), seed=args.seed,
+                                 standing_time=args.standing_time,
+                                 calibrated_current_mA=args.current_ma)
+        return VirtualPatient.from_options(options)
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _cmd_device_sim(args: argparse.Namespace) -> int:
+    from dropfoot.devicesim.board import BoardEmulator
+    from dropfoot.devicesim.rehastim import RehaStim2Emulator
+    from dropfoot.devicesim.server import DeviceSim
+
+    board_faults, stimulator_faults = _board_faults(args), _stimulator_faults(args)
+    record = Path(args.record) if args.record else None
+    patient = _patient(args)
+    sim = DeviceSim(patient, RehaStim2Emulator(patient, stimulator_faults),
+                    BoardEmulator(patient, faults=board_faults, wait_for_host=True))
+    stop = {"why": None}
+
+    def _stop(signum, frame):  # noqa: ARG001
+        stop["why"] = signal.Signals(signum).name
+
+    previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        ports = sim.start()
+        if args.ports_file:
+            ports.write(args.ports_file)
+        print(f"stimulator: {ports.stimulator}\nboard: {ports.board}", flush=True)
+        end = time.monotonic() + args.duration if args.duration else None
+        while stop["why"] is None and sim.alive() and (end is None or time.monotonic() < end):
+            time.sleep(0.05)
+    finally:
+        sim.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if record is not None:
+            record.mkdir(parents=True, exist_ok=True)
+            patient.history().to_csv(record / "patient.csv", index=False)
+        patient.close()
+    return 130 if stop["why"] == "SIGINT" else 0
+
+
+def _add_device_sim(sub) -> None:
+    p = sub.add_parser("device-sim", help="emulate the stimulator and the I/O board on "
+                                          "pseudo-terminals, a virtual patient behind them",
+                       description="Open two pseudo-terminals: a RehaStim2 (ScienceMode2, "
+                                   "for the unmodified pysciencemode client) and the orthosis "
+                                   "I/O board (docs/board-protocol.md), acting on a virtual "
+                                   "patient (the plant and gait FMUs, in real time or on a "
+                                   "scaled clock). Prints the two ports and serves until "
+                                   "Ctrl-C, SIGTERM or --duration.")
+    add_params_option(p, help="the patient's parameter set: physiological (default), "
+                              "paper-fit or an .ssv file")
+    p.add_argument("--mode", choices=("seated", "walking"), default="seated",
+                   help="seated: the triggered cycles of section 4.4 (default); walking: "
+                        "periodic cycles with ground contact")
+    add_number(p, "--clock-scale", CLOCK_SCALE, default=1.0,
+               help="simulated seconds per wall second (default: 1, real time)")
+    add_number(p, "--noise-deg", NOISE_DEG, default=0.0, metavar="DEG",
+               help="bound of the IMU angle error [deg] (default: 0; the paper's IMU: 1.8)")
+    add_number(p, "--latency", LATENCY, default=0.0, metavar="S",
+               help="delay of each sensor frame [s] (default: 0)")
+    add_number(p, "--jitter", LATENCY, default=0.0, metavar="S",
+               help="extra random delay of each sensor frame, up to this [s] (default: 0)")
+    add_number(p, "--standing-time", SECONDS, default=2.0, metavar="S",
+               help="the patient stands this long after the runtime connects, for its "
+                    "calibration [s] (default: 2)")
+    add_number(p, "--current-ma", Bounds(2.0, 126.0), default=20.0, metavar="MA",
+               help="the current the patient's muscle model was identified at [mA] "
+                    "(default: 20, the example limits' current)")
+    add_number(p, "--seed", Bounds(0, 2**31 - 1, integer=True), default=1,
+               help="seed of the noise and the IMU mount offsets (default: 1)")
+    p.add_argument("--muscle", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a muscle parameter of the patient (SI), repeatable")
+    p.add_argument("--board-fault", action="append", default=[], metavar="NAME=VALUE",
+                   help="inject a board fault (silence_after, garbage_after, "
+                        "crc_errors_after, seq_gap_after, close_after [s]), repeatable")
+    p.add_argument("--stimulator-fault", action="append", default=[], metavar="NAME=VALUE",
+                   help="inject a stimulator fault (no_ack_after, garbage_after, "
+                        "error_ack_after [replies], error_code, latency [s]), repeatable")
+    p.add_argument("--ports-file", metavar="FILE",
+                   help="also write the ports as JSON to FILE (for scripts)")
+    add_number(p, "--duration", SECONDS, default=0.0, metavar="S",
+               help="stop after this long [s] (default: 0, until Ctrl-C or SIGTERM)")
+    p.add_argument("--record", metavar="DIR",
+                   help="on exit, write the patient's true trajectory to DIR/patient.csv")
+    add_fmu_dir_option(p)
+    set_command(p, _cmd_device_sim)
+
+
+# ------------------------------------------------------------------------------------ runtime
+def _limits(path: str | None):
+    from dropfoot.runtime.limits import load_limits
+
+    if path is None:
+        raise UserError("--limits FILE is required: the patient's safety limits (start from "
+                        "dropfoot/runtime/data/limits-example.toml; docs/runtime.md)")
+    return load_limits(path)
+
+
+def _controller_path(text: str, fmu_dir: str) -> Path:
+    from dropfoot.errors import SettingsError
+    from dropfoot.fmi.library import ensure_fmus, resolve_controller
+
+    try:
+        if text.lower().endswith(".fmu"):
+            return resolve_controller(text, fmu_dir)
+        return resolve_controller(text, ensure_fmus(fmu_dir))
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _parameters(items: list[str]) -> dict[str, float]:
+    values: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip().removeprefix("controller.")
+        try:
+            values[name] = float(value)
+        except ValueError:
+            raise UserError(f"--set '{item}': expected controller.NAME=NUMBER") from None
+        if not sep or not name:
+            raise UserError(f"--set '{item}': expected controller.NAME=NUMBER")
+    return values
+
+
+def _cmd_runtime(args: argparse.Namespace) -> int:
+    from dropfoot.runtime.board_link import BoardLink
+    from dropfoot.runtime.controller_host import ControllerHostError
+    from dropfoot.runtime.loop import RuntimeSettings, RuntimeStartError, run_runtime
+    from dropfoot.runtime.runlog import LOG_FILE
+    from dropfoot.runtime.stimulator import StimulatorProcess
+
+    limits = _limits(args.limits)
+    controller = _controller_path(args.controller, args.fmu_dir)
+    log_dir = Path(args.log)
+    if (log_dir / LOG_FILE).exists():
+        raise UserError(f"--log {log_dir}: a run log is already there; choose a new folder")
+    for port, option in ((args.stimulator, "--stimulator"), (args.board, "--board")):
+        if not os.path.exists(port):
+            raise UserError(f"{option} {port}: no such port")
+    try:
+        settings = RuntimeSettings(controller=controller, limits=limits, cycles=args.cycles,
+                                   parameters=_parameters(args.set),
+                                   cycle_source=args.cycle_source,
+                                   clock_scale=args.clock_scale,
+                                   controller_budget=args.budget)
+        stimulator = StimulatorProcess(args.stimulator, channel=args.channel,
+                                       current_mA=limits.current_mA)
+        injected = _injected_fault(args)
+        if injected:
+            settings = _with_injection(settings, injected)
+        outcome = run_runtime(settings, stimulator, lambda: BoardLink(args.board), log_dir,
+                              {"stimulator": args.stimulator, "board": args.board})
+    except (ValueError, ControllerHostError) as exc:
+        raise UserError(str(exc)) from None
+    except RuntimeStartError as exc:
+        print(f"dropfoot runtime: {exc}", file=sys.stderr)
+        return 1
+    print(f"{outcome.cycles} cycles, {outcome.ticks} ticks, {outcome.missed_ticks} missed; "
+          f"{outcome.state}: {'; '.join(outcome.reasons)}; log {outcome.log}")
+    if outcome.completed:
+        return 0
+    return 130 if any("SIGINT" in r for r in outcome.reasons) else 1
+
+
+def _injected_fault(args: argparse.Namespace) -> tuple[str, float] | None:
+    if not getattr(args, "inject_controller_fault", None):
+        return None
+    kind, _, at = args.inject_controller_fault.partition("@")
+    return kind, float(at or 0.0)
+
+
+def _with_injection(settings, injected: tuple[str, float]):
+    from dataclasses import replace
+
+    return replace(settings, controller_fault=injected)
+
+
+def _add_runtime(sub) -> None:
+    p = sub.add_parser("runtime", help="host a controller FMU on the stimulator and the I/O "
+                                       "board, behind the safety supervisor",
+                       description="Run a controller FMU (any FMU that honours the "
+                                   "controller interface) at 40 Hz on a RehaStim2 and the "
+                                   "orthosis I/O board, behind the safety supervisor, for "
+                                   "--cycles gait cycles; every tick goes to the run log "
+                                   "(LOG/run.sqlite). Exit code 0 when the cycles completed, "
+                                   "1 when a fault stopped the run, 130 on Ctrl-C.")
+    p.add_argument("--controller", required=True, metavar="NAME|PATH.fmu",
+                   help="hybrid, fes, pam, none (from --fmu-dir) or a controller FMU")
+    p.add_argument("--stimulator", required=True, metavar="PORT",
+                   help="the RehaStim2's serial port")
+    p.add_argument("--board", required=True, metavar="PORT", help="the I/O board's serial port")
+    add_number(p, "--cycles", CYCLES, default=10, help="gait cycles to run (default: 10)")
+    p.add_argument("--log", required=True, metavar="DIR", help="folder of the run log")
+    p.add_argument("--limits", metavar="FILE.toml",
+                   help="the patient's limits (required; docs/runtime.md)")
+    p.add_argument("--set", action="append", default=[], metavar="controller.NAME=VALUE",
+                   help="a start value of the controller FMU (SI units), repeatable")
+    p.add_argument("--cycle-source", choices=("angle", "footswitch"), default="angle",
+                   help="angle: the section 4.4 trigger on the measured angle (default); "
+                        "footswitch: heel strikes")
+    add_number(p, "--channel", Bounds(1, 8, integer=True), default=1,
+               help="the stimulator channel of the tibialis anterior (default: 1)")
+    add_number(p, "--budget", Bounds(0.001, 0.025), default=0.020, metavar="S",
+               help="longest controller call [s] before it is a fault (default: 0.02)")
+    add_number(p, "--clock-scale", CLOCK_SCALE, default=1.0,
+               help="device seconds per wall second, as device-sim's (default: 1)")
+    p.add_argument("--inject-controller-fault", metavar="KIND@S", help=argparse.SUPPRESS)
+    add_fmu_dir_option(p)
+    set_command(p, _cmd_runtime)
+
+
+def add_parsers(sub) -> None:
+    """Add ``device-sim``, ``runtime``, ``hil`` and ``report``."""
+    _add_device_sim(sub)
+    _add_runtime(sub)
+    _add_hil(sub)
+    _add_report(sub)
+
+
+# ---------------------------------------------------------------------------------------- hil
+_BOARD_FAULTS = {"port-closed": "close_after", "garbage": "garbage_after",
+                 "crc": "crc_errors_after", "seq-gap": "seq_gap_after",
+                 "sensor-silence": "silence_after"}
+_STIMULATOR_FAULTS = {"stimulator-no-ack": "no_ack_after", "stimulator-error": "error_ack_after"}
+_STIMULATOR_REPLIES_PER_S = 40
+"""The emulator's faults count replies: about one per tick once stimulating (an estimate that
+places the fault near ``--fault-at``; the log says when it came)."""
+
+
+def _python_dropfoot() -> list[str]:
+    return [sys.executable, "-m", "dropfoot"]
+
+
+def _fault_options(kind: str | None, at: float) -> tuple[list[str], list[str]]:
+    """(device-sim's options, runtime's options) that inject ``kind`` at ``at`` s."""
+    if kind is None:
+        return [], []
+    if kind in _BOARD_FAULTS:
+        return ["--board-fault", f"{_BOARD_FAULTS[kind]}={at}"], []
+    if kind in _STIMULATOR_FAULTS:
+        replies = max(1, round(at * _STIMULATOR_REPLIES_PER_S))
+        return ["--stimulator-fault", f"{_STIMULATOR_FAULTS[kind]}={replies}"], []
+    if kind.startswith("controller-"):
+        return [], ["--inject-controller-fault", f"{kind.removeprefix('controller-')}@{at}"]
+    return [], []   # sigterm: sent by hil itself
+
+
+def _wait_for_ports(path: Path, process: subprocess.Popen, timeout: float = 120.0):
+    from dropfoot.devicesim.server import DevicePorts
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if path.is_file():
+            return DevicePorts.read(path)
+        if process.poll() is not None:
+            raise UserError(f"device-sim exited with code {process.returncode} before opening "
+                            f"its ports")
+        time.sleep(0.05)
+    raise UserError(f"device-sim did not open its ports within {timeout:g} s")
+
+
+def _ticks_logged(log: Path) -> int:
+    import sqlite3
+
+    from dropfoot.runtime.runlog import LOG_FILE
+
+    try:
+        with sqlite3.connect(f"file:{log / LOG_FILE}?mode=ro", uri=True, timeout=0.1) as db:
+            return int(db.execute("SELECT COUNT(*) FROM ticks").fetchone()[0])
+    except sqlite3.Error:
+        return 0
+
+
+def _send_sigterm_after(runtime: subprocess.Popen, log: Path, at: float) -> None:
+    """SIGTERM to the runtime once it has logged ``at`` seconds of ticks."""
+    while runtime.poll() is None:
+        if _ticks_logged(log) * 0.025 >= at:
+            runtime.send_signal(signal.SIGTERM)
+            return
+        time.sleep(0.02)
+
+
+def _cmd_hil(args: argparse.Namespace) -> int:
+    from dropfoot.fmi.library import ensure_fmus
+    from dropfoot.runtime.report import write_report
+    from dropfoot.runtime.runlog import LOG_FILE
+
+    log = Path(args.log)
+    if (log / LOG_FILE).exists():
+        raise UserError(f"--log {log}: a run log is already there; choose a new folder")
+    limits_file = args.limits or str(Path(__file__).parents[1] / "runtime" / "data"
+                                      / "limits-example.toml")
+    limits = _limits(limits_file)
+    fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda m: print(m, file=sys.stderr))
+    controller = _controller_path(args.controller, str(fmu_dir))
+    sim_faults, runtime_faults = _fault_options(args.fault, args.fault_at)
+    log.mkdir(parents=True, exist_ok=True)
+    ports_file = Path(tempfile.mkdtemp(prefix="dropfoot_hil_")) / "ports.json"
+    sim_cmd = _python_dropfoot() + [
+        "device-sim", "--ports-file", str(ports_file), "--record", str(log),
+        "--params", args.params, "--clock-scale", str(args.clock_scale),
+        "--noise-deg", str(args.noise_deg), "--latency", str(args.latency),
+        "--jitter", str(args.jitter), "--current-ma", str(limits.current_mA),
+        "--fmu-dir", str(fmu_dir), "--seed", str(args.seed)] + sim_faults
+    sim = subprocess.Popen(sim_cmd, stdout=subprocess.DEVNULL)
+    try:
+        ports = _wait_for_ports(ports_file, sim)
+        runtime_cmd = _python_dropfoot() + [
+            "runtime", "--controller", str(controller), "--stimulator", ports.stimulator,
+            "--board", ports.board, "--cycles", str(args.cycles), "--log", str(log),
+            "--limits", limits_file, "--clock-scale", str(args.clock_scale),
+            "--fmu-dir", str(fmu_dir)] + [f"--set={item}" for item in args.set] + runtime_faults
+        runtime = subprocess.Popen(runtime_cmd)
+        if args.fault == "sigterm":
+            _send_sigterm_after(runtime, log, args.fault_at)
+        code = runtime.wait()
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGTERM)
+        try:
+            sim.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    if (log / LOG_FILE).exists():
+        files = write_report(log, log / "report")
+        summary = json.loads((log / "report" / "summary.json").read_text(encoding="utf-8"))
+        measured = summary["measured"]
+        print(f"report: {len(files)} files in {log / 'report'}; "
+              f"{measured.get('cycles', 0)} cycles measured"
+              + (f", accuracy {measured['accuracy_mean']:.1f} %, J_tracking "
+                 f"{measured['J_tracking_mean']:.2f}" if measured.get("cycles") else ""))
+    return code
+
+
+def _add_hil(sub) -> None:
+    p = sub.add_parser("hil", help="hardware-in-the-loop: device-sim and the runtime together "
+                                   "over pseudo-terminals",
+                       description="Start 'dropfoot device-sim' (the emulated RehaStim2 and "
+                                   "I/O board, a virtual patient behind them) and 'dropfoot "
+                                   "runtime' on its ports, run --cycles cycles, then write "
+                                   "the report of the run log (LOG/report). The demo and the "
+                                   "tests' entry point. Faults by name: "
+                                   + "; ".join(f"{k}: {v}" for k, v in HIL_FAULTS.items()))
+    p.add_argument("--controller", required=True, metavar="NAME|PATH.fmu",
+                   help="hybrid, fes, pam, none, mpc (from --fmu-dir) or a controller FMU")
+    add_number(p, "--cycles", CYCLES, default=10, help="gait cycles (default: 10)")
+    p.add_argument("--log", required=True, metavar="DIR", help="folder of the run log")
+    p.add_argument("--fault", choices=list(HIL_FAULTS), help="inject this fault")
+    add_number(p, "--fault-at", FAULT_AT, default=4.0, metavar="S",
+               help="when the fault comes, after the runtime's first tick [s] (default: 4)")
+    p.add_argument("--limits", metavar="FILE.toml",
+                   help="the patient's limits (default: the example limits)")
+    add_params_option(p, help="the virtual patient's parameter set (default: physiological)")
+    p.add_argument("--set", action="append", default=[], metavar="controller.NAME=VALUE",
+                   help="a start value of the controller FMU, repeatable")
+    add_number(p, "--clock-scale", CLOCK_SCALE, default=1.0,
+               help="device seconds per wall second for both (default: 1)")
+    add_number(p, "--noise-deg", NOISE_DEG, default=0.0, metavar="DEG",
+               help="bound of the IMU angle error [deg] (default: 0)")
+    add_number(p, "--latency", LATENCY, default=0.0, metavar="S",
+               help="delay of each sensor frame [s] (default: 0)")
+    add_number(p, "--jitter", LATENCY, default=0.0, metavar="S",
+               help="extra random delay of each sensor frame [s] (default: 0)")
+    add_number(p, "--seed", Bounds(0, 2**31 - 1, integer=True), default=1,
+               help="seed of the virtual patient (default: 1)")
+    add_fmu_dir_option(p)
+    set_command(p, _cmd_hil)
+
+
+# ------------------------------------------------------------------------------------- report
+def _cmd_report(args: argparse.Namespace) -> int:
+    from dropfoot.runtime.report import write_report
+    from dropfoot.runtime.runlog import LOG_FILE
+
+    log = Path(args.log)
+    path = log / LOG_FILE if log.is_dir() else log
+    if not path.is_file():
+        raise UserError(f"{args.log}: no run log ({LOG_FILE}) there")
+    out = Path(args.out) if args.out else path.parent / "report"
+    try:
+        files = write_report(path, out)
+    except (KeyError, ValueError) as exc:
+        raise UserError(f"{path}: not a readable run log ({exc})") from None
+    print(f"{len(files)} files in {out}")
+    return 0
+
+
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="turn a device run's log into cycles.csv, summary.json "
+                                      "and figures",
+                       description="Score a run log (LOG/run.sqlite of 'dropfoot runtime' or "
+                                   "'dropfoot hil') as 'simulate' scores a simulation: "
+                                   "cycles.csv (eq. 23 accuracy and the tracking term per "
+                                   "triggered cycle), summary.json (with the tick timing) and "
+                                   "the figures; with the virtual patient's patient.csv also "
+                                   "cycles_true.csv.")
+    p.add_argument("log", metavar="LOG", help="the run's log folder or its run.sqlite")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: LOG/report)")
+    set_command(p, _cmd_report)
