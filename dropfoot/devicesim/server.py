@@ -17,23 +17,13 @@ import json
 import os
 import threading
 import time
-import tty
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from dropfoot.devicesim.rehastim import open_pty
+
 __all__ = ["DevicePorts", "DeviceSim", "open_pty"]
-
-
-def open_pty() -> tuple[int, int, str]:
-    """A pseudo-terminal in raw mode: ``(master fd, slave fd, slave path)``.
-
-    Raw mode matters: a terminal's default line discipline echoes, edits lines and maps CR/LF,
-    which would corrupt binary frames before the client's own settings are applied.
-    """
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    return master, slave, os.ttyname(slave)
 
 
 @dataclass(frozen=True)
