@@ -179,9 +179,14 @@ class _Clock:
     def __init__(self, scale: float) -> None:
         self.scale = scale
         self._t0 = time.perf_counter_ns()
+        self._monotonic0 = time.monotonic()
 
     def now(self) -> float:
         return (time.perf_counter_ns() - self._t0) * 1e-9 * self.scale
+
+    def of_monotonic(self, t: float) -> float:
+        """Device time of a ``time.monotonic()`` reading (the links stamp with it)."""
+        return (t - self._monotonic0) * self.scale
 
     def wait_until(self, deadline: float) -> None:
         # sleep to within half a millisecond, then yield in short sleeps: a busy wait would
@@ -227,8 +232,9 @@ class RuntimeLoop:
         t_swing = gait.get("t_swing", 0.66)
         self.supervisor = Supervisor(settings.limits, cycle_period, t_swing,
                                      settings.sample_period)
+        # one sample per tick: the loop sees the newest frame of each period
         self.calibration = StandingCalibration(
-            max(1, round(settings.calibration_s / 0.01)))
+            max(1, round(settings.calibration_s / settings.sample_period)))
         self.angle: AnkleAngle | None = None
         self.cycles: TriggeredCycles | FootswitchCycles = (
             TriggeredCycles(gait) if settings.cycle_source == "angle"
@@ -247,7 +253,7 @@ class RuntimeLoop:
         frame, received = self.devices.board.latest()
         if frame is None:
             return None, None, None, None
-        age = now - received * self.s.clock_scale if math.isfinite(received) else math.inf
+        age = now - self._clock.of_monotonic(received) if math.isfinite(received) else math.inf
         tick.row.update(sensor_age=age, shank_pitch=frame.shank_pitch,
                         foot_pitch=frame.foot_pitch, shank_rate=frame.shank_rate,
                         foot_rate=frame.foot_rate, footswitch=int(frame.footswitch),
@@ -349,7 +355,10 @@ class RuntimeLoop:
                                      "reasons": list(self.supervisor.reasons)}, now)
         return result
 
-    _clock_now: Callable[[], float] = staticmethod(time.monotonic)  # replaced by run()
+    _clock: _Clock = _Clock(1.0)  # replaced by run()
+
+    def _clock_now(self) -> float:
+        return self._clock.now()
 
     def done(self) -> bool:
         """The last cycle asked for has ended."""
@@ -359,7 +368,7 @@ class RuntimeLoop:
 
     def run(self, clock: _Clock, signals: _Signals) -> RunOutcome:
         """Tick until the cycles are done or SAFE_STOP, then linger and stop the devices."""
-        self._clock_now = clock.now  # type: ignore[method-assign]
+        self._clock = clock
         period = self.s.sample_period
         limit = self.s.max_time_s or (self.s.cycles * self.cycle_period * 3 + 60.0)
         k = missed_total = 0

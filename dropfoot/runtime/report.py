@@ -53,8 +53,9 @@ def _frame(time: np.ndarray, index: np.ndarray, cycle_time: np.ndarray, theta: n
            fitness: np.ndarray, pressure: np.ndarray, pulse: np.ndarray, g: Any
            ) -> pd.DataFrame:
     """The master's columns (those the metrics and the figures read)."""
-    ref = np.array([reference_angle(float(c), g) if math.isfinite(c) else math.nan
-                    for c in cycle_time])
+    finite = np.isfinite(cycle_time)
+    ref = np.full(cycle_time.shape, math.nan)
+    ref[finite] = reference_angle(cycle_time[finite], g.cycle_period)
     return pd.DataFrame({"time": time, "gait.cycle_index": index, "gait.cycle_time": cycle_time,
                          "gait.in_swing": _swing(cycle_time, index, g), "gait.theta_ref": ref,
                          "ankle.theta": theta, "muscle.fitness": fitness,
