@@ -4,7 +4,9 @@ and closed-loop cost against the PID hybrid (not a test).
 Usage::
 
     .venv/bin/python bench/mpc.py [--horizons 10 20 40] [--ticks 2000] [--dompc-ticks 200]
-                                  [--cycles 60]
+                                  [--cycles 60] [--params NAME|FILE ...] [--pid-budget 40 4]
+                                  [--cohort N] [--cohort-seed 1] [--cohort-params NAME|FILE]
+                                  [--cohort-budget 4 2]
                                   [--qp-solver qrqp|osqp] [--terminal 0 1000]
                                   [--skip-times] [--skip-loop]
 
@@ -24,11 +26,26 @@ Differences of formulation: do-mpc's stage cost is on the nodes ``0..N-1`` plus 
 on node N (ours on ``1..N``), and its valve rule ``inflate + exhaust <= 1`` is a nonlinear
 constraint.
 
-Closed loop: ``--cycles`` cycles on the default patient, the same reference plant and cost: the
-MPC (default, and with each ``--terminal`` weight of the terminal fatigue cost) against the
-PID hybrid optimised here on the same cycles and cost (the study's search budget, population 40,
-4 generations, seeded, from Table 3), per-cycle J, accuracy (eq. 23) and fatigue, their means,
-and the first cycle from which the MPC's J stays above the PID's.
+Closed loop: ``--cycles`` cycles on each ``--params`` set (repeatable: ``default``, the
+built-in ``physiological``; ``paper-fit``; an ``.ssv`` file), the reference plant and the same
+cost: the MPC (each ``--terminal`` weight of the terminal fatigue cost), its prediction model
+the same set as the plant (:func:`dropfoot.studies.mpc_runs.run_mpc_task`), against the PID
+hybrid tuned on that set over the same cycles by the study's tuning
+(:func:`dropfoot.studies.study.obtain_parameters`: FES and PAM first, the hybrid started from
+Table 3 and their optima; ``--pid-budget``, the study's by default). Printed: per-cycle J,
+accuracy (eq. 23) and fatigue, the first cycle from which the MPC's J stays above the PID's,
+and per controller mean J and its terms, accuracy, final fatigue, how much of swing each
+actuator worked (pulse above the recruitment threshold, inflate valve open, peak pressure) and
+whether both did, failed QPs.
+
+``--cohort N``: the first N patients of ``dropfoot cohort``'s virtual cohort
+(:func:`dropfoot.studies.population.sample_cohort`, ``--cohort-seed``, on ``--cohort-params``)
+over the same cycles: per patient the MPC (reference plant, its model the patient) against the
+PID hybrid with the base set's optimum for every patient (what ``dropfoot cohort --gains``
+does) and re-tuned on the patient (``--cohort-budget``, started from Table 3 and the base
+set's FES, PAM and hybrid optima, so no worse than the base optimum on the compiled engine).
+The PID rows run on the compiled closed loop, the MPC's on the reference plant, as in
+``dropfoot cohort --controllers hybrid,mpc``.
 
 All timings are wall-clock on whatever else the machine runs (the load average is printed):
 run horizons side by side in one process to compare them.
@@ -76,7 +93,8 @@ class DoMpcTwin:
         import do_mpc
 
         c, horizon = controller.ctrl, controller.horizon
-        self.controller, self.data = controller, None
+        self.controller = controller
+        self.data: dict[str, np.ndarray] | None = None
         m = horizon.substeps
         model = do_mpc.model.Model("discrete")
         x = model.set_variable("_x", "x", (ocp.N_X, 1))
@@ -208,18 +226,106 @@ def solve_times(horizons: list[int], ticks: int, qp_solver: str, dompc_ticks: in
 
 
 # ------------------------------------------------------------------------------- closed loop
-def _optimised_pid(cycles: int) -> dict[str, float]:
-    from dropfoot.studies.search_defaults import STUDY_MAXITER, STUDY_POPSIZE
-    from dropfoot.studies.study import paper_parameters
-    from dropfoot.studies.tuning import optimize
+ACTIVE_DUTY = 1e-3
+"""An inflate duty above this counts as inflating (the QP's round-off is far below it)."""
+ASSISTING_KPA = 10.0
+"""The PAM counts as used in swing when its gauge pressure there passes this (a puff of a few
+kPa at toe-off pulls nothing: the PID optima with an empty valve window leave 3 kPa)."""
+DEFAULT_NAMES = {"default": "physiological"}
+"""``--params default`` is the built-in set every run starts from."""
 
-    result = optimize("hybrid", cycles, popsize=STUDY_POPSIZE, maxiter=STUDY_MAXITER, seed=1,
-                      starts=[paper_parameters("hybrid")])
-    print(f"PID hybrid optimised over {cycles} cycles (population {STUDY_POPSIZE}, "
-          f"{STUDY_MAXITER} generations, seed 1, from Table 3): "
-          f"{ {k: round(v, 4) for k, v in result.parameters.items()} }, J {result.J:.2f} "
-          f"(compiled engine)")
-    return dict(result.parameters)
+
+def _parameter_set(spec: str):
+    from dropfoot.system.parameter_files import load_parameter_set
+
+    return load_parameter_set(DEFAULT_NAMES.get(spec, spec))
+
+
+def actuator_use(table, u_threshold: float) -> dict[str, float | bool]:
+    """How much of swing each actuator worked: the fraction of swing samples with a pulse
+    above the recruitment threshold (below it the pulse does nothing), with the inflate valve
+    open, the peak gauge pressure in swing [kPa], and whether both were used (a pulse above
+    the threshold, the inflate valve open and the pressure past :data:`ASSISTING_KPA`, each
+    somewhere in swing)."""
+    swing = table["gait.in_swing"].to_numpy() > 0.5
+    stim = float(np.mean(table["controller.pulse_width"].to_numpy()[swing] > u_threshold))
+    inflate = float(np.mean(table["controller.valve_inflate"].to_numpy()[swing] > ACTIVE_DUTY))
+    peak = float(table["pam_valve.pressure"].to_numpy()[swing].max()) / 1e3
+    return {"stim_swing": stim, "inflate_swing": inflate, "peak_swing_kPa": peak,
+            "both": stim > 0.0 and inflate > 0.0 and peak > ASSISTING_KPA}
+
+
+def _row(name: str, cycles, table, u_threshold: float, failures: str = "-",
+         wall: float | None = None) -> dict[str, Any]:
+    cost = horizon_cost(cycles)
+    return {"controller": name, "J": cost["J"], "tracking": cost["J_tracking"],
+            "fatigue": cost["J_fatigue"], "pressure": cost["J_pressure"],
+            "accuracy": float(cycles.accuracy.mean()),
+            "final_fatigue": float(cycles.fatigue.iloc[-1]),
+            **actuator_use(table, u_threshold), "failed_qps": failures,
+            "wall_s": wall}
+
+
+def _print_rows(rows: list[dict[str, Any]], label: str = "") -> None:
+    print(f"{label:>8} {'controller':34} {'mean J':>8} {'track':>7} {'fatigue':>8} "
+          f"{'press':>7} {'acc %':>6} {'fat_end':>7} {'stim%sw':>7} {'infl%sw':>7} "
+          f"{'p_sw kPa':>8} both  failed QPs  wall s")
+    for r in rows:
+        wall = "" if r["wall_s"] is None else f"{r['wall_s']:.1f}"
+        print(f"{label:>8} {r['controller']:34} {r['J']:8.2f} {r['tracking']:7.2f} "
+              f"{r['fatigue']:8.2f} {r['pressure']:7.2f} {r['accuracy']:6.1f} "
+              f"{r['final_fatigue']:7.4f} {100 * r['stim_swing']:7.1f} "
+              f"{100 * r['inflate_swing']:7.1f} {r['peak_swing_kPa']:8.1f} "
+              f"{'yes' if r['both'] else 'no ':4} {r['failed_qps']:>11}  {wall}")
+
+
+def _optimised_pids(params, cycles: int, budget: tuple[int, int]) -> dict[str, Any]:
+    """The study's tuning on ``params`` (:func:`dropfoot.studies.study.obtain_parameters`:
+    FES and PAM first, the hybrid from Table 3 and from their optima) over the same cycles."""
+    from dropfoot.studies.study import obtain_parameters
+
+    start = time.perf_counter()
+    settings = obtain_parameters(("fes", "pam", "hybrid"), optimize_cycles=cycles,
+                                 popsize=budget[0], maxiter=budget[1], seed=1, params=params)
+    for name, setting in settings.items():
+        print(f"  {name} optimum on '{params.name}' (population {budget[0]}, {budget[1]} "
+              f"generations, seed 1, {cycles} cycles): "
+              f"{ {k: round(v, 6) for k, v in setting.parameters.items()} }, J "
+              f"{setting.J_tuning:.2f} (compiled engine), {setting.evaluations:.0f} evaluations")
+    print(f"  tuning wall {time.perf_counter() - start:.1f} s")
+    return settings
+
+
+def _pid_run(scenario, engine: str):
+    """The PID run of a scenario and its per-cycle metrics: on the reference plant (as the
+    MPC) or the compiled closed loop (the cohort's engine for the PID rows)."""
+    from dropfoot.sim.compiled import run_compiled
+
+    if engine == "compiled":
+        result = run_compiled(scenario)
+    else:
+        result = reference_closed_loop(scenario.controller, scenario.cycles,
+                                       plant=scenario.plant(),
+                                       gait=scenario.component("gait") or None,
+                                       controller_params=scenario.component("controller"))
+    table = reference_table(result)
+    return cycle_metrics(table, scenario.gait), table
+
+
+def _mpc_runs(scenario, terminals: list[float]) -> list[tuple[float, dict[str, Any]]]:
+    """The MPC on the scenario's patient (its prediction model the same patient), once per
+    terminal fatigue weight (:func:`dropfoot.studies.mpc_runs.run_mpc_task`)."""
+    from dropfoot.studies.mpc_runs import MpcTask, run_mpc_task
+
+    runs = []
+    for w in terminals:
+        run = run_mpc_task(MpcTask.from_scenario(scenario, {"w_fatigue_terminal": w}))
+        times = run["solve_times"]
+        print(f"  MPC w_fatigue_terminal {w:g}: {run['substeps']} RK4 steps per sample, tick "
+              f"{_summary(times)}, past 15 ms {sum(t > DEADLINE for t in times)}/{len(times)}, "
+              f"wall {run['wall_time_s']:.1f} s")
+        runs.append((w, run))
+    return runs
 
 
 def _first_lasting_loss(mpc_j: np.ndarray, pid_j: np.ndarray) -> int | None:
@@ -233,45 +339,134 @@ def _first_lasting_loss(mpc_j: np.ndarray, pid_j: np.ndarray) -> int | None:
     return k
 
 
-def closed_loop(cycles: int, terminals: list[float]) -> None:
-    """Per-cycle J, accuracy and fatigue of the MPC (each terminal fatigue weight) and of the
-    PID hybrid optimised on the same cycles."""
-    gait = make_params(GAIT)
-    print(f"# closed loop, {cycles} cycles, default patient, reference plant, {_load()}")
-    pid = cycle_metrics(reference_table(reference_closed_loop(
-        "hybrid", cycles, controller_params=_optimised_pid(cycles))), gait)
-    runs = {}
-    for weight in terminals:
-        start = time.perf_counter()
-        controller = MpcController({"w_fatigue_terminal": weight})
-        result, _ = sampled_closed_loop(controller.sample, cycles)
-        runs[weight] = cycle_metrics(reference_table(result), gait)
-        print(f"MPC w_fatigue_terminal = {weight:g}: wall {time.perf_counter() - start:.1f} s, "
-              f"failed QPs {controller.rti.stats.failures}/{controller.rti.stats.ticks}")
-    header = "cycle " + "".join(f"| J_mpc({w:g}) acc fatigue " for w in terminals)
+def _per_cycle(runs: list[tuple[float, Any]], pid) -> None:
+    header = "cycle " + "".join(f"| J_mpc({w:g}) acc fatigue " for w, _ in runs)
     print(header + "| J_pid  acc_pid fatigue_pid")
+    cycles = len(pid)
     step = max(1, cycles // 12)
     for k in list(range(0, cycles, step)) + ([cycles - 1] if (cycles - 1) % step else []):
-        row = "".join(f"| {runs[w].J.iloc[k]:9.2f} {runs[w].accuracy.iloc[k]:5.1f} "
-                      f"{runs[w].fatigue.iloc[k]:.4f} " for w in terminals)
+        row = "".join(f"| {m.J.iloc[k]:9.2f} {m.accuracy.iloc[k]:5.1f} {m.fatigue.iloc[k]:.4f} "
+                      for _, m in runs)
         b = pid.iloc[k]
         print(f"{k:5d} {row}| {b.J:6.2f} {b.accuracy:5.1f} {b.fatigue:.4f}")
-    for w in terminals:
-        m = runs[w]
+    for w, m in runs:
         loss = _first_lasting_loss(m.J.to_numpy(), pid.J.to_numpy())
-        print(f"MPC ({w:g}): mean J {horizon_cost(m)['J']:.2f} (tracking "
-              f"{m.J_tracking.mean():.2f}, fatigue {m.J_fatigue.mean():.2f}, pressure "
-              f"{m.J_pressure.mean():.2f}), accuracy {m.accuracy.mean():.1f} %, final fatigue "
-              f"{m.fatigue.iloc[-1]:.4f}, cycles above the PID {int((m.J > pid.J).sum())}, "
-              f"above it for good from cycle {loss}")
-    print(f"PID hybrid: mean J {horizon_cost(pid)['J']:.2f} (tracking "
-          f"{pid.J_tracking.mean():.2f}, fatigue {pid.J_fatigue.mean():.2f}, pressure "
-          f"{pid.J_pressure.mean():.2f}), accuracy {pid.accuracy.mean():.1f} %, final fatigue "
-          f"{pid.fatigue.iloc[-1]:.4f}")
-    print(f"# end of closed loop, {_load()}")
+        print(f"MPC ({w:g}): cycles with J above the PID's {int((m.J > pid.J).sum())} of "
+              f"{cycles}, above it for good from cycle {loss}")
+
+
+def closed_loop_set(spec: str, cycles: int, terminals: list[float],
+                    budget: tuple[int, int]) -> dict[str, Any]:
+    """One parameter set: the PID hybrid tuned on it over ``cycles`` (the study's tuning),
+    both on the reference plant, against the MPC whose prediction model is the same set."""
+    from dropfoot.system.scenario import Scenario
+
+    params = _parameter_set(spec).without_controller()
+    print(f"# closed loop, {cycles} cycles, parameter set '{params.name}' "
+          f"({params.source}), reference plant, {_load()}")
+    settings = _optimised_pids(params, cycles, budget)
+    pid_scenario = Scenario("hybrid", {"controller": settings["hybrid"].parameters}, cycles,
+                            params)
+    start = time.perf_counter()
+    pid, pid_table = _pid_run(pid_scenario, "reference")
+    u_threshold = make_params_muscle(pid_scenario).u_threshold
+    rows = [_row("PID hybrid (optimised)", pid, pid_table, u_threshold,
+                 wall=time.perf_counter() - start)]
+    runs = []
+    for w, run in _mpc_runs(Scenario("none", {}, cycles, params), terminals):
+        rows.append(_row(f"MPC, w_fatigue_terminal {w:g}", run["cycles"], run["table"],
+                         u_threshold, f"{run['failures']}/{run['ticks']}", run["wall_time_s"]))
+        runs.append((w, run["cycles"]))
+    _per_cycle(runs, pid)
+    _print_rows(rows)
+    print(f"# end of closed loop on '{params.name}', {_load()}")
+    return {"params": params, "settings": settings, "rows": rows}
+
+
+def make_params_muscle(scenario) -> Any:
+    """The muscle parameters of a scenario (its set and overrides)."""
+    from dropfoot.model.parameters import MUSCLE
+
+    return make_params(MUSCLE, scenario.component("muscle"))
+
+
+def closed_loop_cohort(n: int, seed: int, cycles: int, terminals: list[float],
+                       base_spec: str, base_settings: dict[str, Any] | None,
+                       budget: tuple[int, int], base_budget: tuple[int, int]) -> None:
+    """The cohort of ``dropfoot cohort`` (its patients, drawn by
+    :func:`dropfoot.studies.population.sample_cohort`, on ``base_spec``): per patient the MPC
+    (reference plant, its model the patient) against the PID hybrid with the base set's
+    optimum for every patient (the cohort's ``--gains`` way) and re-tuned on the patient
+    (``budget``, started from Table 3 and the base set's FES, PAM and hybrid optima). The PID
+    rows run on the compiled closed loop, the cohort's engine."""
+    from dropfoot.studies.population import DISTRIBUTIONS, patient_overrides, sample_cohort
+    from dropfoot.studies.study import paper_parameters
+    from dropfoot.studies.tuning import hybrid_starts, optimize, pid_form_of
+    from dropfoot.system.scenario import Scenario
+
+    base = _parameter_set(base_spec).without_controller()
+    print(f"# cohort, {n} patients (seed {seed}) on '{base.name}', {cycles} cycles, {_load()}")
+    if base_settings is None:
+        base_settings = _optimised_pids(base, cycles, base_budget)
+    tuned = {k: dict(v.parameters) for k, v in base_settings.items()}
+    form = pid_form_of("hybrid", tuned["hybrid"])
+    starts = [paper_parameters("hybrid"), tuned["hybrid"],
+              *hybrid_starts(tuned["fes"], tuned["pam"], gait_period(base), form)]
+    patients = sample_cohort(n, seed)
+    names = [d.name for d in DISTRIBUTIONS]
+    every = []
+    for _, row in patients.iterrows():
+        i = int(row["patient"])
+        plant = patient_overrides({k: float(row[k]) for k in names})
+        start = time.perf_counter()
+        own = optimize("hybrid", cycles, starts=starts, popsize=budget[0], maxiter=budget[1],
+                       seed=1, params=base.with_values(plant, f"cohort patient {i}, seed {seed}",
+                                                       name=f"{base.name}+patient{i}"))
+        wall = time.perf_counter() - start
+        rows = []
+        for label, gains in (("PID hybrid, base-set optimum", tuned["hybrid"]),
+                             ("PID hybrid, re-tuned on patient", own.parameters)):
+            scenario = Scenario("hybrid", {**plant, "controller": gains}, cycles, base)
+            t0 = time.perf_counter()
+            metrics, table = _pid_run(scenario, "compiled")
+            rows.append(_row(label, metrics, table, make_params_muscle(scenario).u_threshold,
+                             wall=time.perf_counter() - t0))
+        print(f"patient {i}: {', '.join(f'{k} {float(row[k]):.4g}' for k in names)}; "
+              f"re-tuned hybrid {({k: round(v, 5) for k, v in own.parameters.items()})} "
+              f"({own.evaluations} evaluations, {wall:.1f} s)")
+        scenario = Scenario("none", dict(plant), cycles, base)
+        u_threshold = make_params_muscle(scenario).u_threshold
+        for w, run in _mpc_runs(scenario, terminals):
+            rows.append(_row(f"MPC, w_fatigue_terminal {w:g}", run["cycles"], run["table"],
+                             u_threshold, f"{run['failures']}/{run['ticks']}",
+                             run["wall_time_s"]))
+        _print_rows(rows, f"p{i}")
+        every += [{**r, "patient": i} for r in rows]
+    print("cohort summary: per controller, mean J over the patients (min, max), patients with "
+          "J below the re-tuned PID's, patients using both actuators, failed QPs")
+    import pandas as pd
+
+    table = pd.DataFrame(every)
+    retuned = table[table.controller == "PID hybrid, re-tuned on patient"].set_index("patient").J
+    for name, part in table.groupby("controller", sort=False):
+        part = part.set_index("patient")
+        below = int((part.J < retuned.loc[part.index]).sum())
+        fails = part.failed_qps.tolist() if name.startswith("MPC") else "-"
+        print(f"  {name:34} J {part.J.mean():8.2f} ({part.J.min():.2f}, {part.J.max():.2f})  "
+              f"accuracy {part.accuracy.mean():5.1f} %  final fatigue "
+              f"{part.final_fatigue.mean():.4f}  below re-tuned PID {below}/{len(part)}  "
+              f"both actuators {int(part.both.sum())}/{len(part)}  failed QPs {fails}")
+    print(f"# end of cohort, {_load()}")
+
+
+def gait_period(params) -> float:
+    """The gait cycle period [s] of a parameter set."""
+    return float(make_params(GAIT, params.values("gait")).cycle_period)
 
 
 def main(argv: list[str] | None = None) -> int:
+    from dropfoot.studies.search_defaults import STUDY_MAXITER, STUDY_POPSIZE
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 40])
     parser.add_argument("--ticks", type=int, default=2000)
@@ -280,14 +475,48 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cycles", type=int, default=60)
     parser.add_argument("--qp-solver", choices=("qrqp", "osqp"), default="qrqp")
     parser.add_argument("--terminal", type=float, nargs="+", default=[0.0])
+    parser.add_argument("--params", action="append", metavar="NAME|FILE",
+                        help="a parameter set of the closed loop (repeatable): default "
+                             "(= physiological), paper-fit or an .ssv file; default: default")
+    parser.add_argument("--pid-budget", type=int, nargs=2, metavar=("POP", "GEN"),
+                        default=[STUDY_POPSIZE, STUDY_MAXITER],
+                        help="the PID tuning on each set (the study's by default)")
+    parser.add_argument("--cohort", type=int, default=0, metavar="N",
+                        help="also N patients of the virtual cohort (dropfoot cohort's)")
+    parser.add_argument("--cohort-seed", type=int, default=1)
+    parser.add_argument("--cohort-params", default="default", metavar="NAME|FILE",
+                        help="the set the cohort's patients start from (default: default)")
+    parser.add_argument("--cohort-budget", type=int, nargs=2, metavar=("POP", "GEN"),
+                        default=[4, 2], help="the hybrid's re-tuning on each patient")
     parser.add_argument("--skip-times", action="store_true")
     parser.add_argument("--skip-loop", action="store_true")
     args = parser.parse_args(argv)
+    for name in ("cycles", "cohort_seed"):
+        if getattr(args, name) < (1 if name == "cycles" else 0):
+            parser.error(f"--{name.replace('_', '-')} must be positive")
+    if args.cohort < 0 or min(args.pid_budget + args.cohort_budget) < 1:
+        parser.error("--cohort must be >= 0 and each budget >= 1")
+    sets = args.params or ["default"]
+    from dropfoot.errors import ParameterSetError
+
+    try:
+        for spec in sets + ([args.cohort_params] if args.cohort else []):
+            _parameter_set(spec)  # a bad name or file fails now, not after an hour
+    except ParameterSetError as exc:
+        parser.error(str(exc))
     print(f"# {' '.join(sys.argv)}  ({time.strftime('%Y-%m-%d %H:%M:%S')})")
     if not args.skip_times:
         solve_times(args.horizons, args.ticks, args.qp_solver, args.dompc_ticks)
     if not args.skip_loop:
-        closed_loop(args.cycles, args.terminal)
+        done = {}
+        for spec in sets:
+            out = closed_loop_set(spec, args.cycles, args.terminal, tuple(args.pid_budget))
+            done[out["params"].name] = out["settings"]
+        if args.cohort:
+            base = _parameter_set(args.cohort_params).name
+            closed_loop_cohort(args.cohort, args.cohort_seed, args.cycles, args.terminal,
+                               args.cohort_params, done.get(base), tuple(args.cohort_budget),
+                               tuple(args.pid_budget))
     return 0
 
 

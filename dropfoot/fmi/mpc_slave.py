@@ -84,7 +84,9 @@ class MpcSlave(TableSlave):
         self._mpc = MpcController(self._p, plant=plant, gait=gait)
         self._pending = None
         self.log(f"{self.instance_name}: MPC with {self._mpc.horizon.samples} shooting "
-                 f"intervals, model functions on the {self._mpc.engine} engine, QP solver "
+                 f"intervals of {self._mpc.horizon.substeps} RK4 steps (the estimator "
+                 f"{self._mpc.estimator_horizon.substeps}), model functions on the "
+                 f"{self._mpc.engine} engine, QP solver "
                  f"{self._mpc.rti.settings.qp_solver}")
 
     def _sample(self, k: int) -> list[float]:
@@ -118,8 +120,9 @@ class MpcSlave(TableSlave):
             self._pending = None  # taken: committed
             x[_LAST] = float(k)
             if x[_HELD + 7] > self._x[_HELD + 7]:
-                self.log(f"{self.instance_name} at t = {k * period:g} s: solve passed the "
-                         f"deadline; the shifted previous plan applied", Fmi2Status.warning)
+                self.log(f"{self.instance_name} at t = {k * period:g} s: the sample's work "
+                         f"(model, QP) passed the deadline; the shifted previous plan applied",
+                         Fmi2Status.warning)
         x[_TIME] = current_time + step_size
         return x
 

@@ -54,22 +54,27 @@ def run_mpc_task(task: MpcTask) -> dict[str, Any]:
     -------
     dict
         ``cycles`` (:func:`~dropfoot.sim.metrics.cycle_metrics`), ``table`` (the recorded
-        time series with the co-simulation's column names), ``wall_time_s``, and the solver's
-        ``ticks``, ``failures``, ``overruns``.
+        time series with the co-simulation's column names), ``wall_time_s``, the solver's
+        ``ticks``, ``failures``, ``overruns`` and each tick's ``solve_times`` [s], and the
+        prediction's RK4 ``substeps`` per sample.
     """
     from dropfoot.control.mpc.controller import MpcController  # casadi: only when asked for
 
     started = time.perf_counter()
     plant = {c: dict(v) for c, v in task.plant.items()}
     gait = dict(task.gait)
-    controller = MpcController(dict(task.mpc), plant=plant, gait=gait)
+    # the controller's gait timing is the gait's (one setting, as the orthosis binds it)
+    timing = make_params(GAIT, gait)
+    mpc = {"cycle_period": timing.cycle_period, "t_swing": timing.t_swing, **task.mpc}
+    controller = MpcController(mpc, plant=plant, gait=gait)
     result, _ = sampled_closed_loop(controller.sample, task.cycles, plant=plant, gait=gait,
                                     sample_period=controller.ctrl.sample_period)
     table = reference_table(result)
     stats = controller.rti.stats
     return {"cycles": cycle_metrics(table, make_params(GAIT, gait)), "table": table,
             "wall_time_s": time.perf_counter() - started, "ticks": stats.ticks,
-            "failures": stats.failures, "overruns": stats.overruns}
+            "failures": stats.failures, "overruns": stats.overruns,
+            "solve_times": list(stats.solve_times), "substeps": controller.horizon.substeps}
 
 
 def mpc_summary(cycles: pd.DataFrame, wall_time_s: float,

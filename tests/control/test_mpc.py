@@ -7,6 +7,7 @@ cycle over the same cycles).
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import replace
 
@@ -44,13 +45,14 @@ def mpc_run():
     return controller, result, record
 
 
-def _held(m: int, n: int = PER_CYCLE, start: float = 0.5) -> np.ndarray:
+def _held(m: int, n: int = PER_CYCLE, start: float = 0.5, plant: dict | None = None,
+          gait=GAIT_P) -> np.ndarray:
     """States over ``n`` samples of a held command sequence (FES and an inflation in swing)
-    predicted with ``m`` RK4 steps per sample."""
+    predicted with ``m`` RK4 steps per sample, on the patient ``plant``, ``gait``."""
     horizon = ocp.Horizon(n, m, PERIOD)
     interval = ocp.interval_function(m)
-    data = ocp.horizon_tables(horizon, start, GAIT_P, CTRL_P)
-    p = parameter_vector(model_parameters(), GAIT_P)
+    data = ocp.horizon_tables(horizon, start, gait, CTRL_P)
+    p = parameter_vector(model_parameters(plant), gait)
     x = np.array([0.0, 0.0, 1.0, 101325.0, -0.2, 0.0])
     states = [x]
     for k in range(n):
@@ -67,6 +69,37 @@ def test_prediction_model_with_two_substeps_follows_a_fine_integration():
     assert np.degrees(np.abs(coarse[:, ocp.THETA] - fine[:, ocp.THETA]).max()) < 1.0
     assert np.abs(coarse[:, ocp.PRESSURE] - fine[:, ocp.PRESSURE]).max() < 5e3
     assert np.abs(coarse[:, ocp.FITNESS] - fine[:, ocp.FITNESS]).max() < 1e-6
+
+
+def _paper_fit() -> tuple[dict, object]:
+    from dropfoot.system.scenario import Scenario
+
+    scenario = Scenario("none", {}, 1, "paper-fit")
+    return scenario.plant(), scenario.gait
+
+
+def test_the_prediction_takes_the_rk4_steps_that_keep_the_stance_contact_stable():
+    """The paper-fit set's stance contact (damping 9.4 N.m.s/rad on 0.0197 kg.m², λ ≈ -510
+    1/s) makes 2 RK4 steps of 12.5 ms diverge within a cycle; ``stance_substeps`` asks for 6
+    (|h λ| <= 2.5), which follow 40 steps within 1 deg and 5 kPa, and the MPC on that patient
+    takes them. On the default patient (λ ≈ 100 1/s) one step would do: the default 2 stand."""
+    plant, gait = _paper_fit()
+    model = model_parameters(plant)
+    needed = ocp.stance_substeps(PERIOD, model["ankle"], gait)
+    assert needed == 6
+    assert ocp.stance_substeps(PERIOD, model_parameters()["ankle"], GAIT_P) <= CTRL_P.substeps
+    fine, coarse = _held(40, plant=plant, gait=gait), _held(2, plant=plant, gait=gait)
+    assert not (np.isfinite(coarse).all()
+                and np.degrees(np.abs(coarse[:, ocp.THETA] - fine[:, ocp.THETA]).max()) < 10.0)
+    stable = _held(needed, plant=plant, gait=gait)
+    assert np.degrees(np.abs(stable[:, ocp.THETA] - fine[:, ocp.THETA]).max()) < 1.0
+    assert np.abs(stable[:, ocp.PRESSURE] - fine[:, ocp.PRESSURE]).max() < 5e3
+    controller = MpcController({}, plant=plant, gait={"contact_stiffness":
+                                                      gait.contact_stiffness,
+                                                      "contact_damping": gait.contact_damping})
+    assert controller.horizon.substeps == needed
+    assert controller.estimator_horizon.substeps == max(needed, CTRL_P.estimator_substeps)
+    assert MpcController().horizon.substeps == CTRL_P.substeps
 
 
 def test_constraints_18_and_the_valve_rule_hold_at_every_sample(mpc_run):
@@ -91,8 +124,9 @@ def test_constraints_18_and_the_valve_rule_hold_at_every_sample(mpc_run):
 def optimised_pid_hybrid():
     """The PID hybrid optimised here, on the same patient, cost (eq. 20, mean per cycle) and
     three cycles as the MPC run, with a tiny budget (population 2, 2 generations, seeded,
-    started from Table 3; 1.3 s on the compiled engine): not the documented optimum, whose
-    numbers are being regenerated."""
+    started from Table 3; 1.3 s on the compiled engine). Not the study's 60-cycle optimum
+    (the PAM only, J 24.52), which the default MPC's J passes from cycle 28 as its muscle tires
+    (docs/mpc.md, bench/mpc.py): over these three cycles the fatigue has not built up."""
     from dropfoot.studies.study import paper_parameters
     from dropfoot.studies.tuning import optimize
 
@@ -256,6 +290,52 @@ def test_overrun_applies_the_shifted_plan_and_reports_it():
     solver.settings = replace(solver.settings, deadline=1.0)  # no loaded machine misses it
     solver.step(X_SWING, data)
     assert solver.stats.overruns == 2 and solver.stats.last_status != "overrun"
+
+
+def test_a_slow_model_evaluation_overruns_and_its_qp_never_starts():
+    """realtime = 1: the deadline covers the model and Jacobian evaluation and the QP's
+    assembly, not only the QP. A tick whose evaluation is held (a hook before it, released by
+    the test) returns at the deadline while its work is still running, applies the previous
+    plan's next command and counts the overrun; the released work finds the deadline passed
+    and never starts its QP; the next tick solves again."""
+    solver, data = _solver(deadline=1.0, realtime=True)
+    solver.step(X_SWING, data)
+    solver.step(X_SWING, data)
+    qp_calls: list[int] = []
+    release = threading.Event()
+    solver.qp_hook = lambda: qp_calls.append(1)
+    solver.work_hook = release.wait
+    solver.settings = replace(solver.settings, deadline=0.010)
+    expected = solver.u_plan[1].copy()
+    applied = solver.step(X_SWING, data)
+    worker = solver._worker
+    assert worker is not None and worker.is_alive()  # the host was not held for the work
+    assert solver.stats.overruns == 1 and solver.stats.last_status == "overrun"
+    np.testing.assert_array_equal(applied, expected)
+    release.set()
+    worker.join()
+    assert qp_calls == []  # the late work skipped its QP: the solver is free at once
+    solver.work_hook = None
+    solver.settings = replace(solver.settings, deadline=1.0)  # no loaded machine misses it
+    solver.step(X_SWING, data)
+    assert qp_calls == [1] and solver.stats.overruns == 1
+    assert not solver.stats.last_status.startswith("overrun")
+
+
+def test_a_sample_begun_past_the_deadline_applies_the_shifted_plan_without_work():
+    """realtime = 1: when the sample's own work before the solver (the estimate, say) already
+    took the deadline, the tick starts no model evaluation nor QP, applies the previous plan's
+    next command and counts the overrun."""
+    solver, data = _solver(deadline=1.0, realtime=True)
+    solver.step(X_SWING, data)
+    calls: list[str] = []
+    solver.work_hook = lambda: calls.append("work")
+    solver.settings = replace(solver.settings, deadline=0.015)
+    expected = solver.u_plan[1].copy()
+    applied = solver.step(X_SWING, data, start=time.perf_counter() - 1.0)  # begun 1 s ago
+    assert calls == [] and solver._worker is None
+    assert solver.stats.overruns == 1 and "before the model" in solver.stats.last_status
+    np.testing.assert_array_equal(applied, expected)
 
 
 def test_simulation_mode_ignores_the_deadline_and_repeats_exactly():

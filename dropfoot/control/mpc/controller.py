@@ -14,6 +14,7 @@ counters) is in :meth:`MpcController.snapshot` as plain lists.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any, Mapping
@@ -29,6 +30,7 @@ from dropfoot.control.mpc.ocp import (
     horizon_samples,
     horizon_tables,
     interval_function,
+    stance_substeps,
 )
 from dropfoot.control.mpc.rti import QP_SOLVERS, RtiSettings, RtiSolver
 from dropfoot.model.codegen import parameter_vector
@@ -73,6 +75,13 @@ class MpcController:
     gait
         Overrides of the gait parameters the model needs beyond the controller's timing (the
         contact's stiffness and damping).
+
+    Notes
+    -----
+    ``substeps`` and ``estimator_substeps`` are lower bounds: each model takes at least
+    :func:`~dropfoot.control.mpc.ocp.stance_substeps` RK4 steps per sample, the fewest at
+    which the patient's stance contact is stable (:attr:`horizon`, :attr:`estimator_horizon`
+    say what was used).
     compiled
         Compile the model functions when a C compiler is found.
     """
@@ -86,8 +95,11 @@ class MpcController:
         self.gait = make_params(GAIT, {**(gait or {}), "cycle_period": c.cycle_period,
                                        "t_swing": c.t_swing})
         self.p = parameter_vector(model, self.gait)
-        self.horizon = Horizon(horizon_samples(c.horizon, c.sample_period), int(c.substeps),
-                               c.sample_period)
+        # A stiff or strongly damped stance contact (the paper-fit set's) makes the coarse
+        # RK4 steps diverge: both models take at least the steps that keep it stable.
+        stable = stance_substeps(c.sample_period, model["ankle"], self.gait)
+        self.horizon = Horizon(horizon_samples(c.horizon, c.sample_period),
+                               max(int(c.substeps), stable), c.sample_period)
         weights = CostWeights(c.w1, c.w2, c.reg_pulse, c.reg_valve, c.u_max,
                               model["pam_valve"].p_atm, c.w_fatigue_terminal)
         muscle, pam = model["muscle"], model["pam_valve"]
@@ -100,7 +112,8 @@ class MpcController:
         # interval per sample is cheap); the stiff stance contact and toe-off inside a sample
         # are what the coarse prediction gets least right, and the filter would read that
         # error as a change of fitness.
-        self.estimator_horizon = Horizon(1, int(c.estimator_substeps), c.sample_period)
+        self.estimator_horizon = Horizon(1, max(int(c.estimator_substeps), stable),
+                                         c.sample_period)
         interval, _ = compiled_function(interval_function(self.estimator_horizon.substeps),
                                         compiled)
         self.ekf = Ekf(interval, self.p, EkfSettings.from_parameters(c, model["muscle"],
@@ -117,6 +130,7 @@ class MpcController:
     def sample(self, theta: float, theta_dot: float, cycle_time: float,
                pressure: float) -> MpcOutput:
         """Commands for the sample starting now (see the module docstring)."""
+        start = time.perf_counter()  # the deadline (real time) counts from here
         measured = np.array([theta, theta_dot, pressure], dtype=float)
         data = horizon_tables(self.horizon, cycle_time, self.gait, self.ctrl)
         if self.started:
@@ -125,7 +139,7 @@ class MpcController:
         else:
             self.ekf.start(measured, self.ctrl.fitness_guess, self.ctrl.sigma_fitness_start)
             self.started = True
-        u = self.rti.step(self.ekf.x.copy(), data)
+        u = self.rti.step(self.ekf.x.copy(), data, start)
         self.last_u = u
         self.last_table = horizon_tables(self.estimator_horizon, cycle_time, self.gait,
                                          self.ctrl)["tables"]

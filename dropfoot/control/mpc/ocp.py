@@ -58,6 +58,7 @@ from dropfoot.model.codegen import (
 from dropfoot.model.gait import reference_angle, reference_rate
 
 __all__ = ["X_SCALE", "U_SCALE", "N_X", "N_U", "Horizon", "horizon_samples",
+           "RK4_STABLE_RADIUS", "stance_substeps",
            "interval_function", "shooting_function", "horizon_tables", "QpLayout",
            "cost_terms", "PULSE", "INFLATE", "EXHAUST"]
 
@@ -96,6 +97,30 @@ class Horizon:
 def horizon_samples(horizon: float, period: float) -> int:
     """Shooting intervals of a horizon ``t_m`` [s] at the sample period (at least 1)."""
     return max(1, int(round(horizon / period)))
+
+
+RK4_STABLE_RADIUS = 2.5
+"""``|h λ|`` kept by the prediction's RK4 steps on the stance contact's eigenvalues: the
+classic RK4's region of stability reaches at least 2.62 in every direction of the left half
+plane (2.79 on the negative real axis, 2.83 on the imaginary one); 2.5 leaves a margin."""
+
+
+def stance_substeps(period: float, ankle: Any, gait: Any,
+                    radius: float = RK4_STABLE_RADIUS) -> int:
+    """The fewest RK4 steps per sample at which the stance contact is stable.
+
+    In stance the ankle is held by the contact's spring and damper, ``I θ̈ = -k θ - (b_c +
+    b) θ̇ + ...`` (``contact_stiffness`` k, ``contact_damping`` b_c, the ankle's viscous
+    ``damping`` b, ``inertia`` I). Its fastest eigenvalue λ must satisfy ``|h λ| <=
+    radius`` for the RK4 step ``h = period / substeps``, or the prediction diverges in one
+    stance (on the paper-fit set, b_c = 9.4 N.m.s/rad gives λ = -510 1/s: 2 steps of 12.5 ms
+    diverge, 5 do not). The passive elastic moment's slope is left out: near the stance
+    angles it is small beside the contact's stiffness.
+    """
+    roots = np.roots([ankle.inertia, ankle.damping + gait.contact_damping,
+                      gait.contact_stiffness])
+    fastest = float(np.max(np.abs(roots))) if roots.size else 0.0
+    return max(1, int(math.ceil(period * fastest / radius - 1e-12)))
 
 
 def interval_function(substeps: int) -> Any:

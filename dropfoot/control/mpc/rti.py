@@ -7,12 +7,17 @@ compiler is there), assemble the QP (:class:`~dropfoot.control.mpc.ocp.QpLayout`
 with a QP solver bundled in casadi (qrqp, an active-set solver; or osqp) under an iteration
 cap, warm-started from the shifted multipliers. The full step is taken (no line search).
 
-Deadline: when ``realtime`` is on, the QP runs in a worker thread (casadi releases the GIL while
-it evaluates) and the caller waits at most until ``deadline`` after the tick began; a solve
-still running then is abandoned (its late result discarded, the worker left to finish), the
-shifted previous plan is applied and the overrun counted. A QP that fails or hits its cap
-without a usable answer also falls back to the shifted plan (counted as ``failures``). Without
-``realtime`` every solve runs to its iteration cap: the same numbers on every run.
+Deadline: when ``realtime`` is on, the whole of a tick's long work (the model and its Jacobians
+along the plan, the QP's assembly, the QP) runs in a worker thread (casadi releases the GIL while
+it evaluates), and the caller waits at most until ``deadline`` after the sample began (the
+estimate included). The shifted previous plan is applied and the overrun counted when the
+deadline had passed before the work began, when the worker is still running at the deadline
+(abandoned: its late result discarded, the thread left to finish; it skips its QP if the
+deadline passed before it), or when an abandoned tick still holds the model functions and the
+solver. The host is never held past the deadline. A QP that fails or hits its cap without a
+usable answer also falls back to the shifted plan (counted as ``failures``). Without
+``realtime`` the work runs in the caller's thread and every solve runs to its iteration cap:
+the same numbers on every run.
 """
 from __future__ import annotations
 
@@ -109,6 +114,23 @@ def _qp_options(name: str, max_iter: int) -> dict[str, Any]:
     raise ValueError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {name!r}")
 
 
+@dataclass
+class _Outcome:
+    """What the work of one tick (:meth:`RtiSolver._work`) produced: the plan it linearised
+    at (the shifted one, or a first plan) and its multipliers, the QP's result (None: fall
+    back to that plan), the QP's status and iterations, the failures met, and whether the
+    deadline passed before the QP (real time)."""
+
+    plan: tuple[np.ndarray, np.ndarray]
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+    result: dict[str, Any] | None
+    status: str
+    iterations: int
+    failures: int
+    late: bool = False
+
+
 class RtiSolver:
     """The RTI solver of one horizon.
 
@@ -143,12 +165,22 @@ class RtiSolver:
         self.lam_g = np.zeros(self.layout.n_g)
         self.lam_x = np.zeros(self.layout.n_w)
         self._worker: threading.Thread | None = None
+        self.work_hook: Callable[[], None] | None = None
+        """Called where the tick's work begins, before the model evaluation (tests force a slow
+        evaluation with it)."""
         self.qp_hook: Callable[[], None] | None = None
-        """Called in the solving thread before each QP (tests force a slow solve with it)."""
+        """Called in the tick's work before each QP (tests force a slow solve with it)."""
 
     # -- plan ----------------------------------------------------------------------------------
     def initialise(self, x0: np.ndarray, data: dict[str, np.ndarray]) -> None:
-        """A first plan: the PAM vented, no FES, the states simulated from ``x0``."""
+        """A first plan (:meth:`_initial_plan`), the multipliers zero."""
+        self.x_plan, self.u_plan = self._initial_plan(x0, data)
+        self.lam_g[:] = 0.0
+        self.lam_x[:] = 0.0
+
+    def _initial_plan(self, x0: np.ndarray, data: dict[str, np.ndarray]
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """The PAM vented, no FES, the states simulated from ``x0``."""
         n = self.horizon.samples
         u = np.zeros((n, N_U))
         u[:, EXHAUST] = 1.0
@@ -158,9 +190,7 @@ class RtiSolver:
         for k in range(n):
             nxt, _, _ = self.interval(x[k], u[k], data["tables"][:, k * m:(k + 1) * m], self.p)
             x[k + 1] = np.asarray(nxt).ravel()
-        self.x_plan, self.u_plan = x, u
-        self.lam_g[:] = 0.0
-        self.lam_x[:] = 0.0
+        return x, u
 
     def shifted(self, data: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """The previous plan one sample on: the last command repeated, the last state
@@ -180,44 +210,142 @@ class RtiSolver:
         self.lam_x = np.concatenate([self.lam_x[block:], self.lam_x[-block:]])[:self.layout.n_w]
 
     # -- one tick ------------------------------------------------------------------------------
-    def step(self, x_hat: np.ndarray, data: dict[str, np.ndarray]) -> np.ndarray:
+    def step(self, x_hat: np.ndarray, data: dict[str, np.ndarray],
+             start: float | None = None) -> np.ndarray:
         """One real-time iteration from the state estimate ``x_hat``; returns the command to
-        apply now (clipped onto the constraints) and keeps the new plan."""
-        start = time.perf_counter()
+        apply now (clipped onto the constraints) and keeps the new plan.
+
+        ``start`` is the :func:`time.perf_counter` instant the sample began (default: now),
+        from which the deadline counts: the caller's own work (the estimate) is in it. The
+        recorded solve time counts from this call."""
+        entered = time.perf_counter()
+        start = entered if start is None else start
         self.stats.ticks += 1
         if self.x_plan is None:
-            self.initialise(x_hat, data)
-            x_bar, u_bar = self.x_plan, self.u_plan
+            plan = None  # the first plan is simulated inside the tick's work
         else:
-            x_bar, u_bar = self.shifted(data)
+            plan = self.shifted(data)
             self._shift_multipliers()
-        assert x_bar is not None and u_bar is not None
-        qp_args = self._qp_arguments(x_hat, x_bar, u_bar, data)
-        if qp_args is None:  # the plan left the model's domain: start again from the estimate
-            self.stats.failures += 1
-            self.initialise(x_hat, data)
-            x_bar, u_bar = self.x_plan, self.u_plan
-            assert x_bar is not None and u_bar is not None
-            qp_args = self._qp_arguments(x_hat, x_bar, u_bar, data)
-        if qp_args is None:
-            raise RuntimeError("the MPC's prediction from the estimate is not finite")
-        result, status, iterations = self._solve(qp_args, start)
-        elapsed = time.perf_counter() - start
-        self.stats.solve_times.append(elapsed)
-        self.stats.iterations.append(iterations)
-        self.stats.last_time, self.stats.last_status = elapsed, status
-        if result is None:
-            self.x_plan, self.u_plan = x_bar, u_bar  # the shifted plan, applied as it is
-            self.x_plan[0] = x_hat
+        outcome: _Outcome | None
+        if not self.settings.realtime:
+            outcome = self._work(x_hat, plan, self.lam_g, self.lam_x, data, start)
         else:
-            dx, du = self.layout.unpack(np.asarray(result["x"]).ravel())
+            outcome = self._timed(x_hat, plan, data, start)
+        elapsed = time.perf_counter() - entered
+        self.stats.solve_times.append(elapsed)
+        self.stats.last_time = elapsed
+        if outcome is None:  # overrun: the shifted plan as it is
+            self._fall_back(x_hat, plan)
+            return self._first_command(data)
+        self.stats.failures += outcome.failures
+        self.stats.iterations.append(outcome.iterations)
+        self.stats.last_status = outcome.status
+        if outcome.late:
+            self.stats.overruns += 1
+        if outcome.result is None:
+            self.lam_g, self.lam_x = outcome.lam_g, outcome.lam_x
+            self._fall_back(x_hat, outcome.plan)
+        else:
+            x_bar, u_bar = outcome.plan
+            dx, du = self.layout.unpack(np.asarray(outcome.result["x"]).ravel())
             # The QP meets the command bounds to its tolerance only: kept in the plan, that
             # round-off would reach the plant through the shifted fallback of an overrun.
             self.x_plan = self._projected(x_bar + dx)
             self.u_plan = clip_plan(u_bar + du, data["u_max"])
-            self.lam_g = np.asarray(result["lam_a"]).ravel()
-            self.lam_x = np.asarray(result["lam_x"]).ravel()
+            self.lam_g = np.asarray(outcome.result["lam_a"]).ravel()
+            self.lam_x = np.asarray(outcome.result["lam_x"]).ravel()
+        return self._first_command(data)
+
+    def _first_command(self, data: dict[str, np.ndarray]) -> np.ndarray:
+        """The plan's first command, clipped; without a plan (a first tick that overran) the
+        first plan's: the PAM vented, no FES."""
+        if self.u_plan is None:
+            return np.array([0.0, 0.0, 1.0])
         return clip_commands(self.u_plan[0], float(data["u_max"][0]))
+
+    def _fall_back(self, x_hat: np.ndarray,
+                   plan: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Keep ``plan`` (the shifted one) as the new plan, its first state the estimate."""
+        if plan is None:
+            self.x_plan = self.u_plan = None
+            return
+        self.x_plan, self.u_plan = plan
+        self.x_plan[0] = x_hat
+
+    def _timed(self, x_hat: np.ndarray, plan: tuple[np.ndarray, np.ndarray] | None,
+               data: dict[str, np.ndarray], start: float) -> _Outcome | None:
+        """The tick's work in a worker thread, waited for until the deadline (real time);
+        None, the overrun counted, when the deadline passes first, when it had passed before
+        the work began, or when an abandoned tick still holds the model functions and the
+        solver."""
+        if self._worker is not None and self._worker.is_alive():
+            self._overrun("overrun (solver busy)")
+            return None
+        remaining = self.settings.deadline - (time.perf_counter() - start)
+        if remaining <= 0.0:
+            self._overrun("overrun (before the model evaluation)")
+            return None
+        box: dict[str, Any] = {}
+        # the worker may outlive the tick: it gets copies of what the tick then goes on with
+        lam_g, lam_x = self.lam_g.copy(), self.lam_x.copy()
+        plan = None if plan is None else (plan[0].copy(), plan[1].copy())
+
+        def work() -> None:
+            try:
+                box["out"] = self._work(x_hat, plan, lam_g, lam_x, data, start)
+            except Exception as exc:  # re-raised by the tick, if it is still waiting
+                box["error"] = exc
+
+        worker = threading.Thread(target=work, daemon=True)
+        worker.start()
+        worker.join(max(0.0, self.settings.deadline - (time.perf_counter() - start)))
+        if worker.is_alive():
+            self._worker = worker
+            self._overrun("overrun")
+            return None
+        if "error" in box:
+            raise box["error"]
+        return box["out"]
+
+    def _overrun(self, status: str) -> None:
+        """Count an overrun whose tick solved no QP."""
+        self.stats.overruns += 1
+        self.stats.iterations.append(0)
+        self.stats.last_status = status
+
+    def _work(self, x_hat: np.ndarray, plan: tuple[np.ndarray, np.ndarray] | None,
+              lam_g: np.ndarray, lam_x: np.ndarray, data: dict[str, np.ndarray],
+              start: float) -> _Outcome:
+        """The tick's long work: the model and its Jacobians along the plan, the QP's
+        assembly and, unless the deadline (real time) has passed by then, the QP. It changes
+        nothing of the solver's state (it may run in an abandoned thread)."""
+        failures = 0
+        if self.work_hook is not None:
+            self.work_hook()
+        if plan is None:
+            plan, lam_g, lam_x = self._initial_plan(x_hat, data), 0.0 * lam_g, 0.0 * lam_x
+        qp_args = self._qp_arguments(x_hat, *plan, data, lam_g, lam_x)
+        if qp_args is None:  # the plan left the model's domain: start again from the estimate
+            failures += 1
+            plan, lam_g, lam_x = self._initial_plan(x_hat, data), 0.0 * lam_g, 0.0 * lam_x
+            qp_args = self._qp_arguments(x_hat, *plan, data, lam_g, lam_x)
+        if qp_args is None:
+            raise RuntimeError("the MPC's prediction from the estimate is not finite")
+        if self.settings.realtime and time.perf_counter() - start > self.settings.deadline:
+            return _Outcome(plan, lam_g, lam_x, None, "overrun (before the QP)", 0, failures,
+                            late=True)
+        if self.qp_hook is not None:
+            self.qp_hook()
+        result = self.qp(**qp_args)
+        stats = self.qp.stats()
+        iterations = int(stats.get("iter_count", stats.get("iter", 0)) or 0)
+        status = str(stats.get("return_status", ""))
+        usable = bool(stats.get("success", False)) and np.all(np.isfinite(
+            np.asarray(result["x"])))
+        if not usable:
+            return _Outcome(plan, lam_g, lam_x, None, f"failed ({status})", iterations,
+                            failures + 1)
+        return _Outcome(plan, lam_g, lam_x, result, status, iterations, failures)
 
     def _projected(self, x: np.ndarray) -> np.ndarray:
         """The planned states clipped onto the model's invariant set (fitness in [f_min, 1],
@@ -227,9 +355,11 @@ class RtiSolver:
         return np.clip(x, low, high)
 
     def _qp_arguments(self, x_hat: np.ndarray, x_bar: np.ndarray, u_bar: np.ndarray,
-                      data: dict[str, np.ndarray]) -> dict[str, Any] | None:
-        """The QP at the plan ``(x_bar, u_bar)`` with the initial state fixed to ``x_hat``;
-        None when the model is not finite along the plan."""
+                      data: dict[str, np.ndarray], lam_g: np.ndarray, lam_x: np.ndarray
+                      ) -> dict[str, Any] | None:
+        """The QP at the plan ``(x_bar, u_bar)`` with the initial state fixed to ``x_hat``,
+        warm-started from the multipliers ``lam_g``, ``lam_x``; None when the model is not
+        finite along the plan."""
         lay, n = self.layout, self.horizon.samples
         x_next, a, b = self.shooting(x_bar[:-1].T, u_bar.T, data["tables"], self.p)
         x_next = np.asarray(x_next).T
@@ -265,40 +395,4 @@ class RtiSolver:
         x0[lay.x_index[0]] = fixed
         return {"h": ca.DM(lay.h_sparsity, h), "g": g,
                 "a": ca.DM(lay.a_sparsity, lay.a_values(a, b)), "lba": lba, "uba": uba,
-                "lbx": lbx, "ubx": ubx, "x0": x0, "lam_a0": self.lam_g, "lam_x0": self.lam_x}
-
-    def _solve(self, args: dict[str, Any], start: float
-               ) -> tuple[dict[str, Any] | None, str, int]:
-        """The QP's result, or None for the fallback, its status and its iteration count."""
-        if not self.settings.realtime:
-            return self._checked(self._call(args))
-        if self._worker is not None and self._worker.is_alive():
-            self.stats.overruns += 1  # the last abandoned solve still holds the solver
-            return None, "overrun (solver busy)", 0
-        box: dict[str, Any] = {}
-        worker = threading.Thread(target=lambda: box.update(out=self._call(args)), daemon=True)
-        worker.start()
-        worker.join(max(0.0, self.settings.deadline - (time.perf_counter() - start)))
-        if worker.is_alive():
-            self._worker = worker
-            self.stats.overruns += 1
-            return None, "overrun", 0
-        return self._checked(box["out"])
-
-    def _call(self, args: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-        if self.qp_hook is not None:
-            self.qp_hook()
-        result = self.qp(**args)
-        return result, self.qp.stats()
-
-    def _checked(self, out: tuple[dict[str, Any], dict[str, Any]]
-                 ) -> tuple[dict[str, Any] | None, str, int]:
-        result, stats = out
-        iterations = int(stats.get("iter_count", stats.get("iter", 0)) or 0)
-        status = str(stats.get("return_status", ""))
-        usable = bool(stats.get("success", False)) and np.all(np.isfinite(
-            np.asarray(result["x"])))
-        if not usable:
-            self.stats.failures += 1
-            return None, f"failed ({status})", iterations
-        return result, status, iterations
+                "lbx": lbx, "ubx": ubx, "x0": x0, "lam_a0": lam_g, "lam_x0": lam_x}
