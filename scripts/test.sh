@@ -6,4 +6,6 @@ source "$(dirname "${BASH_SOURCE[0]}")/setup-env.sh"
 .venv/bin/ruff check dropfoot cosim fmus
 .venv/bin/mypy
 .venv/bin/lint-imports
-exec .venv/bin/python -m pytest -n "${PYTEST_WORKERS:-auto}" "$@"
+# --dist loadgroup: the hardware-in-the-loop tests (xdist_group "hil") run one after another
+# on one worker, in real time; the rest spread over the others as usual.
+exec .venv/bin/python -m pytest -n "${PYTEST_WORKERS:-auto}" --dist loadgroup "$@"

@@ -80,7 +80,7 @@ class StimulationTarget(Protocol):
     """What the emulator needs of the virtual patient."""
 
     def set_stimulation(self, pulse_width_us: float, current_mA: float,
-                        active: bool) -> None: ...
+                        active: bool, *, now: float | None = None) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -286,7 +286,7 @@ class RehaStim2Emulator:
         if self._connected and self._last_valid is not None \
                 and now - self._last_valid > WATCHDOG_TIMEOUT_S:
             self._counters["watchdog_expiries"] += 1
-            self._stop_stimulation()
+            self._stop_stimulation(now)
             self._mode = DeviceMode.START
             self._init = None
             self._channels = {}
@@ -411,27 +411,30 @@ class RehaStim2Emulator:
                           for ch, p in zip(channels, pulses)}
         self._mode = DeviceMode.STARTED
         self._counters["starts"] += 1
-        self._apply_to_patient()
+        self._apply_to_patient(now)
         self._result(now, packet, Result.OK)
 
     def _stop_channel_list(self, packet: Packet, now: float) -> None:
-        self._stop_stimulation()
+        self._stop_stimulation(now)
         self._mode = DeviceMode.START
         self._init = None
         self._channels = {}
         self._counters["stops"] += 1
         self._result(now, packet, Result.OK)
 
-    def _stop_stimulation(self) -> None:
+    # ``now``: the patient advances to this instant first, so a pulse acts from the command's
+    # arrival, not from the patient's next sample by the board (up to 10 ms later)
+    def _stop_stimulation(self, now: float) -> None:
         if self._mode is DeviceMode.STARTED:
-            self._patient.set_stimulation(0.0, 0.0, False)
+            self._patient.set_stimulation(0.0, 0.0, False, now=now)
 
-    def _apply_to_patient(self) -> None:
+    def _apply_to_patient(self, now: float) -> None:
         out = self._channels.get(self._ta_channel)
         if out is None:
-            self._patient.set_stimulation(0.0, 0.0, False)
+            self._patient.set_stimulation(0.0, 0.0, False, now=now)
         else:
-            self._patient.set_stimulation(float(out.pulse_width_us), float(out.current_mA), True)
+            self._patient.set_stimulation(float(out.pulse_width_us), float(out.current_mA), True,
+                                          now=now)
 
     _HANDLERS: dict[int, Callable[[RehaStim2Emulator, Packet, float], None]] = {
         Command.GetStimulationMode: _get_mode,

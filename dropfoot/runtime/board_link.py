@@ -15,6 +15,7 @@ import termios
 import threading
 import time
 import tty
+from collections import deque
 from dataclasses import dataclass
 from typing import Protocol, Union
 
@@ -35,6 +36,7 @@ __all__ = ["BoardLink", "LinkErrors", "SerialLike", "DEFAULT_BAUDRATE"]
 # 33 bytes a sensor frame at 100 Hz plus heartbeats: about 3.4 kB/s, 7 % of 460800 baud, and
 # 0.7 ms on the line per frame (2.9 ms at 115200).
 DEFAULT_BAUDRATE = 460_800
+_RECENT_FRAMES = 64
 _READ_WAIT = 0.01   # the reader thread's longest wait [s]: bounds close()'s join
 
 
@@ -153,6 +155,9 @@ class BoardLink:
         self._lock = threading.Lock()
         self._write_lock = threading.Lock()
         self._latest: tuple[SensorFrame | None, float] = (None, -math.inf)
+        # every sensor frame since the last drain(), for a caller that needs each sample
+        # (the gait trigger), not only the newest; bounded: a caller that never drains
+        self._recent: deque[tuple[SensorFrame, float]] = deque(maxlen=_RECENT_FRAMES)
         self._heartbeat: tuple[Heartbeat | None, float] = (None, -math.inf)
         self._sensor_frames = 0
         self._io_errors = 0
@@ -178,6 +183,14 @@ class BoardLink:
         """
         with self._lock:
             return self._latest
+
+    def drain(self) -> list[tuple[SensorFrame, float]]:
+        """Every sensor frame received since the last call, oldest first, each with its
+        host receive time (at most the newest 64: 0.64 s at 100 Hz)."""
+        with self._lock:
+            frames = list(self._recent)
+            self._recent.clear()
+        return frames
 
     def latest_heartbeat(self) -> tuple[Heartbeat | None, float]:
         """The board's latest heartbeat and its host receive time, as :meth:`latest`."""
@@ -267,6 +280,7 @@ class BoardLink:
             for frame in self._reader.feed(data):
                 if isinstance(frame, SensorFrame):
                     self._latest = (frame, now)
+                    self._recent.append((frame, now))
                     self._sensor_frames += 1
                 elif isinstance(frame, Heartbeat):
                     self._heartbeat = (frame, now)

@@ -57,6 +57,9 @@ from dropfoot.runtime.supervisor import (
 __all__ = ["RuntimeSettings", "RunOutcome", "RuntimeStartError", "run_runtime", "Devices",
            "CYCLE_SOURCES"]
 
+SENSOR_PERIOD = 0.01
+"""The I/O board's sensor frame period [s] (100 Hz, docs/board-protocol.md)."""
+
 CYCLE_SOURCES = ("angle", "footswitch")
 """Where the gait cycle comes from: the §4.4 trigger on the measured angle, or heel strikes."""
 
@@ -232,9 +235,8 @@ class RuntimeLoop:
         t_swing = gait.get("t_swing", 0.66)
         self.supervisor = Supervisor(settings.limits, cycle_period, t_swing,
                                      settings.sample_period)
-        # one sample per tick: the loop sees the newest frame of each period
         self.calibration = StandingCalibration(
-            max(1, round(settings.calibration_s / settings.sample_period)))
+            max(1, round(settings.calibration_s / SENSOR_PERIOD)))
         self.angle: AnkleAngle | None = None
         self.cycles: TriggeredCycles | FootswitchCycles = (
             TriggeredCycles(gait) if settings.cycle_source == "angle"
@@ -243,13 +245,21 @@ class RuntimeLoop:
         self.position = CyclePosition(cycle_period, -1, False)
         self._board_errors = 0
         self._stim_issues = 0
-        self._last_frame_t: int | None = None
+        self._angle_now: tuple[float, float] | None = None
+        self._board_last_us: int | None = None
+        self._board_time = 0.0
+        self._board_offset = math.inf
+        self._position_at = 0.0
         self._ack_latency: float | None = None
         self._commands = SAFE_COMMANDS
 
     # -- sensors ----------------------------------------------------------------------------
     def _sense(self, now: float, tick: _Tick) -> tuple[float | None, float | None,
                                                       float | None, float | None]:
+        """Every frame since the last tick through the calibration, the angle and the cycle
+        detector, each at its own receive time; the newest one's values for this tick."""
+        for frame, received in self.devices.board.drain():
+            self._take(frame, self._frame_time(frame.t_us, self._clock.of_monotonic(received)))
         frame, received = self.devices.board.latest()
         if frame is None:
             return None, None, None, None
@@ -258,22 +268,49 @@ class RuntimeLoop:
                         foot_pitch=frame.foot_pitch, shank_rate=frame.shank_rate,
                         foot_rate=frame.foot_rate, footswitch=int(frame.footswitch),
                         pressure=frame.pressure)
-        fresh = frame.t_us != self._last_frame_t
-        self._last_frame_t = frame.t_us
-        if self.angle is None:
-            if fresh and self.calibration.add(frame.shank_pitch, frame.foot_pitch):
-                self.angle = AnkleAngle(self.calibration.offset)
-                self.log.event("calibrated", {"offset_rad": self.calibration.offset}, now)
+        if self._angle_now is None:
             return None, None, frame.pressure, age
-        theta, theta_dot = self.angle.update(frame.t_us * 1e-6, frame.shank_pitch,
-                                             frame.foot_pitch, frame.shank_rate, frame.foot_rate)
-        if self.s.cycle_source == "angle":
-            self.position = self.cycles.update(now, theta)  # type: ignore[arg-type]
-        else:
-            self.position = self.cycles.update(now, frame.footswitch)  # type: ignore[arg-type]
-        tick.row.update(theta=theta, theta_dot=theta_dot, cycle_time=self.position.cycle_time,
+        theta, theta_dot = self._angle_now
+        cycle_time = self._cycle_time_at(now)
+        tick.row.update(theta=theta, theta_dot=theta_dot, cycle_time=cycle_time,
                         cycle_index=self.position.cycle_index)
         return theta, theta_dot, frame.pressure, age
+
+    def _frame_time(self, t_us: int, received: float) -> float:
+        """When a frame was sampled, in device time: the board's own timestamp (exactly 10 ms
+        apart) mapped onto the host's clock by the smallest delay seen so far, so the thread
+        scheduling and the serial transfer's jitter stay out of the cycle timing."""
+        if self._board_last_us is not None:
+            step = (t_us - self._board_last_us) % 2**32   # the board's clock wraps at 2**32 us
+            self._board_time += step * 1e-6
+        self._board_last_us = t_us
+        board = self._board_time * self.s.clock_scale
+        self._board_offset = min(self._board_offset, received - board)
+        return board + self._board_offset
+
+    def _take(self, frame: Any, t: float) -> None:
+        """One sensor frame received at device time ``t``."""
+        if self.angle is None:
+            if self.calibration.add(frame.shank_pitch, frame.foot_pitch):
+                self.angle = AnkleAngle(self.calibration.offset)
+                self.log.event("calibrated", {"offset_rad": self.calibration.offset}, t)
+            return
+        self._angle_now = self.angle.update(frame.t_us * 1e-6, frame.shank_pitch,
+                                            frame.foot_pitch, frame.shank_rate,
+                                            frame.foot_rate)
+        if self.s.cycle_source == "angle":
+            self.position = self.cycles.update(t, self._angle_now[0])  # type: ignore[arg-type]
+        else:
+            self.position = self.cycles.update(t, frame.footswitch)  # type: ignore[arg-type]
+        self._position_at = t
+
+    def _cycle_time_at(self, now: float) -> float:
+        """The cycle time at the tick: the detector's at its last frame, carried forward to
+        ``now`` while a cycle runs (it rests at the period between cycles)."""
+        p = self.position
+        if p.cycle_index < 0 or p.cycle_time >= self.cycle_period:
+            return p.cycle_time
+        return min(p.cycle_time + max(now - self._position_at, 0.0), self.cycle_period)
 
     # -- the links' faults ------------------------------------------------------------------
     def _link_faults(self, tick: _Tick) -> list[Fault]:
@@ -331,9 +368,10 @@ class RuntimeLoop:
         inputs = None
         if theta is not None and theta_dot is not None and pressure is not None:
             inputs = {"theta": theta, "theta_dot": theta_dot,
-                      "cycle_time": self.position.cycle_time, "pressure": pressure}
+                      "cycle_time": tick.row["cycle_time"], "pressure": pressure}
         outputs, controller_faults = self._control(k, inputs, tick)
-        observation = Observation(now=now, cycle_time=self.position.supervisor_time,
+        cycle_time = tick.row.get("cycle_time") if self.position.cycle_index >= 0 else None
+        observation = Observation(now=now, cycle_time=cycle_time,
                                   theta=theta, theta_dot=theta_dot, pressure=pressure,
                                   sensor_age=age, outputs=outputs,
                                   faults=faults + controller_faults)

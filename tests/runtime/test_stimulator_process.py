@@ -29,7 +29,8 @@ class FakePatient:
         self._lock = threading.Lock()
         self.calls: list[tuple[float, float, bool]] = []
 
-    def set_stimulation(self, pulse_width_us: float, current_mA: float, active: bool) -> None:
+    def set_stimulation(self, pulse_width_us: float, current_mA: float, active: bool, *,
+                        now: float | None = None) -> None:
         with self._lock:
             self.calls.append((pulse_width_us, current_mA, active))
 
