@@ -234,7 +234,10 @@ def _cmd_runtime(args: argparse.Namespace) -> int:
     from dropfoot.runtime.stimulator import StimulatorProcess
 
     limits = _limits(args.limits)
-    controller = _controller_path(args.controller, args.fmu_dir)
+    if args.protocol is None and args.controller is None:
+        raise UserError("--controller is required (or --protocol identification)")
+    controller = None if args.protocol else _controller_path(args.controller, args.fmu_dir)
+    sequence = _sequence(args) if args.protocol else None
     log_dir = Path(args.log)
     if (log_dir / LOG_FILE).exists():
         raise UserError(f"--log {log_dir}: a run log is already there; choose a new folder")
@@ -253,17 +256,53 @@ def _cmd_runtime(args: argparse.Namespace) -> int:
         if injected:
             settings = _with_injection(settings, injected)
         outcome = run_runtime(settings, stimulator, lambda: BoardLink(args.board), log_dir,
-                              {"stimulator": args.stimulator, "board": args.board})
+                              {"stimulator": args.stimulator, "board": args.board}, sequence)
     except (ValueError, ControllerHostError) as exc:
         raise UserError(str(exc)) from None
     except RuntimeStartError as exc:
         print(f"dropfoot runtime: {exc}", file=sys.stderr)
         return 1
-    print(f"{outcome.cycles} cycles, {outcome.ticks} ticks, {outcome.missed_ticks} missed; "
+    if sequence is not None:
+        _write_protocol_files(log_dir, args)
+    done = f"{len(sequence.trials)} trials" if sequence else f"{outcome.cycles} cycles"
+    print(f"{done}, {outcome.ticks} ticks, {outcome.missed_ticks} missed; "
           f"{outcome.state}: {'; '.join(outcome.reasons)}; log {outcome.log}")
     if outcome.completed:
         return 0
     return 130 if any("SIGINT" in r for r in outcome.reasons) else 1
+
+
+def _sequence(args: argparse.Namespace):
+    from dropfoot.identification.rig import rig_trials
+    from dropfoot.runtime.sequence import SequencePlayer
+
+    tests = [t.strip() for t in (args.tests or "").split(",") if t.strip()] or None
+    try:
+        trials = rig_trials(tests) if tests else rig_trials()
+    except ValueError as exc:
+        raise UserError(f"--tests: {exc}") from None
+    limits = _limits(args.limits)
+    for trial in trials:   # refused before anything starts, not clamped mid-test
+        if trial.stimulated_s > limits.per_cycle_max_s + 1e-9 or \
+                trial.longest_burst_s > limits.continuous_max_s + 1e-9:
+            raise UserError(
+                f"--limits {args.limits}: the {trial.test} trial {trial.index} stimulates "
+                f"{trial.stimulated_s:g} s ({trial.longest_burst_s:g} s without rest), but the "
+                f"limits allow per_cycle_max_s = {limits.per_cycle_max_s:g} s and "
+                f"continuous_max_s = {limits.continuous_max_s:g} s; an identification session "
+                f"needs its own limits (start from "
+                f"dropfoot/runtime/data/limits-identification.toml)")
+    return SequencePlayer(trials)
+
+
+def _write_protocol_files(log_dir: Path, args: argparse.Namespace) -> None:
+    from dropfoot.identification.rig import write_rig_files
+    from dropfoot.runtime.runlog import LOG_FILE, read_ticks
+
+    files = write_rig_files(read_ticks(log_dir / LOG_FILE), log_dir / "tests",
+                            {"log": log_dir / LOG_FILE, "limits": args.limits})
+    print(f"test files: {', '.join(str(f) for f in files)} (dropfoot identify "
+          f"{log_dir / 'tests'})")
 
 
 def _injected_fault(args: argparse.Namespace) -> tuple[str, float] | None:
@@ -288,8 +327,16 @@ def _add_runtime(sub) -> None:
                                    "--cycles gait cycles; every tick goes to the run log "
                                    "(LOG/run.sqlite). Exit code 0 when the cycles completed, "
                                    "1 when a fault stopped the run, 130 on Ctrl-C.")
-    p.add_argument("--controller", required=True, metavar="NAME|PATH.fmu",
-                   help="hybrid, fes, pam, none (from --fmu-dir) or a controller FMU")
+    p.add_argument("--controller", metavar="NAME|PATH.fmu",
+                   help="hybrid, fes, pam, none (from --fmu-dir) or a controller FMU "
+                        "(required unless --protocol)")
+    p.add_argument("--protocol", choices=("identification",),
+                   help="identification: play the tests the orthosis can record (the "
+                        "Section 4.2 irc_free test and the section 4.5 probe) through the "
+                        "supervisor instead of a controller, and write their files to "
+                        "LOG/tests for 'dropfoot identify'")
+    p.add_argument("--tests", metavar="NAME,...",
+                   help="with --protocol: the tests to play (default: irc_free,probe)")
     p.add_argument("--stimulator", required=True, metavar="PORT",
                    help="the RehaStim2's serial port")
     p.add_argument("--board", required=True, metavar="PORT", help="the I/O board's serial port")

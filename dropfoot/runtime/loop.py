@@ -44,6 +44,7 @@ from dropfoot.runtime.gait_events import (
 )
 from dropfoot.runtime.limits import PatientLimits
 from dropfoot.runtime.runlog import RunLog
+from dropfoot.runtime.sequence import SequencePlayer
 from dropfoot.runtime.supervisor import (
     SAFE_COMMANDS,
     Commands,
@@ -103,7 +104,7 @@ class RuntimeSettings:
         controller time [s].
     """
 
-    controller: Path
+    controller: Path | None
     limits: PatientLimits
     cycles: int
     parameters: Mapping[str, float] = field(default_factory=dict)
@@ -201,7 +202,8 @@ class _Clock:
             time.sleep(left - 5e-4 if left > 1e-3 else 5e-5)
 
 
-def _gait_values(settings: RuntimeSettings, host: ControllerHost) -> dict[str, float]:
+def _gait_values(settings: RuntimeSettings, host: ControllerHost | SequencePlayer
+                 ) -> dict[str, float]:
     """The detector's gait timing: the settings', else the controller's parameters."""
     values = dict(settings.gait)
     for name in ("cycle_period", "t_swing"):
@@ -223,18 +225,20 @@ class _Tick:
 class RuntimeLoop:
     """The loop of one run (see the module docstring); :func:`run_runtime` drives it."""
 
-    def __init__(self, settings: RuntimeSettings, devices: Devices, host: ControllerHost,
-                 log: RunLog) -> None:
+    def __init__(self, settings: RuntimeSettings, devices: Devices,
+                 host: ControllerHost | SequencePlayer, log: RunLog) -> None:
         self.s = settings
         self.devices = devices
         self.host = host
+        self.sequence = host if isinstance(host, SequencePlayer) else None
         self.log = log
         gait = _gait_values(settings, host)
         self.gait = gait
         cycle_period = gait.get("cycle_period", 1.1)
         t_swing = gait.get("t_swing", 0.66)
         self.supervisor = Supervisor(settings.limits, cycle_period, t_swing,
-                                     settings.sample_period)
+                                     settings.sample_period,
+                                     window=self.sequence.window if self.sequence else None)
         self.calibration = StandingCalibration(
             max(1, round(settings.calibration_s / SENSOR_PERIOD)))
         self.angle: AnkleAngle | None = None
@@ -371,6 +375,12 @@ class RuntimeLoop:
                       "cycle_time": tick.row["cycle_time"], "pressure": pressure}
         outputs, controller_faults = self._control(k, inputs, tick)
         cycle_time = tick.row.get("cycle_time") if self.position.cycle_index >= 0 else None
+        if self.sequence is not None:   # a protocol: its trial's time in place of the gait's
+            played = self.sequence.played if outputs is not None else None
+            cycle_time = None if played is None else played[2]
+            if played is not None:
+                tick.row.update(trial_test=played[0], trial_index=played[1],
+                                trial_time=played[2])
         observation = Observation(now=now, cycle_time=cycle_time,
                                   theta=theta, theta_dot=theta_dot, pressure=pressure,
                                   sensor_age=age, outputs=outputs,
@@ -399,7 +409,9 @@ class RuntimeLoop:
         return self._clock.now()
 
     def done(self) -> bool:
-        """The last cycle asked for has ended."""
+        """The last cycle asked for has ended (a protocol: its last trial)."""
+        if self.sequence is not None:
+            return self.sequence.done
         p = self.position
         return p.cycle_index >= self.s.cycles or (
             p.cycle_index == self.s.cycles - 1 and p.cycle_time >= self.cycle_period)
@@ -445,7 +457,7 @@ class RuntimeLoop:
                           reasons=list(self.supervisor.reasons), log=self.log.path)
 
 
-def run_metadata(settings: RuntimeSettings, host: ControllerHost,
+def run_metadata(settings: RuntimeSettings, host: ControllerHost | SequencePlayer,
                  ports: Mapping[str, str]) -> dict[str, Any]:
     """What the run log's meta table records of a run."""
     from importlib.metadata import version
@@ -487,7 +499,8 @@ def _wait_for_stimulator(stimulator: Any, log: RunLog) -> None:
 
 
 def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable[[], Any],
-                log_dir: Path | str, ports: Mapping[str, str] | None = None) -> RunOutcome:
+                log_dir: Path | str, ports: Mapping[str, str] | None = None,
+                sequence: SequencePlayer | None = None) -> RunOutcome:
     """Host the controller FMU on the devices for ``settings.cycles`` cycles.
 
     The slow parts come up first, the controller's process and the stimulator client; the I/O
@@ -507,6 +520,9 @@ def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable
         Folder of the run log (``run.sqlite``; refused when one is there).
     ports
         The devices' ports, for the log.
+    sequence
+        Play this planned sequence (an identification protocol) instead of the controller
+        FMU; it ends after its last trial.
 
     Returns
     -------
@@ -518,8 +534,9 @@ def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable
     RuntimeStartError
         The stimulator did not start (the log says why).
     """
-    host = ControllerHost(settings.controller, settings.parameters, settings.sample_period,
-                          settings.controller_budget, inject=settings.controller_fault)
+    host: ControllerHost | SequencePlayer = sequence if sequence is not None else \
+        ControllerHost(settings.controller, settings.parameters, settings.sample_period,
+                       settings.controller_budget, inject=settings.controller_fault)
     log = RunLog.create(log_dir)
     board = None
     try:
@@ -541,7 +558,8 @@ def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable
         _close(stimulator, board, host, log)
 
 
-def _close(stimulator: Any, board: Any, host: ControllerHost, log: RunLog) -> None:
+def _close(stimulator: Any, board: Any, host: ControllerHost | SequencePlayer,
+           log: RunLog) -> None:
     """Stop everything, the stimulator first (amplitude 0, end), whatever happened before."""
     try:
         stimulator.safe_stop()

@@ -83,6 +83,9 @@ TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
     "stim_ack_latency": ("REAL", "s", "Stimulator acknowledgement latency of the last command"),
     "board_errors": ("INTEGER", "1", "CRC/sequence errors of the board link at this tick"),
     "tick_work": ("REAL", "s", "From the tick's start to its commands sent and its row ready"),
+    "trial_test": ("TEXT", "", "A protocol run: the test being played"),
+    "trial_index": ("INTEGER", "1", "A protocol run: the trial of that test"),
+    "trial_time": ("REAL", "s", "A protocol run: time into the trial"),
 }
 """The ``ticks`` table: every key :meth:`RunLog.append_tick` accepts (missing ones are NULL)."""
 

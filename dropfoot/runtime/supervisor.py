@@ -54,7 +54,7 @@ import enum
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 from dropfoot.control.pid import fes_window_flag
 from dropfoot.runtime.limits import DEVICE_PULSE_WIDTH_US, PatientLimits
@@ -178,10 +178,16 @@ class Supervisor:
         window is defined on it.
     sample_period
         The control period [s]: each stimulated tick counts this long against the caps.
+    window
+        Replaces the FES window of eq. (21) for a run that is not gait (``dropfoot runtime
+        --protocol identification``): ``window(cycle_time)`` says where stimulation is allowed,
+        ``cycle_time`` then being the time into the protocol's trial (every other rule holds
+        as in gait, the caps counted per trial).
     """
 
     def __init__(self, limits: PatientLimits, cycle_period: float, t_swing: float,
-                 sample_period: float = 0.025) -> None:
+                 sample_period: float = 0.025,
+                 window: Callable[[float], bool] | None = None) -> None:
         if not 0.0 < t_swing < cycle_period:
             raise ValueError(f"gait timing: allowed 0 < t_swing ({t_swing!r} s) < cycle_period "
                              f"({cycle_period!r} s)")
@@ -191,6 +197,7 @@ class Supervisor:
         self.cycle_period = float(cycle_period)
         self.t_swing = float(t_swing)
         self.sample_period = float(sample_period)
+        self.window = window
         self.state = State.INIT
         self.reasons: list[str] = []
         """Why the run stopped (latched; empty until SAFE_STOP)."""
@@ -349,6 +356,8 @@ class Supervisor:
         """True when stimulation is allowed at ``cycle_time`` (eq. 21 as the limits read it)."""
         if cycle_time is None or not math.isfinite(cycle_time):
             return False
+        if self.window is not None:
+            return bool(self.window(cycle_time))
         lim = self.limits
         start = self.t_swing if lim.fes_window_from == "swing" else 0.0
         return bool(fes_window_flag(cycle_time, start, lim.fes_window_s + self.t_swing - start,
