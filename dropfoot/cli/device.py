@@ -439,11 +439,15 @@ def _cmd_hil(args: argparse.Namespace) -> int:
     log = Path(args.log)
     if (log / LOG_FILE).exists():
         raise UserError(f"--log {log}: a run log is already there; choose a new folder")
+    default_limits = "limits-identification.toml" if args.protocol else "limits-example.toml"
     limits_file = args.limits or str(Path(__file__).parents[1] / "runtime" / "data"
-                                      / "limits-example.toml")
+                                      / default_limits)
     limits = _limits(limits_file)
+    if args.protocol is None and args.controller is None:
+        raise UserError("--controller is required (or --protocol identification)")
     fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda m: print(m, file=sys.stderr))
-    controller = _controller_path(args.controller, str(fmu_dir))
+    what = ["--protocol", args.protocol] if args.protocol else \
+        ["--controller", str(_controller_path(args.controller, str(fmu_dir)))]
     sim_faults, runtime_faults = _fault_options(args.fault, args.fault_at)
     log.mkdir(parents=True, exist_ok=True)
     ports_file = Path(tempfile.mkdtemp(prefix="dropfoot_hil_")) / "ports.json"
@@ -456,8 +460,8 @@ def _cmd_hil(args: argparse.Namespace) -> int:
     sim = subprocess.Popen(sim_cmd, stdout=subprocess.DEVNULL)
     try:
         ports = _wait_for_ports(ports_file, sim)
-        runtime_cmd = _python_dropfoot() + [
-            "runtime", "--controller", str(controller), "--stimulator", ports.stimulator,
+        runtime_cmd = _python_dropfoot() + ["runtime"] + what + [
+            "--stimulator", ports.stimulator,
             "--board", ports.board, "--cycles", str(args.cycles), "--log", str(log),
             "--limits", limits_file, "--clock-scale", str(args.clock_scale),
             "--fmu-dir", str(fmu_dir)] + [f"--set={item}" for item in args.set] + runtime_faults
@@ -472,7 +476,7 @@ def _cmd_hil(args: argparse.Namespace) -> int:
             sim.wait(timeout=30)
         except subprocess.TimeoutExpired:
             sim.kill()
-    if (log / LOG_FILE).exists():
+    if (log / LOG_FILE).exists() and not args.protocol:
         files = write_report(log, log / "report")
         summary = json.loads((log / "report" / "summary.json").read_text(encoding="utf-8"))
         measured = summary["measured"]
@@ -492,15 +496,20 @@ def _add_hil(sub) -> None:
                                    "the report of the run log (LOG/report). The demo and the "
                                    "tests' entry point. Faults by name: "
                                    + "; ".join(f"{k}: {v}" for k, v in HIL_FAULTS.items()))
-    p.add_argument("--controller", required=True, metavar="NAME|PATH.fmu",
-                   help="hybrid, fes, pam, none, mpc (from --fmu-dir) or a controller FMU")
+    p.add_argument("--controller", metavar="NAME|PATH.fmu",
+                   help="hybrid, fes, pam, none (from --fmu-dir) or a controller FMU "
+                        "(required unless --protocol)")
+    p.add_argument("--protocol", choices=("identification",),
+                   help="identification: the runtime plays the orthosis's identification "
+                        "tests instead of a controller (their files in LOG/tests)")
     add_number(p, "--cycles", CYCLES, default=10, help="gait cycles (default: 10)")
     p.add_argument("--log", required=True, metavar="DIR", help="folder of the run log")
     p.add_argument("--fault", choices=list(HIL_FAULTS), help="inject this fault")
     add_number(p, "--fault-at", FAULT_AT, default=4.0, metavar="S",
                help="when the fault comes, after the runtime's first tick [s] (default: 4)")
     p.add_argument("--limits", metavar="FILE.toml",
-                   help="the patient's limits (default: the example limits)")
+                   help="the patient's limits (default: the example limits, or the "
+                        "identification example with --protocol)")
     add_params_option(p, help="the virtual patient's parameter set (default: physiological)")
     p.add_argument("--set", action="append", default=[], metavar="controller.NAME=VALUE",
                    help="a start value of the controller FMU, repeatable")

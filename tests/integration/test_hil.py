@@ -243,3 +243,25 @@ def test_kill_9_of_the_runtime_leaves_a_log_that_opens_and_reports(tmp_path, hil
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert (log / "report" / "cycles.csv").is_file()
+
+
+def test_the_identification_protocol_records_files_that_identify_reads(tmp_path, hil_fmus):
+    """``hil --protocol identification``: the runtime plays the orthosis's tests through the
+    supervisor; every stimulated tick is one the plan stimulates (its trial time in the log),
+    the recordings read back as the identification formats, and the probe lifts the foot."""
+    import pandas as pd
+
+    from dropfoot.identification.data import read_test
+
+    log = tmp_path / "protocol"
+    done = _hil(log, "--protocol", "identification", fmu_dir=hil_fmus)
+    assert done.returncode == 0, done.stderr[-3000:]
+    ticks = read_ticks(log / LOG_FILE)
+    stimulated = ticks[ticks["cmd_pulse_width"] > 0]
+    assert len(stimulated) > 0 and stimulated["trial_test"].notna().all()
+    assert set(ticks["trial_test"].dropna()) == {"irc_free", "probe"}
+    irc = read_test(log / "tests" / "irc_free.csv")
+    assert irc.n_trials == 2 and irc["pulse_width"].max() == pytest.approx(300.0)
+    probe = pd.read_csv(log / "tests" / "probe.csv", comment="#")
+    before = probe.loc[probe["time"] < 2.0, "theta"].iloc[-1]
+    assert np.degrees(probe["theta"].max() - before) > 10.0   # Table 7's scale: 10-40 deg
