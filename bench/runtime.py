@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dropfoot.runtime.runlog import LOG_FILE, read_ticks
+from dropfoot.runtime.runlog import LOG_FILE, read_events, read_ticks
 
 
 def _stats(values: np.ndarray, scale: float = 1e3) -> str:
@@ -49,16 +49,18 @@ def _run(controller: str, cycles: int, clock_scale: float, out: Path) -> Path:
     log = out / controller
     command = [sys.executable, "-m", "dropfoot", "hil", "--controller", controller,
                "--cycles", str(cycles), "--log", str(log), "--clock-scale", str(clock_scale)]
-    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(command, stdout=subprocess.DEVNULL)   # a run stopped by a fault is reported
     return log
 
 
 def _report(controller: str, log: Path) -> None:
     ticks = read_ticks(log / LOG_FILE)
+    end = read_events(log / LOG_FILE).query("kind == 'end'")["detail"]
+    reasons = end.iloc[-1]["reasons"] if len(end) else ["(no end recorded)"]
     run = ticks[ticks["state"] == "RUN"]
     e2e = (run["sensor_age"] + run["tick_work"] + run["stim_ack_latency"] / 2).to_numpy()
     print(f"\n{controller}: {len(ticks)} ticks ({len(run)} in RUN), "
-          f"{int(ticks['missed_ticks'].iloc[-1])} missed")
+          f"{int(ticks['missed_ticks'].iloc[-1])} missed; ended: {'; '.join(reasons)}")
     print("  [ms]                        p50 /    p99 /    max")
     print(f"  tick lateness          {_stats(run['lateness'].to_numpy())}")
     print(f"  controller call        {_stats(run['controller_call'].to_numpy())}")

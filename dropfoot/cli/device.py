@@ -26,9 +26,11 @@ from dropfoot.errors import UserError
 __all__ = ["add_parsers", "HIL_FAULTS"]
 
 CYCLES = Bounds(1, 10000, integer=True)
-CLOCK_SCALE = Bounds(0.05, 4.0)
-"""Device seconds per wall second: below 1 gives a loaded machine room; above 4 the virtual
-patient (1 ms steps of four FMUs) cannot keep up on this machine."""
+CLOCK_SCALE = Bounds(0.5, 1.0)
+"""Device seconds per wall second: below 1 (slower than real time) gives a loaded machine
+room (the hardware-in-the-loop tests run at 0.5); not below 0.5, where a 25 ms period lasts
+50 ms of wall time and the board's 100 ms command timeout would be two periods; not above 1,
+where the controller's 20 ms budget (wall time) would pass its period."""
 SECONDS = Bounds(0.0, 86400.0)
 NOISE_DEG = Bounds(0.0, 10.0)
 LATENCY = Bounds(0.0, 0.5)
@@ -373,9 +375,10 @@ _BOARD_FAULTS = {"port-closed": "close_after", "garbage": "garbage_after",
                  "crc": "crc_errors_after", "seq-gap": "seq_gap_after",
                  "sensor-silence": "silence_after"}
 _STIMULATOR_FAULTS = {"stimulator-no-ack": "no_ack_after", "stimulator-error": "error_ack_after"}
-_STIMULATOR_REPLIES_PER_S = 40
-"""The emulator's faults count replies: about one per tick once stimulating (an estimate that
-places the fault near ``--fault-at``; the log says when it came)."""
+_STIMULATOR_REPLIES_PER_S = 10
+"""The emulator's faults count replies: about 9 a second of device time in a hybrid run (the
+updates of each FES window and the keep-alive); an estimate that places the fault near
+``--fault-at`` (the log says when it came)."""
 
 
 def _python_dropfoot() -> list[str]:
@@ -537,9 +540,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if not path.is_file():
         raise UserError(f"{args.log}: no run log ({LOG_FILE}) there")
     out = Path(args.out) if args.out else path.parent / "report"
+    import sqlite3
+
     try:
         files = write_report(path, out)
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, sqlite3.Error) as exc:
         raise UserError(f"{path}: not a readable run log ({exc})") from None
     print(f"{len(files)} files in {out}")
     return 0

@@ -357,8 +357,9 @@ class RuntimeLoop:
     def _send(self, commands: Commands) -> None:
         # the board first: venting the PAM does not wait for the stimulator's pipe
         board, stimulator = self.devices.board, self.devices.stimulator
+        # the board times its valves in wall time: the period lasts sample_period / scale
         board.send_command(commands.inflate, commands.exhaust,
-                           round(self.s.sample_period * 1e6))
+                           round(self.s.sample_period / self.s.clock_scale * 1e6))
         if commands != self._commands or commands.stimulating:
             stimulator.update(commands.pulse_width_us, commands.current_mA)
         self._commands = commands

@@ -223,13 +223,16 @@ def read_ticks(path: Path | str) -> pd.DataFrame:
     """Every tick of a run log (its file or folder) as a table, one row per tick in order.
 
     NULL numbers are NaN; ``reasons`` and ``clamps`` are lists; ``attrs["units"]`` holds the
-    units of the columns.
+    units of the columns. A column a log of an older schema lacks is there, all NULL.
     """
     db = _open(path)
     try:
         frame = pd.read_sql_query("SELECT * FROM ticks ORDER BY rowid", db)
     finally:
         db.close()
+    for name in TICK_COLUMNS:
+        if name not in frame:
+            frame[name] = None
     for name in _JSON_COLUMNS:
         frame[name] = [json.loads(v) if isinstance(v, str) else [] for v in frame[name]]
     for name, (kind, _, _) in TICK_COLUMNS.items():

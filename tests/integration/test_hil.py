@@ -26,12 +26,16 @@ from dropfoot.runtime.supervisor import SAFE_COMMANDS
 pytestmark = [pytest.mark.xdist_group("hil"), pytest.mark.hil]
 
 CYCLES = 10
+CLOCK_SCALE = 0.5
+"""The virtual patient and the runtime at half speed: a stall of the machine (another test's
+worker, the kernel) of up to 100 ms wall time is then 50 ms of device time, within the
+supervisor's staleness limit; the tests assert in ticks, which the scale does not change."""
 
 
 def _hil(tmp: Path, *args: str, fmu_dir: Path, timeout: float = 240.0
          ) -> subprocess.CompletedProcess:
     command = [sys.executable, "-m", "dropfoot", "hil", "--log", str(tmp), "--fmu-dir",
-               str(fmu_dir), *args]
+               str(fmu_dir), "--clock-scale", str(CLOCK_SCALE), *args]
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout)
 
 
@@ -165,9 +169,13 @@ def test_report_of_a_hil_log_writes_the_files_of_simulate(hybrid_run, tmp_path):
 
 
 # ------------------------------------------------------------------------------- the faults
-FAULTS = ["port-closed", "garbage", "crc", "seq-gap", "sensor-silence", "stimulator-no-ack",
-          "stimulator-error", "controller-raise", "controller-nan", "controller-sleep",
-          "controller-abort", "sigterm"]
+FAULTS = {"port-closed": "board link", "garbage": "sensors: data", "crc": "links:",
+          "seq-gap": "links:", "sensor-silence": "sensors: data",
+          "stimulator-no-ack": "ack_timeout", "stimulator-error": "error_ack",
+          "controller-raise": "exception in the controller", "controller-nan": "not finite",
+          "controller-sleep": "overrun", "controller-abort": "SIGABRT", "sigterm": "SIGTERM"}
+"""Each fault, and what the supervisor must name as the reason (random bytes destroy the
+sensor frames rather than forming frames with a bad CRC: the data goes stale)."""
 
 
 def _first_safe_stop(ticks) -> int:
@@ -176,7 +184,7 @@ def _first_safe_stop(ticks) -> int:
     return int(stopped[0])
 
 
-@pytest.mark.parametrize("fault", FAULTS)
+@pytest.mark.parametrize("fault", list(FAULTS))
 def test_each_fault_reaches_the_safe_state_within_one_tick(fault, tmp_path, hil_fmus):
     """The fault comes 3 s into the run (in RUN, a cycle under way). From the tick it is seen,
     every command is the safe one: no stimulation, inflate closed, exhaust open; before it,
@@ -188,7 +196,7 @@ def test_each_fault_reaches_the_safe_state_within_one_tick(fault, tmp_path, hil_
     ticks = read_ticks(log / LOG_FILE)
     first = _first_safe_stop(ticks)
     reasons = ticks["reasons"].iloc[first]
-    assert reasons, f"{fault}: SAFE_STOP without a reason"
+    assert any(FAULTS[fault] in r for r in reasons), (fault, reasons)
     after = ticks.iloc[first:]
     assert (after["cmd_pulse_width"] == SAFE_COMMANDS.pulse_width_us).all()
     assert (after["cmd_current"] == 0).all()
@@ -205,7 +213,8 @@ def test_kill_9_of_the_runtime_leaves_a_log_that_opens_and_reports(tmp_path, hil
 
     ports_file = tmp_path / "ports.json"
     sim = subprocess.Popen([sys.executable, "-m", "dropfoot", "device-sim", "--ports-file",
-                            str(ports_file), "--fmu-dir", str(hil_fmus)],
+                            str(ports_file), "--fmu-dir", str(hil_fmus),
+                            "--clock-scale", str(CLOCK_SCALE)],
                            stdout=subprocess.DEVNULL)
     try:
         for _ in range(1200):
@@ -219,7 +228,8 @@ def test_kill_9_of_the_runtime_leaves_a_log_that_opens_and_reports(tmp_path, hil
         runtime = subprocess.Popen([sys.executable, "-m", "dropfoot", "runtime", "--controller",
                                     str(hil_fmus / "controller_hybrid.fmu"), "--stimulator",
                                     ports.stimulator, "--board", ports.board, "--cycles", "20",
-                                    "--log", str(log), "--limits", str(limits)],
+                                    "--log", str(log), "--limits", str(limits),
+                                    "--clock-scale", str(CLOCK_SCALE)],
                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         counted = 0
         for _ in range(2400):   # until 150 ticks are committed (a second of RUN or so)
