@@ -45,10 +45,12 @@ def _stats(values: np.ndarray, scale: float = 1e3) -> str:
             f"{v.max() * scale:6.2f}")
 
 
-def _run(controller: str, cycles: int, clock_scale: float, out: Path) -> Path:
+def _run(controller: str, cycles: int, clock_scale: float, out: Path,
+         limits: Path | None) -> Path:
     log = out / controller
     command = [sys.executable, "-m", "dropfoot", "hil", "--controller", controller,
                "--cycles", str(cycles), "--log", str(log), "--clock-scale", str(clock_scale)]
+    command += ["--limits", str(limits)] if limits else []
     subprocess.run(command, stdout=subprocess.DEVNULL)   # a run stopped by a fault is reported
     return log
 
@@ -75,6 +77,9 @@ def main() -> None:
     p.add_argument("--controllers", nargs="+", default=["hybrid", "fes"])
     p.add_argument("--cycles", type=int, default=45)
     p.add_argument("--clock-scale", type=float, default=1.0)
+    p.add_argument("--limits", type=Path, default=None,
+                   help="the limits file (default: the example's; its 50 ms staleness limit "
+                        "stops a run at the first machine stall that long)")
     p.add_argument("--out", type=Path, default=None,
                    help="keep the run logs here (default: a temporary folder)")
     args = p.parse_args()
@@ -83,7 +88,7 @@ def main() -> None:
     print(f"load average {one:.2f} (1 min) {five:.2f} (5 min), {os.cpu_count()} cores; "
           f"{args.cycles} cycles per controller; logs in {out}")
     for controller in args.controllers:
-        _report(controller, _run(controller, args.cycles, args.clock_scale, out))
+        _report(controller, _run(controller, args.cycles, args.clock_scale, out, args.limits))
     one, five, _ = os.getloadavg()
     print(f"\nload average at the end {one:.2f} (1 min) {five:.2f} (5 min)")
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -22,15 +23,13 @@ from dropfoot.cli.options import (
     set_command,
 )
 from dropfoot.errors import UserError
+from dropfoot.runtime import CLOCK_SCALES
 
 __all__ = ["add_parsers", "HIL_FAULTS"]
 
 CYCLES = Bounds(1, 10000, integer=True)
-CLOCK_SCALE = Bounds(0.5, 1.0)
-"""Device seconds per wall second: below 1 (slower than real time) gives a loaded machine
-room (the hardware-in-the-loop tests run at 0.5); not below 0.5, where a 25 ms period lasts
-50 ms of wall time and the board's 100 ms command timeout would be two periods; not above 1,
-where the controller's 20 ms budget (wall time) would pass its period."""
+CLOCK_SCALE = Bounds(*CLOCK_SCALES)
+"""Device seconds per wall second (:data:`dropfoot.runtime.CLOCK_SCALES`)."""
 SECONDS = Bounds(0.0, 86400.0)
 NOISE_DEG = Bounds(0.0, 10.0)
 LATENCY = Bounds(0.0, 0.5)
@@ -246,25 +245,26 @@ def _cmd_runtime(args: argparse.Namespace) -> int:
     for port, option in ((args.stimulator, "--stimulator"), (args.board, "--board")):
         if not os.path.exists(port):
             raise UserError(f"{option} {port}: no such port")
-    try:
+    try:   # the settings' own checks; a ValueError of the run itself is no user mistake
         settings = RuntimeSettings(controller=controller, limits=limits, cycles=args.cycles,
                                    parameters=_parameters(args.set),
                                    cycle_source=args.cycle_source,
                                    clock_scale=args.clock_scale,
-                                   controller_budget=args.budget)
+                                   controller_budget=args.budget,
+                                   controller_fault=_injected_fault(args))
         stimulator = StimulatorProcess(args.stimulator, channel=args.channel,
                                        current_mA=limits.current_mA)
-        injected = _injected_fault(args)
-        if injected:
-            settings = _with_injection(settings, injected)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    try:
         outcome = run_runtime(settings, stimulator, lambda: BoardLink(args.board), log_dir,
                               {"stimulator": args.stimulator, "board": args.board}, sequence)
-    except (ValueError, ControllerHostError) as exc:
+    except ControllerHostError as exc:   # the FMU refused its parameters, or did not load
         raise UserError(str(exc)) from None
     except RuntimeStartError as exc:
         print(f"dropfoot runtime: {exc}", file=sys.stderr)
         return 1
-    if sequence is not None:
+    if sequence is not None and outcome.completed:   # a cut-short protocol writes no files
         _write_protocol_files(log_dir, args)
     done = f"{len(sequence.trials)} trials" if sequence else f"{outcome.cycles} cycles"
     print(f"{done}, {outcome.ticks} ticks, {outcome.missed_ticks} missed; "
@@ -312,12 +312,6 @@ def _injected_fault(args: argparse.Namespace) -> tuple[str, float] | None:
         return None
     kind, _, at = args.inject_controller_fault.partition("@")
     return kind, float(at or 0.0)
-
-
-def _with_injection(settings, injected: tuple[str, float]):
-    from dataclasses import replace
-
-    return replace(settings, controller_fault=injected)
 
 
 def _add_runtime(sub) -> None:
@@ -385,12 +379,14 @@ def _python_dropfoot() -> list[str]:
     return [sys.executable, "-m", "dropfoot"]
 
 
-def _fault_options(kind: str | None, at: float) -> tuple[list[str], list[str]]:
-    """(device-sim's options, runtime's options) that inject ``kind`` at ``at`` s."""
+def _fault_options(kind: str | None, at: float, clock_scale: float
+                   ) -> tuple[list[str], list[str]]:
+    """(device-sim's options, runtime's options) that inject ``kind`` at ``at`` s of device
+    time (the board counts wall seconds from its session's start)."""
     if kind is None:
         return [], []
     if kind in _BOARD_FAULTS:
-        return ["--board-fault", f"{_BOARD_FAULTS[kind]}={at}"], []
+        return ["--board-fault", f"{_BOARD_FAULTS[kind]}={at / clock_scale}"], []
     if kind in _STIMULATOR_FAULTS:
         replies = max(1, round(at * _STIMULATOR_REPLIES_PER_S))
         return ["--stimulator-fault", f"{_STIMULATOR_FAULTS[kind]}={replies}"], []
@@ -413,22 +409,39 @@ def _wait_for_ports(path: Path, process: subprocess.Popen, timeout: float = 120.
     raise UserError(f"device-sim did not open its ports within {timeout:g} s")
 
 
-def _ticks_logged(log: Path) -> int:
+def _log_time(log: Path) -> float:
+    """The newest tick's device time in a run log being written (0 before any)."""
     import sqlite3
 
     from dropfoot.runtime.runlog import LOG_FILE
 
     try:
         with sqlite3.connect(f"file:{log / LOG_FILE}?mode=ro", uri=True, timeout=0.1) as db:
-            return int(db.execute("SELECT COUNT(*) FROM ticks").fetchone()[0])
+            return float(db.execute("SELECT MAX(t) FROM ticks").fetchone()[0] or 0.0)
     except sqlite3.Error:
-        return 0
+        return 0.0
+
+
+def _die_with_parent() -> None:
+    """In a child of ``hil``: Linux sends it SIGTERM when ``hil`` dies, however it dies (a
+    device-sim left behind would hold its patient and its terminals forever)."""
+    import ctypes
+
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+
+def _exit_on_sigterm(signum, frame) -> None:  # noqa: ARG001
+    raise SystemExit(128 + signal.SIGTERM)
 
 
 def _send_sigterm_after(runtime: subprocess.Popen, log: Path, at: float) -> None:
-    """SIGTERM to the runtime once it has logged ``at`` seconds of ticks."""
+    """SIGTERM to the runtime once its ticks reach ``at`` seconds of device time."""
     while runtime.poll() is None:
-        if _ticks_logged(log) * 0.025 >= at:
+        if _log_time(log) >= at:
             runtime.send_signal(signal.SIGTERM)
             return
         time.sleep(0.02)
@@ -451,7 +464,7 @@ def _cmd_hil(args: argparse.Namespace) -> int:
     fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda m: print(m, file=sys.stderr))
     what = ["--protocol", args.protocol] if args.protocol else \
         ["--controller", str(_controller_path(args.controller, str(fmu_dir)))]
-    sim_faults, runtime_faults = _fault_options(args.fault, args.fault_at)
+    sim_faults, runtime_faults = _fault_options(args.fault, args.fault_at, args.clock_scale)
     log.mkdir(parents=True, exist_ok=True)
     ports_file = Path(tempfile.mkdtemp(prefix="dropfoot_hil_")) / "ports.json"
     sim_cmd = _python_dropfoot() + [
@@ -460,7 +473,9 @@ def _cmd_hil(args: argparse.Namespace) -> int:
         "--noise-deg", str(args.noise_deg), "--latency", str(args.latency),
         "--jitter", str(args.jitter), "--current-ma", str(limits.current_mA),
         "--fmu-dir", str(fmu_dir), "--seed", str(args.seed)] + sim_faults
-    sim = subprocess.Popen(sim_cmd, stdout=subprocess.DEVNULL)
+    sim = subprocess.Popen(sim_cmd, stdout=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+    runtime = None
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)   # so the finally runs
     try:
         ports = _wait_for_ports(ports_file, sim)
         runtime_cmd = _python_dropfoot() + ["runtime"] + what + [
@@ -468,17 +483,22 @@ def _cmd_hil(args: argparse.Namespace) -> int:
             "--board", ports.board, "--cycles", str(args.cycles), "--log", str(log),
             "--limits", limits_file, "--clock-scale", str(args.clock_scale),
             "--fmu-dir", str(fmu_dir)] + [f"--set={item}" for item in args.set] + runtime_faults
-        runtime = subprocess.Popen(runtime_cmd)
+        runtime = subprocess.Popen(runtime_cmd, preexec_fn=_die_with_parent)
         if args.fault == "sigterm":
             _send_sigterm_after(runtime, log, args.fault_at)
         code = runtime.wait()
     finally:
-        if sim.poll() is None:
-            sim.send_signal(signal.SIGTERM)
-        try:
-            sim.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            sim.kill()
+        # the runtime first (it stops the stimulation safely on SIGTERM), then the devices
+        for process in (runtime, sim):
+            if process is not None and process.poll() is None:
+                process.send_signal(signal.SIGTERM)
+                try:
+                    process.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+        signal.signal(signal.SIGTERM, previous)
+        shutil.rmtree(ports_file.parent, ignore_errors=True)
     if (log / LOG_FILE).exists() and not args.protocol:
         files = write_report(log, log / "report")
         summary = json.loads((log / "report" / "summary.json").read_text(encoding="utf-8"))

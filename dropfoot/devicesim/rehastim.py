@@ -42,6 +42,9 @@ from enum import IntEnum
 from typing import Protocol
 
 from dropfoot.protocols.sciencemode import (
+    CURRENT_MA,
+    CURRENT_STEP_MA,
+    PULSE_WIDTH_US,
     ChannelListInit,
     Command,
     FrameError,
@@ -63,10 +66,9 @@ __all__ = ["COUNTERS", "StimulatorFaults", "DeviceMode", "ChannelOutput", "RehaS
 INIT_INTERVAL_S = 0.5      # InitRepetitionTime
 WATCHDOG_TIMEOUT_S = 1.2   # WatchdogTimeout
 PROTOCOL_VERSION = 0x01    # pysciencemode's RehastimGeneric.VERSION (it never checks it)
-MAX_PULSE_WIDTH_US = 500
-MIN_PULSE_WIDTH_US = 20    # the device turns 1..19 us into 20 us
+MIN_PULSE_WIDTH_US, MAX_PULSE_WIDTH_US = PULSE_WIDTH_US   # the device turns 1..19 us into 20
 MAX_CURRENT_CODE_MA = 130  # the protocol's range for the current byte
-MAX_CURRENT_MA = 126       # the output stage: 0..126 mA in 2 mA steps
+MAX_CURRENT_MA = CURRENT_MA[1]   # the output stage: 0..126 mA in 2 mA steps
 #: The counters of :meth:`RehaStim2Emulator.state` (all present, from 0).
 COUNTERS = ("inits_sent", "connections", "packets_valid", "frames_rejected", "watchdogs",
             "replies", "replies_suppressed", "replies_corrupted", "error_acks", "starts",
@@ -455,7 +457,7 @@ def _init_in_range(init: ChannelListInit) -> bool:
 def _delivered(pulse_width_us: int, current_mA: int) -> ChannelOutput:
     """What the stimulator delivers for a requested pulse (see the module docstring)."""
     pw = 0 if pulse_width_us == 0 else max(pulse_width_us, MIN_PULSE_WIDTH_US)
-    current = min(current_mA - current_mA % 2, MAX_CURRENT_MA)
+    current = min(current_mA - current_mA % CURRENT_STEP_MA, MAX_CURRENT_MA)
     return ChannelOutput(pw, current)
 
 

@@ -29,11 +29,10 @@ import numpy as np
 import pandas as pd
 
 from dropfoot.identification.data import FORMATS, TRIAL
+from dropfoot.model.parameters import SAMPLE_PERIOD
 
 __all__ = ["RIG_TESTS", "RIG_PROTOCOLS", "Trial", "rig_trials", "write_rig_files"]
 
-SAMPLE_PERIOD = 0.025
-"""The runtime's tick [s]: one planned command per tick."""
 
 RIG_PROTOCOLS: dict[str, str] = {
     "irc_free": "foot hanging free: 1 s rest, ramp 0-300 us over 4 s, 2 s rest; then 1 s rest "

@@ -39,6 +39,9 @@ __all__ = [
 DEG = math.pi / 180.0
 """One degree in radians (unit conversion, not a model parameter)."""
 
+SAMPLE_PERIOD = 0.025
+"""The control period [s]: the stimulator's pulse period, paper §2 (40 Hz); the controllers'
+default ``sample_period`` and the device runtime's tick."""
 PULSE_WIDTH_LIMITS_US = (0.0, 300.0)
 """Eq. (18) and §2: the stimulator's pulse width range [µs] (40 Hz, 0-300 µs)."""
 PRESSURE_LIMITS_PA = (0.0, 600e3)
@@ -394,7 +397,7 @@ CONTROLLER_COMMON: tuple[Parameter, ...] = (
        "same as the gait environment", lower=0.2, upper=5.0),
     _p("t_swing", 0.66, "s", "Swing onset from the start of the cycle (bound to the gait FMU)",
        "same as the gait environment", **POSITIVE),
-    _p("sample_period", 0.025, "s", "Control period: the stimulator's pulse period",
+    _p("sample_period", SAMPLE_PERIOD, "s", "Control period: the stimulator's pulse period",
        "paper §2: 40 Hz stimulation", lower=1e-4, upper=1.0),
     _p("fes_window", 0.5, "s", "FES is applied only in the first fes_window seconds of swing",
        "paper §3.2 (eq. 21 as printed starts at t = 0: misprint)", lower=0.0),

@@ -42,7 +42,17 @@ __all__ = ["START_BYTE", "STOP_BYTE", "STUFFING_BYTE", "STUFFING_KEY", "STUFFED_
            "FrameError", "Packet", "Rejected", "FrameParser", "crc8", "stuff", "unstuff",
            "build_frame", "parse_frame", "ack_command", "signed_byte", "ChannelListInit",
            "ChannelPulse", "decode_init_channel_list", "encode_init_channel_list",
-           "decode_start_channel_list", "encode_start_channel_list", "active_channels"]
+           "decode_start_channel_list", "encode_start_channel_list", "active_channels",
+           "PULSE_WIDTH_US", "CURRENT_MA", "CURRENT_STEP_MA"]
+
+PULSE_WIDTH_US = (20, 500)
+"""Pulse widths the RehaStim2 delivers besides 0 [us] (ScienceMode2): a command of 1..19 us
+comes out as 20 us, so a host sends 0 instead of anything in (0, 20)."""
+CURRENT_MA = (0, 126)
+"""The RehaStim2's output current [mA] (ScienceMode2, at 1 kOhm; the protocol's byte allows
+130)."""
+CURRENT_STEP_MA = 2
+"""The RehaStim2's current resolution [mA]."""
 
 START_BYTE = 0xF0
 STOP_BYTE = 0x0F

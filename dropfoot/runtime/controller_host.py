@@ -49,14 +49,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+from dropfoot.control.laws import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 from dropfoot.errors import DropfootError
+from dropfoot.model.parameters import SAMPLE_PERIOD
 
 __all__ = ["ControllerHost", "ControllerResult", "ControllerHostError", "INPUTS", "OUTPUTS",
            "file_sha256"]
 
-INPUTS = ("theta", "theta_dot", "cycle_time", "pressure")
-"""The controller's inputs, in the order they are sent (docs/interface.md)."""
-OUTPUTS = ("pulse_width", "valve_inflate", "valve_exhaust", "theta_ref")
+INPUTS = tuple(s.name for s in CONTROLLER_INPUTS)
+"""The controller's inputs, in the order they are sent (the controller interface,
+docs/interface.md)."""
+OUTPUTS = tuple(s.name for s in CONTROLLER_OUTPUTS)
 """The controller's outputs, in the order they are read."""
 
 _LOG_LINES = 20
@@ -142,7 +145,7 @@ class ControllerHost:
     """
 
     def __init__(self, fmu_path: Path | str, parameters: Mapping[str, float] | None = None,
-                 sample_period: float = 0.025, budget: float = 0.020,
+                 sample_period: float = SAMPLE_PERIOD, budget: float = 0.020,
                  start_timeout: float = 60.0,
                  inject: tuple[str, float] | None = None) -> None:
         from dropfoot.system.controller_interface import check_controller

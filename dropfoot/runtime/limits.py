@@ -34,6 +34,7 @@ from typing import Any, Mapping
 
 from dropfoot.errors import UserError
 from dropfoot.model.parameters import PRESSURE_LIMITS_PA, PULSE_WIDTH_LIMITS_US
+from dropfoot.protocols.sciencemode import CURRENT_MA, CURRENT_STEP_MA, PULSE_WIDTH_US
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -44,12 +45,12 @@ __all__ = ["PatientLimits", "LimitSpec", "LIMIT_SPECS", "LimitsError", "load_lim
            "limits_from_mapping", "DEVICE_PULSE_WIDTH_US", "DEVICE_CURRENT_MA",
            "DEVICE_CURRENT_STEP_MA", "FES_WINDOW_ORIGINS", "EXAMPLE_LIMITS"]
 
-DEVICE_PULSE_WIDTH_US = (20.0, 500.0)
-"""Pulse widths the RehaStim2 delivers besides 0 [µs] (ScienceMode2): a command below 20 µs
-comes out as 20 µs, so the supervisor sends 0 instead of anything in (0, 20)."""
-DEVICE_CURRENT_MA = (0.0, 126.0)
-"""The RehaStim2's current range [mA] (ScienceMode2, at 1 kΩ)."""
-DEVICE_CURRENT_STEP_MA = 2.0
+DEVICE_PULSE_WIDTH_US = (float(PULSE_WIDTH_US[0]), float(PULSE_WIDTH_US[1]))
+"""Pulse widths the RehaStim2 delivers besides 0 [µs] (:data:`dropfoot.protocols.sciencemode.
+PULSE_WIDTH_US`): the supervisor sends 0 instead of anything in (0, 20)."""
+DEVICE_CURRENT_MA = (float(CURRENT_MA[0]), float(CURRENT_MA[1]))
+"""The RehaStim2's current range [mA] (:data:`dropfoot.protocols.sciencemode.CURRENT_MA`)."""
+DEVICE_CURRENT_STEP_MA = float(CURRENT_STEP_MA)
 """The RehaStim2's current resolution [mA]."""
 FES_WINDOW_ORIGINS = ("swing", "cycle_start")
 """Where the FES window starts: at toe-off (§3.2, the project's reading) or at the cycle start

@@ -34,6 +34,8 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from dropfoot._version import __version__
+from dropfoot.model.parameters import SAMPLE_PERIOD
+from dropfoot.runtime import CLOCK_SCALES
 from dropfoot.runtime.controller_host import ControllerHost
 from dropfoot.runtime.gait_events import (
     AnkleAngle,
@@ -57,6 +59,10 @@ from dropfoot.runtime.supervisor import (
 
 __all__ = ["RuntimeSettings", "RunOutcome", "RuntimeStartError", "run_runtime", "Devices",
            "CYCLE_SOURCES"]
+
+_OFFSET_BLOCK_S = 5.0
+"""The board-to-host clock offset is the smallest delay over the current and the previous
+block of this many seconds."""
 
 SENSOR_PERIOD = 0.01
 """The I/O board's sensor frame period [s] (100 Hz, docs/board-protocol.md)."""
@@ -94,8 +100,8 @@ class RuntimeSettings:
     clock_scale
         Device seconds per wall second (1: real time).
     max_time_s
-        The run stops (safely) after this long in any case [device s]; default: the cycles'
-        time plus a minute.
+        The run stops (safely) after this long in any case [device s]; default: three times
+        the cycles' periods plus a minute.
     linger_ticks
         Ticks of safe commands sent after SAFE_STOP, while the stimulator stops.
     controller_fault
@@ -110,7 +116,7 @@ class RuntimeSettings:
     parameters: Mapping[str, float] = field(default_factory=dict)
     gait: Mapping[str, float] = field(default_factory=dict)
     cycle_source: str = "angle"
-    sample_period: float = 0.025
+    sample_period: float = SAMPLE_PERIOD
     controller_budget: float = 0.020
     calibration_s: float = 1.0
     clock_scale: float = 1.0
@@ -124,8 +130,9 @@ class RuntimeSettings:
                              f"{', '.join(CYCLE_SOURCES)}")
         if not self.cycles >= 1:
             raise ValueError(f"cycles = {self.cycles!r}; allowed >= 1")
-        if not self.clock_scale > 0:
-            raise ValueError(f"clock_scale = {self.clock_scale!r}; allowed > 0")
+        if not CLOCK_SCALES[0] <= self.clock_scale <= CLOCK_SCALES[1]:
+            raise ValueError(f"clock_scale = {self.clock_scale!r}; allowed "
+                             f"{CLOCK_SCALES[0]:g}..{CLOCK_SCALES[1]:g}")
 
 
 @dataclass
@@ -239,8 +246,10 @@ class RuntimeLoop:
         self.supervisor = Supervisor(settings.limits, cycle_period, t_swing,
                                      settings.sample_period,
                                      window=self.sequence.window if self.sequence else None)
+        # the board sends a frame every SENSOR_PERIOD of wall time: more per device second
+        # on a slowed clock
         self.calibration = StandingCalibration(
-            max(1, round(settings.calibration_s / SENSOR_PERIOD)))
+            max(1, round(settings.calibration_s / (SENSOR_PERIOD * settings.clock_scale))))
         self.angle: AnkleAngle | None = None
         self.cycles: TriggeredCycles | FootswitchCycles = (
             TriggeredCycles(gait) if settings.cycle_source == "angle"
@@ -253,6 +262,9 @@ class RuntimeLoop:
         self._board_last_us: int | None = None
         self._board_time = 0.0
         self._board_offset = math.inf
+        self._offset_previous = math.inf
+        self._offset_block = 0
+        self._clock = _Clock(settings.clock_scale)   # run() gives the run's
         self._position_at = 0.0
         self._ack_latency: float | None = None
         self._commands = SAFE_COMMANDS
@@ -289,8 +301,14 @@ class RuntimeLoop:
             self._board_time += step * 1e-6
         self._board_last_us = t_us
         board = self._board_time * self.s.clock_scale
+        # the smallest delay of the last 5-10 s, not of all time: the board's clock drifts
+        # against the host's (50 ppm is 3 ms a minute)
+        block = int(board // _OFFSET_BLOCK_S)
+        if block != self._offset_block:
+            self._offset_previous, self._board_offset = self._board_offset, math.inf
+            self._offset_block = block
         self._board_offset = min(self._board_offset, received - board)
-        return board + self._board_offset
+        return board + min(self._board_offset, self._offset_previous)
 
     def _take(self, frame: Any, t: float) -> None:
         """One sensor frame received at device time ``t``."""
@@ -299,7 +317,7 @@ class RuntimeLoop:
                 self.angle = AnkleAngle(self.calibration.offset)
                 self.log.event("calibrated", {"offset_rad": self.calibration.offset}, t)
             return
-        self._angle_now = self.angle.update(frame.t_us * 1e-6, frame.shank_pitch,
+        self._angle_now = self.angle.update(t, frame.shank_pitch,
                                             frame.foot_pitch, frame.shank_rate,
                                             frame.foot_rate)
         if self.s.cycle_source == "angle":
@@ -327,6 +345,13 @@ class RuntimeLoop:
         self._board_errors = counted
         if errors.io_errors:
             faults.append(Fault("board", f"board link: {errors.io_error or 'I/O error'}"))
+        frame, _ = self.devices.board.latest()
+        if frame is not None:
+            tick.row["board_flags"] = frame.flags
+            if frame.failsafe and self.supervisor.state is State.RUN:
+                # the board vented by itself: its commands are not arriving
+                faults.append(Fault("board", "the board is in failsafe (no valid command "
+                                             "reached it for its timeout)"))
         issues = self.devices.stimulator.errors()
         for issue in issues[self._stim_issues:]:
             faults.append(Fault("stimulator", f"{issue.kind}: {issue.message}"))
@@ -404,8 +429,6 @@ class RuntimeLoop:
                                      "reasons": list(self.supervisor.reasons)}, now)
         return result
 
-    _clock: _Clock = _Clock(1.0)  # replaced by run()
-
     def _clock_now(self) -> float:
         return self._clock.now()
 
@@ -418,11 +441,16 @@ class RuntimeLoop:
             p.cycle_index == self.s.cycles - 1 and p.cycle_time >= self.cycle_period)
 
     def run(self, clock: _Clock, signals: _Signals) -> RunOutcome:
-        """Tick until the cycles are done or SAFE_STOP, then linger and stop the devices."""
+        """Tick until the cycles are done or SAFE_STOP, then linger and stop the devices.
+
+        An exception inside a tick (a bug, a log that cannot be written) is a fault as well:
+        the supervisor stops, the safe commands go out, the stimulator is stopped, and the
+        exception is logged and raised.
+        """
         self._clock = clock
         period = self.s.sample_period
         limit = self.s.max_time_s or (self.s.cycles * self.cycle_period * 3 + 60.0)
-        k = missed_total = 0
+        k = missed_total = ran = 0
         linger = None
         while True:
             deadline = k * period
@@ -438,24 +466,55 @@ class RuntimeLoop:
             if signals.received:
                 extra.append(Fault("signal", signals.received))
             if now > limit and self.supervisor.state is not State.SAFE_STOP:
-                self.supervisor.stop(f"time limit {limit:g} s")
-            self.tick(k, now, late, missed_total, extra)
+                self._stop_run(f"time limit {limit:g} s", now)
+            try:
+                self.tick(k, now, late, missed_total, extra)
+            except Exception as exc:
+                self._fail(exc, now)
+                raise
+            ran += 1
             if self.supervisor.state is not State.SAFE_STOP and self.done():
-                self.supervisor.stop("completed")
-                self.log.event("state", {"to": "SAFE_STOP", "reasons": ["completed"]}, now)
+                self._stop_run("completed", now)
             if self.supervisor.state is State.SAFE_STOP:
                 if linger is None:
                     linger = self.s.linger_ticks
-                    self.devices.stimulator.safe_stop()
+                    self._stop_stimulator()
                 linger -= 1
                 if linger <= 0:
                     break
             k += 1
         cycles = max(0, self.position.cycle_index + (0 if not self.done() else 1))
-        return RunOutcome(ticks=k + 1, missed_ticks=missed_total, cycles=min(cycles,
-                                                                             self.s.cycles),
-                          state=self.supervisor.state.value,
+        return RunOutcome(ticks=ran, missed_ticks=missed_total,
+                          cycles=min(cycles, self.s.cycles), state=self.supervisor.state.value,
                           reasons=list(self.supervisor.reasons), log=self.log.path)
+
+    def _stop_run(self, reason: str, now: float) -> None:
+        self.supervisor.stop(reason)
+        self.log.event("state", {"to": "SAFE_STOP", "reasons": [reason]}, now)
+
+    def _stop_stimulator(self) -> None:
+        """Pause and end the stimulation; a stimulator that faulted is killed at once (it may
+        hang in a wait for an acknowledgement while its library's watchdog keeps the device
+        stimulating): the device then stops by its own 1.2 s watchdog."""
+        if any(r.startswith("stimulator") for r in self.supervisor.reasons):
+            self.devices.stimulator.kill()
+            self.log.event("stimulator_killed", {"reasons": list(self.supervisor.reasons)})
+        else:
+            self.devices.stimulator.safe_stop()
+
+    def _fail(self, exc: Exception, now: float) -> None:
+        """A tick raised: stop safely, as for any fault, before the exception goes on."""
+        import traceback
+
+        self.supervisor.stop(f"runtime error: {type(exc).__name__}: {exc}")
+        for send in (lambda: self.devices.board.send_command(0.0, 1.0),
+                     self._stop_stimulator,
+                     lambda: self.log.event("exception", {"traceback": traceback.format_exc()},
+                                            now)):
+            try:
+                send()
+            except Exception:  # noqa: BLE001 - stopping safely goes on whatever fails
+                pass
 
 
 def run_metadata(settings: RuntimeSettings, host: ControllerHost | SequencePlayer,
@@ -488,9 +547,11 @@ class RuntimeStartError(RuntimeError):
     """A device or the controller did not come up; nothing was stimulated."""
 
 
-def _wait_for_stimulator(stimulator: Any, log: RunLog) -> None:
+def _wait_for_stimulator(stimulator: Any, log: RunLog, signals: _Signals) -> None:
     """Until the stimulator client is ready (its own start timeout bounds the wait)."""
     while not stimulator.ready:
+        if signals.received:
+            raise RuntimeStartError(f"{signals.received} while the stimulator started")
         issues = stimulator.errors()
         if issues:
             log.event("stimulator_failed", [f"{i.kind}: {i.message}" for i in issues])
@@ -540,35 +601,40 @@ def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable
                        settings.controller_budget, inject=settings.controller_fault)
     log = RunLog.create(log_dir)
     board = None
-    try:
-        log.write_meta(run_metadata(settings, host, ports or {}))
-        host.start()
-        log.event("controller_started", {"pid": host.pid})
-        stimulator.start()
-        _wait_for_stimulator(stimulator, log)
-        log.event("stimulator_started", {"pid": stimulator.pid})
-        board = open_board()
-        devices = Devices(board, stimulator)
-        loop = RuntimeLoop(settings, devices, host, log)
-        with _Signals() as signals:
+    # SIGINT/SIGTERM from here on end the run through the supervisor (and the finally below):
+    # a signal while the controller or the stimulator starts must not leave them behind
+    with _Signals() as signals:
+        try:
+            log.write_meta(run_metadata(settings, host, ports or {}))
+            host.start()
+            log.event("controller_started", {"pid": host.pid})
+            stimulator.start()
+            _wait_for_stimulator(stimulator, log, signals)
+            log.event("stimulator_started", {"pid": stimulator.pid})
+            board = open_board()
+            loop = RuntimeLoop(settings, Devices(board, stimulator), host, log)
+            log.write_meta({"gait_used": loop.gait})   # what the report scores with
             outcome = loop.run(_Clock(settings.clock_scale), signals)
-        log.event("end", {"state": outcome.state, "reasons": outcome.reasons,
-                          "missed_ticks": outcome.missed_ticks})
-        return outcome
-    finally:
-        _close(stimulator, board, host, log)
+            log.event("end", {"state": outcome.state, "reasons": outcome.reasons,
+                              "missed_ticks": outcome.missed_ticks})
+            return outcome
+        finally:
+            _close(stimulator, board, host, log)
 
 
 def _close(stimulator: Any, board: Any, host: ControllerHost | SequencePlayer,
            log: RunLog) -> None:
-    """Stop everything, the stimulator first (amplitude 0, end), whatever happened before."""
+    """Stop everything, whatever happened before: the stimulation paused and ended, the PAM
+    vented (sent before waiting for the stimulator's process), the controller's process."""
     try:
         stimulator.safe_stop()
-        stimulator.join(1.0)
+        if board is not None:
+            board.send_command(0.0, 1.0)
+        confirmed = stimulator.join(1.0)
+        log.event("stimulator_stopped", {"confirmed": bool(confirmed)})
     finally:
         try:
             if board is not None:
-                board.send_command(0.0, 1.0)
                 board.close()
         finally:
             host.close()

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from dropfoot.model.gait import reference_angle
-from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.model.parameters import GAIT, SAMPLE_PERIOD, make_params
 from dropfoot.runtime.runlog import LOG_FILE, read_events, read_meta, read_ticks
 from dropfoot.sim.triggered_metrics import triggered_cycle_metrics
 
@@ -75,7 +75,7 @@ def log_timeseries(log: Path | str) -> tuple[pd.DataFrame, Any]:
     g = _gait(meta)
     ticks = read_ticks(path)
     ticks = ticks[ticks["cycle_index"].fillna(-1) >= 0]
-    period = float(meta.get("sample_period", 0.025))
+    period = float(meta.get("sample_period", SAMPLE_PERIOD))
     n = len(ticks)
     df = _frame(ticks["tick"].to_numpy(float) * period, ticks["cycle_index"].to_numpy(float),
                 ticks["cycle_time"].to_numpy(float), ticks["theta"].to_numpy(float),

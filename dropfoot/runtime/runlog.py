@@ -49,7 +49,8 @@ SCHEMA_VERSION = 1
 TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
     # name: (SQLite type, unit, description)
     "tick": ("INTEGER", "1", "Tick index k (the controller's time is k * sample_period)"),
-    "t": ("REAL", "s", "Monotonic time of the tick's start"),
+    "t": ("REAL", "s", "Device time of the tick's start (monotonic; wall time times the clock "
+                       "scale)"),
     "lateness": ("REAL", "s", "Start of the tick after its deadline"),
     "missed_ticks": ("INTEGER", "1", "Deadlines skipped before this tick"),
     "sensor_age": ("REAL", "s", "Age of the newest sensor frame at the tick"),
@@ -71,7 +72,7 @@ TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
     "out_valve_inflate": ("REAL", "1", "Controller output valve_inflate, raw"),
     "out_valve_exhaust": ("REAL", "1", "Controller output valve_exhaust, raw"),
     "out_theta_ref": ("REAL", "rad", "Controller output theta_ref, raw"),
-    "controller_call": ("REAL", "s", "Duration of the controller call"),
+    "controller_call": ("REAL", "s", "Duration of the controller call (wall time)"),
     "controller_fault": ("TEXT", "", "The controller host's fault, if any"),
     "cmd_pulse_width": ("REAL", "us", "Pulse width sent to the stimulator"),
     "cmd_current": ("REAL", "mA", "Current sent to the stimulator"),
@@ -80,8 +81,11 @@ TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
     "state": ("TEXT", "", "Supervisor state after the tick"),
     "reasons": ("TEXT", "", "JSON list: faults found at the tick"),
     "clamps": ("TEXT", "", "JSON list: rules that changed a command"),
-    "stim_ack_latency": ("REAL", "s", "Stimulator acknowledgement latency of the last command"),
+    "stim_ack_latency": ("REAL", "s", "Stimulator round trip of the last acknowledged command "
+                                      "(wall time)"),
     "board_errors": ("INTEGER", "1", "CRC/sequence errors of the board link at this tick"),
+    "board_flags": ("INTEGER", "1", "The newest sensor frame's flags (bit 0: the board's "
+                                    "failsafe, 1: inflate open, 2: exhaust open)"),
     "tick_work": ("REAL", "s", "From the tick's start to its commands sent and its row ready"),
     "trial_test": ("TEXT", "", "A protocol run: the test being played"),
     "trial_index": ("INTEGER", "1", "A protocol run: the trial of that test"),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Sequence
 
+from dropfoot.model.parameters import SAMPLE_PERIOD
 from dropfoot.runtime.controller_host import ControllerResult
 
 __all__ = ["SequencePlayer"]
@@ -30,7 +31,7 @@ class SequencePlayer:
     sha256 = ""
     pid = None
 
-    def __init__(self, trials: Sequence[Any], sample_period: float = 0.025,
+    def __init__(self, trials: Sequence[Any], sample_period: float = SAMPLE_PERIOD,
                  settle_s: float = 1.0, still_rad_s: float = 0.05) -> None:
         if not trials:
             raise ValueError("a protocol needs at least one trial")

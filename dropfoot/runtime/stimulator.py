@@ -51,15 +51,20 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
-from dropfoot.protocols.sciencemode import Command, FrameError, parse_frame
+from dropfoot.protocols.sciencemode import (
+    CURRENT_MA,
+    CURRENT_STEP_MA,
+    PULSE_WIDTH_US,
+    Command,
+    FrameError,
+    parse_frame,
+)
 
 __all__ = ["StimulatorProcess", "AckReport", "StimulatorIssue", "to_device_units",
            "MIN_PULSE_WIDTH_US", "MAX_PULSE_WIDTH_US", "MAX_CURRENT_MA", "CURRENT_STEP_MA"]
 
-MIN_PULSE_WIDTH_US = 20
-MAX_PULSE_WIDTH_US = 500
-MAX_CURRENT_MA = 126
-CURRENT_STEP_MA = 2
+MIN_PULSE_WIDTH_US, MAX_PULSE_WIDTH_US = PULSE_WIDTH_US
+MAX_CURRENT_MA = CURRENT_MA[1]
 KEEPALIVE_S = 0.4        # a Watchdog packet after this long without a packet (device: 1.2 s)
 MAX_IN_FLIGHT = 64       # unacknowledged updates beyond which update() stops sending
 CHILD_NICE = 10          # the child's niceness (see _child_main)
@@ -236,7 +241,11 @@ class StimulatorProcess:
         pw, mA = to_device_units(pulse_width_us, current)
         self._seq += 1
         now = time.monotonic()
-        self._commands.send(("update", self._seq, pw, mA, now))
+        try:
+            self._commands.send(("update", self._seq, pw, mA, now))
+        except (BrokenPipeError, OSError) as exc:   # the child is gone: an issue, not a raise
+            self._issue("child_died", f"the stimulator process is gone ({exc})", -1)
+            return None
         self._unacked.append((self._seq, now))
         return self._seq
 

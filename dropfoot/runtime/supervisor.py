@@ -29,7 +29,8 @@ Rules of a RUN tick (each clamp that changes a command is named in
   before the first cycle);
 * the stimulated time per cycle and without rest stays within ``per_cycle_max_s`` and
   ``continuous_max_s`` (``per_cycle_cap``, ``continuous_cap``; counted in ticks of
-  ``sample_period``; a cycle starts when ``cycle_time`` decreases);
+  ``sample_period``, the ticks a late loop skipped included while it stimulated; a cycle
+  starts when ``cycle_time`` decreases);
 * the pulse width rises by at most ``pulse_width_slew_us`` per tick (``pulse_width_slew``);
   it may always fall;
 * a pulse width in (0, 20) µs is sent as 0 (``device_minimum``): the RehaStim2 would deliver
@@ -56,7 +57,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
+from dropfoot.control.laws import CONTROLLER_OUTPUTS
 from dropfoot.control.pid import fes_window_flag
+from dropfoot.model.parameters import SAMPLE_PERIOD
 from dropfoot.runtime.limits import DEVICE_PULSE_WIDTH_US, PatientLimits
 
 __all__ = ["State", "Fault", "Commands", "SAFE_COMMANDS", "Observation", "TickResult",
@@ -75,8 +78,8 @@ class State(str, enum.Enum):
 COUNTED_FAULTS = frozenset({"crc", "sequence"})
 """Fault kinds that are counted against ``link_errors_max``; every other kind stops at once."""
 
-COMMAND_OUTPUTS = ("pulse_width", "valve_inflate", "valve_exhaust", "theta_ref")
-"""The controller outputs the supervisor reads (the controller contract's, docs/interface.md)."""
+COMMAND_OUTPUTS = tuple(s.name for s in CONTROLLER_OUTPUTS)
+"""The controller outputs the supervisor reads (the controller interface's, docs/interface.md)."""
 
 
 @dataclass(frozen=True)
@@ -186,7 +189,7 @@ class Supervisor:
     """
 
     def __init__(self, limits: PatientLimits, cycle_period: float, t_swing: float,
-                 sample_period: float = 0.025,
+                 sample_period: float = SAMPLE_PERIOD,
                  window: Callable[[float], bool] | None = None) -> None:
         if not 0.0 < t_swing < cycle_period:
             raise ValueError(f"gait timing: allowed 0 < t_swing ({t_swing!r} s) < cycle_period "
@@ -203,6 +206,7 @@ class Supervisor:
         """Why the run stopped (latched; empty until SAFE_STOP)."""
         self._last: Commands = SAFE_COMMANDS
         self._last_cycle_time: float | None = None
+        self._last_now: float | None = None
         self._cycle_ticks = 0
         self._continuous_ticks = 0
         self._over_pressure_since: float | None = None
@@ -237,6 +241,7 @@ class Supervisor:
         before = self.state
         if self.state is State.SAFE_STOP:
             return TickResult(SAFE_COMMANDS, self.state, (), (), before)
+        self._count_gap(obs.now)
         reasons = self._sensor_faults(obs) + self._controller_faults(obs.outputs)
         reasons += self._link_faults(obs.now, obs.faults)
         if not reasons:
@@ -256,6 +261,17 @@ class Supervisor:
             commands, clamps = SAFE_COMMANDS, []
         self._remember(obs.cycle_time, commands)
         return TickResult(commands, self.state, tuple(reasons), tuple(clamps), before)
+
+    def _count_gap(self, now: float) -> None:
+        """Skipped ticks count against the caps while the last command stimulated: the
+        stimulator went on pulsing at that width through them."""
+        if self._last_now is not None and self._last.stimulating and math.isfinite(now):
+            skipped = round((now - self._last_now) / self.sample_period) - 1
+            if skipped > 0:
+                self._cycle_ticks += skipped
+                self._continuous_ticks += skipped
+        if math.isfinite(now):
+            self._last_now = now
 
     def _stop(self, reasons: list[str]) -> None:
         if self.state is not State.SAFE_STOP:

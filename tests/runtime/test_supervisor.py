@@ -298,3 +298,27 @@ def test_once_safe_stop_always_safe_commands(observations):
             assert out.state is State.SAFE_STOP and out.commands == SAFE_COMMANDS
     if stopped:
         assert sup.reasons and not sup.arm()
+
+
+def test_ticks_skipped_while_stimulating_count_against_the_continuous_cap():
+    """The stimulator keeps pulsing through skipped deadlines: they count. With a 1 s cap, 10
+    stimulated ticks and a 30-tick gap leave no room for more than the rest of the second."""
+    from dropfoot.runtime.limits import PatientLimits
+    from dropfoot.runtime.supervisor import Observation, Supervisor
+
+    limits = PatientLimits(current_mA=20.0, continuous_max_s=1.0, per_cycle_max_s=5.0,
+                           fes_window_s=5.0, fes_window_from="cycle_start")
+    sup = Supervisor(limits, cycle_period=10.0, t_swing=5.0)
+    ok = dict(theta=0.0, theta_dot=0.0, pressure=0.0, sensor_age=0.0)
+    out = {"pulse_width": 200.0, "valve_inflate": 0.0, "valve_exhaust": 1.0, "theta_ref": 0.0}
+    sup.tick(Observation(now=0.0, **ok))
+    assert sup.arm()
+    sent = []
+    times = [0.025 * k for k in range(1, 11)] + [0.025 * k for k in range(41, 45)]
+    for t in times:
+        sent.append(sup.tick(Observation(now=t, cycle_time=t, outputs=out, **ok)))
+    # ticks 1-10 stimulate; after the gap (ticks 11-40 skipped: 30 more), 40 ticks = 1.0 s:
+    # tick 41 would pass the cap (counting only the ticks that ran, it was the 11th)
+    assert all(r.commands.pulse_width_us == 200.0 for r in sent[:10])
+    assert sent[10].commands.pulse_width_us == 0.0 and "continuous_cap" in sent[10].clamps
+    assert sent[11].commands.pulse_width_us == 200.0   # a tick of rest restarts the count
