@@ -157,10 +157,10 @@ def write_report(log: Path | str, out_dir: Path | str, figures: bool = True) -> 
     from dropfoot.io.outputs import json_safe
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     path = _log_file(log)
     meta = read_meta(path)
     df, g = log_timeseries(path)
+    out.mkdir(parents=True, exist_ok=True)   # only once the log has been read
     cycles = triggered_cycle_metrics(df, g)
     written = [out / "cycles.csv"]
     cycles.to_csv(written[0], index=False)

@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from dropfoot.studies.calibration import READINGS, Reading
 from dropfoot.cli.app import main
+from dropfoot.studies.calibration import READINGS, Reading
 from dropfoot.system.parameter_files import load_parameter_set
 
 QUICK = ["--budget", "0", "--j-cycles", "1", "--long-cycles", "11", "--workers", "1",

@@ -88,17 +88,19 @@ def test_every_command_of_the_hil_run_is_within_the_limits(hybrid_run):
 
 def _timing_band(cycles: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Accuracy and tracking term of the triggered co-simulation (``dropfoot experiment``'s
-    compiled engine) over the timing the runtime cannot fix: the trigger's phase in the 25 ms
-    sample period (four start angles of the foot spread the first trigger over it) and a
-    cycle-time error of one sensor frame either way (the valve times shifted by +-10 ms)."""
+    compiled engine) over the timing the runtime cannot control: the trigger's phase in the
+    25 ms sample period (four start angles of the foot spread the first trigger over it) and
+    the runtime's lag behind the trigger, 0 to 15 ms (the trigger is seen up to one sensor
+    frame late, 10 ms, and the commands take a few ms to the devices: docs/runtime.md),
+    modelled as the valve times shifted by that lag."""
     from dropfoot.studies.probe import PlantState
     from dropfoot.studies.triggered import ExperimentSettings, run_triggered
 
     accuracy, j_tracking = [], []
-    for shift in (-0.010, 0.0, 0.010):
+    for lag in (0.0, 0.005, 0.010, 0.015):
         settings = ExperimentSettings.of("hybrid", cycles=cycles,
-                                         controller_params={"t_pc": 0.06 + shift,
-                                                            "t_pr": 0.69 + shift})
+                                         controller_params={"t_pc": 0.06 + lag,
+                                                            "t_pr": 0.69 + lag})
         for theta in (0.0, -0.036, -0.055, -0.091):
             c = run_triggered(None, settings, PlantState(fitness=1.0, theta=theta,
                                                          theta_dot=0.0, pressure=0.0)).cycles
@@ -110,13 +112,13 @@ def _timing_band(cycles: int = 1) -> tuple[np.ndarray, np.ndarray]:
 def test_hil_cycles_match_the_triggered_cosimulation_of_the_same_patient(hybrid_run):
     """Each HIL cycle's accuracy, and the cycles' median tracking term, within the range the
     triggered co-simulation (``dropfoot experiment``, same patient and controller, from the
-    state the virtual patient starts in) spans over the timing a 40 Hz runtime cannot control:
-    the trigger's phase within the sample period and one sensor frame (10 ms) of cycle-time
-    error. Accuracy gets 2 points more for the commands' latency (pipe, serial, the
-    stimulator's acknowledgement: a few ms into each sample).
+    state the virtual patient starts in) spans over the timing a 40 Hz runtime cannot control
+    (:func:`_timing_band`). Accuracy gets 2 points more: the lag moves the FES and the PID's
+    samples too, which the valve shift does not model.
 
-    Measured and not asserted (docs/runtime.md): per cycle the tracking term is bimodal on
-    the device, about a third of the cycles at 35-39 against the co-simulation's 25-32.
+    Measured and not asserted (docs/runtime.md): at real time (clock scale 1) the tracking
+    term is bimodal per cycle, about a third of the cycles at 35-39 against 24-32; at the
+    tests' half speed it is not.
     """
     import pandas as pd
 

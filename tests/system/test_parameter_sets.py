@@ -24,7 +24,6 @@ from dropfoot.model.parameter_sets import (
 )
 from dropfoot.model.parameters import CONTROLLERS
 from dropfoot.system.parameter_files import (
-    PAPER_FIT_FILE,
     PLACEHOLDER,
     PROVENANCE,
     load_parameter_set,
