@@ -68,22 +68,11 @@ def _board_faults(args: argparse.Namespace):
 
 def _stimulator_faults(args: argparse.Namespace):
     from dropfoot.devicesim.rehastim import StimulatorFaults
+    from dropfoot.errors import SettingsError
 
-    values: dict[str, float] = {}
-    known = ("no_ack_after", "garbage_after", "error_ack_after", "error_code", "latency")
-    for item in args.stimulator_fault:
-        name, sep, value = item.partition("=")
-        name = name.strip().replace("-", "_")
-        if not sep or name not in known:
-            raise UserError(f"--stimulator-fault '{item}': expected NAME=VALUE with NAME one "
-                            f"of {', '.join(known)}")
-        try:
-            values[name] = float(value) if name == "latency" else int(value)
-        except ValueError:
-            raise UserError(f"--stimulator-fault '{item}': {value!r} is not a number") from None
     try:
-        return StimulatorFaults(**values)  # type: ignore[arg-type]
-    except ValueError as exc:
+        return StimulatorFaults.parse(args.stimulator_fault)
+    except SettingsError as exc:
         raise UserError(f"--stimulator-fault: {exc}") from None
 
 
@@ -106,6 +95,20 @@ def _patient(args: argparse.Namespace):
         return VirtualPatient.from_options(options)
     except SettingsError as exc:
         raise UserError(str(exc)) from None
+
+
+def _add_patient_options(p: argparse.ArgumentParser) -> None:
+    """The virtual patient's and its sensors' options (device-sim's, passed on by hil)."""
+    add_number(p, "--clock-scale", CLOCK_SCALE, default=1.0,
+               help="simulated (device) seconds per wall second (default: 1, real time)")
+    add_number(p, "--noise-deg", NOISE_DEG, default=0.0, metavar="DEG",
+               help="bound of the IMU angle error [deg] (default: 0; the paper's IMU: 1.8)")
+    add_number(p, "--latency", LATENCY, default=0.0, metavar="S",
+               help="delay of each sensor frame [s] (default: 0)")
+    add_number(p, "--jitter", LATENCY, default=0.0, metavar="S",
+               help="extra random delay of each sensor frame, up to this [s] (default: 0)")
+    add_number(p, "--seed", Bounds(0, 2**31 - 1, integer=True), default=1,
+               help="seed of the noise and the IMU mount offsets (default: 1)")
 
 
 def _cmd_device_sim(args: argparse.Namespace) -> int:
@@ -157,22 +160,13 @@ def _add_device_sim(sub) -> None:
     p.add_argument("--mode", choices=("seated", "walking"), default="seated",
                    help="seated: the triggered cycles of section 4.4 (default); walking: "
                         "periodic cycles with ground contact")
-    add_number(p, "--clock-scale", CLOCK_SCALE, default=1.0,
-               help="simulated seconds per wall second (default: 1, real time)")
-    add_number(p, "--noise-deg", NOISE_DEG, default=0.0, metavar="DEG",
-               help="bound of the IMU angle error [deg] (default: 0; the paper's IMU: 1.8)")
-    add_number(p, "--latency", LATENCY, default=0.0, metavar="S",
-               help="delay of each sensor frame [s] (default: 0)")
-    add_number(p, "--jitter", LATENCY, default=0.0, metavar="S",
-               help="extra random delay of each sensor frame, up to this [s] (default: 0)")
+    _add_patient_options(p)
     add_number(p, "--standing-time", SECONDS, default=2.0, metavar="S",
                help="the patient stands this long after the runtime connects, for its "
                     "calibration [s] (default: 2)")
     add_number(p, "--current-ma", Bounds(2.0, 126.0), default=20.0, metavar="MA",
                help="the current the patient's muscle model was identified at [mA] "
                     "(default: 20, the example limits' current)")
-    add_number(p, "--seed", Bounds(0, 2**31 - 1, integer=True), default=1,
-               help="seed of the noise and the IMU mount offsets (default: 1)")
     p.add_argument("--muscle", action="append", default=[], metavar="NAME=VALUE",
                    help="override a muscle parameter of the patient (SI), repeatable")
     p.add_argument("--board-fault", action="append", default=[], metavar="NAME=VALUE",
@@ -536,16 +530,7 @@ def _add_hil(sub) -> None:
     add_params_option(p, help="the virtual patient's parameter set (default: physiological)")
     p.add_argument("--set", action="append", default=[], metavar="controller.NAME=VALUE",
                    help="a start value of the controller FMU, repeatable")
-    add_number(p, "--clock-scale", CLOCK_SCALE, default=1.0,
-               help="device seconds per wall second for both (default: 1)")
-    add_number(p, "--noise-deg", NOISE_DEG, default=0.0, metavar="DEG",
-               help="bound of the IMU angle error [deg] (default: 0)")
-    add_number(p, "--latency", LATENCY, default=0.0, metavar="S",
-               help="delay of each sensor frame [s] (default: 0)")
-    add_number(p, "--jitter", LATENCY, default=0.0, metavar="S",
-               help="extra random delay of each sensor frame [s] (default: 0)")
-    add_number(p, "--seed", Bounds(0, 2**31 - 1, integer=True), default=1,
-               help="seed of the virtual patient (default: 1)")
+    _add_patient_options(p)
     add_fmu_dir_option(p)
     set_command(p, _cmd_hil)
 

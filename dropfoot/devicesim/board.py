@@ -29,6 +29,7 @@ from collections import deque
 from dataclasses import dataclass, fields
 from typing import Callable, Iterable, Protocol
 
+from dropfoot.devicesim.faults import parse_faults
 from dropfoot.errors import SettingsError
 from dropfoot.protocols.board import (
     FLAG_EXHAUST_OPEN,
@@ -122,19 +123,7 @@ class BoardFaults:
         SettingsError
             For an unknown name (the message lists the known ones) or a bad value.
         """
-        names = {f.name: f for f in fields(cls)}
-        values: dict[str, float | int] = {}
-        for item in items:
-            name, sep, text = item.partition("=")
-            name = name.strip()
-            if not sep or name not in names:
-                raise SettingsError(f"board fault {item!r}: expected NAME=VALUE with NAME one "
-                                    f"of {', '.join(names)}")
-            try:
-                values[name] = int(text) if name == "seed" else float(text)
-            except ValueError:
-                raise SettingsError(f"board fault {name}: {text!r} is not a number") from None
-        return cls(**values)  # type: ignore[arg-type]
+        return parse_faults(cls, items, "board", integers=("seed",))
 
 
 def effective_duties(inflate: float, exhaust: float) -> tuple[float, float]:

@@ -39,8 +39,9 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Protocol
+from typing import Iterable, Protocol
 
+from dropfoot.devicesim.faults import parse_faults
 from dropfoot.protocols.sciencemode import (
     CURRENT_MA,
     CURRENT_STEP_MA,
@@ -111,6 +112,19 @@ class StimulatorFaults:
     error_ack_after: int | None = None
     error_code: int = int(Result.BUSY)
     latency: float = 0.002
+
+    @classmethod
+    def parse(cls, items: Iterable[str]) -> "StimulatorFaults":
+        """Faults from ``NAME=VALUE`` items (the command line's), e.g. ``no_ack_after=100``.
+
+        Raises
+        ------
+        SettingsError
+            An unknown name (the message lists the known ones) or a bad value.
+        """
+        return parse_faults(cls, items, "stimulator",
+                            integers=("no_ack_after", "garbage_after", "error_ack_after",
+                                      "error_code"))
 
     def __post_init__(self) -> None:
         for name in ("no_ack_after", "garbage_after", "error_ack_after"):
