@@ -121,6 +121,10 @@ class ControllerHost:
         ``sample_period`` parameter must sample at this period.
     budget
         Longest wait for one call [s] before the call is an overrun.
+    first_call_budget
+        The first call's (default ``budget``): it may hold the FMU's own setup, e.g. an MPC
+        that builds and compiles its functions there. The runtime makes that call while
+        ARMED, when the commands are the safe ones whatever the controller says.
     start_timeout
         Longest wait for the child to load and initialise the FMU [s].
     inject
@@ -147,7 +151,8 @@ class ControllerHost:
     def __init__(self, fmu_path: Path | str, parameters: Mapping[str, float] | None = None,
                  sample_period: float = SAMPLE_PERIOD, budget: float = 0.020,
                  start_timeout: float = 60.0,
-                 inject: tuple[str, float] | None = None) -> None:
+                 inject: tuple[str, float] | None = None,
+                 first_call_budget: float | None = None) -> None:
         from dropfoot.system.controller_interface import check_controller
 
         self.fmu_path = Path(fmu_path)
@@ -159,6 +164,8 @@ class ControllerHost:
         self.sha256 = file_sha256(self.fmu_path)
         self.sample_period = float(sample_period)
         self.budget = float(budget)
+        self.first_call_budget = float(budget if first_call_budget is None
+                                       else first_call_budget)
         self.start_timeout = float(start_timeout)
         self.parameters = self._checked(dict(parameters or {}))
         if inject is not None and inject[0] not in INJECTABLE:
@@ -171,6 +178,7 @@ class ControllerHost:
         self._conn: Any = None
         self._tmp: str | None = None
         self._time: float | None = None
+        self._calls = 0
 
     def _checked(self, parameters: dict[str, Any]) -> dict[str, float]:
         """The parameters as floats, every name a parameter of the FMU."""
@@ -269,11 +277,13 @@ class ControllerHost:
             self._conn.send(("step", float(t), values))
         except (OSError, ValueError):
             return self._died(started)
-        reply = self._receive(self.budget)
+        wait = self.first_call_budget if self._calls == 0 else self.budget
+        self._calls += 1
+        reply = self._receive(wait)
         elapsed = time.perf_counter() - started
         if reply is None:
             if self.fault is None:  # no answer in time (else: the child died)
-                self.fault = f"overrun: no answer within {self.budget * 1e3:g} ms"
+                self.fault = f"overrun: no answer within {wait * 1e3:g} ms"
                 self._kill()
             return ControllerResult(None, self.fault, elapsed)
         if reply[0] != "ok":

@@ -64,6 +64,10 @@ _OFFSET_BLOCK_S = 5.0
 """The board-to-host clock offset is the smallest delay over the current and the previous
 block of this many seconds."""
 
+FIRST_CALL_BUDGET_S = 30.0
+"""The controller's first call may hold its setup (an MPC compiles its functions there); it
+is made in ARMED, where the commands are the safe ones."""
+
 SENSOR_PERIOD = 0.01
 """The I/O board's sensor frame period [s] (100 Hz, docs/board-protocol.md)."""
 
@@ -598,7 +602,8 @@ def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable
     """
     host: ControllerHost | SequencePlayer = sequence if sequence is not None else \
         ControllerHost(settings.controller, settings.parameters, settings.sample_period,
-                       settings.controller_budget, inject=settings.controller_fault)
+                       settings.controller_budget, inject=settings.controller_fault,
+                       first_call_budget=FIRST_CALL_BUDGET_S)
     log = RunLog.create(log_dir)
     board = None
     # SIGINT/SIGTERM from here on end the run through the supervisor (and the finally below):

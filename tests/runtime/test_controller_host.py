@@ -202,3 +202,14 @@ def test_an_aborting_controller_is_a_fault_naming_the_signal(faulty_fmus):
     assert ok == [None] * 4
     assert died.outputs is None
     assert died.fault == "controller process died: killed by SIGABRT (exit code -6)"
+
+
+def test_the_first_call_may_take_its_own_budget_the_next_may_not(faulty_fmus):
+    """A setup in the first call (an MPC compiling its functions) fits ``first_call_budget``;
+    the same slowness later is an overrun."""
+    with ControllerHost(faulty_fmus["sleepy"], {"fault_time": 0.0, "sleep": 0.4},
+                        budget=0.2, first_call_budget=5.0) as host:
+        first = host.step(0.0, dict.fromkeys(INPUTS, 0.0))
+        second = host.step(H, dict.fromkeys(INPUTS, 0.0))
+    assert first.fault is None and first.outputs is not None
+    assert second.fault == "overrun: no answer within 200 ms"
