@@ -179,7 +179,19 @@ def write_report(log: Path | str, out_dir: Path | str, figures: bool = True) -> 
                                       + "\n", encoding="utf-8")
     written.append(out / "summary.json")
     if figures and len(cycles):
-        written += [plots.fig7_tracking(df, cycles, out, label="device run",
+        # a triggered cycle starts at swing onset and rests at the period between cycles:
+        # draw each cycle's running part against its own cycle time
+        ends = dict(zip(cycles["cycle"], cycles["t_swing_end"]))
+        running = df[(df["gait.cycle_time"] < g.cycle_period)
+                     & (df["time"] <= df["gait.cycle_index"].map(ends))]
+        running = running.assign(time=running["gait.cycle_time"])
+        # the figure closes a cycle with the next one's first row (right for periodic
+        # cycles); a row of NaN in its place, counted with the next cycle, ends the line
+        closers = pd.DataFrame({"time": math.nan, "gait.cycle_index": cycles["cycle"] + 0.6})
+        running = pd.concat([running, closers]).sort_values(
+            ["gait.cycle_index", "time"], na_position="last", kind="stable")
+        on_cycle_time = cycles.assign(t_start=0.0)
+        written += [plots.fig7_tracking(running, on_cycle_time, out, label="device run",
                                         cycle_period=g.cycle_period, t_swing=g.t_swing),
                     plots.fig8_accuracy(cycles, out, label="device run"),
                     plots.actuation(df, out, label="device run", total=len(cycles))]
