@@ -42,6 +42,7 @@ class SequencePlayer:
         self._tick = 0
         self._played: tuple[str, int, float] | None = None
         self._planned = 0.0
+        self._trial_start = 0.0
         # each trial starts from rest, as the clinic's and the paper's probe do: once the foot
         # has been still (|theta_dot| below still_rad_s) for settle_s
         self._settle_ticks = max(1, round(settle_s / self.sample_period))
@@ -70,16 +71,26 @@ class SequencePlayer:
         return self._played
 
     def step(self, t: float, inputs: Mapping[str, float]) -> ControllerResult:
-        """The next planned command (``t`` and ``inputs`` are not used: the plan is fixed);
-        0 us once every trial is played."""
+        """The planned command at controller time ``t`` [s] (``inputs`` only say whether the
+        foot is still); 0 us once every trial is played.
+
+        A trial's tick is counted from its start on the controller's time, so ticks the loop
+        missed are skipped in the plan as in the recording: the trial keeps its timing.
+        """
         pulse = 0.0
         if not self.done and self._tick == 0 and not self._settled(inputs):
             self._played = None   # waiting: no trial time, so no stimulation window
         elif not self.done:
             trial = self.trials[self._trial]
-            pulse = float(trial.pulse_width[self._tick])
-            self._played = (trial.test, trial.index, self._tick * self.sample_period)
-            self._tick += 1
+            if self._tick == 0:
+                self._trial_start = t
+            k = max(self._tick, round((t - self._trial_start) / self.sample_period))
+            if k < trial.ticks:
+                pulse = float(trial.pulse_width[k])
+                self._played = (trial.test, trial.index, k * self.sample_period)
+            else:   # the trial's time ran out in missed ticks
+                self._played = None
+            self._tick = k + 1
             if self._tick >= trial.ticks:
                 self._trial, self._tick = self._trial + 1, 0
         self._planned = pulse

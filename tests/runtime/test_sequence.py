@@ -70,3 +70,14 @@ def test_the_window_is_the_plan_and_the_supervisor_keeps_to_it():
 def test_a_player_needs_a_trial():
     with pytest.raises(ValueError, match="at least one trial"):
         SequencePlayer([])
+
+
+def test_missed_ticks_are_skipped_in_the_plan_so_a_trial_keeps_its_timing():
+    """Called at controller times with a gap (ticks 2 and 3 missed), the player plays the
+    plan's tick for each time, not the next one in order."""
+    trial = Trial("irc_free", 0, np.array([10.0, 20.0, 30.0, 40.0, 50.0, 60.0]))
+    player = SequencePlayer([trial], settle_s=0.025)
+    times = [0.0, 0.025, 0.1, 0.125]   # 0.05 and 0.075 missed
+    pulses = [player.step(t, STILL).outputs["pulse_width"] for t in times]
+    assert pulses == [10.0, 20.0, 50.0, 60.0]
+    assert player.done and player.played == ("irc_free", 0, 0.125)
