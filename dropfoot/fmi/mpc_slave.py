@@ -11,6 +11,7 @@ controller's state before the read. The estimator, plan and counters are part of
 """
 from __future__ import annotations
 
+import time
 from typing import Any, ClassVar
 
 from pythonfmu.enums import Fmi2Status
@@ -96,9 +97,10 @@ class MpcSlave(TableSlave):
             if self._pending[0] == key:
                 return self._pending[1]
             self._mpc.restore(self._pending[2])  # new inputs: solve again from before
+        started = time.perf_counter()   # the deadline covers the snapshot too
         before = self._mpc.snapshot()
         theta, theta_dot, cycle_time, pressure = self._u
-        out = self._mpc.sample(theta, theta_dot, cycle_time, pressure)
+        out = self._mpc.sample(theta, theta_dot, cycle_time, pressure, start=started)
         values = [out.pulse_width, out.valve_inflate, out.valve_exhaust, out.theta_ref,
                   out.x_hat[2], out.x_hat[0], out.solve_time, float(out.overruns),
                   float(out.failures)]

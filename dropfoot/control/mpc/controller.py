@@ -128,9 +128,12 @@ class MpcController:
         return self.rti.engine
 
     def sample(self, theta: float, theta_dot: float, cycle_time: float,
-               pressure: float) -> MpcOutput:
-        """Commands for the sample starting now (see the module docstring)."""
-        start = time.perf_counter()  # the deadline (real time) counts from here
+               pressure: float, start: float | None = None) -> MpcOutput:
+        """Commands for the sample starting now (see the module docstring); the real-time
+        deadline counts from ``start`` (``time.perf_counter()``; default: this call), so a
+        host's own work before it (the FMU's snapshot for a rollback) counts too."""
+        if start is None:
+            start = time.perf_counter()
         measured = np.array([theta, theta_dot, pressure], dtype=float)
         data = horizon_tables(self.horizon, cycle_time, self.gait, self.ctrl)
         if self.started:
