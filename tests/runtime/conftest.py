@@ -11,6 +11,8 @@ import pytest
 
 FAULTY_SOURCES = Path(__file__).parent / "faulty_controllers"
 FAULTY = ("raising", "nan", "sleepy", "aborting")
+FAULTY_BASE = FAULTY_SOURCES / "runtime_faulty_base.py"
+"""What the four share, bundled into each as a project file."""
 
 
 @pytest.fixture(scope="session")
@@ -24,7 +26,8 @@ def faulty_fmus(tmp_path_factory) -> dict[str, Path]:
     for kind in FAULTY:
         script = FAULTY_SOURCES / f"runtime_{kind}_controller.py"
         with contextlib.redirect_stdout(io.StringIO()):
-            built[kind] = Path(FmuBuilder.build_FMU(script, dest=out))
+            built[kind] = Path(FmuBuilder.build_FMU(script, dest=out,
+                                                    project_files=[FAULTY_BASE]))
         with contextlib.suppress(ValueError):  # pythonfmu leaves the script's folder there
             sys.path.remove(str(script.parent))
     return built
