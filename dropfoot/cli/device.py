@@ -208,17 +208,19 @@ def _controller_path(text: str, fmu_dir: str) -> Path:
 
 
 def _parameters(items: list[str]) -> dict[str, float]:
-    values: dict[str, float] = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        name = name.strip().removeprefix("controller.")
-        try:
-            values[name] = float(value)
-        except ValueError:
-            raise UserError(f"--set '{item}': expected controller.NAME=NUMBER") from None
-        if not sep or not name:
-            raise UserError(f"--set '{item}': expected controller.NAME=NUMBER")
-    return values
+    """``--set controller.NAME=VALUE`` items: the controller FMU's start values."""
+    from dropfoot.errors import SettingsError
+    from dropfoot.system.scenario import parse_assignments
+
+    try:
+        parsed = parse_assignments(items)
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
+    others = sorted(set(parsed) - {"controller"})
+    if others:
+        raise UserError(f"--set: the runtime sets only the controller FMU's start values "
+                        f"(controller.NAME=VALUE), not {', '.join(others)}'s")
+    return parsed.get("controller", {})
 
 
 def _cmd_runtime(args: argparse.Namespace) -> int:

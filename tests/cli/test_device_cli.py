@@ -50,3 +50,11 @@ def test_hil_refuses_a_clock_the_board_cannot_keep(tmp_path, capsys):
     assert main(["hil", "--controller", "hybrid", "--clock-scale", "0.2",
                  "--log", str(tmp_path / "log")]) == 2
     assert "0.5 <= clock_scale <= 1" in capsys.readouterr().err
+
+
+def test_runtime_sets_only_the_controllers_start_values(tmp_path, capsys, fmu_dir):
+    code = main(["runtime", "--controller", str(fmu_dir / "controller_hybrid.fmu"),
+                 "--stimulator", "/dev/null", "--board", "/dev/null",
+                 "--log", str(tmp_path / "log"), "--limits", LIMITS, "--set", "gait.pause=1"])
+    assert code == 2 and "not gait's" in capsys.readouterr().err
+    assert not (tmp_path / "log").exists()
