@@ -11,6 +11,7 @@ import tty
 from dataclasses import dataclass
 
 import pytest
+from device_fakes import wait_for
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -237,14 +238,6 @@ def test_faults_by_name():
         BoardEmulator(FakePatient(), sensor_period=0)
 
 
-def wait_until(condition, timeout: float = 5.0) -> bool:
-    """Poll ``condition`` until it holds (a bound against hanging, not a timing assertion)."""
-    deadline = time.monotonic() + timeout
-    while not condition() and time.monotonic() < deadline:
-        time.sleep(0.005)
-    return condition()
-
-
 @pytest.fixture
 def pty_pair():
     master, slave = os.openpty()
@@ -272,10 +265,10 @@ def test_serve_and_board_link_over_a_pty(pty_pair, by):
             assert link.send_command(0.4, 0.3)
             time.sleep(0.025)
         assert link.send_heartbeat()
-        assert wait_until(lambda: board.commands == 12)
+        assert wait_for(lambda: board.commands == 12, timeout=5.0)
         stop.set()
         server.join()
-        assert wait_until(lambda: link.sensor_frames == board.sensor_frames)
+        assert wait_for(lambda: link.sensor_frames == board.sensor_frames, timeout=5.0)
         assert board.sensor_frames >= 3 and board.dropped_bytes == 0
         assert link.errors() == LinkErrors() and board.errors().total == 0
         assert link.board_version == PROTOCOL_VERSION
@@ -298,7 +291,7 @@ def test_a_closed_board_port_is_an_io_error_on_the_link(pty_pair):
     try:
         server.join(timeout=5)
         assert not server.is_alive()   # serve returned by itself, having closed the master
-        assert wait_until(lambda: not link.alive)
+        assert wait_for(lambda: not link.alive, timeout=5.0)
         assert link.errors().io_errors == 1 and "closed" in link.errors().io_error
         assert not link.send_command(0.0, 1.0)   # the write fails, counted, no exception
         assert link.errors().io_errors == 2
@@ -332,9 +325,11 @@ def test_board_link_over_a_serial_like_object():
     port = LoopSerial()
     link = BoardLink(port)
     try:
-        assert wait_until(lambda: link.board_version == PROTOCOL_VERSION)   # its own Hello
+        # its own Hello
+        assert wait_for(lambda: link.board_version == PROTOCOL_VERSION, timeout=5.0)
         port.write(encode(SensorFrame(5, 0, 0, 0, 0, 2e4), 1) + b"\x13\x37\x00")
-        assert wait_until(lambda: link.sensor_frames == 1 and link.errors().framing_errors)
+        assert wait_for(lambda: link.sensor_frames == 1 and link.errors().framing_errors,
+                        timeout=5.0)
         assert link.latest()[0] == SensorFrame(5, 0, 0, 0, 0, 2e4)
         with pytest.raises(ValueError, match="inflate_duty"):
             link.send_command(1.2, 0.0)

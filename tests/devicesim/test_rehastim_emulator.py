@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import os
 import threading
-import time
 from contextlib import contextmanager
 
 import pytest
+from device_fakes import FakePatient, wait_for
 from pysciencemode import Channel, Device, Modes, Rehastim2, acks
 from pysciencemode.utils import packet_construction
 
@@ -21,24 +21,6 @@ from dropfoot.devicesim.rehastim import (
     open_pty,
 )
 from dropfoot.protocols.sciencemode import Command, FrameError, FrameParser, parse_frame
-
-
-class FakePatient:
-    """Records ``set_stimulation`` calls (thread-safe, as the real one)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.calls: list[tuple[float, float, bool]] = []
-
-    def set_stimulation(self, pulse_width_us: float, current_mA: float, active: bool, *,
-                        now: float | None = None) -> None:
-        with self._lock:
-            self.calls.append((pulse_width_us, current_mA, active))
-
-    @property
-    def last(self) -> tuple[float, float, bool] | None:
-        with self._lock:
-            return self.calls[-1] if self.calls else None
 
 
 def _frames(data: bytes) -> list:
@@ -272,15 +254,6 @@ def _pty_emulator(faults: StimulatorFaults | None = None):
         os.close(slave)
 
 
-def _wait_for(predicate, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
-
-
 def test_pysciencemode_drives_the_emulator_over_a_pty():
     with _pty_emulator() as (emu, patient, path):
         stim = Rehastim2(path, show_log=False)  # waits for Init, answers InitAck
@@ -319,7 +292,7 @@ def test_over_the_pty_silence_stops_stimulation_by_the_watchdog():
         finally:
             stim.disconnect()  # ends the library's watchdog thread: the host falls silent
             stim.close_port()
-        assert _wait_for(lambda: not emu.state().stimulating)
+        assert wait_for(lambda: not emu.state().stimulating, timeout=5.0)
         state = emu.state()
         assert state.counters["watchdog_expiries"] == 1 and state.counters["stops"] == 1
         assert patient.last == (0.0, 0.0, False)

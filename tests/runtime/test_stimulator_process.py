@@ -11,6 +11,7 @@ import time
 from contextlib import contextmanager
 
 import pytest
+from device_fakes import FakePatient, wait_for
 
 from dropfoot.devicesim.rehastim import (
     ChannelOutput,
@@ -22,31 +23,6 @@ from dropfoot.devicesim.rehastim import (
 from dropfoot.runtime.stimulator import StimulatorProcess, to_device_units
 
 SETUP_REPLIES = 3  # init_channel: Stop and InitChannelListMode; then the start at amplitude 0
-
-
-class FakePatient:
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.calls: list[tuple[float, float, bool]] = []
-
-    def set_stimulation(self, pulse_width_us: float, current_mA: float, active: bool, *,
-                        now: float | None = None) -> None:
-        with self._lock:
-            self.calls.append((pulse_width_us, current_mA, active))
-
-    @property
-    def last(self):
-        with self._lock:
-            return self.calls[-1] if self.calls else None
-
-
-def _wait_for(predicate, timeout: float = 10.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return bool(predicate())
 
 
 @contextmanager
@@ -61,7 +37,7 @@ def _rig(faults: StimulatorFaults | None = None, **options):
     stim = StimulatorProcess(path, channel=1, current_mA=40, **options)
     try:
         stim.start()
-        assert _wait_for(lambda: stim.ready or bool(stim.errors())), "child did not start"
+        assert wait_for(lambda: stim.ready or bool(stim.errors())), "child did not start"
         assert stim.ready, stim.errors()
         yield stim, emu, patient
     finally:
@@ -79,7 +55,7 @@ def _update_and_wait(stim: StimulatorProcess, pw: float, current: float | None =
     seq = stim.update(pw, current)
     assert seq is not None
     got = []
-    assert _wait_for(lambda: got.extend(stim.poll_acks()) or any(a.seq == seq for a in got))
+    assert wait_for(lambda: got.extend(stim.poll_acks()) or any(a.seq == seq for a in got))
     return [a for a in got if a.seq == seq][-1]
 
 
@@ -122,7 +98,7 @@ def test_safe_stop_sets_amplitude_0_then_ends_the_stimulation():
         _update_and_wait(stim, 250)
         stim.safe_stop()
         assert stim.update(300) is None  # nothing more goes out
-        assert _wait_for(lambda: stim.stop_confirmed)
+        assert wait_for(lambda: stim.stop_confirmed)
         assert patient.calls[-2:] == [(250.0, 0.0, True), (0.0, 0.0, False)]
         state = emu.state()
         assert state.mode is DeviceMode.START and state.counters["watchdog_expiries"] == 0
@@ -138,12 +114,12 @@ def test_a_killed_hung_child_leaves_the_device_to_its_watchdog():
     with _rig(faults) as (stim, emu, patient):
         assert _update_and_wait(stim, 200).ok
         stim.update(300)  # executed by the device, never answered
-        assert _wait_for(lambda: any(e.kind == "ack_timeout" for e in stim.errors()))
+        assert wait_for(lambda: any(e.kind == "ack_timeout" for e in stim.errors()))
         assert emu.state().stimulating and patient.last == (300.0, 40.0, True)
         stops_before = emu.state().counters["stops"]
         stim.kill()
-        assert _wait_for(lambda: not stim.alive)
-        assert _wait_for(lambda: not emu.state().stimulating)
+        assert wait_for(lambda: not stim.alive)
+        assert wait_for(lambda: not emu.state().stimulating)
         state = emu.state()
         assert state.counters["watchdog_expiries"] == 1
         assert state.counters["stops"] == stops_before
@@ -154,7 +130,7 @@ def test_a_killed_hung_child_leaves_the_device_to_its_watchdog():
 def test_a_dead_child_is_reported():
     with _rig() as (stim, _emu, _patient):
         os.kill(stim.pid, signal.SIGKILL)
-        assert _wait_for(lambda: any(e.kind == "child_died" for e in stim.errors()))
+        assert wait_for(lambda: any(e.kind == "child_died" for e in stim.errors()))
         assert stim.update(100) is None
 
 
@@ -188,8 +164,8 @@ def test_the_child_keeps_an_idle_link_alive():
 def test_a_stalled_loop_gets_amplitude_0_from_the_child():
     with _rig(hold_timeout_s=0.1) as (stim, emu, patient):
         _update_and_wait(stim, 300)
-        assert _wait_for(lambda: any(e.kind == "hold_timeout" for e in stim.errors()))
-        assert _wait_for(lambda: emu.state().channels == {1: ChannelOutput(0, 0)})
+        assert wait_for(lambda: any(e.kind == "hold_timeout" for e in stim.errors()))
+        assert wait_for(lambda: emu.state().channels == {1: ChannelOutput(0, 0)})
         assert patient.last == (0.0, 0.0, True)
         assert _update_and_wait(stim, 120).ok  # and it resumes on the next update
         assert patient.last == (120.0, 40.0, True)
@@ -209,7 +185,7 @@ def test_sigterm_stops_the_stimulation_cleanly():
         _update_and_wait(stim, 250)
         stops = emu.state().counters["stops"]
         os.kill(stim.pid, signal.SIGTERM)
-        assert _wait_for(lambda: not stim.alive)
+        assert wait_for(lambda: not stim.alive)
         state = emu.state()
         assert state.counters["stops"] == stops + 1 and state.mode is DeviceMode.START
         assert patient.calls[-2:] == [(250.0, 0.0, True), (0.0, 0.0, False)]
