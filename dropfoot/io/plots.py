@@ -122,6 +122,13 @@ def _cycle_rows(ts: pd.DataFrame, cycle: int) -> pd.DataFrame:
     return ts.iloc[rows]
 
 
+def _triggered_rows(ts: pd.DataFrame, cycle: int, swing_end: float) -> pd.DataFrame:
+    """Rows of one triggered cycle from its trigger to its swing's end (its next rows rest at
+    the period until the next trigger)."""
+    index = _cycle_numbers(ts)
+    return ts[(index == cycle) & (ts["time"].to_numpy() <= swing_end)]
+
+
 def _complete_cycles(timeseries: pd.DataFrame) -> np.ndarray:
     """The cycle numbers of the time series, without a trailing single row (the sample that
     closes the last cycle, at the start of the next)."""
@@ -177,7 +184,10 @@ def tracking_figure(timeseries: pd.DataFrame, cycles: pd.DataFrame, *, label: st
     timeseries
         Master output with ``time``, ``gait.cycle_index``, ``ankle.theta`` and a reference.
     cycles
-        Per-cycle metrics (``cycle``, ``t_start``, ``accuracy``), as ``cycles.csv``.
+        Per-cycle metrics (``cycle``, ``t_start``, ``accuracy``), as ``cycles.csv``; those of
+        triggered cycles (:func:`~dropfoot.sim.triggered_metrics.triggered_cycle_metrics`, with
+        ``t_swing_end``) are drawn from their trigger to their swing's end against
+        ``gait.cycle_time``, since they start at swing onset, not at 0.
     label
         Controller name for the title.
     cycle_period, t_swing
@@ -193,10 +203,15 @@ def tracking_figure(timeseries: pd.DataFrame, cycles: pd.DataFrame, *, label: st
     reference = _reference(timeseries)
     numbers = [int(c) for c in cycles["cycle"]] if len(cycles) else []
     chosen = sorted({numbers[0], numbers[-1]}) if numbers else []
+    triggered = "t_swing_end" in cycles.columns
     for k, cycle in enumerate(chosen):
-        seg = _cycle_rows(timeseries, cycle)
         row = cycles.loc[cycles["cycle"] == cycle].iloc[0]
-        t = seg["time"].to_numpy() - row["t_start"]
+        if triggered:
+            seg = _triggered_rows(timeseries, cycle, row["t_swing_end"])
+            t = seg["gait.cycle_time"].to_numpy()
+        else:
+            seg = _cycle_rows(timeseries, cycle)
+            t = seg["time"].to_numpy() - row["t_start"]
         if k == 0:
             ax.plot(t, np.degrees(seg[reference].to_numpy()), "k--", lw=1.5,
                     label=r"reference $\theta_{ref}$")

@@ -23,7 +23,8 @@ import numpy as np
 import pandas as pd
 
 from dropfoot.model.gait import reference_angle
-from dropfoot.model.parameters import GAIT, SAMPLE_PERIOD, make_params
+from dropfoot.model.parameters import SAMPLE_PERIOD
+from dropfoot.runtime.gait_events import gait_parameters
 from dropfoot.runtime.runlog import LOG_FILE, read_events, read_meta, read_ticks
 from dropfoot.sim.triggered_metrics import triggered_cycle_metrics
 
@@ -35,13 +36,15 @@ PATIENT_FILE = "patient.csv"
 
 
 def _gait(meta: dict[str, Any]) -> Any:
-    values = {k: v for k, v in dict(meta.get("gait") or {}).items() if k in
-              ("cycle_period", "t_swing", "trigger_angle", "pause")}
-    params = dict(meta.get("controller_parameters") or {})
-    for name in ("cycle_period", "t_swing"):
-        if name in params and name not in values:
-            values[name] = params[name]
-    return make_params(GAIT, values)
+    """The gait timing the run used: the loop's (``gait_used``: the settings' over the
+    controller FMU's own start values); a log cut before its loop began has only the
+    settings' timing."""
+    used = meta.get("gait_used")
+    if used is None:
+        params = dict(meta.get("controller_parameters") or {})
+        used = {**{k: params[k] for k in ("cycle_period", "t_swing") if k in params},
+                **dict(meta.get("gait") or {})}
+    return gait_parameters(used)
 
 
 def _swing(cycle_time: np.ndarray, index: np.ndarray, g: Any) -> np.ndarray:
@@ -179,19 +182,7 @@ def write_report(log: Path | str, out_dir: Path | str, figures: bool = True) -> 
                                       + "\n", encoding="utf-8")
     written.append(out / "summary.json")
     if figures and len(cycles):
-        # a triggered cycle starts at swing onset and rests at the period between cycles:
-        # draw each cycle's running part against its own cycle time
-        ends = dict(zip(cycles["cycle"], cycles["t_swing_end"]))
-        running = df[(df["gait.cycle_time"] < g.cycle_period)
-                     & (df["time"] <= df["gait.cycle_index"].map(ends))]
-        running = running.assign(time=running["gait.cycle_time"])
-        # the figure closes a cycle with the next one's first row (right for periodic
-        # cycles); a row of NaN in its place, counted with the next cycle, ends the line
-        closers = pd.DataFrame({"time": math.nan, "gait.cycle_index": cycles["cycle"] + 0.6})
-        running = pd.concat([running, closers]).sort_values(
-            ["gait.cycle_index", "time"], na_position="last", kind="stable")
-        on_cycle_time = cycles.assign(t_start=0.0)
-        written += [plots.fig7_tracking(running, on_cycle_time, out, label="device run",
+        written += [plots.fig7_tracking(df, cycles, out, label="device run",
                                         cycle_period=g.cycle_period, t_swing=g.t_swing),
                     plots.fig8_accuracy(cycles, out, label="device run"),
                     plots.actuation(df, out, label="device run", total=len(cycles))]

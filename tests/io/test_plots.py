@@ -172,3 +172,35 @@ def test_legend_below_sits_under_the_axes_and_is_redrawn_with_new_artists():
     renderer = fig.canvas.get_renderer()
     legend = fig.legends[0].get_window_extent(renderer)
     assert legend.y1 <= ax.get_tightbbox(renderer).y0 + 1  # under the axes and their labels
+
+
+def test_triggered_cycles_are_drawn_on_their_cycle_time_from_trigger_to_swing_end():
+    """Triggered cycles (their metrics carry ``t_swing_end``) start at swing onset and rest at
+    the period until the next trigger: each line runs over [t_swing, T], nothing wraps back."""
+    from dropfoot.model.parameters import GAIT, make_params
+    from dropfoot.sim.triggered_metrics import triggered_cycle_metrics
+
+    rows = []
+    t = 0.0
+    for cycle in range(3):
+        for ct in np.arange(T_SWING, PERIOD + 1e-9, DT):   # the swing, then 0.5 s at rest
+            rows.append((t, cycle, min(ct, PERIOD)))
+            t += DT
+        for _ in range(10):
+            rows.append((t, cycle, PERIOD))
+            t += DT
+    time, index, cycle_time = (np.array(c, dtype=float) for c in zip(*rows))
+    ts = pd.DataFrame({"time": time, "gait.cycle_index": index, "gait.cycle_time": cycle_time,
+                       "gait.theta_ref": -0.1 * np.ones_like(time), "ankle.theta": -0.2 + 0 * time,
+                       "muscle.fitness": np.ones_like(time),
+                       "pam_valve.pressure": np.zeros_like(time),
+                       "controller.pulse_width": np.zeros_like(time)})
+    cycles = triggered_cycle_metrics(ts, make_params(GAIT, {}))
+    assert len(cycles) == 3
+    fig = plots.tracking_figure(ts, cycles, cycle_period=PERIOD, t_swing=T_SWING)
+    (ax,) = fig.axes
+    for label in [line.get_label() for line in ax.get_lines()]:
+        if label.startswith(r"$\theta$"):
+            x = line_x(ax, label)
+            assert x.min() == pytest.approx(T_SWING) and x.max() == pytest.approx(PERIOD)
+            assert (np.diff(x) >= 0).all()   # no line back to the next cycle's start
