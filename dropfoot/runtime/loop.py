@@ -260,7 +260,8 @@ class RuntimeLoop:
             else FootswitchCycles(cycle_period))
         self.cycle_period = cycle_period
         self.position = CyclePosition(cycle_period, -1, False)
-        self._board_errors = 0
+        self._board_corrupt = self._board_gaps = 0
+        self._newest: Any = None
         self._stim_issues = 0
         self._angle_now: tuple[float, float] | None = None
         self._board_last_us: int | None = None
@@ -281,6 +282,7 @@ class RuntimeLoop:
         for frame, received in self.devices.board.drain():
             self._take(frame, self._frame_time(frame.t_us, self._clock.of_monotonic(received)))
         frame, received = self.devices.board.latest()
+        self._newest = frame
         if frame is None:
             return None, None, None, None
         age = now - self._clock.of_monotonic(received) if math.isfinite(received) else math.inf
@@ -340,16 +342,17 @@ class RuntimeLoop:
 
     # -- the links' faults ------------------------------------------------------------------
     def _link_faults(self, tick: _Tick) -> list[Fault]:
+        """The links' faults since the last tick (the counters only grow)."""
         faults: list[Fault] = []
         errors = self.devices.board.errors()
-        counted = errors.crc_errors + errors.framing_errors + errors.seq_gaps
-        tick.row["board_errors"] = counted
-        for _ in range(max(0, counted - self._board_errors)):
-            faults.append(Fault("crc", "board link: corrupt frame or sequence gap"))
-        self._board_errors = counted
+        corrupt, gaps = errors.crc_errors + errors.framing_errors, errors.seq_gaps
+        tick.row["board_errors"] = corrupt + gaps
+        faults += [Fault("crc", "board link: corrupt frame")] * (corrupt - self._board_corrupt)
+        faults += [Fault("sequence", "board link: sequence gap")] * (gaps - self._board_gaps)
+        self._board_corrupt, self._board_gaps = corrupt, gaps
         if errors.io_errors:
             faults.append(Fault("board", f"board link: {errors.io_error or 'I/O error'}"))
-        frame, _ = self.devices.board.latest()
+        frame = self._newest   # the frame _sense read this tick
         if frame is not None:
             tick.row["board_flags"] = frame.flags
             if frame.failsafe and self.supervisor.state is State.RUN:
@@ -425,16 +428,13 @@ class RuntimeLoop:
                         cmd_inflate=c.inflate, cmd_exhaust=c.exhaust,
                         state=self.supervisor.state.value, reasons=list(result.reasons),
                         clamps=list(result.clamps))
-        tick.row["tick_work"] = self._clock_now() - now
+        tick.row["tick_work"] = self._clock.now() - now
         self.log.append_tick(tick.row)
         if self.supervisor.state is not result.previous_state:
             self.log.event("state", {"from": result.previous_state.value,
                                      "to": self.supervisor.state.value,
                                      "reasons": list(self.supervisor.reasons)}, now)
         return result
-
-    def _clock_now(self) -> float:
-        return self._clock.now()
 
     def done(self) -> bool:
         """The last cycle asked for has ended (a protocol: its last trial)."""
