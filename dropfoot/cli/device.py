@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from dropfoot.cli.options import (
+    SIMULATED_CYCLES,
     Bounds,
     add_fmu_dir_option,
     add_number,
@@ -27,7 +28,6 @@ from dropfoot.runtime import CLOCK_SCALES
 
 __all__ = ["add_parsers", "HIL_FAULTS"]
 
-CYCLES = Bounds(1, 10000, integer=True)
 CLOCK_SCALE = Bounds(*CLOCK_SCALES)
 """Device seconds per wall second (:data:`dropfoot.runtime.CLOCK_SCALES`)."""
 SECONDS = Bounds(0.0, 86400.0)
@@ -234,7 +234,7 @@ def _cmd_runtime(args: argparse.Namespace) -> int:
     if args.protocol is None and args.controller is None:
         raise UserError("--controller is required (or --protocol identification)")
     controller = None if args.protocol else _controller_path(args.controller, args.fmu_dir)
-    sequence = _sequence(args) if args.protocol else None
+    sequence = _sequence(args, limits) if args.protocol else None
     log_dir = Path(args.log)
     if (log_dir / LOG_FILE).exists():
         raise UserError(f"--log {log_dir}: a run log is already there; choose a new folder")
@@ -270,7 +270,7 @@ def _cmd_runtime(args: argparse.Namespace) -> int:
     return 130 if any("SIGINT" in r for r in outcome.reasons) else 1
 
 
-def _sequence(args: argparse.Namespace):
+def _sequence(args: argparse.Namespace, limits):
     from dropfoot.identification.rig import rig_trials
     from dropfoot.runtime.sequence import SequencePlayer
 
@@ -279,7 +279,6 @@ def _sequence(args: argparse.Namespace):
         trials = rig_trials(tests) if tests else rig_trials()
     except ValueError as exc:
         raise UserError(f"--tests: {exc}") from None
-    limits = _limits(args.limits)
     for trial in trials:   # refused before anything starts, not clamped mid-test
         if trial.stimulated_s > limits.per_cycle_max_s + 1e-9 or \
                 trial.longest_burst_s > limits.continuous_max_s + 1e-9:
@@ -332,7 +331,7 @@ def _add_runtime(sub) -> None:
     p.add_argument("--stimulator", required=True, metavar="PORT",
                    help="the RehaStim2's serial port")
     p.add_argument("--board", required=True, metavar="PORT", help="the I/O board's serial port")
-    add_number(p, "--cycles", CYCLES, default=10, help="gait cycles to run (default: 10)")
+    add_number(p, "--cycles", SIMULATED_CYCLES, default=10, help="gait cycles to run (default: 10)")
     p.add_argument("--log", required=True, metavar="DIR", help="folder of the run log")
     p.add_argument("--limits", metavar="FILE.toml",
                    help="the patient's limits (required; docs/runtime.md)")
@@ -521,7 +520,7 @@ def _add_hil(sub) -> None:
     p.add_argument("--protocol", choices=("identification",),
                    help="identification: the runtime plays the orthosis's identification "
                         "tests instead of a controller (their files in LOG/tests)")
-    add_number(p, "--cycles", CYCLES, default=10, help="gait cycles (default: 10)")
+    add_number(p, "--cycles", SIMULATED_CYCLES, default=10, help="gait cycles (default: 10)")
     p.add_argument("--log", required=True, metavar="DIR", help="folder of the run log")
     p.add_argument("--fault", choices=list(HIL_FAULTS), help="inject this fault")
     add_number(p, "--fault-at", FAULT_AT, default=4.0, metavar="S",
