@@ -45,7 +45,6 @@ from dropfoot.identification.fit import (
     with_bootstrap,
 )
 from dropfoot.model.parameter_sets import Entry, ParameterSet, physiological
-from dropfoot.model.parameters import ANKLE, MUSCLE, PAM_VALVE
 from dropfoot.system.parameter_checks import validate_parameters
 
 __all__ = ["Fitted", "TestSpec", "SPECS", "ORDER", "TestResult", "Identification",
@@ -274,7 +273,9 @@ def subset(data: TestData, rows: np.ndarray) -> TestData:
 
 
 def _fit(spec: TestSpec, data: TestData, values: dict, start_nuisance: Mapping[str, float],
-         max_nfev: int) -> tuple[FitResult, dict]:
+         max_nfev: int) -> tuple[FitResult, dict, dict]:
+    """Fit ``spec``'s parameters on ``data`` from ``values``: the result, ``values`` with
+    the fitted ones in place, and the fitted nuisance parameters."""
     measured = data[data.format.score]
     params = [Bounded(f"{f.component}.{f.name}",
                       float(values.get(f.component, {}).get(f.name, _default(f))),
@@ -299,12 +300,11 @@ def _fit(spec: TestSpec, data: TestData, values: dict, start_nuisance: Mapping[s
 
     result = least_squares_fit(residuals, params, max_nfev=max_nfev)
     rescaled = replace(result, rms=result.rms * scale)
-    return rescaled, split_values(result.values)[1]
+    return (rescaled, *split_values(result.values))
 
 
 def _default(f: Fitted) -> float:
-    table = {"muscle": MUSCLE, "pam_valve": PAM_VALVE, "ankle": ANKLE}[f.component]
-    return next(p.default for p in table if p.name == f.name)
+    return next(p.default for p in models.TABLES[f.component] if p.name == f.name)
 
 
 def _check(result: FitResult, name: str, data: TestData, acc: float, unit: str) -> None:
@@ -339,22 +339,12 @@ def fit_test(name: str, data: TestData, values: dict, split: float = 0.5,
     fit_acc = pred_acc = math.nan
     if split_accuracy:
         part = subset(data, fit_rows)
-        half, nuisance = _fit(spec, part, values, {}, max_nfev)
-        half_values = {c: dict(v) for c, v in values.items()}
-        for key, v in half.values.items():
-            if "." in key:
-                c, n = key.split(".")
-                half_values.setdefault(c, {})[n] = v
+        _, half_values, nuisance = _fit(spec, part, values, {}, max_nfev)
         fit_acc = accuracy(part[part.format.score], spec.model(part, half_values, nuisance))
         predicted = spec.model(data, half_values, nuisance)
         pred_acc = accuracy(score[predict_rows], predicted[predict_rows])
     # all rows, from the half's values
-    final, nuisance = _fit(spec, data, half_values, nuisance, max_nfev)
-    new_values = {c: dict(v) for c, v in values.items()}
-    for key, v in final.values.items():
-        if "." in key:
-            c, n = key.split(".")
-            new_values.setdefault(c, {})[n] = v
+    final, new_values, nuisance = _fit(spec, data, half_values, nuisance, max_nfev)
     model = spec.model(data, new_values, nuisance)
     acc_all = accuracy(score, model)
     _check(final, name, data, acc_all, spec.unit)
