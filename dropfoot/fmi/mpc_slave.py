@@ -90,15 +90,20 @@ class MpcSlave(TableSlave):
                  f"{self._mpc.engine} engine, QP solver "
                  f"{self._mpc.rti.settings.qp_solver}")
 
-    def _sample(self, k: int) -> list[float]:
-        """Outputs of sample ``k`` from the inputs set now (computed once per inputs)."""
+    def _sample(self, k: int, rollback: bool = True) -> list[float]:
+        """Outputs of sample ``k`` from the inputs set now (computed once per inputs).
+
+        ``rollback``: keep the state before the sample, for new inputs set at the same instant
+        (a master's feedthrough pass reads the outputs before it steps); a sample the step
+        commits at once (``_advance``) needs none.
+        """
         key = (k, tuple(self._u))
         if self._pending is not None:
             if self._pending[0] == key:
                 return self._pending[1]
             self._mpc.restore(self._pending[2])  # new inputs: solve again from before
         started = time.perf_counter()   # the deadline covers the snapshot too
-        before = self._mpc.snapshot()
+        before = self._mpc.snapshot() if rollback else None
         theta, theta_dot, cycle_time, pressure = self._u
         out = self._mpc.sample(theta, theta_dot, cycle_time, pressure, start=started)
         values = [out.pulse_width, out.valve_inflate, out.valve_exhaust, out.theta_ref,
@@ -118,7 +123,7 @@ class MpcSlave(TableSlave):
         x, period = list(self._x), self._p.sample_period
         first = max(first_sample_from(current_time, period), int(x[_LAST]) + 1)
         for k in range(first, first_sample_from(current_time + step_size, period)):
-            x[_HELD:] = self._sample(k)
+            x[_HELD:] = self._sample(k, rollback=False)
             self._pending = None  # taken: committed
             x[_LAST] = float(k)
             if x[_HELD + 7] > self._x[_HELD + 7]:
