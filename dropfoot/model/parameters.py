@@ -484,6 +484,11 @@ MPC: tuple[Parameter, ...] = CONTROLLER_COMMON + (
     _p("w_fatigue_terminal", 0.0, "1", "Terminal fatigue cost w (1 - fit) at the end of the "
        "horizon: the fatigue a plan leaves to the cycles beyond it", "assumed: see "
        "docs/mpc.md (0: eq. 19 as written)", lower=0.0),
+    _p("w_fatigue_to_go", 1.0, "1", "Weight of the fatigue cost-to-go w1 tau_rec / 2 (1 - fit)^2 "
+       "at the end of the horizon: eq. (19)'s fatigue term integrated beyond it, the muscle "
+       "resting (0: eq. 19 as written)", "derived: eq. (1) without activation, "
+       "1 - fit = (1 - fit_N) exp(-t / tau_rec); default 1 argued in docs/mpc.md (J of eq. 17 "
+       "covers the whole walk, Remark 2)", lower=0.0),
     _p("fes_window_only", 0.0, "1", "1: FES only in the first fes_window s of swing (eq. 21's "
        "window); 0: anywhere (eq. 19 with constraints 18 only)",
        "eq. (19) has no window; §3.2 adds it for the structured law", **OPTION),
@@ -494,10 +499,14 @@ MPC: tuple[Parameter, ...] = CONTROLLER_COMMON + (
        "assumed: numerical, strictly convex QP; a valve held open costs 1e-2 per s",
        lower=0.0),
     _p("max_qp_iter", 100.0, "1", "Iteration cap of the QP solver per sample (work bound)",
-       "assumed: qrqp needs 5-40 iterations from the shifted plan (bench/mpc.py)",
+       "assumed: hpipm needs 11-21 iterations, qrqp 3-40 from the shifted plan "
+       "(bench/mpc.py)",
        lower=1.0, upper=10000.0),
-    _p("qp_solver", 0.0, "1", "QP solver bundled in casadi: 0 qrqp, 1 osqp",
-       MPC_ASSUMED, lower=0.0, upper=1.0, choices=(0.0, 1.0)),
+    _p("qp_solver", 2.0, "1", "QP solver bundled in casadi: 0 qrqp (active set), 1 osqp, "
+       "2 hpipm (interior point on the OCP's stage structure)", "assumed: hpipm measured "
+       "fastest in bench/mpc.py (N = 20: median 1.95 ms, p99 3.37 ms against qrqp's 2.66 ms "
+       "and 13.6 ms; its work grows linearly with N) and with the lower J; qrqp where the "
+       "casadi build lacks hpipm", lower=0.0, upper=2.0, choices=(0.0, 1.0, 2.0)),
     _p("deadline", 0.015, "s", "Real time: a solve not done this long after the sample "
        "instant is abandoned; the shifted previous plan is applied",
        "assumed: 60 % of the 25 ms sample period, leaving time for I/O", **POSITIVE),

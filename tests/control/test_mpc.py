@@ -1,9 +1,9 @@
 """The model-predictive controller of eq. (19) in the monolithic closed loop (issue 13).
 
 The plant is the reference (scipy, tight tolerance); the MPC sees only θ, θ̇, the gauge pressure
-and the cycle time. The comparison with the PID hybrid uses the same plant, gait, cost
-(:func:`dropfoot.sim.metrics.cycle_metrics`, eq. 20's units) and horizon reading (the mean per
-cycle over the same cycles).
+and the cycle time. Costs are scored by :func:`dropfoot.sim.metrics.cycle_metrics` (eq. 20's
+units, the mean per cycle). The comparison with the optimised PID hybrid is
+``tests/control/test_mpc_vs_pid.py``.
 """
 from __future__ import annotations
 
@@ -25,7 +25,6 @@ from dropfoot.control.mpc.rti import RtiSettings, RtiSolver  # noqa: E402
 from dropfoot.control.pid import PidState  # noqa: E402
 from dropfoot.model.codegen import parameter_vector  # noqa: E402
 from dropfoot.model.parameters import GAIT, MPC, PRESSURE_LIMITS_PA, make_params  # noqa: E402
-from dropfoot.sim.closed_loop import reference_closed_loop  # noqa: E402
 from dropfoot.sim.evaluation import reference_table  # noqa: E402
 from dropfoot.sim.metrics import cycle_metrics, horizon_cost  # noqa: E402
 from dropfoot.sim.mpc_loop import sample_array, sampled_closed_loop  # noqa: E402
@@ -120,72 +119,61 @@ def test_constraints_18_and_the_valve_rule_hold_at_every_sample(mpc_run):
     assert cycle_metrics(reference_table(result), GAIT_P)["violations"].sum() == 0
 
 
-@pytest.fixture(scope="module")
-def optimised_pid_hybrid():
-    """The PID hybrid optimised here, on the same patient, cost (eq. 20, mean per cycle) and
-    three cycles as the MPC run, with a tiny budget (population 2, 2 generations, seeded,
-    started from Table 3; 1.3 s on the compiled engine). Not the study's 60-cycle optimum
-    (the PAM only, J 24.52), which the default MPC's J passes from cycle 28 as its muscle tires
-    (docs/mpc.md, bench/mpc.py): over these three cycles the fatigue has not built up."""
-    from dropfoot.studies.study import paper_parameters
-    from dropfoot.studies.tuning import optimize
-
-    return optimize("hybrid", CYCLES, popsize=2, maxiter=2, seed=1,
-                    starts=[paper_parameters("hybrid")])
-
-
-def test_mpc_cost_is_below_the_pid_hybrid_optimised_on_the_same_horizon(mpc_run,
-                                                                       optimised_pid_hybrid):
-    """J of eq. (20) (mean per cycle over the same three cycles, same patient and plant) of the
-    MPC is below the PID hybrid's optimised in the fixture, scored here on the reference plant
-    (the MPC's) rather than the optimiser's compiled engine.
-
-    Measured (per-sample PID, valve times from toe-off, the 340 N muscle): MPC 1.39 (1.36,
-    1.37, 1.46 per cycle), PID hybrid 11.0 (the tiny optimum: kp 265, ki_sample 21.7,
-    kd_sample 773, inflation 1.05 to 1.1 s, i.e. almost no PAM). The MPC stimulates in short
-    bursts and shapes the PAM pressure sample by sample (both valves shut to hold it), which
-    eq. (21)'s one inflation per cycle cannot."""
-    _, result, _ = mpc_run
-    mpc = horizon_cost(cycle_metrics(reference_table(result), GAIT_P))
-    pid_run = reference_closed_loop("hybrid", CYCLES,
-                                    controller_params=optimised_pid_hybrid.parameters)
-    pid = horizon_cost(cycle_metrics(reference_table(pid_run), GAIT_P))
-    assert pid["J"] == pytest.approx(optimised_pid_hybrid.J, rel=0.05)  # engines agree
-    assert mpc["J"] < pid["J"], (mpc, pid)
-
-
 REMARK_2_HORIZONS = (0.1, 0.2, 0.35, 0.5, 0.75, 1.1)
 """Horizons t_m [s] of the Remark 2 check, up to T = the cycle period (the grid chosen before
 measuring: 4 to 44 shooting intervals)."""
 
 
+REMARK_2_READINGS = {"defaults": {}, "eq19_as_written": {"w_fatigue_to_go": 0.0}}
+"""The MPC with its defaults (the fatigue cost-to-go on) and with eq. (19) as written."""
+
+
 @pytest.fixture(scope="module")
-def remark_2_costs() -> list[float]:
-    """J (mean per cycle, eq. 20) of two cycles of the MPC at each horizon of
-    :data:`REMARK_2_HORIZONS`, the same default patient, cycles and plant."""
-    costs = []
-    for horizon in REMARK_2_HORIZONS:
-        controller = MpcController({"horizon": horizon})
-        result, _ = sampled_closed_loop(controller.sample, 2)
-        costs.append(horizon_cost(cycle_metrics(reference_table(result), GAIT_P))["J"])
+def remark_2_costs():
+    """``costs(reading)``: J (mean per cycle, eq. 20) of two cycles of the MPC at each horizon
+    of :data:`REMARK_2_HORIZONS`, the same default patient, cycles and plant, under a reading
+    of :data:`REMARK_2_READINGS` (each computed once)."""
+    cache: dict[str, list[float]] = {}
+
+    def costs(reading: str) -> list[float]:
+        if reading not in cache:
+            cache[reading] = []
+            for horizon in REMARK_2_HORIZONS:
+                controller = MpcController({"horizon": horizon, **REMARK_2_READINGS[reading]})
+                result, _ = sampled_closed_loop(controller.sample, 2)
+                cache[reading].append(
+                    horizon_cost(cycle_metrics(reference_table(result), GAIT_P))["J"])
+        return cache[reading]
+
     return costs
 
 
-def test_remark_2_the_whole_cycle_horizon_beats_the_shortest(remark_2_costs):
+@pytest.mark.parametrize("reading", list(REMARK_2_READINGS))
+def test_remark_2_the_whole_cycle_horizon_beats_the_shortest(remark_2_costs, reading):
     """Remark 2's limit: predicting over t_m = T (one whole cycle) costs less than over
-    t_m = 0.1 s (4 samples). Measured: 1.06 against 1.38 (the numbers of the next test)."""
-    assert remark_2_costs[-1] < remark_2_costs[0], dict(zip(REMARK_2_HORIZONS, remark_2_costs))
+    t_m = 0.1 s (4 samples). Measured: 1.461 against 23.20 (defaults), 0.919 against 1.403
+    (eq. 19 as written); the next test has all six."""
+    costs = remark_2_costs(reading)
+    assert costs[-1] < costs[0], dict(zip(REMARK_2_HORIZONS, costs))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Remark 2 is not monotonic in our RTI MPC: J (mean per cycle, 2 cycles, default patient) "
-    "at t_m = 0.1, 0.2, 0.35, 0.5, 0.75, 1.1 s is 1.379, 1.157, 1.257, 1.362, 1.225, 1.057. "
-    "One Gauss-Newton iteration per sample, the 2-step RK4 prediction and the estimator's "
-    "error are of the size of these differences; only the ends are ordered"))
-def test_remark_2_J_falls_monotonically_as_the_horizon_grows_to_T(remark_2_costs):
+_NOT_MONOTONIC = (
+    "Remark 2 is not monotonic in our RTI MPC (hpipm): J (mean per cycle, 2 cycles, default "
+    "patient) at t_m = 0.1, 0.2, 0.35, 0.5, 0.75, 1.1 s is {}; only the ends are ordered. One "
+    "Gauss-Newton iteration per sample, the 2-step RK4 prediction and the estimator's error "
+    "are of the size of these differences")
+
+
+@pytest.mark.parametrize("reading", [
+    pytest.param("defaults", marks=pytest.mark.xfail(strict=True, reason=_NOT_MONOTONIC.format(
+        "23.20, 2.234, 1.537, 1.416, 1.347, 1.461 (defaults: the fatigue cost-to-go)"))),
+    pytest.param("eq19_as_written", marks=pytest.mark.xfail(strict=True, reason=(
+        _NOT_MONOTONIC.format("1.403, 0.850, 0.844, 0.845, 0.847, 0.919 (eq. 19 as "
+                              "written)"))))])
+def test_remark_2_J_falls_monotonically_as_the_horizon_grows_to_T(remark_2_costs, reading):
     """Remark 2 read strictly: each longer horizon costs no more than the shorter ones."""
-    assert all(b <= a for a, b in zip(remark_2_costs, remark_2_costs[1:])), \
-        dict(zip(REMARK_2_HORIZONS, remark_2_costs))
+    costs = remark_2_costs(reading)
+    assert all(b <= a for a, b in zip(costs, costs[1:])), dict(zip(REMARK_2_HORIZONS, costs))
 
 
 def test_the_solver_reports_no_overrun_and_a_bounded_number_of_qp_failures(mpc_run):
@@ -365,11 +353,15 @@ def test_snapshot_and_restore_replay_the_same_commands():
 
 
 def test_estimator_converges_in_the_mpcs_own_loop_within_one_cycle():
-    """Guess 1.0, truth 0.7, the MPC driving (it stimulates in short bursts only): within 0.01
-    by the end of the first cycle and 0.005 over the next two (measured: 0.003, then < 1e-3).
-    With the prediction's 2 RK4 steps per sample in the filter instead of
-    ``estimator_substeps`` = 8 the stance contact's error read as fatigue: 0.15 after one
-    cycle, 0.05 after two."""
+    """Guess 1.0, truth 0.7, the MPC driving: within 0.01 by the end of the first cycle and
+    0.005 over the next two (measured: 0.0025, then at most 0.0027). With the prediction's 2
+    RK4 steps per sample in the filter instead of ``estimator_substeps`` = 8 the stance
+    contact's error read as fatigue: 0.15 after one cycle, 0.05 after two.
+
+    Fitness is observed only while the muscle is stimulated, and with the fatigue cost-to-go
+    the MPC stimulates this tired muscle in one sample of the 132 (sample 28): the estimate
+    converges on that one burst. (With qrqp it stimulated at samples 28 and 113, and the second
+    burst moved the estimate to 0.0089; docs/mpc.md, "What is left".)"""
     controller = MpcController()
     _, record = sampled_closed_loop(controller.sample, 3,
                                     plant={"muscle": {"fitness_start": 0.7}})
@@ -398,3 +390,140 @@ def test_the_terminal_fatigue_cost_is_a_slope_on_the_last_nodes_fitness_only():
     last = layout.x_index[-1][ocp.FITNESS]
     assert g1[last] - g0[last] == pytest.approx(-1e3 * ocp.X_SCALE[ocp.FITNESS])
     np.testing.assert_array_equal(np.delete(g1, last), np.delete(g0, last))
+
+
+def test_the_fatigue_cost_to_go_is_the_resting_muscles_fatigue_integral():
+    """``fatigue_cost_to_go`` is eq. (19)'s ``∫ w1 (1 - fit)² dt`` from the horizon's end on,
+    the muscle resting: checked against eq. (1) itself (the shared ``fatigue_rate`` without
+    recruitment) integrated over 20 recovery time constants, from two fatigue levels and two
+    patients (the integral is quadratic in the fatigue left behind)."""
+    from scipy.integrate import solve_ivp
+
+    from dropfoot.model.equations.muscle import fatigue_rate
+    from dropfoot.model.parameters import MUSCLE
+
+    w1 = CTRL_P.w1
+    for overrides in ({}, {"tau_rec": 80.0, "f_min": 0.4}):
+        muscle = make_params(MUSCLE, overrides)
+        for fitness_end in (0.97, 0.8):
+            def rhs(_t, y, muscle=muscle):
+                return [fatigue_rate(y[0], 0.0, muscle), w1 * (1.0 - y[0]) ** 2]
+
+            sol = solve_ivp(rhs, (0.0, 20.0 * muscle.tau_rec), [fitness_end, 0.0],
+                            rtol=1e-10, atol=1e-12)
+            expected = ocp.fatigue_cost_to_go(w1, muscle.tau_rec) * (1.0 - fitness_end) ** 2
+            assert sol.y[1, -1] == pytest.approx(expected, rel=1e-6)
+
+
+def test_the_fatigue_cost_to_go_is_quadratic_in_the_last_nodes_fitness_only():
+    """The cost-to-go ``c (1 - fit_N)²`` enters the QP as its exact second-order terms: the
+    Hessian of the last node's scaled fitness grows by ``2 c s²`` and its gradient by ``-2 c s
+    (1 - fit_N)``, and nothing else changes. The controller's ``c`` is ``w1 τ_rec / 2`` times
+    ``w_fatigue_to_go``."""
+    controller = MpcController({"w_fatigue_to_go": 0.0})
+    layout, weights = controller.rti.layout, controller.rti.weights
+    assert weights.fatigue_to_go == 0.0
+    n = controller.horizon.samples
+    data = ocp.horizon_tables(controller.horizon, 0.7, controller.gait, controller.ctrl)
+    x = np.tile(X_SWING, (n + 1, 1))
+    x[-1, ocp.FITNESS] = 0.9
+    u = np.zeros((n, ocp.N_U))
+    c = 2.0e5
+    h0, g0 = layout.cost(x, u, data, weights)
+    h1, g1 = layout.cost(x, u, data, replace(weights, fatigue_to_go=c))
+    last = layout.x_index[-1][ocp.FITNESS]
+    s = ocp.X_SCALE[ocp.FITNESS]
+    assert h1[last] - h0[last] == pytest.approx(2.0 * c * s * s)
+    assert g1[last] - g0[last] == pytest.approx(-2.0 * c * s * 0.1)
+    np.testing.assert_array_equal(np.delete(h1, last), np.delete(h0, last))
+    np.testing.assert_array_equal(np.delete(g1, last), np.delete(g0, last))
+    from dropfoot.model.parameters import MUSCLE
+
+    default = MpcController().rti.weights.fatigue_to_go
+    assert default == pytest.approx(CTRL_P.w1 * CTRL_P.w_fatigue_to_go
+                                    * make_params(MUSCLE).tau_rec / 2.0)
+
+
+class _FailsWarmStarts:
+    """Wraps the RTI's QP: records whether each call was warm-started (nonzero multipliers)
+    and reports every warm-started call (or every call, ``always``) as failed."""
+
+    def __init__(self, qp, always: bool = False) -> None:
+        self.qp, self.always, self.warm, self._stats = qp, always, [], {}
+
+    def __call__(self, **args):
+        warm = bool(np.any(args["lam_a0"]) or np.any(args["lam_x0"]))
+        self.warm.append(warm)
+        result = self.qp(**args)
+        self._stats = dict(self.qp.stats())
+        if warm or self.always:
+            self._stats.update(success=False, return_status="forced failure")
+        return result
+
+    def stats(self):
+        return self._stats
+
+
+def test_a_failed_warm_started_qp_is_solved_again_from_zero_multipliers():
+    """qrqp can fail from the shifted multipliers' guess of the active set ("Failed to
+    calculate search direction"); the same QP is then solved once more without a guess. Its
+    answer is used (no failure counted), and it is the answer a cold solve gives."""
+    solver, data = _solver()
+    solver.step(X_SWING, data)
+    solver.step(X_SWING, data)
+    cold, _ = _solver()
+    cold.x_plan, cold.u_plan = solver.x_plan.copy(), solver.u_plan.copy()
+    cold.lam_g[:], cold.lam_x[:] = 0.0, 0.0  # the same plan, no multipliers: no retry needed
+    expected = cold.step(X_SWING, data)
+    solver.qp = _FailsWarmStarts(solver.qp)
+    applied = solver.step(X_SWING, data)
+    assert solver.qp.warm == [True, False]
+    assert solver.stats.cold_restarts == 1 and solver.stats.failures == 0
+    np.testing.assert_allclose(applied, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_a_qp_failing_warm_and_cold_applies_the_shifted_plan():
+    """When the retry fails too, the tick counts one failure and applies the shifted previous
+    plan's next command; a QP that was not warm-started is not retried."""
+    solver, data = _solver()
+    solver.step(X_SWING, data)
+    solver.step(X_SWING, data)
+    expected = solver.u_plan[1].copy()
+    solver.qp = _FailsWarmStarts(solver.qp, always=True)
+    applied = solver.step(X_SWING, data)
+    assert solver.qp.warm == [True, False]
+    assert solver.stats.failures == 1 and solver.stats.cold_restarts == 1
+    np.testing.assert_array_equal(applied, expected)
+    fresh, data = _solver()
+    fresh.qp = _FailsWarmStarts(fresh.qp, always=True)
+    fresh.step(X_SWING, data)  # the first plan: zero multipliers
+    assert fresh.qp.warm == [False] and fresh.stats.cold_restarts == 0
+
+
+def test_a_casadi_build_without_the_qp_solver_falls_back_to_qrqp(monkeypatch):
+    """A build without the hpipm plugin (the default solver) solves with qrqp, says so in a
+    warning and in the settings, and still controls."""
+    import casadi
+
+    real = casadi.has_conic
+    monkeypatch.setattr(casadi, "has_conic", lambda name: name != "hpipm" and real(name))
+    with pytest.warns(RuntimeWarning, match="no hpipm plugin"):
+        controller = MpcController({"qp_solver": 2.0})
+    assert controller.rti.settings.qp_solver == "qrqp"
+    out = controller.sample(-0.2, -1.0, 0.7, 20e3)
+    assert controller.rti.stats.failures == 0 and 0.0 <= out.pulse_width <= 300.0
+
+
+def test_hpipm_and_qrqp_solve_the_same_qp_to_the_same_step():
+    """The per-stage row order hpipm needs is the same QP for qrqp: from the same plan and
+    estimate both give the same optimal plan. An interior point stops short of its active
+    bounds by about its complementarity tolerance (1e-6) over the bound's multiplier, so the
+    plans agree to 0.005 of each command's scale (0.5 us of pulse, 0.005 of a duty); measured:
+    0.0022."""
+    steps = {}
+    for solver in ("hpipm", "qrqp"):
+        s, data = _solver(qp_solver=solver)
+        s.step(X_SWING, data)
+        steps[solver] = s.u_plan
+    scale = ocp.U_SCALE
+    np.testing.assert_allclose(steps["hpipm"] / scale, steps["qrqp"] / scale, atol=5e-3)

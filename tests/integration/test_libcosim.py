@@ -108,11 +108,16 @@ def test_a_broken_archive_in_libcosim_is_reported(archive, tmp_path):
     assert "ankle" in str(info.value)
 
 
-MPC_AGREEMENT_S = 0.3
-"""s: the MPC FMU in libcosim and in our master, the same algorithm, agree to round-off over the
-first 0.3 s. Later a round-off difference (2e-16 us of pulse width at 0.515 s) is amplified by the
-QP's active set (the plan switches), to 0.5 deg by the cycle's end: the optimiser, not a
-difference of wiring or timing (docs/mpc.md)."""
+MPC_COMMAND_TOL = {"controller.pulse_width": 0.5, "controller.valve_inflate": 5e-3,
+                   "controller.valve_exhaust": 5e-3}
+"""The MPC's commands in libcosim and in our master, the same algorithm, over one whole cycle:
+equal up to the QP solver's tolerance, 0.005 of each command's scale (0.5 us, 0.005 of a duty;
+as tests/control/test_mpc.py compares hpipm with qrqp). Round-off differences of the inputs
+(2e-16 us of pulse width at 0.515 s) can change where the interior point stops, by its tolerance:
+measured 0.0015 us of pulse, 8e-5 of a duty."""
+MPC_THETA_TOL = 1e-6
+"""rad: the ankle angle over the same cycle (measured 1.8e-7 rad). With the active-set qrqp the
+same round-off switched the plan and the angles parted by 0.0088 rad by the cycle's end."""
 
 
 def test_the_mpc_fmu_runs_in_libcosim_as_in_our_master(fmu_dir, tmp_path):
@@ -121,16 +126,19 @@ def test_the_mpc_fmu_runs_in_libcosim_as_in_our_master(fmu_dir, tmp_path):
     from dropfoot.fmi.build import build_mpc_fmu
 
     mpc = build_mpc_fmu(tmp_path / "fmus")
-    archive = export_orthosis_ssp(tmp_path / "mpc.ssp", Scenario(str(mpc), cycles=1),
-                                  base_step=1e-3, fmu_dir=fmu_dir)
-    record = ["ankle.theta", "controller.pulse_width", "controller.valve_exhaust"]
-    theirs = _on_time(run_libcosim(archive, MPC_AGREEMENT_S, record))
+    scenario = Scenario(str(mpc), cycles=1)
+    archive = export_orthosis_ssp(tmp_path / "mpc.ssp", scenario, base_step=1e-3,
+                                  fmu_dir=fmu_dir)
+    tolerances = {"ankle.theta": MPC_THETA_TOL, **MPC_COMMAND_TOL}
+    record = list(tolerances)
+    cycle = float(scenario.gait.cycle_period)
+    theirs = _on_time(run_libcosim(archive, cycle, record))
     with open_ssp(archive) as system, Master(system, system.experiment.step_size,
                                              record=record, feedthrough=False) as master:
-        ours = _on_time(master.run(MPC_AGREEMENT_S))
+        ours = _on_time(master.run(cycle))
     common = theirs.index.intersection(ours.index)
-    assert len(common) >= 0.99 * MPC_AGREEMENT_S / 1e-3
-    assert theirs.loc[common, "controller.pulse_width"].max() > 0  # the MPC commands
-    for column in record:
+    assert len(common) >= 0.99 * cycle / 1e-3
+    assert theirs.loc[common, "controller.pulse_width"].max() > 100.0  # the MPC stimulates
+    for column, tol in tolerances.items():
         np.testing.assert_allclose(theirs.loc[common, column], ours.loc[common, column],
-                                   rtol=0, atol=SAME_ALGORITHM_TOL, err_msg=column)
+                                   rtol=0, atol=tol, err_msg=column)

@@ -27,6 +27,7 @@ from dropfoot.control.mpc.ocp import (
     FITNESS,
     CostWeights,
     Horizon,
+    fatigue_cost_to_go,
     horizon_samples,
     horizon_tables,
     interval_function,
@@ -100,9 +101,10 @@ class MpcController:
         stable = stance_substeps(c.sample_period, model["ankle"], self.gait)
         self.horizon = Horizon(horizon_samples(c.horizon, c.sample_period),
                                max(int(c.substeps), stable), c.sample_period)
-        weights = CostWeights(c.w1, c.w2, c.reg_pulse, c.reg_valve, c.u_max,
-                              model["pam_valve"].p_atm, c.w_fatigue_terminal)
         muscle, pam = model["muscle"], model["pam_valve"]
+        weights = CostWeights(c.w1, c.w2, c.reg_pulse, c.reg_valve, c.u_max, pam.p_atm,
+                              c.w_fatigue_terminal,
+                              c.w_fatigue_to_go * fatigue_cost_to_go(c.w1, muscle.tau_rec))
         bounds = ((0.0, -np.inf, muscle.f_min, pam.p_atm, -np.inf, -np.inf),
                   (1.0, np.inf, 1.0, pam.p_atm + pam.p_supply, np.inf, np.inf))
         settings = RtiSettings(int(c.max_qp_iter), QP_SOLVERS[int(c.qp_solver)], c.deadline,

@@ -30,6 +30,13 @@ Terminal fatigue cost
     tracking (a tired muscle needs longer pulses) and ``w1 (1 - fit)²``. Linear, so the QP
     stays diagonal and its Gauss-Newton Hessian exact.
 
+Fatigue cost-to-go
+    ``w_fatigue_to_go · w1 τ_rec / 2 · (1 - fit_N)²`` on the last node
+    (:func:`fatigue_cost_to_go`): eq. (19)'s fatigue term ``w1 (1 - fit)²`` integrated from the
+    horizon's end to infinity, the muscle resting there (eq. 1 without activation: ``1 - fit``
+    decays as ``exp(-t / τ_rec)``). Quadratic in the fitness, so its Hessian is exact and
+    diagonal too.
+
 Constraints (18) and the valve relaxation
     ``0 <= u <= u_max`` (0 outside the FES window of eq. 21 when ``fes_window_only``), duties in
     [0, 1] and ``inflate + exhaust <= 1``: within one 25 ms period the two valves can then be
@@ -60,7 +67,7 @@ from dropfoot.model.gait import reference_angle, reference_rate
 __all__ = ["X_SCALE", "U_SCALE", "N_X", "N_U", "Horizon", "horizon_samples",
            "RK4_STABLE_RADIUS", "stance_substeps",
            "interval_function", "shooting_function", "horizon_tables", "QpLayout",
-           "cost_terms", "PULSE", "INFLATE", "EXHAUST"]
+           "cost_terms", "fatigue_cost_to_go", "PULSE", "INFLATE", "EXHAUST"]
 
 N_X = len(STATE_NAMES)
 N_U = COMMANDS
@@ -228,6 +235,21 @@ class CostWeights:
     the value of the fatigue a plan leaves to the cycles beyond the horizon (linear: the
     quadratic ``w1 (1 - fit)²`` has no slope at a rested muscle, so on its own it lets the
     first cycles tire the muscle for free)."""
+    fatigue_to_go: float = 0.0
+    """Coefficient ``c`` of the fatigue cost-to-go ``c (1 - fit_N)²`` at the last node
+    (:func:`fatigue_cost_to_go` times ``w_fatigue_to_go``)."""
+
+
+def fatigue_cost_to_go(w1: float, tau_rec: float) -> float:
+    """Coefficient ``c`` of the fatigue left at the horizon's end, ``c (1 - fit_N)²``: eq.
+    (19)'s ``∫ w1 (1 - fit)² dt`` from there on with the muscle resting.
+
+    Without activation eq. (1) is ``d(1 - fit)/dt = -(1 - fit) / τ_rec``, so ``1 - fit(t) =
+    (1 - fit_N) exp(-t / τ_rec)`` and ``∫_0^∞ w1 (1 - fit_N)² exp(-2 t / τ_rec) dt = w1 τ_rec /
+    2 (1 - fit_N)²``. Later stimulation can only add fatigue, so this is a lower bound of the
+    fatigue term's cost-to-go whatever the later commands; it leaves out the tracking a tired
+    muscle loses."""
+    return w1 * tau_rec / 2.0
 
 
 def cost_terms(theta: np.ndarray, theta_ref: np.ndarray, swing: np.ndarray,
@@ -247,8 +269,9 @@ class QpLayout:
     from the current plan: ``min ½ dzᵀ H dz + gᵀ dz`` subject to ``lba <= A dz <= uba`` and
     ``lbx <= dz <= ubx``.
 
-    Rows of ``A``: the linearised dynamics of each interval (``n_x`` equalities), then one
-    valve row per interval (``inflate + exhaust <= 1``). ``H`` is diagonal. The sparsity is
+    Rows of ``A``, interval by interval: its linearised dynamics (``n_x`` equalities), then
+    its valve row (``inflate + exhaust <= 1``); this per-stage order is the one hpipm's
+    structure detection accepts. ``H`` is diagonal. The sparsity is
     fixed; :meth:`a_values` fills the nonzeros from the Jacobians in that order.
     """
 
@@ -262,13 +285,14 @@ class QpLayout:
         self.u_index = np.array([[k * self.block + N_X + j for j in range(N_U)]
                                  for k in range(n)])
         rows, cols = [], []
+        stage = N_X + 1  # the rows of interval k: its dynamics, then its valve row
         for k in range(n):
-            for i in range(N_X):  # row k*n_x + i: A_k dx_k + B_k du_k - dx_{k+1}
-                r = k * N_X + i
+            for i in range(N_X):  # A_k dx_k + B_k du_k - dx_{k+1}
+                r = k * stage + i
                 rows += [r] * (N_X + N_U + 1)
                 cols += list(self.x_index[k]) + list(self.u_index[k]) + [self.x_index[k + 1][i]]
         for k in range(n):
-            r = n * N_X + k
+            r = k * stage + N_X
             rows += [r, r]
             cols += [self.u_index[k][INFLATE], self.u_index[k][EXHAUST]]
         self.a_sparsity = ca.Sparsity.triplet(self.n_g, self.n_w, rows, cols)
@@ -291,6 +315,16 @@ class QpLayout:
         per_row = np.concatenate([a_s, b_s, -np.ones((n, N_X, 1))], axis=2)
         triplets = np.concatenate([per_row.reshape(-1), np.tile(U_SCALE[[INFLATE, EXHAUST]], n)])
         return triplets[self._order]
+
+    def rows(self, dynamics: np.ndarray, valve: np.ndarray) -> np.ndarray:
+        """One vector over the rows of ``A`` from a value per dynamics row ``(N, n_x)`` and
+        per valve row ``(N,)``."""
+        return np.column_stack([dynamics, valve]).ravel()
+
+    def split_rows(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The inverse of :meth:`rows`: ``(N, n_x)`` dynamics and ``(N,)`` valve values."""
+        table = np.asarray(values).reshape(self.horizon.samples, N_X + 1)
+        return table[:, :N_X], table[:, N_X]
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """States ``(N+1, n_x)`` and commands ``(N, n_u)`` (physical units) of a scaled
@@ -324,8 +358,12 @@ class QpLayout:
         kpa = X_SCALE[PRESSURE] / 1e3
         h[ix[:, PRESSURE]] += wp * kpa * kpa
         g[ix[:, PRESSURE]] += wp * kpa * (nodes[:, PRESSURE] - weights.p_atm) / 1e3
-        # the terminal fatigue cost, linear in the last node's fitness (no Hessian term)
-        g[self.x_index[-1][FITNESS]] += -weights.fatigue_terminal * X_SCALE[FITNESS]
+        # the terminal fatigue costs: linear (no Hessian term) and the quadratic cost-to-go
+        last = self.x_index[-1][FITNESS]
+        g[last] += -weights.fatigue_terminal * X_SCALE[FITNESS]
+        c2 = 2.0 * weights.fatigue_to_go
+        h[last] += c2 * X_SCALE[FITNESS] ** 2
+        g[last] += -c2 * X_SCALE[FITNESS] * (1.0 - x[-1, FITNESS])
         wu = 2.0 * period * np.array([weights.reg_pulse / weights.u_max ** 2,
                                       weights.reg_valve, weights.reg_valve])
         h[self.u_index] += wu * U_SCALE ** 2

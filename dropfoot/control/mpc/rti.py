@@ -4,8 +4,10 @@ Per tick, deterministic work: shift the previous plan one sample (warm start: th
 command repeated, the last state propagated), evaluate the shooting function and its
 Jacobians once (:func:`~dropfoot.control.mpc.ocp.shooting_function`, compiled C when a
 compiler is there), assemble the QP (:class:`~dropfoot.control.mpc.ocp.QpLayout`) and solve it
-with a QP solver bundled in casadi (qrqp, an active-set solver; or osqp) under an iteration
-cap, warm-started from the shifted multipliers. The full step is taken (no line search).
+with a QP solver bundled in casadi under an iteration cap: hpipm (the default, an interior
+point method on the OCP's stage structure: the QP's rows are ordered stage by stage for it),
+qrqp (dense active set, warm-started from the shifted multipliers) or osqp. The full step is
+taken (no line search).
 
 Deadline: when ``realtime`` is on, the whole of a tick's long work (the model and its Jacobians
 along the plan, the QP's assembly, the QP) runs in a worker thread (casadi releases the GIL while
@@ -15,7 +17,9 @@ deadline had passed before the work began, when the worker is still running at t
 (abandoned: its late result discarded, the thread left to finish; it skips its QP if the
 deadline passed before it), or when an abandoned tick still holds the model functions and the
 solver. The host is never held past the deadline. A QP that fails or hits its cap without a
-usable answer also falls back to the shifted plan (counted as ``failures``). Without
+usable answer is solved once more from zero multipliers (``cold_restarts``: the shifted
+multipliers' guess of the active set can lead qrqp into a singular step), and if that fails
+too the shifted plan is applied (counted as ``failures``). Without
 ``realtime`` the work runs in the caller's thread and every solve runs to its iteration cap:
 the same numbers on every run.
 """
@@ -23,7 +27,8 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import casadi as ca
@@ -45,10 +50,16 @@ from dropfoot.control.mpc.ocp import (
     shooting_function,
 )
 
-__all__ = ["RtiSettings", "RtiStats", "RtiSolver", "QP_SOLVERS", "clip_commands", "clip_plan"]
+__all__ = ["RtiSettings", "RtiStats", "RtiSolver", "QP_SOLVERS", "FALLBACK_QP_SOLVER",
+           "available_qp_solver", "clip_commands", "clip_plan"]
 
-QP_SOLVERS = ("qrqp", "osqp")
-"""QP solvers by the ``qp_solver`` option's value (0, 1)."""
+QP_SOLVERS = ("qrqp", "osqp", "hpipm")
+"""QP solvers by the ``qp_solver`` option's value (0, 1, 2)."""
+FALLBACK_QP_SOLVER = "qrqp"
+"""The solver of a casadi build without the one asked for (qrqp is casadi's own code, in
+every build)."""
+WARM_STARTED = ("qrqp",)
+"""The solvers whose start is the shifted multipliers' active set (a failure is retried cold)."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +86,8 @@ class RtiStats:
     ticks: int = 0
     overruns: int = 0
     failures: int = 0
+    cold_restarts: int = 0
+    """Ticks whose warm-started QP failed and was solved again from zero multipliers."""
     solve_times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     last_time: float = 0.0
@@ -102,6 +115,14 @@ def clip_plan(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
     return np.array([clip_commands(row, float(bound)) for row, bound in zip(u, u_max)])
 
 
+def available_qp_solver(name: str) -> str:
+    """``name`` if this casadi build has its plugin, else :data:`FALLBACK_QP_SOLVER`."""
+    try:
+        return name if ca.has_conic(name) else FALLBACK_QP_SOLVER
+    except RuntimeError:  # a plugin that fails to load
+        return FALLBACK_QP_SOLVER
+
+
 def _qp_options(name: str, max_iter: int) -> dict[str, Any]:
     if name == "qrqp":
         return {"max_iter": max_iter, "print_iter": False, "print_header": False,
@@ -111,6 +132,12 @@ def _qp_options(name: str, max_iter: int) -> dict[str, Any]:
                          "eps_abs": 1e-6, "eps_rel": 1e-6},
                 "warm_start_primal": True, "warm_start_dual": True,
                 "error_on_fail": False, "print_time": False}
+    if name == "hpipm":
+        # residual tolerances of hpipm's own names: stationarity and complementarity at
+        # 1e-6 (the QP is scaled to order one), equalities and inequalities at 1e-8
+        return {"hpipm": {"iter_max": max_iter, "mode": "speed", "res_g_max": 1e-6,
+                          "res_b_max": 1e-8, "res_d_max": 1e-8, "res_m_max": 1e-6},
+                "error_on_fail": False, "print_time": False}
     raise ValueError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {name!r}")
 
 
@@ -118,8 +145,8 @@ def _qp_options(name: str, max_iter: int) -> dict[str, Any]:
 class _Outcome:
     """What the work of one tick (:meth:`RtiSolver._work`) produced: the plan it linearised
     at (the shifted one, or a first plan) and its multipliers, the QP's result (None: fall
-    back to that plan), the QP's status and iterations, the failures met, and whether the
-    deadline passed before the QP (real time)."""
+    back to that plan), the QP's status and iterations, the failures met, whether the
+    deadline passed before the QP (real time), and whether the QP was solved again cold."""
 
     plan: tuple[np.ndarray, np.ndarray]
     lam_g: np.ndarray
@@ -129,6 +156,7 @@ class _Outcome:
     iterations: int
     failures: int
     late: bool = False
+    cold_restarts: int = 0
 
 
 class RtiSolver:
@@ -156,6 +184,11 @@ class RtiSolver:
         self.layout = QpLayout(horizon)
         self.shooting, self.engine = compiled_function(shooting_function(horizon), compiled)
         self.interval, _ = compiled_function(interval_function(horizon.substeps), compiled)
+        solver = available_qp_solver(settings.qp_solver)
+        if solver != settings.qp_solver:
+            warnings.warn(f"the casadi build has no {settings.qp_solver} plugin: the MPC's QPs "
+                          f"are solved by {solver}", RuntimeWarning, stacklevel=2)
+            settings = self.settings = replace(settings, qp_solver=solver)
         self.qp = ca.conic("dropfoot_mpc_qp", settings.qp_solver,
                            {"h": self.layout.h_sparsity, "a": self.layout.a_sparsity},
                            _qp_options(settings.qp_solver, settings.max_qp_iter))
@@ -202,11 +235,10 @@ class RtiSolver:
         return x, u
 
     def _shift_multipliers(self) -> None:
-        n, block = self.horizon.samples, N_X + N_U
-        dyn = self.lam_g[:n * N_X].reshape(n, N_X)
-        valve = self.lam_g[n * N_X:]
-        self.lam_g = np.concatenate([np.vstack([dyn[1:], dyn[-1:]]).ravel(),
-                                     np.append(valve[1:], valve[-1])])
+        block = N_X + N_U
+        dyn, valve = self.layout.split_rows(self.lam_g)
+        self.lam_g = self.layout.rows(np.vstack([dyn[1:], dyn[-1:]]),
+                                      np.append(valve[1:], valve[-1]))
         self.lam_x = np.concatenate([self.lam_x[block:], self.lam_x[-block:]])[:self.layout.n_w]
 
     # -- one tick ------------------------------------------------------------------------------
@@ -238,6 +270,7 @@ class RtiSolver:
             self._fall_back(x_hat, plan)
             return self._first_command(data)
         self.stats.failures += outcome.failures
+        self.stats.cold_restarts += outcome.cold_restarts
         self.stats.iterations.append(outcome.iterations)
         self.stats.last_status = outcome.status
         if outcome.late:
@@ -334,6 +367,36 @@ class RtiSolver:
         if self.settings.realtime and time.perf_counter() - start > self.settings.deadline:
             return _Outcome(plan, lam_g, lam_x, None, "overrun (before the QP)", 0, failures,
                             late=True)
+        result, status, iterations, cold = self._solve_warm_then_cold(qp_args, start)
+        if result is None:
+            return _Outcome(plan, lam_g, lam_x, None, f"failed ({status})", iterations,
+                            failures + 1, cold_restarts=cold)
+        return _Outcome(plan, lam_g, lam_x, result, status, iterations, failures,
+                        cold_restarts=cold)
+
+    def _solve_warm_then_cold(self, qp_args: dict[str, Any], start: float
+                              ) -> tuple[dict[str, Any] | None, str, int, int]:
+        """The QP from the shifted multipliers, and if that fails, once more from none.
+
+        The shifted multipliers guess the active set; qrqp can follow a wrong guess into a
+        singular step ("Failed to calculate search direction") on a QP it solves from
+        none. The cold solve is skipped when the QP was not warm-started (an interior-point
+        solver, :data:`WARM_STARTED`, does not start from the multipliers) or (real time) the
+        deadline has passed. Returns the result (None: failed), status, iterations of both
+        solves and 1 if the cold solve ran."""
+        result, status, iterations = self._solve(qp_args)
+        warm = self.settings.qp_solver in WARM_STARTED and bool(
+            np.any(qp_args["lam_a0"]) or np.any(qp_args["lam_x0"]))
+        late = self.settings.realtime and time.perf_counter() - start > self.settings.deadline
+        if result is not None or not warm or late:
+            return result, status, iterations, 0
+        cold = {**qp_args, "lam_a0": np.zeros_like(qp_args["lam_a0"]),
+                "lam_x0": np.zeros_like(qp_args["lam_x0"])}
+        result, status, more = self._solve(cold)
+        return result, status, iterations + more, 1
+
+    def _solve(self, qp_args: dict[str, Any]) -> tuple[dict[str, Any] | None, str, int]:
+        """One QP: its result (None when it failed or is not finite), status, iterations."""
         if self.qp_hook is not None:
             self.qp_hook()
         result = self.qp(**qp_args)
@@ -342,10 +405,7 @@ class RtiSolver:
         status = str(stats.get("return_status", ""))
         usable = bool(stats.get("success", False)) and np.all(np.isfinite(
             np.asarray(result["x"])))
-        if not usable:
-            return _Outcome(plan, lam_g, lam_x, None, f"failed ({status})", iterations,
-                            failures + 1)
-        return _Outcome(plan, lam_g, lam_x, result, status, iterations, failures)
+        return (result if usable else None), status, iterations
 
     def _projected(self, x: np.ndarray) -> np.ndarray:
         """The planned states clipped onto the model's invariant set (fitness in [f_min, 1],
@@ -381,8 +441,8 @@ class RtiSolver:
             b[below, :, PULSE] = b_probe[below, :, PULSE]
         defect = (x_next - x_bar[1:]) / X_SCALE  # A dx + B du - dx_next = -defect
         valve_room = 1.0 - u_bar[:, INFLATE] - u_bar[:, EXHAUST]
-        lba = np.concatenate([-defect.ravel(), np.full(n, -np.inf)])
-        uba = np.concatenate([-defect.ravel(), valve_room])
+        lba = lay.rows(-defect, np.full(n, -np.inf))
+        uba = lay.rows(-defect, valve_room)
         lbx, ubx = np.full(lay.n_w, -np.inf), np.full(lay.n_w, np.inf)
         fixed = (x_hat - x_bar[0]) / X_SCALE
         lbx[lay.x_index[0]] = ubx[lay.x_index[0]] = fixed
