@@ -7,7 +7,8 @@ Usage::
                                   [--cycles 60] [--params NAME|FILE ...] [--pid-budget 40 4]
                                   [--cohort N] [--cohort-seed 1] [--cohort-params NAME|FILE]
                                   [--cohort-budget 4 2]
-                                  [--qp-solver qrqp|osqp] [--terminal 0 1000]
+                                  [--qp-solver qrqp|osqp|hpipm]
+                                  [--mpc w_fatigue_to_go=0 --mpc w_fatigue_terminal=3000,...]
                                   [--skip-times] [--skip-loop]
 
 Solve times: each horizon runs ``--ticks`` real-time iterations in the monolithic closed loop
@@ -28,7 +29,8 @@ constraint.
 
 Closed loop: ``--cycles`` cycles on each ``--params`` set (repeatable: ``default``, the
 built-in ``physiological``; ``paper-fit``; an ``.ssv`` file), the reference plant and the same
-cost: the MPC (each ``--terminal`` weight of the terminal fatigue cost), its prediction model
+cost: the MPC (once per ``--mpc`` variant, ``name=value,...`` overrides of its parameters; by
+default eq. 19 as written, ``w_fatigue_to_go=0``, and the defaults), its prediction model
 the same set as the plant (:func:`dropfoot.studies.mpc_runs.run_mpc_task`), against the PID
 hybrid tuned on that set over the same cycles by the study's tuning
 (:func:`dropfoot.studies.study.obtain_parameters`: FES and PAM first, the hybrid started from
@@ -63,7 +65,8 @@ import numpy as np
 
 from dropfoot.control.mpc import ocp
 from dropfoot.control.mpc.controller import MpcController
-from dropfoot.model.parameters import GAIT, make_params
+from dropfoot.control.mpc.rti import QP_SOLVERS
+from dropfoot.model.parameters import GAIT, MPC, make_params
 from dropfoot.sim.closed_loop import reference_closed_loop
 from dropfoot.sim.evaluation import reference_table
 from dropfoot.sim.metrics import cycle_metrics, horizon_cost
@@ -122,7 +125,8 @@ class DoMpcTwin:
                                     "ipopt.max_iter": 200}
         reg = (w.reg_pulse * (u[ocp.PULSE] / w.u_max) ** 2
                + w.reg_valve * (u[ocp.INFLATE] ** 2 + u[ocp.EXHAUST] ** 2))
-        terminal = node + w.fatigue_terminal * (1.0 - x[ocp.FITNESS]) / horizon.period
+        terminal = node + (w.fatigue_terminal * (1.0 - x[ocp.FITNESS])
+                           + w.fatigue_to_go * (1.0 - x[ocp.FITNESS]) ** 2) / horizon.period
         mpc.set_objective(lterm=horizon.period * (node + reg),
                           mterm=horizon.period * terminal)
         mpc.bounds["lower", "_u", "u"] = np.zeros(ocp.N_U)
@@ -202,7 +206,7 @@ def solve_times(horizons: list[int], ticks: int, qp_solver: str, dompc_ticks: in
               "'dropfoot[bench]' in a separate environment to run it)")
     for n in horizons:
         controller = MpcController({"horizon": n * PERIOD,
-                                    "qp_solver": 0.0 if qp_solver == "qrqp" else 1.0})
+                                    "qp_solver": float(QP_SOLVERS.index(qp_solver))})
         twin = DoMpcTwin(controller) if has_dompc else None
         sampled_closed_loop(_with_twin(controller, twin, dompc_ticks), cycles)
         stats = controller.rti.stats
@@ -312,16 +316,36 @@ def _pid_run(scenario, engine: str):
     return cycle_metrics(table, scenario.gait), table
 
 
-def _mpc_runs(scenario, terminals: list[float]) -> list[tuple[float, dict[str, Any]]]:
+def _variant_label(variant: dict[str, float]) -> str:
+    """``w_fatigue_to_go=0`` or ``defaults``: how a row names its MPC variant."""
+    return ",".join(f"{k}={v:g}" for k, v in variant.items()) or "defaults"
+
+
+def _parse_variant(text: str) -> dict[str, float]:
+    """``"name=value,name=value"`` (``""`` or ``defaults``: none) -> overrides."""
+    if text in ("", "defaults"):
+        return {}
+    out = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise argparse.ArgumentTypeError(f"expected name=value, got {item!r}")
+        out[name.strip()] = float(value)
+    return out
+
+
+def _mpc_runs(scenario, variants: list[dict[str, float]]
+              ) -> list[tuple[str, dict[str, Any]]]:
     """The MPC on the scenario's patient (its prediction model the same patient), once per
-    terminal fatigue weight (:func:`dropfoot.studies.mpc_runs.run_mpc_task`)."""
+    variant of its parameters (:func:`dropfoot.studies.mpc_runs.run_mpc_task`)."""
     from dropfoot.studies.mpc_runs import MpcTask, run_mpc_task
 
     runs = []
-    for w in terminals:
-        run = run_mpc_task(MpcTask.from_scenario(scenario, {"w_fatigue_terminal": w}))
+    for variant in variants:
+        w = _variant_label(variant)
+        run = run_mpc_task(MpcTask.from_scenario(scenario, variant))
         times = run["solve_times"]
-        print(f"  MPC w_fatigue_terminal {w:g}: {run['substeps']} RK4 steps per sample, tick "
+        print(f"  MPC {w}: {run['substeps']} RK4 steps per sample, tick "
               f"{_summary(times)}, past 15 ms {sum(t > DEADLINE for t in times)}/{len(times)}, "
               f"wall {run['wall_time_s']:.1f} s")
         runs.append((w, run))
@@ -339,8 +363,8 @@ def _first_lasting_loss(mpc_j: np.ndarray, pid_j: np.ndarray) -> int | None:
     return k
 
 
-def _per_cycle(runs: list[tuple[float, Any]], pid) -> None:
-    header = "cycle " + "".join(f"| J_mpc({w:g}) acc fatigue " for w, _ in runs)
+def _per_cycle(runs: list[tuple[str, Any]], pid) -> None:
+    header = "cycle " + "".join(f"| J_mpc({w}) acc fatigue " for w, _ in runs)
     print(header + "| J_pid  acc_pid fatigue_pid")
     cycles = len(pid)
     step = max(1, cycles // 12)
@@ -351,11 +375,11 @@ def _per_cycle(runs: list[tuple[float, Any]], pid) -> None:
         print(f"{k:5d} {row}| {b.J:6.2f} {b.accuracy:5.1f} {b.fatigue:.4f}")
     for w, m in runs:
         loss = _first_lasting_loss(m.J.to_numpy(), pid.J.to_numpy())
-        print(f"MPC ({w:g}): cycles with J above the PID's {int((m.J > pid.J).sum())} of "
+        print(f"MPC ({w}): cycles with J above the PID's {int((m.J > pid.J).sum())} of "
               f"{cycles}, above it for good from cycle {loss}")
 
 
-def closed_loop_set(spec: str, cycles: int, terminals: list[float],
+def closed_loop_set(spec: str, cycles: int, variants: list[dict[str, float]],
                     budget: tuple[int, int]) -> dict[str, Any]:
     """One parameter set: the PID hybrid tuned on it over ``cycles`` (the study's tuning),
     both on the reference plant, against the MPC whose prediction model is the same set."""
@@ -373,8 +397,8 @@ def closed_loop_set(spec: str, cycles: int, terminals: list[float],
     rows = [_row("PID hybrid (optimised)", pid, pid_table, u_threshold,
                  wall=time.perf_counter() - start)]
     runs = []
-    for w, run in _mpc_runs(Scenario("none", {}, cycles, params), terminals):
-        rows.append(_row(f"MPC, w_fatigue_terminal {w:g}", run["cycles"], run["table"],
+    for w, run in _mpc_runs(Scenario("none", {}, cycles, params), variants):
+        rows.append(_row(f"MPC, {w}", run["cycles"], run["table"],
                          u_threshold, f"{run['failures']}/{run['ticks']}", run["wall_time_s"]))
         runs.append((w, run["cycles"]))
     _per_cycle(runs, pid)
@@ -390,7 +414,7 @@ def make_params_muscle(scenario) -> Any:
     return make_params(MUSCLE, scenario.component("muscle"))
 
 
-def closed_loop_cohort(n: int, seed: int, cycles: int, terminals: list[float],
+def closed_loop_cohort(n: int, seed: int, cycles: int, variants: list[dict[str, float]],
                        base_spec: str, base_settings: dict[str, Any] | None,
                        budget: tuple[int, int], base_budget: tuple[int, int]) -> None:
     """The cohort of ``dropfoot cohort`` (its patients, drawn by
@@ -436,8 +460,8 @@ def closed_loop_cohort(n: int, seed: int, cycles: int, terminals: list[float],
               f"({own.evaluations} evaluations, {wall:.1f} s)")
         scenario = Scenario("none", dict(plant), cycles, base)
         u_threshold = make_params_muscle(scenario).u_threshold
-        for w, run in _mpc_runs(scenario, terminals):
-            rows.append(_row(f"MPC, w_fatigue_terminal {w:g}", run["cycles"], run["table"],
+        for w, run in _mpc_runs(scenario, variants):
+            rows.append(_row(f"MPC, {w}", run["cycles"], run["table"],
                              u_threshold, f"{run['failures']}/{run['ticks']}",
                              run["wall_time_s"]))
         _print_rows(rows, f"p{i}")
@@ -473,8 +497,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dompc-ticks", type=int, default=200,
                         help="ticks do-mpc solves beside the RTI (the first of each run)")
     parser.add_argument("--cycles", type=int, default=60)
-    parser.add_argument("--qp-solver", choices=("qrqp", "osqp"), default="qrqp")
-    parser.add_argument("--terminal", type=float, nargs="+", default=[0.0])
+    parser.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
+                        help="the solve times' QP solver (default: the MPC's default)")
+    parser.add_argument("--mpc", type=_parse_variant, action="append", metavar="NAME=V,...",
+                        help="an MPC variant of the closed loop (repeatable; 'defaults': "
+                             "none); default: w_fatigue_to_go=0 and defaults")
     parser.add_argument("--params", action="append", metavar="NAME|FILE",
                         help="a parameter set of the closed loop (repeatable): default "
                              "(= physiological), paper-fit or an .ssv file; default: default")
@@ -497,6 +524,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.cohort < 0 or min(args.pid_budget + args.cohort_budget) < 1:
         parser.error("--cohort must be >= 0 and each budget >= 1")
     sets = args.params or ["default"]
+    variants = args.mpc or [{"w_fatigue_to_go": 0.0}, {}]
+
+    try:
+        for variant in variants:
+            make_params(MPC, variant)  # a bad name or value fails now
+    except ValueError as exc:
+        parser.error(str(exc))
     from dropfoot.errors import ParameterSetError
 
     try:
@@ -506,15 +540,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     print(f"# {' '.join(sys.argv)}  ({time.strftime('%Y-%m-%d %H:%M:%S')})")
     if not args.skip_times:
-        solve_times(args.horizons, args.ticks, args.qp_solver, args.dompc_ticks)
+        default = QP_SOLVERS[int(make_params(MPC).qp_solver)]
+        solve_times(args.horizons, args.ticks, args.qp_solver or default, args.dompc_ticks)
     if not args.skip_loop:
         done = {}
         for spec in sets:
-            out = closed_loop_set(spec, args.cycles, args.terminal, tuple(args.pid_budget))
+            out = closed_loop_set(spec, args.cycles, variants, tuple(args.pid_budget))
             done[out["params"].name] = out["settings"]
         if args.cohort:
             base = _parameter_set(args.cohort_params).name
-            closed_loop_cohort(args.cohort, args.cohort_seed, args.cycles, args.terminal,
+            closed_loop_cohort(args.cohort, args.cohort_seed, args.cycles, variants,
                                args.cohort_params, done.get(base), tuple(args.cohort_budget),
                                tuple(args.pid_budget))
     return 0

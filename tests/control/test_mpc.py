@@ -151,7 +151,7 @@ def remark_2_costs():
 @pytest.mark.parametrize("reading", list(REMARK_2_READINGS))
 def test_remark_2_the_whole_cycle_horizon_beats_the_shortest(remark_2_costs, reading):
     """Remark 2's limit: predicting over t_m = T (one whole cycle) costs less than over
-    t_m = 0.1 s (4 samples). Measured: 1.461 against 23.20 (defaults), 0.919 against 1.403
+    t_m = 0.1 s (4 samples). Measured: 1.494 against 23.20 (defaults), 0.857 against 1.398
     (eq. 19 as written); the next test has all six."""
     costs = remark_2_costs(reading)
     assert costs[-1] < costs[0], dict(zip(REMARK_2_HORIZONS, costs))
@@ -166,9 +166,9 @@ _NOT_MONOTONIC = (
 
 @pytest.mark.parametrize("reading", [
     pytest.param("defaults", marks=pytest.mark.xfail(strict=True, reason=_NOT_MONOTONIC.format(
-        "23.20, 2.234, 1.537, 1.416, 1.347, 1.461 (defaults: the fatigue cost-to-go)"))),
+        "23.20, 2.235, 1.538, 1.303, 1.415, 1.494 (defaults: the fatigue cost-to-go)"))),
     pytest.param("eq19_as_written", marks=pytest.mark.xfail(strict=True, reason=(
-        _NOT_MONOTONIC.format("1.403, 0.850, 0.844, 0.845, 0.847, 0.919 (eq. 19 as "
+        _NOT_MONOTONIC.format("1.398, 0.850, 0.844, 0.845, 0.847, 0.857 (eq. 19 as "
                               "written)"))))])
 def test_remark_2_J_falls_monotonically_as_the_horizon_grows_to_T(remark_2_costs, reading):
     """Remark 2 read strictly: each longer horizon costs no more than the shorter ones."""
@@ -354,7 +354,7 @@ def test_snapshot_and_restore_replay_the_same_commands():
 
 def test_estimator_converges_in_the_mpcs_own_loop_within_one_cycle():
     """Guess 1.0, truth 0.7, the MPC driving: within 0.01 by the end of the first cycle and
-    0.005 over the next two (measured: 0.0025, then at most 0.0027). With the prediction's 2
+    0.005 over the next two (measured: 0.0026, then at most 0.0028). With the prediction's 2
     RK4 steps per sample in the filter instead of ``estimator_substeps`` = 8 the stance
     contact's error read as fatigue: 0.15 after one cycle, 0.05 after two.
 
@@ -468,33 +468,35 @@ def test_a_failed_warm_started_qp_is_solved_again_from_zero_multipliers():
     """qrqp can fail from the shifted multipliers' guess of the active set ("Failed to
     calculate search direction"); the same QP is then solved once more without a guess. Its
     answer is used (no failure counted), and it is the answer a cold solve gives."""
-    solver, data = _solver()
+    solver, data = _solver(qp_solver="qrqp")
     solver.step(X_SWING, data)
     solver.step(X_SWING, data)
-    cold, _ = _solver()
+    cold, _ = _solver(qp_solver="qrqp")
     cold.x_plan, cold.u_plan = solver.x_plan.copy(), solver.u_plan.copy()
     cold.lam_g[:], cold.lam_x[:] = 0.0, 0.0  # the same plan, no multipliers: no retry needed
     expected = cold.step(X_SWING, data)
     solver.qp = _FailsWarmStarts(solver.qp)
+    before = (solver.stats.cold_restarts, solver.stats.failures)
     applied = solver.step(X_SWING, data)
     assert solver.qp.warm == [True, False]
-    assert solver.stats.cold_restarts == 1 and solver.stats.failures == 0
+    assert (solver.stats.cold_restarts, solver.stats.failures) == (before[0] + 1, before[1])
     np.testing.assert_allclose(applied, expected, rtol=1e-9, atol=1e-9)
 
 
 def test_a_qp_failing_warm_and_cold_applies_the_shifted_plan():
     """When the retry fails too, the tick counts one failure and applies the shifted previous
     plan's next command; a QP that was not warm-started is not retried."""
-    solver, data = _solver()
+    solver, data = _solver(qp_solver="qrqp")
     solver.step(X_SWING, data)
     solver.step(X_SWING, data)
     expected = solver.u_plan[1].copy()
     solver.qp = _FailsWarmStarts(solver.qp, always=True)
+    before = (solver.stats.cold_restarts, solver.stats.failures)
     applied = solver.step(X_SWING, data)
     assert solver.qp.warm == [True, False]
-    assert solver.stats.failures == 1 and solver.stats.cold_restarts == 1
+    assert (solver.stats.cold_restarts, solver.stats.failures) == (before[0] + 1, before[1] + 1)
     np.testing.assert_array_equal(applied, expected)
-    fresh, data = _solver()
+    fresh, data = _solver(qp_solver="qrqp")
     fresh.qp = _FailsWarmStarts(fresh.qp, always=True)
     fresh.step(X_SWING, data)  # the first plan: zero multipliers
     assert fresh.qp.warm == [False] and fresh.stats.cold_restarts == 0
@@ -514,16 +516,58 @@ def test_a_casadi_build_without_the_qp_solver_falls_back_to_qrqp(monkeypatch):
     assert controller.rti.stats.failures == 0 and 0.0 <= out.pulse_width <= 300.0
 
 
-def test_hpipm_and_qrqp_solve_the_same_qp_to_the_same_step():
+def test_hpipm_and_qrqp_reach_the_same_optimum_of_the_same_qp():
     """The per-stage row order hpipm needs is the same QP for qrqp: from the same plan and
-    estimate both give the same optimal plan. An interior point stops short of its active
-    bounds by about its complementarity tolerance (1e-6) over the bound's multiplier, so the
-    plans agree to 0.005 of each command's scale (0.5 us of pulse, 0.005 of a duty); measured:
-    0.0022."""
-    steps = {}
-    for solver in ("hpipm", "qrqp"):
-        s, data = _solver(qp_solver=solver)
-        s.step(X_SWING, data)
-        steps[solver] = s.u_plan
-    scale = ocp.U_SCALE
-    np.testing.assert_allclose(steps["hpipm"] / scale, steps["qrqp"] / scale, atol=5e-3)
+    estimate (no multipliers to start from) both reach the same optimal cost, to 1e-6 of it
+    (hpipm's tolerances), with steps that meet every bound and row. Their plans may differ
+    where the cost is flat: below the recruitment threshold only the 0.1 regularisation sees
+    the pulse (measured: 2.5 us against 0)."""
+    import casadi
+
+    from dropfoot.control.mpc.rti import FEASIBILITY_TOL, _qp_options, constraint_violation
+
+    solver, data = _solver(qp_solver="qrqp")
+    solver.step(X_SWING, data)
+    plan = solver.shifted(data)
+    args = solver._qp_arguments(X_SWING, *plan, data, 0.0 * solver.lam_g, 0.0 * solver.lam_x)
+    layout = solver.layout
+    costs = {}
+    for name in ("hpipm", "qrqp"):
+        qp = casadi.conic(f"check_{name}", name, {"h": layout.h_sparsity,
+                                                  "a": layout.a_sparsity},
+                          _qp_options(name, 200))
+        result = qp(**args)
+        assert qp.stats()["success"], (name, qp.stats().get("return_status"))
+        dz = np.asarray(result["x"]).ravel()
+        assert constraint_violation(dz, args) <= FEASIBILITY_TOL, name
+        costs[name] = float(result["cost"])
+    assert costs["hpipm"] == pytest.approx(costs["qrqp"], rel=1e-6, abs=1e-9), costs
+
+
+class _BreaksABound(_FailsWarmStarts):
+    """Wraps the RTI's QP: every warm-started answer is reported a success with an inflate
+    duty pushed 3.5 past its bound (what qrqp from the shifted multipliers returned)."""
+
+    def __call__(self, **args):
+        result = super().__call__(**args)
+        self._stats = dict(self.qp.stats())
+        if self.warm[-1]:
+            x = np.asarray(result["x"]).ravel().copy()
+            x[self._inflate] = args["ubx"][self._inflate] + 3.5
+            result = {**result, "x": x}
+        return result
+
+
+def test_an_answer_that_breaks_a_bound_is_not_used_and_the_qp_is_solved_again_cold():
+    """A QP reported solved whose answer breaks a bound (qrqp from the shifted multipliers
+    returned "success" with a duty 3.5 past its bound, in the QP's scale, on the second and
+    third ticks from X_SWING) counts as failed: the tick solves the QP again cold and uses that."""
+    solver, data = _solver(qp_solver="qrqp")
+    solver.step(X_SWING, data)
+    wrapper = _BreaksABound(solver.qp)
+    wrapper._inflate = solver.layout.u_index[3][ocp.INFLATE]
+    solver.qp = wrapper
+    before = (solver.stats.cold_restarts, solver.stats.failures)
+    solver.step(X_SWING, data)
+    assert wrapper.warm == [True, False]
+    assert (solver.stats.cold_restarts, solver.stats.failures) == (before[0] + 1, before[1])

@@ -16,10 +16,11 @@ estimate included). The shifted previous plan is applied and the overrun counted
 deadline had passed before the work began, when the worker is still running at the deadline
 (abandoned: its late result discarded, the thread left to finish; it skips its QP if the
 deadline passed before it), or when an abandoned tick still holds the model functions and the
-solver. The host is never held past the deadline. A QP that fails or hits its cap without a
-usable answer is solved once more from zero multipliers (``cold_restarts``: the shifted
-multipliers' guess of the active set can lead qrqp into a singular step), and if that fails
-too the shifted plan is applied (counted as ``failures``). Without
+solver. The host is never held past the deadline. An answer is used only if the solver says
+it succeeded and it meets every bound and row (:data:`FEASIBILITY_TOL`). A warm-started qrqp
+QP without one is solved once more from zero multipliers (``cold_restarts``: the shifted
+multipliers' guess of the active set can lead qrqp into a singular step, or to a "success"
+that breaks a bound), and if that fails too the shifted plan is applied (``failures``). Without
 ``realtime`` the work runs in the caller's thread and every solve runs to its iteration cap:
 the same numbers on every run.
 """
@@ -51,7 +52,8 @@ from dropfoot.control.mpc.ocp import (
 )
 
 __all__ = ["RtiSettings", "RtiStats", "RtiSolver", "QP_SOLVERS", "FALLBACK_QP_SOLVER",
-           "available_qp_solver", "clip_commands", "clip_plan"]
+           "FEASIBILITY_TOL", "available_qp_solver", "constraint_violation", "clip_commands",
+           "clip_plan"]
 
 QP_SOLVERS = ("qrqp", "osqp", "hpipm")
 """QP solvers by the ``qp_solver`` option's value (0, 1, 2)."""
@@ -67,7 +69,7 @@ class RtiSettings:
     """Budget of one tick."""
 
     max_qp_iter: int = 100
-    qp_solver: str = "qrqp"
+    qp_solver: str = "hpipm"
     deadline: float = 0.015
     realtime: bool = False
     pulse_probe: float = 0.0
@@ -115,6 +117,20 @@ def clip_plan(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
     return np.array([clip_commands(row, float(bound)) for row, bound in zip(u, u_max)])
 
 
+FEASIBILITY_TOL = 1e-6
+"""Largest violation of a bound or row (in the QP's scaled variables) of an answer the RTI
+uses. qrqp from the shifted multipliers has returned "success" with a duty bound broken by
+3.5 (tests/control/test_mpc.py); such an answer counts as failed (and is solved again cold)."""
+
+
+def constraint_violation(dz: np.ndarray, qp_args: dict[str, Any]) -> float:
+    """Largest violation of the bounds and rows of the QP ``qp_args`` at ``dz`` (scaled)."""
+    rows = np.asarray(ca.mtimes(qp_args["a"], ca.DM(dz))).ravel()
+    return float(np.max(np.concatenate([
+        qp_args["lbx"] - dz, dz - qp_args["ubx"], qp_args["lba"] - rows, rows - qp_args["uba"],
+        [0.0]])))
+
+
 def available_qp_solver(name: str) -> str:
     """``name`` if this casadi build has its plugin, else :data:`FALLBACK_QP_SOLVER`."""
     try:
@@ -133,9 +149,11 @@ def _qp_options(name: str, max_iter: int) -> dict[str, Any]:
                 "warm_start_primal": True, "warm_start_dual": True,
                 "error_on_fail": False, "print_time": False}
     if name == "hpipm":
-        # residual tolerances of hpipm's own names: stationarity and complementarity at
-        # 1e-6 (the QP is scaled to order one), equalities and inequalities at 1e-8
-        return {"hpipm": {"iter_max": max_iter, "mode": "speed", "res_g_max": 1e-6,
+        # hpipm's own option names. "balance" rather than "speed": in speed mode the QPs of a
+        # patient standing still (the cycle time held at heel strike) took 40-100 iterations
+        # (10-15 ms) against 9-10. Residual tolerances: stationarity and complementarity at
+        # 1e-6 (the QP is scaled to order one), equalities and inequalities at 1e-8.
+        return {"hpipm": {"iter_max": max_iter, "mode": "balance", "res_g_max": 1e-6,
                           "res_b_max": 1e-8, "res_d_max": 1e-8, "res_m_max": 1e-6},
                 "error_on_fail": False, "print_time": False}
     raise ValueError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {name!r}")
@@ -396,16 +414,20 @@ class RtiSolver:
         return result, status, iterations + more, 1
 
     def _solve(self, qp_args: dict[str, Any]) -> tuple[dict[str, Any] | None, str, int]:
-        """One QP: its result (None when it failed or is not finite), status, iterations."""
+        """One QP: its result (None when it failed, is not finite or breaks a constraint),
+        status, iterations."""
         if self.qp_hook is not None:
             self.qp_hook()
         result = self.qp(**qp_args)
         stats = self.qp.stats()
         iterations = int(stats.get("iter_count", stats.get("iter", 0)) or 0)
         status = str(stats.get("return_status", ""))
-        usable = bool(stats.get("success", False)) and np.all(np.isfinite(
-            np.asarray(result["x"])))
-        return (result if usable else None), status, iterations
+        if not stats.get("success", False):
+            return None, status, iterations
+        violation = constraint_violation(np.asarray(result["x"]).ravel(), qp_args)
+        if not violation <= FEASIBILITY_TOL:  # NaN included
+            return None, f"{status}, but a constraint broken by {violation:.3g}", iterations
+        return result, status, iterations
 
     def _projected(self, x: np.ndarray) -> np.ndarray:
         """The planned states clipped onto the model's invariant set (fitness in [f_min, 1],
