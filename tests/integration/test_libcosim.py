@@ -113,11 +113,13 @@ MPC_COMMAND_TOL = {"controller.pulse_width": 0.5, "controller.valve_inflate": 5e
 """The MPC's commands in libcosim and in our master, the same algorithm, over one whole cycle:
 equal up to the QP solver's tolerance, 0.005 of each command's scale (0.5 us, 0.005 of a duty;
 as tests/control/test_mpc.py compares hpipm with qrqp). Round-off differences of the inputs
-(2e-16 us of pulse width at 0.515 s) can change where the interior point stops, by its tolerance:
-measured 0.0015 us of pulse, 8e-5 of a duty."""
+(2e-16 us of pulse width at 0.515 s) can change where the interior point stops, by up to its
+tolerance. Measured with hpipm's balance mode: 1.5e-8 us of pulse, 6.5e-10 of a duty (in its
+speed mode 0.0015 us and 8e-5)."""
 MPC_THETA_TOL = 1e-6
-"""rad: the ankle angle over the same cycle (measured 1.8e-7 rad). With the active-set qrqp the
-same round-off switched the plan and the angles parted by 0.0088 rad by the cycle's end."""
+"""rad: the ankle angle over the same cycle (measured 1.7e-14 rad; 1.8e-7 in hpipm's speed
+mode). With the active-set qrqp the same round-off switched the plan and the angles parted by
+0.0088 rad by the cycle's end."""
 
 
 def test_the_mpc_fmu_runs_in_libcosim_as_in_our_master(fmu_dir, tmp_path):
