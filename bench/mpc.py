@@ -425,7 +425,7 @@ def closed_loop_cohort(n: int, seed: int, cycles: int, variants: list[dict[str, 
     rows run on the compiled closed loop, the cohort's engine."""
     from dropfoot.studies.population import DISTRIBUTIONS, patient_overrides, sample_cohort
     from dropfoot.studies.study import paper_parameters
-    from dropfoot.studies.tuning import hybrid_starts, optimize, pid_form_of
+    from dropfoot.studies.tuning import cycle_period_of, hybrid_starts, optimize, pid_form_of
     from dropfoot.system.scenario import Scenario
 
     base = _parameter_set(base_spec).without_controller()
@@ -435,7 +435,7 @@ def closed_loop_cohort(n: int, seed: int, cycles: int, variants: list[dict[str, 
     tuned = {k: dict(v.parameters) for k, v in base_settings.items()}
     form = pid_form_of("hybrid", tuned["hybrid"])
     starts = [paper_parameters("hybrid"), tuned["hybrid"],
-              *hybrid_starts(tuned["fes"], tuned["pam"], gait_period(base), form)]
+              *hybrid_starts(tuned["fes"], tuned["pam"], cycle_period_of(base), form)]
     patients = sample_cohort(n, seed)
     names = [d.name for d in DISTRIBUTIONS]
     every = []
@@ -481,11 +481,6 @@ def closed_loop_cohort(n: int, seed: int, cycles: int, variants: list[dict[str, 
               f"{part.final_fatigue.mean():.4f}  below re-tuned PID {below}/{len(part)}  "
               f"both actuators {int(part.both.sum())}/{len(part)}  failed QPs {fails}")
     print(f"# end of cohort, {_load()}")
-
-
-def gait_period(params) -> float:
-    """The gait cycle period [s] of a parameter set."""
-    return float(make_params(GAIT, params.values("gait")).cycle_period)
 
 
 def main(argv: list[str] | None = None) -> int:

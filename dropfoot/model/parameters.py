@@ -499,14 +499,14 @@ MPC: tuple[Parameter, ...] = CONTROLLER_COMMON + (
        "assumed: numerical, strictly convex QP; a valve held open costs 1e-2 per s",
        lower=0.0),
     _p("max_qp_iter", 100.0, "1", "Iteration cap of the QP solver per sample (work bound)",
-       "assumed: hpipm needs 11-21 iterations, qrqp 3-40 from the shifted plan "
+       "assumed: hpipm needs 11-22 iterations, qrqp 3-200 from the shifted plan "
        "(bench/mpc.py)",
        lower=1.0, upper=10000.0),
     _p("qp_solver", 2.0, "1", "QP solver bundled in casadi: 0 qrqp (active set), 1 osqp, "
        "2 hpipm (interior point on the OCP's stage structure)", "assumed: hpipm measured "
-       "fastest in bench/mpc.py (N = 20: median 1.95 ms, p99 3.37 ms against qrqp's 2.66 ms "
-       "and 13.6 ms; its work grows linearly with N) and with the lower J; qrqp where the "
-       "casadi build lacks hpipm", lower=0.0, upper=2.0, choices=(0.0, 1.0, 2.0)),
+       "fastest in bench/mpc.py (N = 20: p99 3.0-4.0 ms against qrqp's 10.2 ms; N = 40: "
+       "median 3.4 ms against 80 ms; no failed QP against qrqp's 7 %, docs/mpc.md); qrqp "
+       "where the casadi build lacks hpipm", lower=0.0, upper=2.0, choices=(0.0, 1.0, 2.0)),
     _p("deadline", 0.015, "s", "Real time: a solve not done this long after the sample "
        "instant is abandoned; the shifted previous plan is applied",
        "assumed: 60 % of the 25 ms sample period, leaving time for I/O", **POSITIVE),

@@ -71,7 +71,7 @@ def run_mpc_task(task: MpcTask) -> dict[str, Any]:
                                     sample_period=controller.ctrl.sample_period)
     table = reference_table(result)
     stats = controller.rti.stats
-    return {"cycles": cycle_metrics(table, make_params(GAIT, gait)), "table": table,
+    return {"cycles": cycle_metrics(table, timing), "table": table,
             "wall_time_s": time.perf_counter() - started, "ticks": stats.ticks,
             "failures": stats.failures, "overruns": stats.overruns,
             "solve_times": list(stats.solve_times), "substeps": controller.horizon.substeps}

@@ -32,7 +32,7 @@ from dropfoot.system.scenario import Scenario
 
 __all__ = ["TUNED", "PER_SAMPLE_GAINS", "tuned_names", "pid_form_of", "search_range", "Task",
            "evaluate_task", "sweep", "TABLE4", "TABLE5",
-           "OptimizationResult", "optimize", "hybrid_starts", "STUDY_OPTIMA"]
+           "OptimizationResult", "optimize", "hybrid_starts", "cycle_period_of", "STUDY_OPTIMA"]
 
 TUNED: dict[str, tuple[str, ...]] = {
     name: tuple(p.name for p in tuned(table))
@@ -242,7 +242,7 @@ def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | No
     (:func:`tuned_names`; default: the table's form) and is part of every start.
     """
     if period is None:
-        period = _cycle_period(load_parameter_set("physiological"))
+        period = cycle_period_of(load_parameter_set("physiological"))
     if pid_form is None:
         pid_form = pid_form_of("hybrid", {})
     gains, valves = tuned_names("fes", pid_form), TUNED["pam"]
@@ -257,7 +257,7 @@ def hybrid_starts(fes: Mapping[str, float] | None, pam: Mapping[str, float] | No
     return starts
 
 
-def _cycle_period(params: ParameterSet) -> float:
+def cycle_period_of(params: ParameterSet) -> float:
     """The gait cycle period [s] of ``params`` (the valve times range over the cycle)."""
     return float(make_params(GAIT, params.values("gait")).cycle_period)
 
@@ -332,7 +332,7 @@ def optimize(controller: str, cycles: int = 3, *, executor=None,
         raise ValueError(f"controller must be one of {', '.join(TUNED)}, got '{controller}'")
     check_horizon(J_horizon)
     params = load_parameter_set(params)  # once, not per candidate
-    period = _cycle_period(params)
+    period = cycle_period_of(params)
     fixed = dict(fixed or {})
     own = params.values("controller") if params.controller == controller else {}
     pid_form = pid_form_of(controller, {**own, **fixed})

@@ -76,6 +76,8 @@ class MpcController:
     gait
         Overrides of the gait parameters the model needs beyond the controller's timing (the
         contact's stiffness and damping).
+    compiled
+        Compile the model functions when a C compiler is found.
 
     Notes
     -----
@@ -83,8 +85,6 @@ class MpcController:
     :func:`~dropfoot.control.mpc.ocp.stance_substeps` RK4 steps per sample, the fewest at
     which the patient's stance contact is stable (:attr:`horizon`, :attr:`estimator_horizon`
     say what was used).
-    compiled
-        Compile the model functions when a C compiler is found.
     """
 
     def __init__(self, ctrl: Mapping[str, float] | SimpleNamespace | None = None,

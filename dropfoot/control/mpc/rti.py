@@ -298,7 +298,7 @@ class RtiSolver:
             self._fall_back(x_hat, outcome.plan)
         else:
             x_bar, u_bar = outcome.plan
-            dx, du = self.layout.unpack(np.asarray(outcome.result["x"]).ravel())
+            dx, du = self.layout.unpack(outcome.result["x"])
             # The QP meets the command bounds to its tolerance only: kept in the plan, that
             # round-off would reach the plant through the shifted fallback of an overrun.
             self.x_plan = self._projected(x_bar + dx)
@@ -332,8 +332,7 @@ class RtiSolver:
         if self._worker is not None and self._worker.is_alive():
             self._overrun("overrun (solver busy)")
             return None
-        remaining = self.settings.deadline - (time.perf_counter() - start)
-        if remaining <= 0.0:
+        if self._time_left(start) <= 0.0:
             self._overrun("overrun (before the model evaluation)")
             return None
         box: dict[str, Any] = {}
@@ -349,7 +348,7 @@ class RtiSolver:
 
         worker = threading.Thread(target=work, daemon=True)
         worker.start()
-        worker.join(max(0.0, self.settings.deadline - (time.perf_counter() - start)))
+        worker.join(max(0.0, self._time_left(start)))
         if worker.is_alive():
             self._worker = worker
             self._overrun("overrun")
@@ -357,6 +356,10 @@ class RtiSolver:
         if "error" in box:
             raise box["error"]
         return box["out"]
+
+    def _time_left(self, start: float) -> float:
+        """Seconds left to the deadline of the sample that began at ``start``."""
+        return self.settings.deadline - (time.perf_counter() - start)
 
     def _overrun(self, status: str) -> None:
         """Count an overrun whose tick solved no QP."""
@@ -382,7 +385,7 @@ class RtiSolver:
             qp_args = self._qp_arguments(x_hat, *plan, data, lam_g, lam_x)
         if qp_args is None:
             raise RuntimeError("the MPC's prediction from the estimate is not finite")
-        if self.settings.realtime and time.perf_counter() - start > self.settings.deadline:
+        if self.settings.realtime and self._time_left(start) < 0.0:
             return _Outcome(plan, lam_g, lam_x, None, "overrun (before the QP)", 0, failures,
                             late=True)
         result, status, iterations, cold = self._solve_warm_then_cold(qp_args, start)
@@ -405,7 +408,7 @@ class RtiSolver:
         result, status, iterations = self._solve(qp_args)
         warm = self.settings.qp_solver in WARM_STARTED and bool(
             np.any(qp_args["lam_a0"]) or np.any(qp_args["lam_x0"]))
-        late = self.settings.realtime and time.perf_counter() - start > self.settings.deadline
+        late = self.settings.realtime and self._time_left(start) < 0.0
         if result is not None or not warm or late:
             return result, status, iterations, 0
         cold = {**qp_args, "lam_a0": np.zeros_like(qp_args["lam_a0"]),
@@ -424,10 +427,11 @@ class RtiSolver:
         status = str(stats.get("return_status", ""))
         if not stats.get("success", False):
             return None, status, iterations
-        violation = constraint_violation(np.asarray(result["x"]).ravel(), qp_args)
+        dz = np.asarray(result["x"]).ravel()
+        violation = constraint_violation(dz, qp_args)
         if not violation <= FEASIBILITY_TOL:  # NaN included
             return None, f"{status}, but a constraint broken by {violation:.3g}", iterations
-        return result, status, iterations
+        return {**result, "x": dz}, status, iterations  # x as numpy, converted once
 
     def _projected(self, x: np.ndarray) -> np.ndarray:
         """The planned states clipped onto the model's invariant set (fitness in [f_min, 1],
