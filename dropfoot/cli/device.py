@@ -186,6 +186,12 @@ def _add_device_sim(sub) -> None:
 
 
 # ------------------------------------------------------------------------------------ runtime
+def _require_controller(args: argparse.Namespace) -> None:
+    """A usage error unless the run has a controller or a protocol to play."""
+    if args.protocol is None and args.controller is None:
+        raise UserError("--controller is required (or --protocol identification)")
+
+
 def _limits(path: str | None):
     from dropfoot.runtime.limits import load_limits
 
@@ -231,8 +237,7 @@ def _cmd_runtime(args: argparse.Namespace) -> int:
     from dropfoot.runtime.stimulator import StimulatorProcess
 
     limits = _limits(args.limits)
-    if args.protocol is None and args.controller is None:
-        raise UserError("--controller is required (or --protocol identification)")
+    _require_controller(args)
     controller = None if args.protocol else _controller_path(args.controller, args.fmu_dir)
     sequence = _sequence(args, limits) if args.protocol else None
     log_dir = Path(args.log)
@@ -454,8 +459,7 @@ def _cmd_hil(args: argparse.Namespace) -> int:
     limits_file = args.limits or str(Path(__file__).parents[1] / "runtime" / "data"
                                       / default_limits)
     limits = _limits(limits_file)
-    if args.protocol is None and args.controller is None:
-        raise UserError("--controller is required (or --protocol identification)")
+    _require_controller(args)
     fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda m: print(m, file=sys.stderr))
     what = ["--protocol", args.protocol] if args.protocol else \
         ["--controller", str(_controller_path(args.controller, str(fmu_dir)))]

@@ -37,7 +37,6 @@ class SequencePlayer:
             raise ValueError("a protocol needs at least one trial")
         self.trials = list(trials)
         self.sample_period = float(sample_period)
-        self._calls = 0
         self._trial = 0
         self._tick = 0
         self._played: tuple[str, int, float] | None = None
