@@ -34,6 +34,7 @@ from dropfoot.model.parameters import CONTROLLERS, Parameter
 from dropfoot.model.subsystems import Signal
 
 __all__ = ["ControllerLaw", "CONTROLLER_LAWS", "CONTROLLER_INPUTS", "CONTROLLER_OUTPUTS",
+           "HOST_TIMING_INPUTS",
            "Commands", "controller_sample", "law_sample", "controller_consistency",
            "ControllerSpec", "CONTROLLER_SPECS", "HYBRID_SPEC", "FES_SPEC", "PAM_SPEC", "NONE_SPEC"]
 
@@ -43,6 +44,16 @@ CONTROLLER_INPUTS: tuple[Signal, ...] = (
     Signal("cycle_time", "s", "Time since the current gait cycle began"),
     Signal("pressure", "Pa", "Measured PAM pressure, gauge", display_unit="kPa"),
 )
+HOST_TIMING_INPUTS: tuple[Signal, ...] = (
+    Signal("sensor_age", "s", "Optional: age of the measurement at the sample instant, set by a "
+                              "host that measures it (the device runtime); 0 (unset) in "
+                              "co-simulation"),
+    Signal("last_send_delay", "s", "Optional: how long after its sample instant the last "
+                                   "sample's commands were sent, set by a host that measures "
+                                   "it; 0 (unset) in co-simulation"),
+)
+"""Inputs beyond the interface a device host sets when a controller declares them (one that
+models its loop's latency: the MPC); never required, 0 where no host sets them."""
 CONTROLLER_OUTPUTS: tuple[Signal, ...] = (
     Signal("pulse_width", "us", "Stimulation pulse width command, 0..u_max"),
     Signal("valve_inflate", "1", "Duty cycle of the inflate valve over the control period"),

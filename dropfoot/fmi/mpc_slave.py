@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 from pythonfmu.enums import Fmi2Status
 
 from dropfoot.control.laws import controller_consistency
-from dropfoot.control.mpc.spec import MpcSpec, split_model_parameters
+from dropfoot.control.mpc.spec import LoopTiming, MpcSpec, split_model_parameters
 from dropfoot.fmi.slave import TableSlave
 from dropfoot.model.backend import MATH
 from dropfoot.model.parameters import make_params
@@ -104,8 +104,9 @@ class MpcSlave(TableSlave):
             self._mpc.restore(self._pending[2])  # new inputs: solve again from before
         started = time.perf_counter()   # the deadline covers the snapshot too
         before = self._mpc.snapshot() if rollback else None
-        theta, theta_dot, cycle_time, pressure = self._u
-        out = self._mpc.sample(theta, theta_dot, cycle_time, pressure, start=started)
+        theta, theta_dot, cycle_time, pressure, sensor_age, last_send_delay = self._u
+        out = self._mpc.sample(theta, theta_dot, cycle_time, pressure, start=started,
+                               timing=LoopTiming(sensor_age, last_send_delay))
         values = [out.pulse_width, out.valve_inflate, out.valve_exhaust, out.theta_ref,
                   out.x_hat[2], out.x_hat[0], out.solve_time, float(out.overruns),
                   float(out.failures)]

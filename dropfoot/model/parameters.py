@@ -512,10 +512,24 @@ MPC: tuple[Parameter, ...] = CONTROLLER_COMMON + (
        "assumed: 60 % of the 25 ms sample period, leaving time for I/O", **POSITIVE),
     _p("realtime", 0.0, "1", "1: enforce the deadline (hosted in real time); 0: run every "
        "solve to its iteration cap (reproducible simulation)", MPC_ASSUMED, **OPTION),
+    _p("triggered", 0.0, "1", "1: the seated, threshold-triggered cycles of §4.4 (no ground "
+       "contact in the model, the cycle clock held at cycle_period between cycles and not "
+       "tracked there); 0: periodic gait", "paper §4.4; the device runtime's seated mode "
+       "sets it (docs/runtime.md)", **OPTION),
+    _p("command_delay", 0.0, "s", "Seconds from a sample's measurement to its command "
+       "acting on the plant (sensor frame age, controller call, link): the estimator and the "
+       "plan account for the command in flight", "measured: 0 in the co-simulation master "
+       "(the command acts from its sample on); 12 ms in dropfoot hil (docs/runtime.md)",
+       lower=0.0, upper=SAMPLE_PERIOD),
     _p("fitness_guess", 1.0, "1", "Estimator: initial fitness estimate",
        "assumed: a rested muscle (the EKF corrects it while FES acts)", lower=0.0, upper=1.0),
     _p("sigma_fitness_start", 0.3, "1", "Estimator: initial standard deviation of fitness",
        "assumed: covers fitness 0.4..1", **POSITIVE),
+    _p("fitness_max", 1.5, "1", "Estimator: upper bound of the filter's own fitness estimate "
+       "(what it hands on, to the plan and the outputs, is clamped to [f_min, 1])",
+       "assumed: above 1 so that model errors that average out are not rectified into "
+       "fatigue by the bound (a 2 ms command timing error: 0.97 for a rested muscle with the "
+       "bound at 1, docs/mpc.md)", lower=1.0, upper=10.0),
     _p("sigma_activation", 2e-3, "1", "Estimator: process noise of activation per sample",
        "assumed: model error of the activation dynamics", **POSITIVE),
     _p("sigma_activation_rate", 0.05, "1/s", "Estimator: process noise of da/dt per sample",

@@ -203,7 +203,7 @@ def _pid_driven_estimate(cycles: int, fitness: float):
     def controller(theta, theta_dot, cycle_time, pressure):
         measured = np.array([theta, theta_dot, pressure])
         if "u" in memory:
-            ekf.predict(memory["u"], memory["table"])
+            ekf.predict([(memory["u"], memory["table"])])
             ekf.update(measured)
         else:
             ekf.start(measured, 1.0, CTRL_P.sigma_fitness_start)

@@ -3,11 +3,24 @@
 At sample ``k`` (inputs ``θ``, ``θ̇``, cycle time, gauge pressure, as every controller of the
 interface):
 
-1. the EKF predicts over the last sample with the command applied there and its step table,
-   then corrects with the measurements (on the first sample it starts from them);
-2. the RTI solver takes one SQP step of eq. (19) from that estimate over the horizon
-   ``t_m``, the gait taken periodic from the cycle time;
+1. the EKF predicts over the last sample with the commands that acted there, then corrects
+   with the measurements (on the first sample it starts from them);
+2. the RTI solver takes one SQP step of eq. (19) over the horizon ``t_m``, the gait taken
+   periodic from the cycle time;
 3. the first command of the plan is returned (and remembered for step 1 of the next sample).
+
+Command delay
+    A device loop's command does not act at its measurement's instant: the sensor frame is a
+    few ms old when the controller reads it, the call takes some, the link some more
+    (parameter ``command_delay``, ``d``; 0 in the co-simulation master, where a sample's
+    command acts from its sample on). The previous command acts until ``d`` into each sample.
+    So step 1 propagates ``u_{k-2}`` over ``[0, d)`` and ``u_{k-1}`` over ``[d, T)``, and
+    step 2 starts from the estimate carried ``d`` ahead with ``u_{k-1}`` (the command in
+    flight), its gait clock ``d`` later, so the plan's commands are the ones acting from
+    ``t_k + d`` on. Without this the filter sees each burst of FES act later and weaker than
+    it predicts, and reads that as fatigue that it cannot unlearn while the muscle rests (a 10
+    ms delay in the monolithic loop: fitness estimate 0.966 against a true 0.9997, and the
+    cost-to-go then gives up the FES; docs/mpc.md).
 
 Everything a rollback must restore (estimate, covariance, plan, multipliers, the last command,
 counters) is in :meth:`MpcController.snapshot` as plain lists.
@@ -32,14 +45,20 @@ from dropfoot.control.mpc.ocp import (
     horizon_tables,
     interval_function,
     stance_substeps,
+    step_tables,
 )
 from dropfoot.control.mpc.rti import QP_SOLVERS, RtiSettings, RtiSolver
+from dropfoot.control.mpc.spec import LoopTiming
 from dropfoot.model.codegen import parameter_vector
 from dropfoot.model.gait import reference_angle
 from dropfoot.model.parameters import GAIT, MPC, make_params
 from dropfoot.model.plant import PLANT_SUBSYSTEMS
 
-__all__ = ["MpcController", "MpcOutput", "model_parameters"]
+__all__ = ["MpcController", "MpcOutput", "LoopTiming", "CO_SIMULATION", "model_parameters"]
+
+CO_SIMULATION = LoopTiming()
+"""The co-simulation master's loop: measurements of the sample instant, commands acting from
+it."""
 
 
 def model_parameters(plant: Mapping[str, Mapping[str, float]] | None = None
@@ -120,9 +139,15 @@ class MpcController:
                                         compiled)
         self.ekf = Ekf(interval, self.p, EkfSettings.from_parameters(c, model["muscle"],
                                                                      model["pam_valve"]))
+        self.delay = float(c.command_delay)
         self.started = False
         self.last_u = np.zeros(3)
-        self.last_table = np.zeros((4, self.estimator_horizon.substeps))
+        """The command of the last sample."""
+        self.in_flight = np.zeros(3)
+        """The command of the sample before (acting until the last one took over)."""
+        self.last_cycle_time = 0.0
+        self.last_age = 0.0
+        """The last sample's :attr:`LoopTiming.sensor_age`."""
 
     @property
     def engine(self) -> str:
@@ -130,41 +155,77 @@ class MpcController:
         return self.rti.engine
 
     def sample(self, theta: float, theta_dot: float, cycle_time: float,
-               pressure: float, start: float | None = None) -> MpcOutput:
+               pressure: float, start: float | None = None,
+               timing: LoopTiming = CO_SIMULATION) -> MpcOutput:
         """Commands for the sample starting now (see the module docstring); the real-time
         deadline counts from ``start`` (``time.perf_counter()``; default: this call), so a
-        host's own work before it (the FMU's snapshot for a rollback) counts too."""
+        host's own work before it (the FMU's snapshot for a rollback) counts too.
+        ``timing``: what the host measured of its loop (none: the co-simulation's)."""
         if start is None:
             start = time.perf_counter()
         measured = np.array([theta, theta_dot, pressure], dtype=float)
-        data = horizon_tables(self.horizon, cycle_time, self.gait, self.ctrl)
+        age = max(float(timing.sensor_age), 0.0)
         if self.started:
-            self.ekf.predict(self.last_u, self.last_table)
+            self.ekf.predict(self._last_sample(age, timing.last_send_delay))
             self.ekf.update(measured)
         else:
             self.ekf.start(measured, self.ctrl.fitness_guess, self.ctrl.sigma_fitness_start)
             self.started = True
-        u = self.rti.step(self.ekf.x.copy(), data, start)
-        self.last_u = u
-        self.last_table = horizon_tables(self.estimator_horizon, cycle_time, self.gait,
-                                         self.ctrl)["tables"]
+        # the plan starts when this sample's command acts: the estimate carried there with
+        # the command in flight, this send taken to be as late as the last one
+        ahead = age + self._acting_after_tick(timing.last_send_delay)
+        measured_at = cycle_time - age
+        x_start = self.ekf.estimate
+        if ahead > 0.0:
+            x_start = self.ekf.predicted(self.last_u, self._table(measured_at, ahead))
+        data = horizon_tables(self.horizon, measured_at + ahead, self.gait, self.ctrl)
+        u = self.rti.step(x_start, data, start)
+        self.in_flight, self.last_u = self.last_u, u
+        self.last_cycle_time, self.last_age = cycle_time, age
         stats = self.rti.stats
         return MpcOutput(float(u[0]), float(u[1]), float(u[2]),
                          float(reference_angle(cycle_time, self.gait.cycle_period)),
-                         tuple(float(v) for v in self.ekf.x), stats.last_time, stats.overruns,
+                         tuple(float(v) for v in self.ekf.estimate), stats.last_time,
+                         stats.overruns,
                          stats.failures)
+
+    def _table(self, cycle_time: float, duration: float) -> np.ndarray:
+        """The estimator's step table over ``duration`` seconds from ``cycle_time``."""
+        return step_tables(cycle_time, duration, self.estimator_horizon.substeps, self.gait,
+                           bool(self.ctrl.triggered))
+
+    def _acting_after_tick(self, send_delay: float) -> float:
+        """Seconds from a tick to its command acting: the host's send delay and the
+        ``command_delay`` beyond it, within one sample."""
+        return min(max(float(send_delay), 0.0) + self.delay, self.horizon.period)
+
+    def _last_sample(self, age: float, last_send_delay: float
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The commands that acted between the last measurement and this one (``age`` old),
+        with their step tables: the one before until the last one took over."""
+        length = self.horizon.period + self.last_age - age
+        switch = min(self.last_age + self._acting_after_tick(last_send_delay), length)
+        start = self.last_cycle_time - self.last_age
+        segments = []
+        if switch > 0.0:
+            segments.append((self.in_flight, self._table(start, switch)))
+        if length - switch > 0.0:
+            segments.append((self.last_u, self._table(start + switch, length - switch)))
+        return segments
 
     @property
     def fitness_estimate(self) -> float:
-        """The estimator's current fitness."""
-        return float(self.ekf.x[FITNESS])
+        """The estimator's current fitness, in ``[f_min, 1]``."""
+        return float(self.ekf.estimate[FITNESS])
 
     # -- rollback ------------------------------------------------------------------------------
     def snapshot(self) -> dict[str, Any]:
         """Everything the next samples depend on, as JSON-able lists."""
         rti = self.rti
         return {"started": self.started, "last_u": self.last_u.tolist(),
-                "last_table": self.last_table.tolist(), "x_hat": self.ekf.x.tolist(),
+                "in_flight": self.in_flight.tolist(), "last_cycle_time": self.last_cycle_time,
+                "last_age": self.last_age,
+                "x_hat": self.ekf.x.tolist(),
                 "cov": self.ekf.cov.tolist(),
                 "x_plan": None if rti.x_plan is None else rti.x_plan.tolist(),
                 "u_plan": None if rti.u_plan is None else rti.u_plan.tolist(),
@@ -176,7 +237,9 @@ class MpcController:
         rti = self.rti
         self.started = bool(state["started"])
         self.last_u = np.asarray(state["last_u"], float)
-        self.last_table = np.asarray(state["last_table"], float)
+        self.in_flight = np.asarray(state["in_flight"], float)
+        self.last_cycle_time = float(state["last_cycle_time"])
+        self.last_age = float(state["last_age"])
         self.ekf.x = np.asarray(state["x_hat"], float)
         self.ekf.cov = np.asarray(state["cov"], float)
         rti.x_plan = None if state["x_plan"] is None else np.asarray(state["x_plan"], float)

@@ -7,15 +7,26 @@ the command that was applied over it) and its Jacobian, and corrects with the th
 measurements (a linear measurement: ``θ``, ``θ̇`` and ``p_abs - p_atm``).
 
 Fitness is a slow state: eq. (1) predicts it, a small random walk (``sigma_fitness`` per
-sample) lets the filter correct a wrong initial guess while FES acts, and the estimate is
-clamped to ``[f_min, 1]`` (activation to ``[0, 1]``, pressure to ``[p_atm, p_atm + p_supply]``)
-after each update. Without stimulation fitness is unobservable: its variance grows and the
-estimate follows eq. (1)'s recovery until FES acts again.
+sample) lets the filter correct a wrong initial guess while FES acts. Without stimulation
+fitness is unobservable: its variance grows and the estimate follows eq. (1)'s recovery until
+FES acts again.
+
+Bounds
+    After each step the filter's own state is kept in ``[f_min, fitness_max]`` (activation in
+    ``[0, 1]``, pressure in ``[p_atm, p_atm + p_supply]``). What it hands on
+    (:attr:`Ekf.estimate`, the MPC's start, the FMU's outputs) has fitness in ``[f_min, 1]``.
+    The filter's own bound lies above 1 (``fitness_max``, default 1.5) because a clamp at 1
+    rectifies: a model error that makes the muscle look stronger for one sample and weaker
+    for the next (a command acting a few ms off its model's instant) is cut where it points
+    past 1 and kept where it points back, so the estimate ratchets down while the muscle is
+    rested. With the bound at 1, a command acting 2 ms early or late left a rested muscle
+    estimated at 0.97, where the fatigue cost-to-go gives up the FES (docs/mpc.md). Above 1,
+    eq. (1)'s recovery term pulls the estimate back toward 1.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -45,6 +56,8 @@ class EkfSettings:
     f_min: float
     p_atm: float
     p_supply: float
+    fitness_max: float = 1.0
+    """Upper bound of the filter's own fitness (what it hands on is at most 1)."""
 
     @classmethod
     def from_parameters(cls, ctrl: Any, muscle: Any, pam: Any) -> "EkfSettings":
@@ -52,7 +65,7 @@ class EkfSettings:
         return cls((ctrl.sigma_activation, ctrl.sigma_activation_rate, ctrl.sigma_fitness,
                     ctrl.sigma_pressure, ctrl.sigma_theta, ctrl.sigma_theta_dot),
                    (ctrl.noise_theta, ctrl.noise_theta_dot, ctrl.noise_pressure),
-                   muscle.f_min, pam.p_atm, pam.p_supply)
+                   muscle.f_min, pam.p_atm, pam.p_supply, ctrl.fitness_max)
 
 
 class Ekf:
@@ -93,13 +106,31 @@ class Ekf:
         theta, theta_dot, gauge = measured
         return np.array([theta, theta_dot, gauge + self.settings.p_atm])
 
-    def predict(self, u: np.ndarray, table: np.ndarray) -> None:
-        """Propagate over one sample with the command ``u`` applied over it."""
-        x_next, a, _ = self.interval(self.x, u, table, self.p)
-        a = np.asarray(a)
-        self.x = np.asarray(x_next).ravel()
-        self.cov = a @ self.cov @ a.T + self.q
+    def predict(self, segments: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Propagate over one sample: ``segments`` are ``(u, table)``, the command held over
+        each part of the sample and its step table (one segment, or two when the previous
+        command was still in flight at the sample's start). The process noise is the
+        sample's, once."""
+        a_total = np.eye(N_X)
+        x = self.x
+        for u, table in segments:
+            x_next, a, _ = self.interval(x, u, table, self.p)
+            x = np.asarray(x_next).ravel()
+            a_total = np.asarray(a) @ a_total
+        self.x = x
+        self.cov = a_total @ self.cov @ a_total.T + self.q
         self._clamp()
+
+    def predicted(self, u: np.ndarray, table: np.ndarray) -> np.ndarray:
+        """The :attr:`estimate` carried over one segment (``u`` held, its step table); the
+        filter's own state is left as it is."""
+        x_next, _, _ = self.interval(self.x, u, table, self.p)
+        return self._bounded(np.asarray(x_next).ravel(), 1.0)
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """The state estimate within the physical bounds (fitness at most 1)."""
+        return self._bounded(self.x, 1.0)
 
     def update(self, measured: np.ndarray) -> None:
         """Correct with ``(θ, θ̇, gauge pressure)``."""
@@ -112,7 +143,12 @@ class Ekf:
         self._clamp()
 
     def _clamp(self) -> None:
+        self.x = self._bounded(self.x, self.settings.fitness_max)
+
+    def _bounded(self, x: np.ndarray, fitness_max: float) -> np.ndarray:
         s = self.settings
-        self.x[FITNESS] = min(max(self.x[FITNESS], s.f_min), 1.0)
-        self.x[ACTIVATION] = min(max(self.x[ACTIVATION], 0.0), 1.0)
-        self.x[PRESSURE] = min(max(self.x[PRESSURE], s.p_atm), s.p_atm + s.p_supply)
+        x = x.copy()
+        x[FITNESS] = min(max(x[FITNESS], s.f_min), fitness_max)
+        x[ACTIVATION] = min(max(x[ACTIVATION], 0.0), 1.0)
+        x[PRESSURE] = min(max(x[PRESSURE], s.p_atm), s.p_atm + s.p_supply)
+        return x

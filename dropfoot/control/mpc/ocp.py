@@ -66,7 +66,7 @@ from dropfoot.model.gait import reference_angle, reference_rate
 
 __all__ = ["X_SCALE", "U_SCALE", "N_X", "N_U", "Horizon", "horizon_samples",
            "RK4_STABLE_RADIUS", "stance_substeps",
-           "interval_function", "shooting_function", "horizon_tables", "QpLayout",
+           "interval_function", "shooting_function", "step_tables", "horizon_tables", "QpLayout",
            "cost_terms", "fatigue_cost_to_go", "PULSE", "INFLATE", "EXHAUST"]
 
 N_X = len(STATE_NAMES)
@@ -161,10 +161,16 @@ def shooting_function(horizon: Horizon) -> Any:
                        ["X", "U", "tables", "p"], ["X_next", "A", "B"])
 
 
-def _cycle_times(cycle_time: float, times: np.ndarray, cycle_period: float) -> np.ndarray:
-    """Cycle times ``times`` seconds after ``cycle_time``, wrapped into the next cycles (the
-    gait assumed periodic over the horizon), rounded to the nanosecond as the gait does."""
-    return np.round(np.mod(cycle_time + times, cycle_period), 9)
+def _cycle_times(cycle_time: float, times: np.ndarray, cycle_period: float,
+                 triggered: bool = False) -> np.ndarray:
+    """Cycle times ``times`` seconds after ``cycle_time``, rounded to the nanosecond as the
+    gait does: periodic gait, wrapped into the next cycles; triggered cycles (§4.4), held at
+    ``cycle_period`` past the cycle's end (when the next trigger comes is not known, and the
+    runtime's triggered clock rests there until it does)."""
+    later = cycle_time + times
+    if triggered:
+        return np.round(np.minimum(later, cycle_period), 9)
+    return np.round(np.mod(later, cycle_period), 9)
 
 
 def _stance_fraction(tau: np.ndarray, h: float, gait: Any) -> np.ndarray:
@@ -178,6 +184,19 @@ def _stance_fraction(tau: np.ndarray, h: float, gait: Any) -> np.ndarray:
     nxt = np.clip(np.minimum(end, gait.cycle_period + gait.t_swing) - gait.cycle_period,
                   0.0, None)
     return np.minimum((this + nxt) / h, 1.0)
+
+
+def step_tables(cycle_time: float, duration: float, steps: int, gait: Any,
+                triggered: bool = False) -> np.ndarray:
+    """The step table ``(4, steps)`` of ``steps`` equal RK4 steps over ``duration`` seconds
+    from ``cycle_time``: each step's length, the contact reference at its start and its slope,
+    its fraction in stance (:data:`~dropfoot.model.codegen.STEP_ROWS`; 0 in triggered mode:
+    seated, the foot never touches the ground)."""
+    h = duration / steps
+    tau = _cycle_times(cycle_time, np.arange(steps) * h, gait.cycle_period, triggered)
+    stance = np.zeros(steps) if triggered else _stance_fraction(tau, h, gait)
+    return np.vstack([np.full(steps, h), reference_angle(tau, gait.cycle_period),
+                      reference_rate(tau, gait.cycle_period), stance])
 
 
 def horizon_tables(horizon: Horizon, cycle_time: float, gait: Any, ctrl: Any
@@ -195,7 +214,7 @@ def horizon_tables(horizon: Horizon, cycle_time: float, gait: Any, ctrl: Any
         ``cycle_period``, ``t_swing``, and the contact's ``contact_stiffness`` and
         ``contact_damping`` are in the parameter vector (stance flag only here).
     ctrl
-        The MPC's parameters (``fes_window_only``, ``fes_window``, ``u_max``).
+        The MPC's parameters (``fes_window_only``, ``fes_window``, ``u_max``, ``triggered``).
 
     Returns
     -------
@@ -204,20 +223,20 @@ def horizon_tables(horizon: Horizon, cycle_time: float, gait: Any, ctrl: Any
         per interval.
     """
     n, m, period = horizon.samples, horizon.substeps, horizon.period
-    h = period / m
-    starts = (np.arange(n * m) * h)
-    tau = _cycle_times(cycle_time, starts, gait.cycle_period)
-    tables = np.vstack([np.full(n * m, h), reference_angle(tau, gait.cycle_period),
-                        reference_rate(tau, gait.cycle_period),
-                        _stance_fraction(tau, h, gait)])
-    nodes = _cycle_times(cycle_time, np.arange(1, n + 1) * period, gait.cycle_period)
-    interval = _cycle_times(cycle_time, np.arange(n) * period, gait.cycle_period)
+    triggered = bool(ctrl.triggered)
+    tables = step_tables(cycle_time, n * period, n * m, gait, triggered)
+    nodes = _cycle_times(cycle_time, np.arange(1, n + 1) * period, gait.cycle_period,
+                         triggered)
+    interval = _cycle_times(cycle_time, np.arange(n) * period, gait.cycle_period, triggered)
+    swing = nodes >= gait.t_swing
+    if triggered:   # between triggered cycles nothing is tracked: the foot drops (§4.4)
+        swing &= nodes < gait.cycle_period
     window = np.ones(n)
     if ctrl.fes_window_only:
         end = min(gait.t_swing + ctrl.fes_window, gait.cycle_period)
         window = ((interval >= gait.t_swing) & (interval < end)).astype(float)
     return {"tables": tables, "theta_ref": reference_angle(nodes, gait.cycle_period),
-            "swing": (nodes >= gait.t_swing).astype(float), "u_max": ctrl.u_max * window}
+            "swing": swing.astype(float), "u_max": ctrl.u_max * window}
 
 
 @dataclass(frozen=True)

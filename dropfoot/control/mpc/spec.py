@@ -1,8 +1,10 @@
 """FMI interface of ``controller_mpc.fmu``: the controller interface plus what the MPC reports.
 
-The inputs, the first four outputs and the bound parameters are those of every controller
-(:data:`dropfoot.control.laws.CONTROLLER_INPUTS`, :data:`~dropfoot.control.laws.
-CONTROLLER_OUTPUTS`); the other outputs expose the estimator (fitness and activation) and the
+The first four inputs, the first four outputs and the bound parameters are those of every
+controller (:data:`dropfoot.control.laws.CONTROLLER_INPUTS`, :data:`~dropfoot.control.laws.
+CONTROLLER_OUTPUTS`); two more inputs take the loop timing a device host measures
+(:data:`~dropfoot.control.laws.HOST_TIMING_INPUTS`, left at 0 in co-simulation); the other
+outputs expose the estimator (fitness and activation) and the
 solver (time of the last solve, overruns of the deadline, failed QPs). Beside the MPC's own
 parameters (:data:`dropfoot.model.parameters.MPC`) the FMU has the prediction model's
 (:data:`MODEL_PARAMETERS`, ``model.<component>.<name>``), which
@@ -14,11 +16,11 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Iterable, Mapping
 
-from dropfoot.control.laws import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+from dropfoot.control.laws import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, HOST_TIMING_INPUTS
 from dropfoot.model.parameters import ANKLE, GAIT, MPC, MUSCLE, PAM_VALVE, Parameter
 from dropfoot.model.subsystems import Signal
 
-__all__ = ["MpcSpec", "MPC_SPEC", "MPC_REPORTS", "MODEL_PREFIX", "MODEL_PARAMETERS",
+__all__ = ["MpcSpec", "MPC_SPEC", "MPC_REPORTS", "LoopTiming", "MODEL_PREFIX", "MODEL_PARAMETERS",
            "MODEL_GAIT_PARAMETERS", "model_parameter_name", "split_model_parameters",
            "model_bindings"]
 
@@ -79,6 +81,19 @@ def model_bindings(names: Iterable[str], parameters: Mapping[str, Mapping[str, f
             bound[key] = float(parameters[component][name])
     return bound
 
+@dataclass(frozen=True)
+class LoopTiming:
+    """What a host measures of its loop at a sample (the inputs :data:`~dropfoot.control.laws.
+    HOST_TIMING_INPUTS`; 0:
+    the co-simulation master, where a sample's measurement is of its instant and its command
+    acts from it)."""
+
+    sensor_age: float = 0.0
+    """Age of the measurement at the sample instant [s]."""
+    last_send_delay: float = 0.0
+    """How long after its sample instant the last sample's command was sent [s]."""
+
+
 MPC_REPORTS: tuple[Signal, ...] = (
     Signal("fitness_estimate", "1", "Estimated muscle fitness f_it (EKF, clamped to "
                                     "[f_min, 1])", 1.0),
@@ -98,7 +113,7 @@ class MpcSpec:
     description: str = ("Model-predictive controller of eq. (19): RTI on the shared plant "
                         "equations, EKF of activation and fitness")
     parameters: tuple[Parameter, ...] = MPC + MODEL_PARAMETERS
-    inputs: tuple[Signal, ...] = CONTROLLER_INPUTS
+    inputs: tuple[Signal, ...] = CONTROLLER_INPUTS + HOST_TIMING_INPUTS
     outputs: tuple[Signal, ...] = CONTROLLER_OUTPUTS + MPC_REPORTS
     states: tuple[Signal, ...] = (
         Signal("time", "s", "FMU time: end of the last step (the start time before any step)"),

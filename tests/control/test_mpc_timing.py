@@ -1,0 +1,137 @@
+"""The MPC's estimator and plan against the loop's timing (issue 13, the device loop).
+
+In the device runtime a sample's command does not act at its measurement's instant: the
+sensor frame is a few ms old, the controller's call and the link take some more. The
+monolithic loop (:func:`dropfoot.sim.mpc_loop.sampled_closed_loop`) delays each command by
+``command_delay``, constant or per sample; the MPC is told the delay by its parameter
+``command_delay`` or, as the runtime does, sample by sample (:class:`LoopTiming`).
+
+Why it matters: the estimator sees each burst of FES act later (or sooner) than it predicts
+and reads the difference as fatigue, which it cannot unlearn while the muscle rests; with the
+fatigue cost-to-go the MPC then gives up the FES. The numbers in the docstrings are measured
+with the defaults (3 cycles, default patient, the fitness truly above 0.997 throughout).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from dropfoot.control.mpc import ocp  # noqa: E402
+from dropfoot.control.mpc.controller import MpcController  # noqa: E402
+from dropfoot.control.mpc.spec import LoopTiming  # noqa: E402
+from dropfoot.model.parameters import GAIT, MPC, ParameterError, make_params  # noqa: E402
+from dropfoot.sim.mpc_loop import sampled_closed_loop  # noqa: E402
+
+CYCLES = 3
+GAIT_P = make_params(GAIT)
+PERIOD = make_params(MPC).sample_period
+PER_CYCLE = int(round(GAIT_P.cycle_period / PERIOD))
+FES_USED_US = 100.0
+"""A cycle 'uses the FES' when its largest pulse passes this (the threshold is 50 us)."""
+
+
+def _run(plant_delay, mpc: dict, report_timing: bool = False, output_interval: float = 5e-3):
+    """The MPC (``mpc`` overrides) over 3 cycles with the plant's commands delayed by
+    ``plant_delay``: the estimate's error at the end and the largest pulse of each cycle."""
+    controller = MpcController(mpc)
+    _, record = sampled_closed_loop(controller.sample, CYCLES, command_delay=plant_delay,
+                                    report_timing=report_timing,
+                                    output_interval=output_interval)
+    true = np.array([s.fitness for s in record.samples])
+    estimate = np.array([s.output.x_hat[ocp.FITNESS] for s in record.samples])
+    pulse = np.array([s.output.pulse_width for s in record.samples])
+    peaks = [pulse[k * PER_CYCLE:(k + 1) * PER_CYCLE].max() for k in range(CYCLES)]
+    return float(abs(estimate[-1] - true[-1])), float(np.abs(estimate - true).max()), peaks
+
+
+def test_a_command_delay_the_mpc_knows_keeps_the_estimate_on_the_truth():
+    """Commands acting 10 ms after their measurement, the MPC's ``command_delay`` 10 ms: the
+    estimate stays within 0.002 of the truth (measured: 8.3e-4 at worst, 1.1e-4 at the end)
+    and the FES is used in every cycle."""
+    final, worst, peaks = _run(0.010, {"command_delay": 0.010})
+    assert worst < 0.002 and final < 0.001
+    assert min(peaks) > FES_USED_US
+
+
+def test_a_command_delay_the_mpc_does_not_know_reads_as_fatigue():
+    """The same 10 ms, the MPC assuming none (the co-simulation's timing): the estimate of a
+    rested muscle falls by more than 0.02 (measured: 0.030 at the end, 0.52 at worst in the
+    first burst) and the MPC gives up the FES after the first cycle. This is what the device
+    loop did before the MPC modelled its delay."""
+    final, _, peaks = _run(0.010, {"command_delay": 0.0})
+    assert final > 0.02
+    assert peaks[0] > FES_USED_US and max(peaks[1:]) < FES_USED_US
+
+
+def test_jitter_the_host_reports_sample_by_sample_is_followed():
+    """A delay that jitters by +-2.5 ms around 10 ms from sample to sample, 1 ms steps, the
+    MPC told each sample's (the runtime's ``last_send_delay``): within 0.002 of the truth
+    (measured: 6.6e-4 at worst), the FES in every cycle."""
+    rng = np.random.default_rng(1)
+    delays = np.round(0.010 + rng.uniform(-0.0025, 0.0025, size=200), 3)
+    final, worst, peaks = _run(lambda k: float(delays[k]), {"command_delay": 0.0},
+                               report_timing=True, output_interval=1e-3)
+    assert worst < 0.002
+    assert min(peaks) > FES_USED_US
+
+
+def test_the_filters_own_bound_above_one_does_not_rectify_a_timing_error():
+    """Commands acting 5 ms sooner than the MPC assumes (10 against 15 ms). With the filter's
+    fitness bounded at 1 the estimate falls: a burst looks stronger at its start (cut at 1)
+    and weaker at its end (kept): measured 0.072 below the truth after 3 cycles and the FES
+    given up. With the default bound (``fitness_max`` = 1.5) what the filter hands on ends
+    within 0.005 (measured: 6.2e-4)."""
+    clamped, _, clamped_peaks = _run(0.010, {"command_delay": 0.015, "fitness_max": 1.0})
+    free, _, free_peaks = _run(0.010, {"command_delay": 0.015})
+    assert clamped > 0.02 and max(clamped_peaks[1:]) < FES_USED_US
+    assert free < 0.005 and min(free_peaks) > FES_USED_US
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "a command acting 5 ms later than the MPC assumes (15 against 10 ms) still reads as "
+    "fatigue: the estimate ends 0.057 below the truth (a rested muscle) after 3 cycles, the "
+    "FES given up after the first (one pulse of 86 us): the first burst's weaker start is "
+    "what the filter learns from, with "
+    "the wide initial fitness prior (sigma_fitness_start 0.3); set command_delay at or above "
+    "the loop's latency (docs/mpc.md)"))
+def test_a_command_acting_later_than_assumed_is_not_read_as_fatigue():
+    final, _, peaks = _run(0.015, {"command_delay": 0.010})
+    assert final < 0.005 and min(peaks) > FES_USED_US
+
+
+def test_the_estimator_splits_the_last_sample_where_the_command_took_over():
+    """Measurements 3 ms and then 1 ms old, the last command sent 4 ms after its tick and 2 ms
+    more to the plant: the filter's interval runs from one measurement to the next (25 + 3 - 1
+    = 27 ms), the previous command for the first 3 + 4 + 2 = 9 ms of it."""
+    controller = MpcController({"command_delay": 0.002})
+    controller.sample(0.0, 0.0, 0.2, 0.0, timing=LoopTiming(0.003, 0.0))
+    first, second = controller._last_sample(0.001, 0.004)
+    assert first[1][0].sum() == pytest.approx(0.009) and second[1][0].sum() == pytest.approx(
+        0.018)
+    assert np.array_equal(first[0], np.zeros(3)) and np.array_equal(second[0],
+                                                                    controller.last_u)
+    # the step tables start at the measurement's cycle time: 0.2 - 0.003
+    assert first[1][1, 0] == pytest.approx(float(ocp.reference_angle(0.197,
+                                                                     GAIT_P.cycle_period)))
+
+
+def test_the_monolithic_loop_refuses_a_delay_off_its_grid():
+    with pytest.raises(ParameterError, match=r"command_delay = 0.0123 s"):
+        sampled_closed_loop(lambda *a: None, 1, command_delay=0.0123)
+    with pytest.raises(ParameterError, match=r"in \[0, 0.025\)"):
+        sampled_closed_loop(lambda *a: None, 1, command_delay=0.025)
+
+
+def test_triggered_cycles_hold_the_clock_and_track_nothing_between_them():
+    """Seated (§4.4): no stance contact in the model; past the cycle's end the horizon's clock
+    rests at the period and those nodes are not tracked (the foot drops to the next
+    trigger); in the periodic gait the same horizon wraps into the next cycle's stance."""
+    horizon = ocp.Horizon(20, 2, PERIOD)
+    seated = ocp.horizon_tables(horizon, 1.0, GAIT_P, make_params(MPC, {"triggered": 1.0}))
+    walking = ocp.horizon_tables(horizon, 1.0, GAIT_P, make_params(MPC))
+    assert np.all(seated["tables"][3] == 0.0) and walking["tables"][3].max() == 1.0
+    held = np.arange(1, 21) * PERIOD + 1.0 >= GAIT_P.cycle_period - 1e-9
+    assert np.all(seated["swing"][held] == 0.0) and np.all(seated["swing"][~held] == 1.0)
+    assert np.all(walking["swing"][held][:4] == 0.0)   # the next cycle's stance
