@@ -61,7 +61,29 @@ takes the sample (advancing the PID) and holds it. A master that resolves feedth
 them at any step that divides the sample period (ours: 25 ms); one that reads outputs only after
 the step should step them faster than they sample (the exported SSP: the 1 ms base step); see
 `docs/cosimulation.md`.
+
+Beyond the contract a controller may declare what a device host gives and keeps:
+
+* optional inputs the device runtime sets each tick when the FMU declares them (a master leaves
+  them at their start value, 0), for a controller that models its loop's latency
+  (`controller_mpc.fmu`):
+
+{timing_rows}
+
+* a parameter `triggered`, which the runtime sets from its cycle source (1 for the seated
+  trigger of §4.4, 0 for the footswitch) unless `--set` gives it;
+* other Real outputs (an estimate, a solve time): the runtime logs them each tick
+  (`controller_reports` of the run log) and sends none of them to a device.
 """
+
+
+def _controller_intro() -> str:
+    from dropfoot.control.laws import HOST_TIMING_INPUTS
+
+    rows = "\n".join(f"  | `{s.name}` | {s.unit} | {s.description} |" for s in
+                     HOST_TIMING_INPUTS)
+    table = "  | input | unit | description |\n  |---|---|---|\n" + rows
+    return _CONTROLLER_INTRO.replace("{timing_rows}", table)
 
 
 def _fmu_section(name: str, spec) -> str:
@@ -88,7 +110,7 @@ def interface_markdown() -> str:
     parts = [_INTERFACE_INTRO]
     parts += [_fmu_section(name, sub) for name, sub in SUBSYSTEMS.items()]
     parts.append(_fmu_section("gait", GAIT_SPEC))
-    parts.append(_CONTROLLER_INTRO)
+    parts.append(_controller_intro())
     parts += [_fmu_section(spec.name, spec) for spec in CONTROLLER_SPECS.values()]
     return "\n".join(parts)
 

@@ -5,8 +5,9 @@ aborts. So the FMU is loaded in a child process (``multiprocessing``, spawn cont
 interpreter, no inherited state), and the parent talks to it over a pipe, one request per
 control tick:
 
-* ``step(t, inputs)`` sends the four inputs; the child sets them, reads the four outputs and
-  steps the FMU over ``[t, t + sample_period)``; the parent waits at most ``budget`` seconds
+* ``step(t, inputs)`` sends the four inputs; the child sets them, reads the four outputs (and
+  the FMU's other Real outputs, for the run log: an MPC's estimate) and steps the FMU over
+  ``[t, t + sample_period)``; the parent waits at most ``budget`` seconds
   (20 ms of the 25 ms period by default).
 * No answer within the budget: fault ``overrun``, the child is killed (SIGKILL); the FMU
   cannot finish a call the loop has given up on.
@@ -45,22 +46,26 @@ import signal
 import tempfile
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from dropfoot.control.laws import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+from dropfoot.control.laws import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, HOST_TIMING_INPUTS
 from dropfoot.errors import DropfootError
 from dropfoot.model.parameters import SAMPLE_PERIOD
 
 __all__ = ["ControllerHost", "ControllerResult", "ControllerHostError", "INPUTS", "OUTPUTS",
-           "file_sha256"]
+           "TIMING_INPUTS", "file_sha256"]
 
 INPUTS = tuple(s.name for s in CONTROLLER_INPUTS)
 """The controller's inputs, in the order they are sent (the controller interface,
 docs/interface.md)."""
 OUTPUTS = tuple(s.name for s in CONTROLLER_OUTPUTS)
 """The controller's outputs, in the order they are read."""
+TIMING_INPUTS = tuple(s.name for s in HOST_TIMING_INPUTS)
+"""Inputs beyond the interface that the host sets when the FMU declares them: the age of the
+measurement at the tick [s] and how long after its tick the last commands were sent [s]
+(device time; a controller that models its loop's latency, the MPC, reads them)."""
 
 _LOG_LINES = 20
 """FMU log lines the child keeps to explain a failure."""
@@ -80,6 +85,9 @@ class ControllerResult:
     """Why the call failed or its outputs cannot be used, None when all is well."""
     call_time_s: float
     """Wall time of the call as the parent saw it (send to answer) [s]."""
+    reports: dict[str, float] = field(default_factory=dict)
+    """The FMU's other Real outputs by name (an MPC's estimate and solve time), for the
+    log only: nothing of them reaches a device."""
 
 
 def file_sha256(path: Path | str) -> str:
@@ -168,6 +176,13 @@ class ControllerHost:
                                        else first_call_budget)
         self.start_timeout = float(start_timeout)
         self.parameters = self._checked(dict(parameters or {}))
+        declared = {v.name for v in self.interface.of_causality("input") if v.type == "Real"}
+        self.timing_inputs = tuple(name for name in TIMING_INPUTS if name in declared)
+        """The :data:`TIMING_INPUTS` the FMU declares, sent after the four inputs."""
+        self.reports = tuple(v.name for v in self.interface.of_causality("output")
+                             if v.name not in OUTPUTS and v.type == "Real")
+        """The FMU's other Real outputs, read after the commands (:attr:`ControllerResult.
+        reports`)."""
         if inject is not None and inject[0] not in INJECTABLE:
             raise ControllerHostError(f"inject = {inject[0]!r}; allowed "
                                       f"{', '.join(INJECTABLE)}")
@@ -231,8 +246,8 @@ class ControllerHost:
                  "model_identifier": self.interface.model_identifier,
                  "parameters": [(variables[k].value_reference, v)
                                 for k, v in self.parameters.items()],
-                 "inputs": [variables[k].value_reference for k in INPUTS],
-                 "outputs": [variables[k].value_reference for k in OUTPUTS],
+                 "inputs": [variables[k].value_reference for k in INPUTS + self.timing_inputs],
+                 "outputs": [variables[k].value_reference for k in OUTPUTS + self.reports],
                  "sample_period": self.sample_period, "inject": self.inject}
         context = multiprocessing.get_context("spawn")
         parent, child = context.Pipe(duplex=True)
@@ -256,7 +271,8 @@ class ControllerHost:
         t
             ``k * sample_period``: the sample instant, at or after the end of the last step.
         inputs
-            ``theta`` [rad], ``theta_dot`` [rad/s], ``cycle_time`` [s], ``pressure`` [Pa].
+            ``theta`` [rad], ``theta_dot`` [rad/s], ``cycle_time`` [s], ``pressure`` [Pa]; and
+            the :data:`TIMING_INPUTS` (0 where missing), sent if the FMU declares them.
 
         Returns
         -------
@@ -271,7 +287,8 @@ class ControllerHost:
         if t < self._time - 1e-6 * self.sample_period:
             raise ValueError(f"controller time {t!r} s is before the end of the last step "
                              f"({self._time!r} s)")
-        values = [float(inputs[name]) for name in INPUTS]
+        values = [float(inputs[name]) for name in INPUTS] + [
+            float(inputs.get(name, 0.0)) for name in self.timing_inputs]
         started = time.perf_counter()
         try:
             self._conn.send(("step", float(t), values))
@@ -291,10 +308,12 @@ class ControllerHost:
             self._kill()
             return ControllerResult(None, self.fault, elapsed)
         self._time = max(t, self._time) + self.sample_period
-        outputs = dict(zip(OUTPUTS, (float(v) for v in reply[1])))
+        values = [float(v) for v in reply[1]]
+        outputs = dict(zip(OUTPUTS, values))
+        reports = dict(zip(self.reports, values[len(OUTPUTS):]))
         bad = [f"{k} = {v!r}" for k, v in outputs.items() if not math.isfinite(v)]
         fault = f"non-finite output: {', '.join(bad)}" if bad else None
-        return ControllerResult(outputs, fault, elapsed)
+        return ControllerResult(outputs, fault, elapsed, reports)
 
     def close(self) -> None:
         """Stop the child (terminating and freeing the FMU when it is healthy) and remove the

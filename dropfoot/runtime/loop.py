@@ -58,7 +58,7 @@ from dropfoot.runtime.supervisor import (
 )
 
 __all__ = ["RuntimeSettings", "RunOutcome", "RuntimeStartError", "run_runtime", "Devices",
-           "CYCLE_SOURCES"]
+           "CYCLE_SOURCES", "GAIT_MODE_PARAMETER", "controller_parameters"]
 
 _OFFSET_BLOCK_S = 5.0
 """The board-to-host clock offset is the smallest delay over the current and the previous
@@ -213,6 +213,25 @@ class _Clock:
             time.sleep(left - 5e-4 if left > 1e-3 else 5e-5)
 
 
+GAIT_MODE_PARAMETER = "triggered"
+"""A controller parameter the runtime sets from its cycle source when the FMU declares it and
+the settings do not: 1 for the angle trigger (the seated cycles of §4.4), 0 for the
+footswitch (walking). A controller with a model of the gait (the MPC) needs to know which."""
+
+
+def controller_parameters(settings: RuntimeSettings) -> dict[str, float]:
+    """The controller FMU's start values: the settings', and :data:`GAIT_MODE_PARAMETER`
+    from the cycle source where the FMU has it and the settings leave it out."""
+    from cosim.interface import read_interface
+
+    values = dict(settings.parameters)
+    if settings.controller is not None and GAIT_MODE_PARAMETER not in values:
+        declared = read_interface(settings.controller).variables.get(GAIT_MODE_PARAMETER)
+        if declared is not None and declared.causality == "parameter":
+            values[GAIT_MODE_PARAMETER] = 1.0 if settings.cycle_source == "angle" else 0.0
+    return values
+
+
 def _gait_values(settings: RuntimeSettings, host: ControllerHost | SequencePlayer
                  ) -> dict[str, float]:
     """The detector's gait timing: the settings', else the controller's parameters."""
@@ -273,6 +292,8 @@ class RuntimeLoop:
         self._position_at = 0.0
         self._ack_latency: float | None = None
         self._commands = SAFE_COMMANDS
+        self._send_delay = 0.0
+        """Device seconds from the last tick's start to its commands sent."""
 
     # -- sensors ----------------------------------------------------------------------------
     def _sense(self, now: float, tick: _Tick) -> tuple[float | None, float | None,
@@ -377,6 +398,8 @@ class RuntimeLoop:
         result = self.host.step(k * self.s.sample_period, inputs)
         tick.row.update({f"in_{name}": value for name, value in inputs.items()})
         tick.row["controller_call"] = result.call_time_s
+        if result.reports:
+            tick.row["controller_reports"] = result.reports
         outputs = result.outputs
         if outputs is not None:
             tick.row.update({f"out_{name}": value for name, value in outputs.items()})
@@ -404,8 +427,12 @@ class RuntimeLoop:
         faults = self._link_faults(tick) + extra_faults
         inputs = None
         if theta is not None and theta_dot is not None and pressure is not None:
+            # the loop's timing for a controller that models it (TIMING_INPUTS): the angle's
+            # age at this tick (its frame's sampling time) and the last tick's send delay
             inputs = {"theta": theta, "theta_dot": theta_dot,
-                      "cycle_time": tick.row["cycle_time"], "pressure": pressure}
+                      "cycle_time": tick.row["cycle_time"], "pressure": pressure,
+                      "sensor_age": max(now - self._position_at, 0.0),
+                      "last_send_delay": self._send_delay}
         outputs, controller_faults = self._control(k, inputs, tick)
         cycle_time = tick.row.get("cycle_time") if self.position.cycle_index >= 0 else None
         if self.sequence is not None:   # a protocol: its trial's time in place of the gait's
@@ -423,6 +450,7 @@ class RuntimeLoop:
                 self.devices.stimulator.ready:
             self.supervisor.arm()
         self._send(result.commands)
+        self._send_delay = self._clock.now() - now
         c = result.commands
         tick.row.update(cmd_pulse_width=c.pulse_width_us, cmd_current=c.current_mA,
                         cmd_inflate=c.inflate, cmd_exhaust=c.exhaust,
@@ -532,7 +560,9 @@ def run_metadata(settings: RuntimeSettings, host: ControllerHost | SequencePlaye
         "controller_fmu": str(settings.controller),
         "controller_guid": host.guid,
         "controller_sha256": host.sha256,
-        "controller_parameters": dict(settings.parameters),
+        # what the FMU was given: the settings' and the gait mode the runtime set
+        "controller_parameters": dict(host.parameters if isinstance(host, ControllerHost)
+                                      else settings.parameters),
         "limits": settings.limits.as_dict(),
         "gait": dict(settings.gait),
         "cycle_source": settings.cycle_source,
@@ -601,7 +631,8 @@ def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable
         The stimulator did not start (the log says why).
     """
     host: ControllerHost | SequencePlayer = sequence if sequence is not None else \
-        ControllerHost(settings.controller, settings.parameters, settings.sample_period,
+        ControllerHost(settings.controller, controller_parameters(settings),
+                       settings.sample_period,
                        settings.controller_budget, inject=settings.controller_fault,
                        first_call_budget=FIRST_CALL_BUDGET_S)
     log = RunLog.create(log_dir)

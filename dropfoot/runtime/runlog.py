@@ -44,7 +44,9 @@ __all__ = ["RunLog", "TICK_COLUMNS", "LOG_FILE", "read_ticks", "read_meta", "rea
            "SCHEMA_VERSION"]
 
 LOG_FILE = "run.sqlite"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: the ``controller_reports``, ``in_sensor_age`` and ``in_last_send_delay`` columns (1:
+without them; read_ticks reads both)."""
 
 TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
     # name: (SQLite type, unit, description)
@@ -68,12 +70,19 @@ TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
     "in_theta_dot": ("REAL", "rad/s", "Controller input theta_dot"),
     "in_cycle_time": ("REAL", "s", "Controller input cycle_time"),
     "in_pressure": ("REAL", "Pa", "Controller input pressure"),
+    "in_sensor_age": ("REAL", "s", "Loop timing for the controller: the angle's age at the "
+                                   "tick (device time)"),
+    "in_last_send_delay": ("REAL", "s", "Loop timing for the controller: the last tick's "
+                                        "commands sent this long after its start"),
     "out_pulse_width": ("REAL", "us", "Controller output pulse_width, raw"),
     "out_valve_inflate": ("REAL", "1", "Controller output valve_inflate, raw"),
     "out_valve_exhaust": ("REAL", "1", "Controller output valve_exhaust, raw"),
     "out_theta_ref": ("REAL", "rad", "Controller output theta_ref, raw"),
     "controller_call": ("REAL", "s", "Duration of the controller call (wall time)"),
     "controller_fault": ("TEXT", "", "The controller host's fault, if any"),
+    "controller_reports": ("TEXT", "", "JSON object: the controller FMU's other Real outputs "
+                                       "(an MPC's fitness estimate, solve time...), not sent "
+                                       "to any device"),
     "cmd_pulse_width": ("REAL", "us", "Pulse width sent to the stimulator"),
     "cmd_current": ("REAL", "mA", "Current sent to the stimulator"),
     "cmd_inflate": ("REAL", "1", "Inflate valve duty sent to the board"),
@@ -93,7 +102,7 @@ TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
 }
 """The ``ticks`` table: every key :meth:`RunLog.append_tick` accepts (missing ones are NULL)."""
 
-_JSON_COLUMNS = ("reasons", "clamps")
+_JSON_COLUMNS = ("reasons", "clamps", "controller_reports")
 
 
 def _json(value: Any) -> str:
@@ -171,7 +180,7 @@ class RunLog:
         for name in TICK_COLUMNS:
             value = row.get(name)
             if name in _JSON_COLUMNS and value is not None and not isinstance(value, str):
-                value = _json(list(value))
+                value = _json(dict(value) if isinstance(value, Mapping) else list(value))
             elif isinstance(value, bool):
                 value = int(value)
             elif isinstance(value, enum.Enum):
@@ -226,7 +235,8 @@ def _open(path: Path | str) -> sqlite3.Connection:
 def read_ticks(path: Path | str) -> pd.DataFrame:
     """Every tick of a run log (its file or folder) as a table, one row per tick in order.
 
-    NULL numbers are NaN; ``reasons`` and ``clamps`` are lists; ``attrs["units"]`` holds the
+    NULL numbers are NaN; ``reasons`` and ``clamps`` are lists, ``controller_reports`` dicts
+    (empty where NULL); ``attrs["units"]`` holds the
     units of the columns. A column a log of an older schema lacks is there, all NULL.
     """
     db = _open(path)
@@ -238,7 +248,8 @@ def read_ticks(path: Path | str) -> pd.DataFrame:
         if name not in frame:
             frame[name] = None
     for name in _JSON_COLUMNS:
-        frame[name] = [json.loads(v) if isinstance(v, str) else [] for v in frame[name]]
+        empty = dict if name == "controller_reports" else list
+        frame[name] = [json.loads(v) if isinstance(v, str) else empty() for v in frame[name]]
     for name, (kind, _, _) in TICK_COLUMNS.items():
         if kind == "REAL":
             frame[name] = pd.to_numeric(frame[name], errors="coerce").astype(float)

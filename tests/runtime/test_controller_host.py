@@ -21,7 +21,8 @@ from dropfoot.runtime.controller_host import (
     ControllerHost,
     ControllerHostError,
 )
-from dropfoot.runtime.limits import PatientLimits
+from dropfoot.runtime.limits import EXAMPLE_LIMITS, PatientLimits, load_limits
+from dropfoot.runtime.loop import RuntimeSettings, controller_parameters
 from dropfoot.runtime.supervisor import (
     SAFE_COMMANDS,
     Fault,
@@ -33,6 +34,7 @@ from dropfoot.runtime.supervisor import (
 H = 0.025
 RELAXED = 10.0
 """A budget no healthy call reaches on a loaded machine: these tests are about semantics."""
+LIMITS = load_limits(EXAMPLE_LIMITS)
 
 
 def _trajectory(n: int) -> np.ndarray:
@@ -113,6 +115,31 @@ def test_guid_sha256_and_parameters_reach_the_fmu(hybrid_fmu, faulty_fmus):
         faults = [host.step(k * H, dict.fromkeys(INPUTS, 0.0)).fault for k in range(10)]
     assert faults[:8] == [None] * 8
     assert "controller bug at t = 0.2 s" in faults[8]
+
+
+def test_the_fmus_other_outputs_are_read_as_reports_after_the_commands(faulty_fmus,
+                                                                       hybrid_fmu):
+    """A Real output beyond the interface (the foreign controller's do_step counter) comes
+    back with each call, read before the step as the commands are; our hybrid has none."""
+    with ControllerHost(faulty_fmus["raising"], {"fault_time": 10.0}, budget=RELAXED) as host:
+        assert host.reports == ("steps",)
+        reports = [host.step(k * H, dict.fromkeys(INPUTS, 0.0)).reports for k in range(3)]
+    assert reports == [{"steps": 0.0}, {"steps": 1.0}, {"steps": 2.0}]
+    with ControllerHost(hybrid_fmu, budget=RELAXED) as host:
+        assert host.reports == () and host.step(0.0, dict.fromkeys(INPUTS, 0.0)).reports == {}
+
+
+@pytest.mark.parametrize(("source", "given", "expected"), [
+    ("angle", {}, 1.0), ("footswitch", {}, 0.0), ("angle", {"triggered": 0.0}, 0.0)])
+def test_the_runtime_sets_the_gait_mode_of_a_controller_that_declares_it(
+        faulty_fmus, hybrid_fmu, source, given, expected):
+    """``triggered`` follows the cycle source (the seated trigger: 1) unless it is set; an FMU
+    without the parameter gets nothing it does not declare."""
+    settings = RuntimeSettings(controller=faulty_fmus["raising"], limits=LIMITS, cycles=1,
+                               parameters=given, cycle_source=source)
+    assert controller_parameters(settings)["triggered"] == expected
+    plain = RuntimeSettings(controller=hybrid_fmu, limits=LIMITS, cycles=1)
+    assert "triggered" not in controller_parameters(plain)
 
 
 def test_bad_parameters_are_refused_before_anything_starts(hybrid_fmu):

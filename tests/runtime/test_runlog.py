@@ -31,7 +31,8 @@ def test_ticks_meta_and_events_round_trip(tmp_path):
                         "limits": {"current_mA": 20.0, "inflate_slew": None}})
         log.append_tick({"tick": 0, "t": 10.0, "theta": -0.1, "footswitch": True,
                          "state": State.RUN, "reasons": [], "clamps": ["fes_window"],
-                         "out_pulse_width": math.nan, "out_valve_inflate": math.inf})
+                         "out_pulse_width": math.nan, "out_valve_inflate": math.inf,
+                         "controller_reports": {"fitness_estimate": 0.98}})
         log.append_tick({"tick": 1, "t": 10.025, "state": "SAFE_STOP",
                          "reasons": ["sensors: no data"], "cycle_index": -1})
         log.event("state", {"from": "RUN", "to": "SAFE_STOP"}, t=10.025)
@@ -41,13 +42,14 @@ def test_ticks_meta_and_events_round_trip(tmp_path):
     assert ticks["state"].tolist() == ["RUN", "SAFE_STOP"]
     assert ticks["clamps"].tolist() == [["fes_window"], []]
     assert ticks["reasons"].tolist() == [[], ["sensors: no data"]]
+    assert ticks["controller_reports"].tolist() == [{"fitness_estimate": 0.98}, {}]
     assert ticks["footswitch"].iloc[0] == 1 and math.isnan(ticks["theta"].iloc[1])
     assert math.isnan(ticks["out_pulse_width"].iloc[0])  # SQLite's NULL, read back as NaN
     assert ticks["out_valve_inflate"].iloc[0] == math.inf
     assert ticks.attrs["units"]["cmd_pulse_width"] == "us"
     meta = read_meta(tmp_path / "run" / LOG_FILE)
     assert meta["fmu_guid"] == "{1234}" and meta["limits"]["inflate_slew"] is None
-    assert meta["schema"] == 1 and meta["tick_units"]["pressure"] == "Pa"
+    assert meta["schema"] == 2 and meta["tick_units"]["pressure"] == "Pa"
     events = read_events(tmp_path / "run")
     assert events["kind"].tolist() == ["state"]
     assert events["detail"].iloc[0] == {"from": "RUN", "to": "SAFE_STOP"}

@@ -1,9 +1,12 @@
 """The well-behaved part the faulty controller FMUs share (plain pythonfmu, no dropfoot code).
 
 Before ``fault_time`` each is a controller with direct feedthrough: pulse_width =
-100 * cycle_time [us], the PAM vented, theta_ref = theta. A subclass misbehaves from
-``fault_time`` on by overriding :meth:`misbehave` (called in ``do_step``) or
-:meth:`_outputs`. It is bundled into each FMU as a project file.
+100 * cycle_time [us], the PAM vented, theta_ref = theta. Beyond the interface it declares
+what a controller from elsewhere may: the parameter ``triggered`` (the gait mode the runtime
+sets from its cycle source) and a report output ``steps`` (its do_step calls so far, which
+the runtime logs). A subclass misbehaves from ``fault_time`` on by overriding
+:meth:`misbehave` (called in ``do_step``) or :meth:`_outputs`. It is bundled into each FMU as
+a project file.
 """
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
@@ -19,13 +22,17 @@ class RuntimeFaultyController(Fmi2Slave):
         self.theta = self.theta_dot = self.cycle_time = self.pressure = 0.0
         self.cycle_period, self.t_swing = 1.1, 0.66
         self.fault_time = 0.1
+        self.triggered = 0.0
+        self.steps = 0.0
         self._now = 0.0
         for name in ("theta", "theta_dot", "cycle_time", "pressure"):
             self.register_variable(Real(name, causality=Fmi2Causality.input))
         for name in ("pulse_width", "valve_inflate", "valve_exhaust", "theta_ref"):
             self.register_variable(Real(name, causality=Fmi2Causality.output,
                                         getter=self._getter(name)))
-        for name in ("cycle_period", "t_swing", "fault_time") + self.EXTRA_PARAMETERS:
+        self.register_variable(Real("steps", causality=Fmi2Causality.output))
+        for name in ("cycle_period", "t_swing", "fault_time", "triggered") + \
+                self.EXTRA_PARAMETERS:
             self.register_variable(Real(name, causality=Fmi2Causality.parameter,
                                         variability=Fmi2Variability.tunable))
 
@@ -45,6 +52,7 @@ class RuntimeFaultyController(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         self._now = current_time + step_size
+        self.steps += 1.0
         if self.late(current_time):
             self.misbehave(current_time)
         return True
