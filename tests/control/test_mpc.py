@@ -151,7 +151,7 @@ def remark_2_costs():
 @pytest.mark.parametrize("reading", list(REMARK_2_READINGS))
 def test_remark_2_the_whole_cycle_horizon_beats_the_shortest(remark_2_costs, reading):
     """Remark 2's limit: predicting over t_m = T (one whole cycle) costs less than over
-    t_m = 0.1 s (4 samples). Measured: 1.494 against 23.20 (defaults), 0.857 against 1.398
+    t_m = 0.1 s (4 samples). Measured: 1.494 against 6.981 (defaults), 0.857 against 1.398
     (eq. 19 as written); the next test has all six."""
     costs = remark_2_costs(reading)
     assert costs[-1] < costs[0], dict(zip(REMARK_2_HORIZONS, costs))
@@ -166,7 +166,7 @@ _NOT_MONOTONIC = (
 
 @pytest.mark.parametrize("reading", [
     pytest.param("defaults", marks=pytest.mark.xfail(strict=True, reason=_NOT_MONOTONIC.format(
-        "23.20, 2.235, 1.538, 1.303, 1.415, 1.494 (defaults: the fatigue cost-to-go)"))),
+        "6.981, 2.235, 1.538, 1.303, 1.415, 1.494 (defaults: the fatigue cost-to-go)"))),
     pytest.param("eq19_as_written", marks=pytest.mark.xfail(strict=True, reason=(
         _NOT_MONOTONIC.format("1.398, 0.850, 0.844, 0.845, 0.847, 0.857 (eq. 19 as "
                               "written)"))))])
@@ -191,7 +191,7 @@ def _pid_driven_estimate(cycles: int, fitness: float):
     model = model_parameters()
     p = parameter_vector(model, GAIT_P)
     substeps = int(CTRL_P.estimator_substeps)
-    interval, _ = compiled_function(ocp.interval_function(substeps))
+    interval, _ = compiled_function(ocp.estimator_interval_function(substeps))
     ekf = Ekf(interval, p, EkfSettings.from_parameters(CTRL_P, model["muscle"],
                                                       model["pam_valve"]))
     law = CONTROLLER_LAWS["hybrid"]
@@ -203,7 +203,7 @@ def _pid_driven_estimate(cycles: int, fitness: float):
     def controller(theta, theta_dot, cycle_time, pressure):
         measured = np.array([theta, theta_dot, pressure])
         if "u" in memory:
-            ekf.predict([(memory["u"], memory["table"])])
+            ekf.predict(np.tile(memory["u"][:, None], substeps), memory["table"])
             ekf.update(measured)
         else:
             ekf.start(measured, 1.0, CTRL_P.sigma_fitness_start)

@@ -48,7 +48,7 @@ def _run(plant_delay, mpc: dict, report_timing: bool = False, output_interval: f
 
 def test_a_command_delay_the_mpc_knows_keeps_the_estimate_on_the_truth():
     """Commands acting 10 ms after their measurement, the MPC's ``command_delay`` 10 ms: the
-    estimate stays within 0.002 of the truth (measured: 8.3e-4 at worst, 1.1e-4 at the end)
+    estimate stays within 0.002 of the truth (measured: 1.6e-3 at worst, 3.7e-4 at the end)
     and the FES is used in every cycle."""
     final, worst, peaks = _run(0.010, {"command_delay": 0.010})
     assert worst < 0.002 and final < 0.001
@@ -68,7 +68,7 @@ def test_a_command_delay_the_mpc_does_not_know_reads_as_fatigue():
 def test_jitter_the_host_reports_sample_by_sample_is_followed():
     """A delay that jitters by +-2.5 ms around 10 ms from sample to sample, 1 ms steps, the
     MPC told each sample's (the runtime's ``last_send_delay``): within 0.002 of the truth
-    (measured: 6.6e-4 at worst), the FES in every cycle."""
+    (measured: 1.1e-3 at worst), the FES in every cycle."""
     rng = np.random.default_rng(1)
     delays = np.round(0.010 + rng.uniform(-0.0025, 0.0025, size=200), 3)
     final, worst, peaks = _run(lambda k: float(delays[k]), {"command_delay": 0.0},
@@ -80,9 +80,9 @@ def test_jitter_the_host_reports_sample_by_sample_is_followed():
 def test_the_filters_own_bound_above_one_does_not_rectify_a_timing_error():
     """Commands acting 5 ms sooner than the MPC assumes (10 against 15 ms). With the filter's
     fitness bounded at 1 the estimate falls: a burst looks stronger at its start (cut at 1)
-    and weaker at its end (kept): measured 0.072 below the truth after 3 cycles and the FES
+    and weaker at its end (kept): measured 0.071 below the truth after 3 cycles and the FES
     given up. With the default bound (``fitness_max`` = 1.5) what the filter hands on ends
-    within 0.005 (measured: 6.2e-4)."""
+    within 0.005 (measured: 4.8e-4)."""
     clamped, _, clamped_peaks = _run(0.010, {"command_delay": 0.015, "fitness_max": 1.0})
     free, _, free_peaks = _run(0.010, {"command_delay": 0.015})
     assert clamped > 0.02 and max(clamped_peaks[1:]) < FES_USED_US
@@ -91,7 +91,7 @@ def test_the_filters_own_bound_above_one_does_not_rectify_a_timing_error():
 
 @pytest.mark.xfail(strict=True, reason=(
     "a command acting 5 ms later than the MPC assumes (15 against 10 ms) still reads as "
-    "fatigue: the estimate ends 0.057 below the truth (a rested muscle) after 3 cycles, the "
+    "fatigue: the estimate ends 0.058 below the truth (a rested muscle) after 3 cycles, the "
     "FES given up after the first (one pulse of 86 us): the first burst's weaker start is "
     "what the filter learns from, with "
     "the wide initial fitness prior (sigma_fitness_start 0.3); set command_delay at or above "
@@ -104,17 +104,19 @@ def test_a_command_acting_later_than_assumed_is_not_read_as_fatigue():
 def test_the_estimator_splits_the_last_sample_where_the_command_took_over():
     """Measurements 3 ms and then 1 ms old, the last command sent 4 ms after its tick and 2 ms
     more to the plant: the filter's interval runs from one measurement to the next (25 + 3 - 1
-    = 27 ms), the previous command for the first 3 + 4 + 2 = 9 ms of it."""
+    = 27 ms), the previous command over its first 3 + 4 + 2 = 9 ms (3 of the 8 RK4 steps,
+    9 / 27 of them rounded), the last one over the other 18 ms."""
     controller = MpcController({"command_delay": 0.002})
     controller.sample(0.0, 0.0, 0.2, 0.0, timing=LoopTiming(0.003, 0.0))
-    first, second = controller._last_sample(0.001, 0.004)
-    assert first[1][0].sum() == pytest.approx(0.009) and second[1][0].sum() == pytest.approx(
-        0.018)
-    assert np.array_equal(first[0], np.zeros(3)) and np.array_equal(second[0],
-                                                                    controller.last_u)
-    # the step tables start at the measurement's cycle time: 0.2 - 0.003
-    assert first[1][1, 0] == pytest.approx(float(ocp.reference_angle(0.197,
-                                                                     GAIT_P.cycle_period)))
+    commands, table = controller._last_sample(0.001, 0.004)
+    assert controller.estimator_horizon.substeps == 8
+    assert table[0, :3].sum() == pytest.approx(0.009)
+    assert table[0, 3:].sum() == pytest.approx(0.018)
+    assert np.array_equal(commands[:, :3], np.zeros((3, 3)))
+    assert np.array_equal(commands[:, 3:], np.tile(controller.last_u[:, None], 5))
+    # the steps start at the measurement's cycle time: 0.2 - 0.003
+    assert table[1, 0] == pytest.approx(float(ocp.reference_angle(0.197,
+                                                                  GAIT_P.cycle_period)))
 
 
 def test_the_monolithic_loop_refuses_a_delay_off_its_grid():

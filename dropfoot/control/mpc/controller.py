@@ -40,10 +40,10 @@ from dropfoot.control.mpc.ocp import (
     FITNESS,
     CostWeights,
     Horizon,
+    estimator_interval_function,
     fatigue_cost_to_go,
     horizon_samples,
     horizon_tables,
-    interval_function,
     stance_substeps,
     step_tables,
 )
@@ -135,8 +135,8 @@ class MpcController:
         # error as a change of fitness.
         self.estimator_horizon = Horizon(1, max(int(c.estimator_substeps), stable),
                                          c.sample_period)
-        interval, _ = compiled_function(interval_function(self.estimator_horizon.substeps),
-                                        compiled)
+        interval, _ = compiled_function(
+            estimator_interval_function(self.estimator_horizon.substeps), compiled)
         self.ekf = Ekf(interval, self.p, EkfSettings.from_parameters(c, model["muscle"],
                                                                      model["pam_valve"]))
         self.delay = float(c.command_delay)
@@ -166,7 +166,7 @@ class MpcController:
         measured = np.array([theta, theta_dot, pressure], dtype=float)
         age = max(float(timing.sensor_age), 0.0)
         if self.started:
-            self.ekf.predict(self._last_sample(age, timing.last_send_delay))
+            self.ekf.predict(*self._last_sample(age, timing.last_send_delay))
             self.ekf.update(measured)
         else:
             self.ekf.start(measured, self.ctrl.fitness_guess, self.ctrl.sigma_fitness_start)
@@ -177,7 +177,9 @@ class MpcController:
         measured_at = cycle_time - age
         x_start = self.ekf.estimate
         if ahead > 0.0:
-            x_start = self.ekf.predicted(self.last_u, self._table(measured_at, ahead))
+            steps = self.estimator_horizon.substeps
+            x_start = self.ekf.predicted(np.tile(self.last_u[:, None], steps),
+                                         self._part(measured_at, ahead, steps))
         data = horizon_tables(self.horizon, measured_at + ahead, self.gait, self.ctrl)
         u = self.rti.step(x_start, data, start)
         self.in_flight, self.last_u = self.last_u, u
@@ -189,29 +191,35 @@ class MpcController:
                          stats.overruns,
                          stats.failures)
 
-    def _table(self, cycle_time: float, duration: float) -> np.ndarray:
-        """The estimator's step table over ``duration`` seconds from ``cycle_time``."""
-        return step_tables(cycle_time, duration, self.estimator_horizon.substeps, self.gait,
-                           bool(self.ctrl.triggered))
-
     def _acting_after_tick(self, send_delay: float) -> float:
         """Seconds from a tick to its command acting: the host's send delay and the
         ``command_delay`` beyond it, within one sample."""
         return min(max(float(send_delay), 0.0) + self.delay, self.horizon.period)
 
     def _last_sample(self, age: float, last_send_delay: float
-                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+                     ) -> tuple[np.ndarray, np.ndarray]:
         """The commands that acted between the last measurement and this one (``age`` old),
-        with their step tables: the one before until the last one took over."""
+        one per RK4 step, with the step table: the one before until the last one took over,
+        the estimator's steps shared between the two parts by their lengths."""
+        steps = self.estimator_horizon.substeps
         length = self.horizon.period + self.last_age - age
         switch = min(self.last_age + self._acting_after_tick(last_send_delay), length)
         start = self.last_cycle_time - self.last_age
-        segments = []
-        if switch > 0.0:
-            segments.append((self.in_flight, self._table(start, switch)))
-        if length - switch > 0.0:
-            segments.append((self.last_u, self._table(start + switch, length - switch)))
-        return segments
+        first = 0 if switch <= 0.0 else steps if switch >= length else min(
+            max(int(round(steps * switch / length)), 1), steps - 1)
+        commands = np.empty((len(self.last_u), steps))
+        commands[:, :first] = self.in_flight[:, None]
+        commands[:, first:] = self.last_u[:, None]
+        parts = [self._part(start, switch, first),
+                 self._part(start + switch, length - switch, steps - first)]
+        return commands, np.hstack([part for part in parts if part is not None])
+
+    def _part(self, cycle_time: float, duration: float, steps: int) -> Any:
+        """The step table of ``steps`` RK4 steps over ``duration`` from ``cycle_time`` (None
+        for no steps)."""
+        if steps == 0:
+            return None
+        return step_tables(cycle_time, duration, steps, self.gait, bool(self.ctrl.triggered))
 
     @property
     def fitness_estimate(self) -> float:

@@ -2,8 +2,8 @@
 
 The orthosis measures the ankle angle and velocity (IMU) and the PAM pressure; the muscle's
 activation, its rate and its fitness are not measured. The filter runs the same discrete model
-as the MPC (:func:`~dropfoot.control.mpc.ocp.interval_function`: one sample of the plant with
-the command that was applied over it) and its Jacobian, and corrects with the three
+as the MPC (:func:`~dropfoot.control.mpc.ocp.estimator_interval_function`: one sample of the
+plant with the commands that acted over it) and its Jacobian, and corrects with the three
 measurements (a linear measurement: ``θ``, ``θ̇`` and ``p_abs - p_atm``).
 
 Fitness is a slow state: eq. (1) predicts it, a small random walk (``sigma_fitness`` per
@@ -26,7 +26,7 @@ Bounds
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -74,7 +74,8 @@ class Ekf:
     Parameters
     ----------
     interval
-        ``(x, u, table, p) -> (x_next, A, B)`` (compiled or casadi).
+        ``(x, U, table, p) -> (x_next, A)``, a command per RK4 step
+        (:func:`~dropfoot.control.mpc.ocp.estimator_interval_function`, compiled or casadi).
     p
         The model's parameter vector.
     settings
@@ -106,25 +107,20 @@ class Ekf:
         theta, theta_dot, gauge = measured
         return np.array([theta, theta_dot, gauge + self.settings.p_atm])
 
-    def predict(self, segments: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
-        """Propagate over one sample: ``segments`` are ``(u, table)``, the command held over
-        each part of the sample and its step table (one segment, or two when the previous
-        command was still in flight at the sample's start). The process noise is the
-        sample's, once."""
-        a_total = np.eye(N_X)
-        x = self.x
-        for u, table in segments:
-            x_next, a, _ = self.interval(x, u, table, self.p)
-            x = np.asarray(x_next).ravel()
-            a_total = np.asarray(a) @ a_total
-        self.x = x
-        self.cov = a_total @ self.cov @ a_total.T + self.q
+    def predict(self, commands: np.ndarray, table: np.ndarray) -> None:
+        """Propagate over one sample: ``commands`` ``(n_u, M)`` are the command acting over
+        each RK4 step of the step ``table`` ``(4, M)`` (the previous one while it was still in
+        flight, then the new one)."""
+        x_next, a = self.interval(self.x, commands, table, self.p)
+        a = np.asarray(a)
+        self.x = np.asarray(x_next).ravel()
+        self.cov = a @ self.cov @ a.T + self.q
         self._clamp()
 
-    def predicted(self, u: np.ndarray, table: np.ndarray) -> np.ndarray:
-        """The :attr:`estimate` carried over one segment (``u`` held, its step table); the
-        filter's own state is left as it is."""
-        x_next, _, _ = self.interval(self.x, u, table, self.p)
+    def predicted(self, commands: np.ndarray, table: np.ndarray) -> np.ndarray:
+        """The :attr:`estimate` carried over a step ``table`` with its ``commands`` (as in
+        :meth:`predict`); the filter's own state is left as it is."""
+        x_next, _ = self.interval(self.x, commands, table, self.p)
         return self._bounded(np.asarray(x_next).ravel(), 1.0)
 
     @property

@@ -66,7 +66,8 @@ from dropfoot.model.gait import reference_angle, reference_rate
 
 __all__ = ["X_SCALE", "U_SCALE", "N_X", "N_U", "Horizon", "horizon_samples",
            "RK4_STABLE_RADIUS", "stance_substeps",
-           "interval_function", "shooting_function", "step_tables", "horizon_tables", "QpLayout",
+           "interval_function", "estimator_interval_function", "pulse_sensitivity_function",
+           "shooting_function", "step_tables", "horizon_tables", "QpLayout",
            "cost_terms", "fatigue_cost_to_go", "PULSE", "INFLATE", "EXHAUST"]
 
 N_X = len(STATE_NAMES)
@@ -146,19 +147,60 @@ def interval_function(substeps: int) -> Any:
                        ["x", "u", "table", "p"], ["x_next", "A", "B"], {"cse": True})
 
 
+def estimator_interval_function(substeps: int) -> Any:
+    """SX Function ``(x, U[n_u x substeps], table, p) -> (x_next, A)``: one interval of the
+    plant with a command per RK4 step (so that the command can switch inside it: the one in
+    flight, then the new one; the step lengths are the table's) and ``dx_next/dx``, all the
+    estimator needs."""
+    step = step_function()
+    x = ca.SX.sym("x", N_X)
+    u = ca.SX.sym("U", N_U, substeps)
+    table = ca.SX.sym("table", len(STEP_ROWS), substeps)
+    p = ca.SX.sym("p", len(PARAMETER_NAMES))
+    x_next = x
+    for j in range(substeps):
+        x_next = step(x_next, u[:, j], table[:, j], p)
+    return ca.Function(f"dropfoot_mpc_estimator_interval_{substeps}", [x, u, table, p],
+                       [x_next, ca.jacobian(x_next, x)], ["x", "U", "table", "p"],
+                       ["x_next", "A"], {"cse": True})
+
+
+def pulse_sensitivity_function(substeps: int) -> Any:
+    """SX Function ``(x, u, table, p) -> dx_next/du_pulse`` (``n_x x 1``): the pulse width's
+    column of :func:`interval_function`'s ``B`` alone (one forward direction)."""
+    step = step_function()
+    x = ca.SX.sym("x", N_X)
+    u = ca.SX.sym("u", N_U)
+    table = ca.SX.sym("table", len(STEP_ROWS), substeps)
+    p = ca.SX.sym("p", len(PARAMETER_NAMES))
+    x_next = x
+    for j in range(substeps):
+        x_next = step(x_next, u, table[:, j], p)
+    return ca.Function(f"dropfoot_mpc_pulse_sensitivity_{substeps}", [x, u, table, p],
+                       [ca.jacobian(x_next, u[PULSE])], ["x", "u", "table", "p"], ["B_pulse"],
+                       {"cse": True})
+
+
 def shooting_function(horizon: Horizon) -> Any:
     """:func:`interval_function` over the ``N`` intervals of the horizon at once
-    (``map``, serial): inputs ``X[n_x x N]``, ``U[n_u x N]``, ``tables[4 x N*M]``, ``p``."""
-    one = interval_function(horizon.substeps)
+    (``map``, serial): inputs ``X[n_x x N]``, ``U[n_u x N]``, ``U_probe[n_u x N]``,
+    ``tables[4 x N*M]``, ``p``; outputs ``X_next``, ``A``, ``B`` at ``U`` and ``B_pulse``, the
+    pulse width's column of ``B`` at ``U_probe`` (:meth:`~dropfoot.control.mpc.rti.RtiSolver.
+    _qp_arguments` uses it below the recruitment threshold): one call for the tick's model."""
     n, m = horizon.samples, horizon.substeps
-    mapped = one.map(n)
+    mapped = interval_function(m).map(n)
+    probed = pulse_sensitivity_function(m).map(n)
     x = ca.MX.sym("X", N_X, n)
     u = ca.MX.sym("U", N_U, n)
+    u_probe = ca.MX.sym("U_probe", N_U, n)
     tables = ca.MX.sym("tables", len(STEP_ROWS), n * m)
     p = ca.MX.sym("p", len(PARAMETER_NAMES))
-    x_next, a, b = mapped(x, u, tables, ca.repmat(p, 1, n))
-    return ca.Function(f"dropfoot_mpc_shooting_{n}x{m}", [x, u, tables, p], [x_next, a, b],
-                       ["X", "U", "tables", "p"], ["X_next", "A", "B"])
+    params = ca.repmat(p, 1, n)
+    x_next, a, b = mapped(x, u, tables, params)
+    b_pulse = probed(x, u_probe, tables, params)
+    return ca.Function(f"dropfoot_mpc_shooting_{n}x{m}", [x, u, u_probe, tables, p],
+                       [x_next, a, b, b_pulse], ["X", "U", "U_probe", "tables", "p"],
+                       ["X_next", "A", "B", "B_pulse"])
 
 
 def _cycle_times(cycle_time: float, times: np.ndarray, cycle_period: float,

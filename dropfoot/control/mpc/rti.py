@@ -112,9 +112,16 @@ def clip_commands(u: np.ndarray, u_max: float) -> np.ndarray:
 
 
 def clip_plan(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-    """:func:`clip_commands` on every interval of a plan ``(N, n_u)``, with the pulse bound
-    ``u_max[k]`` of each interval."""
-    return np.array([clip_commands(row, float(bound)) for row, bound in zip(u, u_max)])
+    """:func:`clip_commands` on every interval of a plan ``(N, n_u)`` at once, with the pulse
+    bound ``u_max[k]`` of each interval."""
+    out = np.array(u, dtype=float)
+    out[:, PULSE] = np.minimum(np.maximum(out[:, PULSE], 0.0), u_max)
+    out[:, INFLATE:] = np.clip(out[:, INFLATE:], 0.0, 1.0)
+    total = out[:, INFLATE] + out[:, EXHAUST]
+    over = total > 1.0
+    out[over, INFLATE] /= total[over]
+    out[over, EXHAUST] = 1.0 - out[over, INFLATE]
+    return out
 
 
 FEASIBILITY_TOL = 1e-6
@@ -447,24 +454,23 @@ class RtiSolver:
         warm-started from the multipliers ``lam_g``, ``lam_x``; None when the model is not
         finite along the plan."""
         lay, n = self.layout, self.horizon.samples
-        x_next, a, b = self.shooting(x_bar[:-1].T, u_bar.T, data["tables"], self.p)
-        x_next = np.asarray(x_next).T
-        if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(np.asarray(a)))
-                and np.all(np.isfinite(np.asarray(b)))):
-            return None
-        a = np.asarray(a).reshape(N_X, n, N_X).transpose(1, 0, 2)  # columns stacked per k
-        b = np.asarray(b).reshape(N_X, n, N_U).transpose(1, 0, 2)
+        # Below the recruitment threshold the pulse has no effect at all, so its derivative
+        # there is 0 and a plan without FES could never leave it. Where the plan is below, the
+        # pulse's column of B is the sensitivity at the probe (the start of the recruitment
+        # curve's linear part): a one-sided secant of the dead zone. The shooting function
+        # evaluates both in its one call.
         below = u_bar[:, PULSE] < self.settings.pulse_probe
-        if np.any(below):
-            # Below the recruitment threshold the pulse has no effect at all, so its
-            # derivative there is 0 and a plan without FES could never leave it. Where the plan
-            # is below, the pulse's column of B is the sensitivity at the probe (the start of
-            # the recruitment curve's linear part): a one-sided secant of the dead zone.
-            probe = u_bar.copy()
-            probe[below, PULSE] = self.settings.pulse_probe
-            _, _, b_probe = self.shooting(x_bar[:-1].T, probe.T, data["tables"], self.p)
-            b_probe = np.asarray(b_probe).reshape(N_X, n, N_U).transpose(1, 0, 2)
-            b[below, :, PULSE] = b_probe[below, :, PULSE]
+        probe = u_bar.copy()
+        probe[below, PULSE] = self.settings.pulse_probe
+        x_next, a, b, b_pulse = (np.asarray(v) for v in self.shooting(
+            x_bar[:-1].T, u_bar.T, probe.T, data["tables"], self.p))
+        x_next = x_next.T
+        if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(a))
+                and np.all(np.isfinite(b)) and np.all(np.isfinite(b_pulse))):
+            return None
+        a = a.reshape(N_X, n, N_X).transpose(1, 0, 2)  # columns stacked per k
+        b = b.reshape(N_X, n, N_U).transpose(1, 0, 2)
+        b[below, :, PULSE] = b_pulse.T[below]
         defect = (x_next - x_bar[1:]) / X_SCALE  # A dx + B du - dx_next = -defect
         valve_room = 1.0 - u_bar[:, INFLATE] - u_bar[:, EXHAUST]
         lba = lay.rows(-defect, np.full(n, -np.inf))
