@@ -37,6 +37,7 @@ handles it and stops the child in order) and is killed by the kernel if the pare
 """
 from __future__ import annotations
 
+import gc
 import hashlib
 import math
 import multiprocessing
@@ -402,6 +403,11 @@ def _child_main(conn: Any, setup: dict[str, Any]) -> None:
     except Exception as exc:  # report, then leave: the parent raises ControllerHostError
         conn.send(("error", _explain(exc, log)))
         return
+    # What the FMU has built so far lives as long as the run: out of the collector's sight,
+    # a full collection walks only what the calls allocate (with the MPC loaded it walked
+    # 27 000 objects, 6 ms on an idle core, inside a 20 ms budget)
+    gc.collect()
+    gc.freeze()
     conn.send(("ready", None))
     period, in_vrs, out_vrs = setup["sample_period"], setup["inputs"], setup["outputs"]
     inject = setup.get("inject")

@@ -25,6 +25,7 @@ The stimulator client's own timeouts stay in wall time, as the device's watchdog
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import signal
@@ -480,6 +481,10 @@ class RuntimeLoop:
         exception is logged and raised.
         """
         self._clock = clock
+        # the set-up's objects out of the collector's walks, as in the controller's process
+        # (its garbage collected first, so that none of it is kept for good)
+        gc.collect()
+        gc.freeze()
         period = self.s.sample_period
         limit = self.s.max_time_s or (self.s.cycles * self.cycle_period * 3 + 60.0)
         k = missed_total = ran = 0
