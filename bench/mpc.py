@@ -69,7 +69,7 @@ from dropfoot.control.mpc.rti import QP_SOLVERS
 from dropfoot.model.parameters import GAIT, MPC, make_params
 from dropfoot.sim.closed_loop import reference_closed_loop
 from dropfoot.sim.evaluation import reference_table
-from dropfoot.sim.metrics import cycle_metrics, horizon_cost
+from dropfoot.sim.metrics import PAM_WORKING_KPA, cycle_metrics, horizon_cost
 from dropfoot.sim.mpc_loop import sampled_closed_loop
 
 PERIOD = 0.025
@@ -232,9 +232,6 @@ def solve_times(horizons: list[int], ticks: int, qp_solver: str, dompc_ticks: in
 # ------------------------------------------------------------------------------- closed loop
 ACTIVE_DUTY = 1e-3
 """An inflate duty above this counts as inflating (the QP's round-off is far below it)."""
-ASSISTING_KPA = 10.0
-"""The PAM counts as used in swing when its gauge pressure there passes this (a puff of a few
-kPa at toe-off pulls nothing: the PID optima with an empty valve window leave 3 kPa)."""
 DEFAULT_NAMES = {"default": "physiological"}
 """``--params default`` is the built-in set every run starts from."""
 
@@ -249,14 +246,14 @@ def actuator_use(table, u_threshold: float) -> dict[str, float | bool]:
     """How much of swing each actuator worked: the fraction of swing samples with a pulse
     above the recruitment threshold (below it the pulse does nothing), with the inflate valve
     open, the peak gauge pressure in swing [kPa], and whether both were used (a pulse above
-    the threshold, the inflate valve open and the pressure past :data:`ASSISTING_KPA`, each
-    somewhere in swing)."""
+    the threshold, the inflate valve open and the pressure past
+    :data:`~dropfoot.sim.metrics.PAM_WORKING_KPA`, each somewhere in swing)."""
     swing = table["gait.in_swing"].to_numpy() > 0.5
     stim = float(np.mean(table["controller.pulse_width"].to_numpy()[swing] > u_threshold))
     inflate = float(np.mean(table["controller.valve_inflate"].to_numpy()[swing] > ACTIVE_DUTY))
     peak = float(table["pam_valve.pressure"].to_numpy()[swing].max()) / 1e3
     return {"stim_swing": stim, "inflate_swing": inflate, "peak_swing_kPa": peak,
-            "both": stim > 0.0 and inflate > 0.0 and peak > ASSISTING_KPA}
+            "both": stim > 0.0 and inflate > 0.0 and peak > PAM_WORKING_KPA}
 
 
 def _row(name: str, cycles, table, u_threshold: float, failures: str = "-",

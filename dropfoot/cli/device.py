@@ -417,7 +417,10 @@ def _log_time(log: Path) -> float:
 
     try:
         with sqlite3.connect(f"file:{log / LOG_FILE}?mode=ro", uri=True, timeout=0.1) as db:
-            return float(db.execute("SELECT MAX(t) FROM ticks").fetchone()[0] or 0.0)
+            # the newest row, not MAX(t): the same value (ticks are appended in time order)
+            # without a scan of the unindexed table every 20 ms
+            row = db.execute("SELECT t FROM ticks ORDER BY rowid DESC LIMIT 1").fetchone()
+            return float(row[0] or 0.0) if row else 0.0
     except sqlite3.Error:
         return 0.0
 

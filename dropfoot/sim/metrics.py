@@ -18,12 +18,16 @@ __all__ = ["model_accuracy", "tracking_accuracy", "MIN_SWING_EXCURSION", "CostTe
            "cycle_cost", "W1", "W2",
            "CYCLE_COLUMNS", "cycle_metrics", "cycle_segments", "swing_mask", "cost_swing_mask",
            "count_violations", "reference_column", "J_HORIZONS", "DEFAULT_J_HORIZON",
-           "J_TERMS", "horizon_cost", "check_horizon"]
+           "J_TERMS", "horizon_cost", "check_horizon", "PAM_WORKING_KPA"]
 
 W1 = 5.4e4
 """Fatigue weight of eq. (20) (§4.3)."""
 W2 = 1.35e-3
 """Pressure weight of eq. (20) (§4.3), with p in kPa."""
+PAM_WORKING_KPA = 10.0
+"""Gauge pressure [kPa] past which the PAM counts as working ("both actuators used"): a
+vented PAM reads 0.1-0.3 kPa, and a puff of a few kPa at toe-off pulls nothing (the PID optima
+with an empty valve window leave 3 kPa)."""
 
 
 def _norm(x: np.ndarray) -> float:

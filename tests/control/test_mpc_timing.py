@@ -137,3 +137,16 @@ def test_triggered_cycles_hold_the_clock_and_track_nothing_between_them():
     held = np.arange(1, 21) * PERIOD + 1.0 >= GAIT_P.cycle_period - 1e-9
     assert np.all(seated["swing"][held] == 0.0) and np.all(seated["swing"][~held] == 1.0)
     assert np.all(walking["swing"][held][:4] == 0.0)   # the next cycle's stance
+
+
+def test_timing_inputs_a_master_left_wrong_count_as_the_co_simulations():
+    """NaN or negative timing (a host that set the inputs wrong) gives the commands of no
+    timing at all, not a NaN estimate."""
+    plain, odd = MpcController(), MpcController()
+    for k in range(4):
+        args = (-0.05 * k, 0.1, 0.6 + PERIOD * k, 0.0)
+        a = plain.sample(*args)
+        b = odd.sample(*args, timing=LoopTiming(float("nan"), -0.01))
+        assert (a.pulse_width, a.valve_inflate, a.valve_exhaust) == (
+            b.pulse_width, b.valve_inflate, b.valve_exhaust)
+        assert a.x_hat == b.x_hat

@@ -19,13 +19,11 @@ from dropfoot.control.mpc.controller import MpcController  # noqa: E402
 from dropfoot.model.parameters import GAIT, MUSCLE, make_params  # noqa: E402
 from dropfoot.sim.closed_loop import reference_closed_loop  # noqa: E402
 from dropfoot.sim.evaluation import reference_table  # noqa: E402
-from dropfoot.sim.metrics import cycle_metrics, horizon_cost  # noqa: E402
+from dropfoot.sim.metrics import PAM_WORKING_KPA, cycle_metrics, horizon_cost  # noqa: E402
 from dropfoot.sim.mpc_loop import sampled_closed_loop  # noqa: E402
 
 CYCLES = 10
 GAIT_P = make_params(GAIT)
-ASSISTING_KPA = 10.0
-"""Gauge pressure [kPa] above which the PAM counts as working: a vented PAM reads under 1."""
 
 
 def _mpc_table(overrides: dict[str, float]):
@@ -71,7 +69,7 @@ def test_the_mpc_uses_both_actuators_in_swing(mpc_table):
     inflate = mpc_table["controller.valve_inflate"].to_numpy()[swing]
     kpa = mpc_table["pam_valve.pressure"].to_numpy()[swing] / 1e3
     assert np.any(pulse > make_params(MUSCLE).u_threshold), pulse.max()
-    assert np.any(inflate > 0.0) and kpa.max() > ASSISTING_KPA, (inflate.max(), kpa.max())
+    assert np.any(inflate > 0.0) and kpa.max() > PAM_WORKING_KPA, (inflate.max(), kpa.max())
 
 
 def test_the_fatigue_cost_to_go_leaves_the_muscle_less_tired(mpc_table):

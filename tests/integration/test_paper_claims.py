@@ -23,6 +23,7 @@ import pytest
 
 from dropfoot.model.parameters import MUSCLE, make_params
 from dropfoot.sim.evaluation import evaluate
+from dropfoot.sim.metrics import PAM_WORKING_KPA
 from dropfoot.studies.executor import LocalExecutor
 from dropfoot.studies.plateau import fatigue_plateau, fitted_change
 from dropfoot.studies.tuning import STUDY_OPTIMA
@@ -32,8 +33,6 @@ from dropfoot.system.scenario import Scenario
 CYCLES = 60
 """The paper's horizon (Figs. 8-9)."""
 PARAMS = "paper-fit"
-INFLATED_KPA = 10.0
-"""Peak pressure [kPa] above which the PAM counts as used: a vented PAM reads 0.1-0.3 kPa."""
 
 
 def _muscle():
@@ -75,7 +74,7 @@ def test_hybrid_optimum_uses_both_actuators(runs):
     together: pulses above the recruitment threshold and an inflated PAM."""
     hybrid = runs["hybrid"]
     pulse, pressure = hybrid["peak_pulse_width_us"].max(), hybrid["peak_pressure_kPa"].max()
-    assert pulse > _muscle().u_threshold and pressure > INFLATED_KPA, (pulse, pressure)
+    assert pulse > _muscle().u_threshold and pressure > PAM_WORKING_KPA, (pulse, pressure)
 
 
 def test_hybrid_cost_is_no_worse_than_either_single_actuator(runs):

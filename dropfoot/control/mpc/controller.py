@@ -27,6 +27,7 @@ counters) is in :meth:`MpcController.snapshot` as plain lists.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -81,6 +82,13 @@ class MpcOutput:
     solve_time: float
     overruns: int
     failures: int
+
+
+def _seconds(value: float) -> float:
+    """A host's timing input as a duration: negative or not finite (a master that never set
+    it right) counts as 0, the co-simulation's timing."""
+    value = float(value)
+    return value if math.isfinite(value) and value > 0.0 else 0.0
 
 
 class MpcController:
@@ -164,16 +172,16 @@ class MpcController:
         if start is None:
             start = time.perf_counter()
         measured = np.array([theta, theta_dot, pressure], dtype=float)
-        age = max(float(timing.sensor_age), 0.0)
+        age, send_delay = _seconds(timing.sensor_age), _seconds(timing.last_send_delay)
         if self.started:
-            self.ekf.predict(*self._last_sample(age, timing.last_send_delay))
+            self.ekf.predict(*self._last_sample(age, send_delay))
             self.ekf.update(measured)
         else:
             self.ekf.start(measured, self.ctrl.fitness_guess, self.ctrl.sigma_fitness_start)
             self.started = True
         # the plan starts when this sample's command acts: the estimate carried there with
         # the command in flight, this send taken to be as late as the last one
-        ahead = age + self._acting_after_tick(timing.last_send_delay)
+        ahead = age + self._acting_after_tick(send_delay)
         measured_at = cycle_time - age
         x_start = self.ekf.estimate
         if ahead > 0.0:
@@ -194,7 +202,7 @@ class MpcController:
     def _acting_after_tick(self, send_delay: float) -> float:
         """Seconds from a tick to its command acting: the host's send delay and the
         ``command_delay`` beyond it, within one sample."""
-        return min(max(float(send_delay), 0.0) + self.delay, self.horizon.period)
+        return min(send_delay + self.delay, self.horizon.period)
 
     def _last_sample(self, age: float, last_send_delay: float
                      ) -> tuple[np.ndarray, np.ndarray]:

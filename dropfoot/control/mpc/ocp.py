@@ -131,17 +131,24 @@ def stance_substeps(period: float, ankle: Any, gait: Any,
     return max(1, int(math.ceil(period * fastest / radius - 1e-12)))
 
 
-def interval_function(substeps: int) -> Any:
-    """SX Function ``(x, u, table[4 x substeps], p) -> (x_next, A, B)``: one sample of the
-    plant, the commands held, and its Jacobians ``dx_next/dx``, ``dx_next/du``."""
+def _one_interval(substeps: int, per_step_commands: bool = False) -> tuple[Any, ...]:
+    """Symbols ``(x, u, table, p)`` and ``x_next``: ``substeps`` RK4 steps of the plant, the
+    command held (``u`` ``n_u``) or one per step (``u`` ``n_u x substeps``)."""
     step = step_function()
     x = ca.SX.sym("x", N_X)
-    u = ca.SX.sym("u", N_U)
+    u = ca.SX.sym("u", N_U, substeps if per_step_commands else 1)
     table = ca.SX.sym("table", len(STEP_ROWS), substeps)
     p = ca.SX.sym("p", len(PARAMETER_NAMES))
     x_next = x
     for j in range(substeps):
-        x_next = step(x_next, u, table[:, j], p)
+        x_next = step(x_next, u[:, j] if per_step_commands else u, table[:, j], p)
+    return x, u, table, p, x_next
+
+
+def interval_function(substeps: int) -> Any:
+    """SX Function ``(x, u, table[4 x substeps], p) -> (x_next, A, B)``: one sample of the
+    plant, the commands held, and its Jacobians ``dx_next/dx``, ``dx_next/du``."""
+    x, u, table, p, x_next = _one_interval(substeps)
     return ca.Function(f"dropfoot_mpc_interval_{substeps}", [x, u, table, p],
                        [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)],
                        ["x", "u", "table", "p"], ["x_next", "A", "B"], {"cse": True})
@@ -152,14 +159,7 @@ def estimator_interval_function(substeps: int) -> Any:
     plant with a command per RK4 step (so that the command can switch inside it: the one in
     flight, then the new one; the step lengths are the table's) and ``dx_next/dx``, all the
     estimator needs."""
-    step = step_function()
-    x = ca.SX.sym("x", N_X)
-    u = ca.SX.sym("U", N_U, substeps)
-    table = ca.SX.sym("table", len(STEP_ROWS), substeps)
-    p = ca.SX.sym("p", len(PARAMETER_NAMES))
-    x_next = x
-    for j in range(substeps):
-        x_next = step(x_next, u[:, j], table[:, j], p)
+    x, u, table, p, x_next = _one_interval(substeps, per_step_commands=True)
     return ca.Function(f"dropfoot_mpc_estimator_interval_{substeps}", [x, u, table, p],
                        [x_next, ca.jacobian(x_next, x)], ["x", "U", "table", "p"],
                        ["x_next", "A"], {"cse": True})
@@ -168,14 +168,7 @@ def estimator_interval_function(substeps: int) -> Any:
 def pulse_sensitivity_function(substeps: int) -> Any:
     """SX Function ``(x, u, table, p) -> dx_next/du_pulse`` (``n_x x 1``): the pulse width's
     column of :func:`interval_function`'s ``B`` alone (one forward direction)."""
-    step = step_function()
-    x = ca.SX.sym("x", N_X)
-    u = ca.SX.sym("u", N_U)
-    table = ca.SX.sym("table", len(STEP_ROWS), substeps)
-    p = ca.SX.sym("p", len(PARAMETER_NAMES))
-    x_next = x
-    for j in range(substeps):
-        x_next = step(x_next, u, table[:, j], p)
+    x, u, table, p, x_next = _one_interval(substeps)
     return ca.Function(f"dropfoot_mpc_pulse_sensitivity_{substeps}", [x, u, table, p],
                        [ca.jacobian(x_next, u[PULSE])], ["x", "u", "table", "p"], ["B_pulse"],
                        {"cse": True})
