@@ -34,7 +34,7 @@ from dropfoot.model.parameters import CONTROLLERS, Parameter
 from dropfoot.model.subsystems import Signal
 
 __all__ = ["ControllerLaw", "CONTROLLER_LAWS", "CONTROLLER_INPUTS", "CONTROLLER_OUTPUTS",
-           "HOST_TIMING_INPUTS",
+           "HOST_TIMING_INPUTS", "GAIT_MODE_PARAMETER",
            "Commands", "controller_sample", "law_sample", "controller_consistency",
            "ControllerSpec", "CONTROLLER_SPECS", "HYBRID_SPEC", "FES_SPEC", "PAM_SPEC", "NONE_SPEC"]
 
@@ -54,6 +54,11 @@ HOST_TIMING_INPUTS: tuple[Signal, ...] = (
 )
 """Inputs beyond the interface a device host sets when a controller declares them (one that
 models its loop's latency: the MPC); never required, 0 where no host sets them."""
+GAIT_MODE_PARAMETER = "triggered"
+"""A controller parameter beyond the interface that a system sets from the gait when the FMU
+declares it and it is not set: 1 for the seated, threshold-triggered cycles of §4.4, 0 for the
+periodic gait (the orthosis from ``gait.triggered``, the device runtime from its cycle
+source). A controller with a model of the gait (the MPC) needs to know which."""
 CONTROLLER_OUTPUTS: tuple[Signal, ...] = (
     Signal("pulse_width", "us", "Stimulation pulse width command, 0..u_max"),
     Signal("valve_inflate", "1", "Duty cycle of the inflate valve over the control period"),

@@ -70,8 +70,9 @@ Beyond the contract a controller may declare what a device host gives and keeps:
 
 {timing_rows}
 
-* a parameter `triggered`, which the runtime sets from its cycle source (1 for the seated
-  trigger of §4.4, 0 for the footswitch) unless `--set` gives it;
+* a parameter `triggered` (1: the seated, threshold-triggered cycles of §4.4; 0: the periodic
+  gait), which the orthosis sets from `gait.triggered` and the runtime from its cycle source
+  (1 for the angle trigger, 0 for the footswitch) unless `--set` gives it;
 * other Real outputs (an estimate, a solve time): the runtime logs them each tick
   (`controller_reports` of the run log) and sends none of them to a device.
 """

@@ -516,10 +516,12 @@ MPC: tuple[Parameter, ...] = CONTROLLER_COMMON + (
        "contact in the model, the cycle clock held at cycle_period between cycles and not "
        "tracked there); 0: periodic gait", "paper §4.4; the device runtime's seated mode "
        "sets it (docs/runtime.md)", **OPTION),
-    _p("command_delay", 0.0, "s", "Seconds from a sample's measurement to its command "
-       "acting on the plant (sensor frame age, controller call, link): the estimator and the "
-       "plan account for the command in flight", "measured: 0 in the co-simulation master "
-       "(the command acts from its sample on); 12 ms in dropfoot hil (docs/runtime.md)",
+    _p("command_delay", 0.0, "s", "Latency from a sample's measurement to its command acting "
+       "on the plant beyond what the host reports (the inputs sensor_age and last_send_delay): "
+       "the estimator and the plan account for the command in flight", "measured: 0 in the "
+       "co-simulation master (the command acts from its sample on); the device runtime "
+       "reports its own (docs/runtime.md); a host that reports nothing sets its whole "
+       "latency here (dropfoot hil at clock scale 0.5: 6-7 ms, its end_latency)",
        lower=0.0, upper=SAMPLE_PERIOD),
     _p("fitness_guess", 1.0, "1", "Estimator: initial fitness estimate",
        "assumed: a rested muscle (the EKF corrects it while FES acts)", lower=0.0, upper=1.0),

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from dropfoot._version import __version__
+from dropfoot.control.laws import GAIT_MODE_PARAMETER
 from dropfoot.model.parameters import SAMPLE_PERIOD
 from dropfoot.runtime import CLOCK_SCALES
 from dropfoot.runtime.controller_host import ControllerHost
@@ -59,7 +60,7 @@ from dropfoot.runtime.supervisor import (
 )
 
 __all__ = ["RuntimeSettings", "RunOutcome", "RuntimeStartError", "run_runtime", "Devices",
-           "CYCLE_SOURCES", "GAIT_MODE_PARAMETER", "controller_parameters"]
+           "CYCLE_SOURCES", "controller_parameters"]
 
 _OFFSET_BLOCK_S = 5.0
 """The board-to-host clock offset is the smallest delay over the current and the previous
@@ -214,15 +215,10 @@ class _Clock:
             time.sleep(left - 5e-4 if left > 1e-3 else 5e-5)
 
 
-GAIT_MODE_PARAMETER = "triggered"
-"""A controller parameter the runtime sets from its cycle source when the FMU declares it and
-the settings do not: 1 for the angle trigger (the seated cycles of §4.4), 0 for the
-footswitch (walking). A controller with a model of the gait (the MPC) needs to know which."""
-
-
 def controller_parameters(settings: RuntimeSettings) -> dict[str, float]:
-    """The controller FMU's start values: the settings', and :data:`GAIT_MODE_PARAMETER`
-    from the cycle source where the FMU has it and the settings leave it out."""
+    """The controller FMU's start values: the settings', and
+    :data:`~dropfoot.control.laws.GAIT_MODE_PARAMETER` from the cycle source (1 for the angle
+    trigger, 0 for the footswitch) where the FMU has it and the settings leave it out."""
     from cosim.interface import read_interface
 
     values = dict(settings.parameters)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Mapping
 
 from cosim.ssp import Component, Connection, System
+from dropfoot.control.laws import GAIT_MODE_PARAMETER
 from dropfoot.control.mpc.spec import model_bindings
 from dropfoot.model.parameters import BOUND_TO_GAIT, GAIT, make_params
 from dropfoot.model.timegrid import steps_in
@@ -59,6 +60,7 @@ def orthosis_system(fmu_dir: Path | str, controller_fmu: Path | str,
     parameters
         ``{component: {parameter: value}}``. ``controller.cycle_period`` and
         ``controller.t_swing`` are taken from the gait's values; setting them apart is an error.
+        A controller that declares ``triggered`` gets the gait's unless it is set.
     """
     interface = check_controller(controller_fmu)
     parameters = {k: dict(v) for k, v in (parameters or {}).items()}
@@ -73,6 +75,9 @@ def orthosis_system(fmu_dir: Path | str, controller_fmu: Path | str,
     # a model value set on the controller itself wins (a deliberately mismatched model).
     for name, value in model_bindings(interface.variables, parameters).items():
         parameters[CONTROLLER].setdefault(name, value)
+    mode = interface.variables.get(GAIT_MODE_PARAMETER)
+    if mode is not None and mode.causality == "parameter":   # the gait it models is this one
+        parameters[CONTROLLER].setdefault(GAIT_MODE_PARAMETER, float(gait.triggered))
     fmu_dir = Path(fmu_dir).resolve()
     sources = {c: fmu_dir / f"{c}.fmu" for c in ("gait", *PLANT_COMPONENTS)}
     sources[CONTROLLER] = Path(controller_fmu).resolve()

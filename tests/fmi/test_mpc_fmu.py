@@ -204,3 +204,17 @@ def test_the_orthosis_binds_the_patient_to_the_mpcs_model_parameters(mpc_fmu, tm
     assert bound["model.gait.contact_stiffness"] == 150.0
     assert bound["model.ankle.inertia"] == 0.025 and bound["model.ankle.damping"] == 0.9
     assert "model.pam_valve.p_supply" not in bound  # not given: the FMU's default
+
+
+def test_the_orthosis_gives_the_mpc_the_gaits_mode_unless_it_is_set(mpc_fmu, tmp_path):
+    """``triggered`` follows ``gait.triggered`` (the seated cycles of §4.4 or the periodic
+    gait); set on the controller, it is kept."""
+    from dropfoot.system.orthosis import orthosis_system
+
+    def mode(parameters):
+        return orthosis_system(tmp_path, mpc_fmu, parameters).components[
+            "controller"].parameters["triggered"]
+
+    assert mode({}) == 0.0
+    assert mode({"gait": {"triggered": 1.0}}) == 1.0
+    assert mode({"gait": {"triggered": 1.0}, "controller": {"triggered": 0.0}}) == 0.0
