@@ -467,14 +467,19 @@ class _FailsWarmStarts:
 def test_a_failed_warm_started_qp_is_solved_again_from_zero_multipliers():
     """qrqp can fail from the shifted multipliers' guess of the active set ("Failed to
     calculate search direction"); the same QP is then solved once more without a guess. Its
-    answer is used (no failure counted), and it is the answer a cold solve gives."""
+    answer is used (no failure counted), and it is the answer a cold solve gives.
+
+    The tick is the fourth from the swing state: qrqp solves its QP cold (asserted). The third's
+    it does not ("Failed to calculate search direction" from no guess too; it changed with the
+    round-off of the QP's assembly in casadi, 1e-17), which is the other test's case."""
     solver, data = _solver(qp_solver="qrqp")
-    solver.step(X_SWING, data)
-    solver.step(X_SWING, data)
+    for _ in range(3):
+        solver.step(X_SWING, data)
     cold, _ = _solver(qp_solver="qrqp")
     cold.x_plan, cold.u_plan = solver.x_plan.copy(), solver.u_plan.copy()
     cold.lam_g[:], cold.lam_x[:] = 0.0, 0.0  # the same plan, no multipliers: no retry needed
     expected = cold.step(X_SWING, data)
+    assert cold.stats.failures == 0, cold.stats.last_status
     solver.qp = _FailsWarmStarts(solver.qp)
     before = (solver.stats.cold_restarts, solver.stats.failures)
     applied = solver.step(X_SWING, data)
@@ -571,3 +576,48 @@ def test_an_answer_that_breaks_a_bound_is_not_used_and_the_qp_is_solved_again_co
     solver.step(X_SWING, data)
     assert wrapper.warm == [True, False]
     assert (solver.stats.cold_restarts, solver.stats.failures) == (before[0] + 1, before[1])
+
+
+def test_the_qps_rows_are_the_model_linearised_along_the_plan():
+    """Each stage's dynamics rows of the generated QP data, applied to a deviation of its
+    state and command, give ``A_k dx + B_k du`` of the model's own Jacobians over that interval
+    (:func:`ocp.interval_function`), scaled; below the recruitment threshold the pulse's
+    column is the sensitivity at the probe (:func:`ocp.pulse_sensitivity_function`); the rows'
+    bounds are the plan's defects. A wrong nonzero order, scale or probe breaks it."""
+    solver, data = _solver(pulse_probe=MpcController().rti.settings.pulse_probe)
+    first = solver._initial_plan(X_SWING, data)   # no FES: every pulse below the threshold
+    solver.step(X_SWING, data)
+    probed = [_check_rows_against_the_model(solver, data, plan)
+              for plan in (first, solver.shifted(data))]
+    assert probed[0] == solver.horizon.samples and probed[1] < probed[0]
+
+
+def _check_rows_against_the_model(solver, data, plan) -> int:
+    """The check of the test above on one plan; returns the intervals taken at the probe."""
+    x_bar, u_bar = plan
+    args = solver._qp_arguments(X_SWING, x_bar, u_bar, data, solver.lam_g, solver.lam_x)
+    lay, m = solver.layout, solver.horizon.substeps
+    a, lba = np.asarray(args["a"].full()), np.asarray(args["lba"]).ravel()
+    sensitivity = ocp.pulse_sensitivity_function(m)
+    rng = np.random.default_rng(3)
+    probed = 0
+    for k in range(solver.horizon.samples):
+        table = data["tables"][:, k * m:(k + 1) * m]
+        x_next, a_k, b_k = (np.asarray(v) for v in solver.interval(x_bar[k], u_bar[k], table,
+                                                                   solver.p))
+        if u_bar[k, ocp.PULSE] < solver.settings.pulse_probe:
+            probe = u_bar[k].copy()
+            probe[ocp.PULSE] = solver.settings.pulse_probe
+            b_k[:, ocp.PULSE] = np.asarray(sensitivity(x_bar[k], probe, table,
+                                                       solver.p)).ravel()
+            probed += 1
+        dx, du = rng.normal(size=ocp.N_X), rng.normal(size=ocp.N_U)
+        dz = np.zeros(lay.n_w)
+        dz[lay.x_index[k]], dz[lay.u_index[k]] = dx, du
+        stage = slice(k * (ocp.N_X + 1), k * (ocp.N_X + 1) + ocp.N_X)
+        expected = (a_k @ (dx * ocp.X_SCALE) + b_k @ (du * ocp.U_SCALE)) / ocp.X_SCALE
+        np.testing.assert_allclose((a @ dz)[stage], expected, rtol=1e-9, atol=1e-12,
+                                   err_msg=f"interval {k}")
+        defect = (x_next.ravel() - x_bar[k + 1]) / ocp.X_SCALE
+        np.testing.assert_allclose(-lba[stage], defect, rtol=1e-9, atol=1e-12)
+    return probed

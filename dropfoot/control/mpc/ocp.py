@@ -49,7 +49,8 @@ casadi is imported at module level: only the MPC (and its FMU) imports this modu
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass, fields
+from functools import lru_cache
 from typing import Any
 
 import casadi as ca
@@ -68,7 +69,8 @@ __all__ = ["X_SCALE", "U_SCALE", "N_X", "N_U", "Horizon", "horizon_samples",
            "RK4_STABLE_RADIUS", "stance_substeps",
            "interval_function", "estimator_interval_function", "pulse_sensitivity_function",
            "shooting_function", "step_tables", "horizon_tables", "QpLayout",
-           "cost_terms", "fatigue_cost_to_go", "PULSE", "INFLATE", "EXHAUST"]
+           "cost_terms", "fatigue_cost_to_go", "qp_data_function", "weight_vector", "PULSE",
+           "INFLATE", "EXHAUST"]
 
 N_X = len(STATE_NAMES)
 N_U = COMMANDS
@@ -325,8 +327,8 @@ class QpLayout:
 
     Rows of ``A``, interval by interval: its linearised dynamics (``n_x`` equalities), then
     its valve row (``inflate + exhaust <= 1``); this per-stage order is the one hpipm's
-    structure detection accepts. ``H`` is diagonal. The sparsity is
-    fixed; :meth:`a_values` fills the nonzeros from the Jacobians in that order.
+    structure detection accepts. ``H`` is diagonal. The sparsity is fixed;
+    :func:`qp_data_function` fills the nonzeros from the Jacobians in that order.
     """
 
     def __init__(self, horizon: Horizon) -> None:
@@ -355,20 +357,9 @@ class QpLayout:
         dense = np.full((self.n_g, self.n_w), -1, dtype=int)
         dense[rows, cols] = np.arange(len(rows))
         sp_rows, sp_cols = self.a_sparsity.get_triplet()
-        self._order = dense[np.asarray(sp_rows), np.asarray(sp_cols)]
-        self._x_scale = np.tile(X_SCALE, (n, 1))
-        self._u_scale = np.tile(U_SCALE, (n, 1))
-
-    def a_values(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Nonzeros of the constraint matrix from the Jacobians ``a[k] = dx_{k+1}/dx_k``
-        ``(N, n_x, n_x)`` and ``b[k]`` ``(N, n_x, n_u)`` in physical units (scaled here)."""
-        n = self.horizon.samples
-        inv = 1.0 / X_SCALE
-        a_s = a * inv[None, :, None] * X_SCALE[None, None, :]
-        b_s = b * inv[None, :, None] * U_SCALE[None, None, :]
-        per_row = np.concatenate([a_s, b_s, -np.ones((n, N_X, 1))], axis=2)
-        triplets = np.concatenate([per_row.reshape(-1), np.tile(U_SCALE[[INFLATE, EXHAUST]], n)])
-        return triplets[self._order]
+        self.a_order = dense[np.asarray(sp_rows), np.asarray(sp_cols)]
+        """Position in casadi's column-major nonzeros of ``A`` of each triplet: interval by
+        interval, row by row ``[A_k row, B_k row, -1]``, then the valve rows."""
 
     def rows(self, dynamics: np.ndarray, valve: np.ndarray) -> np.ndarray:
         """One vector over the rows of ``A`` from a value per dynamics row ``(N, n_x)`` and
@@ -395,31 +386,133 @@ class QpLayout:
     def cost(self, x: np.ndarray, u: np.ndarray, data: dict[str, np.ndarray],
              weights: CostWeights) -> tuple[np.ndarray, np.ndarray]:
         """Diagonal Hessian and gradient of the cost at the plan ``(x, u)`` in the scaled
-        deviations (exact: the cost is quadratic)."""
-        period = self.horizon.period
-        h = np.full(self.n_w, 1e-9)  # a floor on the states the cost does not see
-        g = np.zeros(self.n_w)
-        nodes = x[1:]
-        wt = 2.0 * period * data["swing"]
-        c = _DEG * X_SCALE[THETA]
-        ix = self.x_index[1:]
-        h[ix[:, THETA]] += wt * c * c
-        g[ix[:, THETA]] += -wt * c * _DEG * (data["theta_ref"] - nodes[:, THETA])
-        wf = 2.0 * period * weights.w1
-        h[ix[:, FITNESS]] += wf * X_SCALE[FITNESS] ** 2
-        g[ix[:, FITNESS]] += -wf * X_SCALE[FITNESS] * (1.0 - nodes[:, FITNESS])
-        wp = 2.0 * period * weights.w2
-        kpa = X_SCALE[PRESSURE] / 1e3
-        h[ix[:, PRESSURE]] += wp * kpa * kpa
-        g[ix[:, PRESSURE]] += wp * kpa * (nodes[:, PRESSURE] - weights.p_atm) / 1e3
-        # the terminal fatigue costs: linear (no Hessian term) and the quadratic cost-to-go
-        last = self.x_index[-1][FITNESS]
-        g[last] += -weights.fatigue_terminal * X_SCALE[FITNESS]
-        c2 = 2.0 * weights.fatigue_to_go
-        h[last] += c2 * X_SCALE[FITNESS] ** 2
-        g[last] += -c2 * X_SCALE[FITNESS] * (1.0 - x[-1, FITNESS])
-        wu = 2.0 * period * np.array([weights.reg_pulse / weights.u_max ** 2,
-                                      weights.reg_valve, weights.reg_valve])
-        h[self.u_index] += wu * U_SCALE ** 2
-        g[self.u_index] += wu * U_SCALE * u
-        return h, g
+        deviations (exact: the cost is quadratic): :func:`cost_function` evaluated."""
+        h, g = _cost_function(self.horizon)(x.T, u.T, data["theta_ref"], data["swing"],
+                                            weight_vector(weights))
+        return np.asarray(h).ravel(), np.asarray(g).ravel()
+
+
+_N_WEIGHTS = len(fields(CostWeights))
+
+
+def weight_vector(weights: CostWeights) -> np.ndarray:
+    """The cost weights as the generated functions take them, in field order."""
+    return np.array(astuple(weights), dtype=float)
+
+
+def _cost_terms(layout: QpLayout, x: Any, u: Any, theta_ref: Any, swing: Any,
+                w: Any) -> tuple[Any, Any]:
+    """The diagonal Hessian and the gradient (casadi, ``n_w`` each) of the cost at the plan:
+    states ``x`` ``(n_x, N+1)``, commands ``u`` ``(n_u, N)``, node references and swing flags
+    ``(N,)``, weights :func:`weight_vector`. The one definition of the QP's cost."""
+    w1, w2, reg_pulse, reg_valve, u_max, p_atm, fatigue_terminal, fatigue_to_go = (
+        w[i] for i in range(_N_WEIGHTS))
+    period, n = layout.horizon.period, layout.horizon.samples
+    h: list[Any] = [1e-9] * layout.n_w  # a floor on the states the cost does not see
+    g: list[Any] = [0.0] * layout.n_w
+    c = _DEG * X_SCALE[THETA]
+    kpa = X_SCALE[PRESSURE] / 1e3
+    for j in range(1, n + 1):
+        node, ix = x[:, j], layout.x_index[j]
+        wt = 2.0 * period * swing[j - 1]
+        h[ix[THETA]] += wt * c * c
+        g[ix[THETA]] += -wt * c * _DEG * (theta_ref[j - 1] - node[THETA])
+        wf = 2.0 * period * w1
+        h[ix[FITNESS]] += wf * X_SCALE[FITNESS] ** 2
+        g[ix[FITNESS]] += -wf * X_SCALE[FITNESS] * (1.0 - node[FITNESS])
+        wp = 2.0 * period * w2
+        h[ix[PRESSURE]] += wp * kpa * kpa
+        g[ix[PRESSURE]] += wp * kpa * (node[PRESSURE] - p_atm) / 1e3
+    # the terminal fatigue costs: linear (no Hessian term) and the quadratic cost-to-go
+    last = layout.x_index[-1][FITNESS]
+    g[last] += -fatigue_terminal * X_SCALE[FITNESS]
+    h[last] += 2.0 * fatigue_to_go * X_SCALE[FITNESS] ** 2
+    g[last] += -2.0 * fatigue_to_go * X_SCALE[FITNESS] * (1.0 - x[FITNESS, n])
+    regs = (reg_pulse / u_max ** 2, reg_valve, reg_valve)
+    for k in range(n):
+        for i, index in enumerate(layout.u_index[k]):
+            wu = 2.0 * period * regs[i]
+            h[index] += wu * U_SCALE[i] ** 2
+            g[index] += wu * U_SCALE[i] * u[i, k]
+    return ca.vertcat(*h), ca.vertcat(*g)
+
+
+def _cost_symbols(horizon: Horizon) -> tuple[Any, ...]:
+    n = horizon.samples
+    return (ca.MX.sym("X", N_X, n + 1), ca.MX.sym("U", N_U, n), ca.MX.sym("theta_ref", n),
+            ca.MX.sym("swing", n), ca.MX.sym("w", _N_WEIGHTS))
+
+
+@lru_cache(maxsize=8)
+def _cost_function(horizon: Horizon) -> Any:
+    """``(X, U, theta_ref, swing, w) -> (h, g)``: :func:`_cost_terms` as a Function."""
+    symbols = _cost_symbols(horizon)
+    h, g = _cost_terms(QpLayout(horizon), *symbols)
+    return ca.Function(f"dropfoot_mpc_cost_{horizon.samples}", list(symbols), [h, g],
+                       ["X", "U", "theta_ref", "swing", "w"], ["h", "g"])
+
+
+def qp_data_function(horizon: Horizon, pulse_probe: float) -> Any:
+    """The QP of one real-time iteration as one Function, so that its data never passes
+    through numpy (a numpy array of a thousand numbers takes some 70 us to become a casadi
+    DM, and a tick has a dozen).
+
+    Inputs: the plan ``X`` ``(n_x, N+1)`` and ``U`` ``(n_u, N)``, the step ``tables``, the
+    parameter vector ``p``, the estimate ``x_hat``, the node references ``theta_ref`` and swing
+    flags, the pulse bound ``u_max`` of each interval, the weights ``w``
+    (:func:`weight_vector`). Outputs: the QP's ``h`` (diagonal), ``g``, ``a``, ``lba``,
+    ``uba``, ``lbx``, ``ubx``, the start ``x0`` (all in the scaled deviations of
+    :class:`QpLayout`), and ``model``: the shooting's values and Jacobians, to check that they
+    are finite.
+
+    Below the recruitment threshold the pulse has no effect at all, so its derivative there is
+    0 and a plan without FES could never leave it. Where the plan is below ``pulse_probe``
+    (the start of the recruitment curve's linear part) the pulse's column of ``B`` is the
+    sensitivity at the probe: a one-sided secant of the dead zone.
+    """
+    layout = QpLayout(horizon)
+    n = horizon.samples
+    x, u, theta_ref, swing, w = _cost_symbols(horizon)
+    tables = ca.MX.sym("tables", len(STEP_ROWS), n * horizon.substeps)
+    p = ca.MX.sym("p", len(PARAMETER_NAMES))
+    x_hat = ca.MX.sym("x_hat", N_X)
+    u_max = ca.MX.sym("u_max", n)
+    below = u[PULSE, :] < pulse_probe
+    u_probe = ca.vertcat(ca.fmax(u[PULSE, :], pulse_probe), u[PULSE + 1:, :])
+    x_next, a, b, b_pulse = shooting_function(horizon)(x[:, :n], u, u_probe, tables, p)
+    a_scale = ca.DM(X_SCALE[None, :] / X_SCALE[:, None])
+    b_scale = ca.DM(U_SCALE[None, :] / X_SCALE[:, None])
+    blocks = []
+    for k in range(n):
+        b_k = b[:, k * N_U:(k + 1) * N_U]
+        pulse = ca.if_else(below[k], b_pulse[:, k], b_k[:, PULSE])
+        b_k = ca.horzcat(pulse, b_k[:, PULSE + 1:])
+        block = ca.horzcat(a[:, k * N_X:(k + 1) * N_X] * a_scale, b_k * b_scale,
+                           -ca.DM.ones(N_X, 1))
+        blocks.append(ca.vec(block.T))   # row by row: the triplets' order
+    valves = ca.DM(np.tile(U_SCALE[[INFLATE, EXHAUST]], n))
+    a_nz = ca.vertcat(*blocks, valves)[[int(i) for i in layout.a_order]]
+    defect = (x_next - x[:, 1:]) / ca.repmat(ca.DM(X_SCALE), 1, n)
+    valve_room = 1.0 - u[INFLATE, :] - u[EXHAUST, :]
+    lba = ca.vertcat(*[ca.vertcat(-defect[:, k], -ca.inf) for k in range(n)])
+    uba = ca.vertcat(*[ca.vertcat(-defect[:, k], valve_room[k]) for k in range(n)])
+    fixed = (x_hat - x[:, 0]) / ca.DM(X_SCALE)
+    free = ca.DM.inf(N_X)
+    lbx, ubx, x0 = [], [], []
+    for k in range(n):
+        u_high = ca.vertcat(u_max[k], 1.0, 1.0)
+        lbx += [fixed if k == 0 else -free, (0.0 - u[:, k]) / ca.DM(U_SCALE)]
+        ubx += [fixed if k == 0 else free, (u_high - u[:, k]) / ca.DM(U_SCALE)]
+        x0 += [fixed if k == 0 else ca.DM.zeros(N_X), ca.DM.zeros(N_U)]
+    lbx.append(-free)
+    ubx.append(free)
+    x0.append(ca.DM.zeros(N_X))
+    h, g = _cost_terms(layout, x, u, theta_ref, swing, w)
+    model = ca.vertcat(ca.vec(x_next), ca.vec(a), ca.vec(b), ca.vec(b_pulse))
+    return ca.Function(
+        f"dropfoot_mpc_qp_data_{n}x{horizon.substeps}",
+        [x, u, tables, p, x_hat, theta_ref, swing, u_max, w],
+        [ca.diag(h), g, ca.MX(layout.a_sparsity, a_nz), lba, uba, ca.vertcat(*lbx),
+         ca.vertcat(*ubx), ca.vertcat(*x0), model],
+        ["X", "U", "tables", "p", "x_hat", "theta_ref", "swing", "u_max", "w"],
+        ["h", "g", "a", "lba", "uba", "lbx", "ubx", "x0", "model"])

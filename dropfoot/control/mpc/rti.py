@@ -1,16 +1,16 @@
 """Real-time iteration (Diehl et al. 2005): one Gauss-Newton SQP step of the OCP per sample.
 
 Per tick, deterministic work: shift the previous plan one sample (warm start: the last
-command repeated, the last state propagated), evaluate the shooting function and its
-Jacobians once (:func:`~dropfoot.control.mpc.ocp.shooting_function`, compiled C when a
-compiler is there), assemble the QP (:class:`~dropfoot.control.mpc.ocp.QpLayout`) and solve it
+command repeated, the last state propagated), evaluate the model, its Jacobians and the QP's
+data in one call (:func:`~dropfoot.control.mpc.ocp.qp_data_function`, compiled C when a
+compiler is there; its outputs go to the QP as casadi DMs, never through numpy), and solve it
 with a QP solver bundled in casadi under an iteration cap: hpipm (the default, an interior
 point method on the OCP's stage structure: the QP's rows are ordered stage by stage for it),
 qrqp (dense active set, warm-started from the shifted multipliers) or osqp. The full step is
 taken (no line search).
 
 Deadline: when ``realtime`` is on, the whole of a tick's long work (the model and its Jacobians
-along the plan, the QP's assembly, the QP) runs in a worker thread (casadi releases the GIL while
+along the plan, the QP's data, the QP) runs in a worker thread (casadi releases the GIL while
 it evaluates), and the caller waits at most until ``deadline`` after the sample began (the
 estimate included). The shifted previous plan is applied and the overrun counted when the
 deadline had passed before the work began, when the worker is still running at the deadline
@@ -26,6 +26,7 @@ the same numbers on every run.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 import warnings
@@ -42,13 +43,12 @@ from dropfoot.control.mpc.ocp import (
     N_U,
     N_X,
     PULSE,
-    U_SCALE,
-    X_SCALE,
     CostWeights,
     Horizon,
     QpLayout,
     interval_function,
-    shooting_function,
+    qp_data_function,
+    weight_vector,
 )
 
 __all__ = ["RtiSettings", "RtiStats", "RtiSolver", "QP_SOLVERS", "FALLBACK_QP_SOLVER",
@@ -74,7 +74,7 @@ class RtiSettings:
     realtime: bool = False
     pulse_probe: float = 0.0
     """Pulse width [us] at which the pulse's column of ``B`` is taken where the plan has less
-    (see :meth:`RtiSolver._qp_arguments`); 0: at the plan."""
+    (see :func:`~dropfoot.control.mpc.ocp.qp_data_function`); 0: at the plan."""
     state_bounds: tuple[tuple[float, ...], tuple[float, ...]] = (
         (0.0, -np.inf, 0.0, 0.0, -np.inf, -np.inf), (1.0, np.inf, 1.0, np.inf, np.inf, np.inf))
     """Lower and upper bounds of the planned states (see :meth:`RtiSolver._projected`)."""
@@ -130,12 +130,15 @@ uses. qrqp from the shifted multipliers has returned "success" with a duty bound
 3.5 (tests/control/test_mpc.py); such an answer counts as failed (and is solved again cold)."""
 
 
-def constraint_violation(dz: np.ndarray, qp_args: dict[str, Any]) -> float:
-    """Largest violation of the bounds and rows of the QP ``qp_args`` at ``dz`` (scaled)."""
-    rows = np.asarray(ca.mtimes(qp_args["a"], ca.DM(dz))).ravel()
-    return float(np.max(np.concatenate([
-        qp_args["lbx"] - dz, dz - qp_args["ubx"], qp_args["lba"] - rows, rows - qp_args["uba"],
-        [0.0]])))
+def constraint_violation(dz: Any, qp_args: dict[str, Any]) -> float:
+    """Largest violation of the bounds and rows of the QP ``qp_args`` at ``dz`` (scaled; NaN
+    when ``dz`` is not finite). Computed on casadi's DMs, the QP's own data."""
+    dz = ca.DM(dz)
+    if not dz.is_regular():
+        return math.nan
+    lbx, ubx, lba, uba = (ca.DM(qp_args[k]) for k in ("lbx", "ubx", "lba", "uba"))
+    rows = ca.mtimes(ca.DM(qp_args["a"]), dz)
+    return float(ca.mmax(ca.vertcat(lbx - dz, dz - ubx, lba - rows, rows - uba, 0.0)))
 
 
 def available_qp_solver(name: str) -> str:
@@ -198,7 +201,7 @@ class RtiSolver:
     settings
         Iteration cap, QP solver, deadline.
     compiled
-        Use the compiled shooting function when a C compiler is there (else, or False,
+        Use the compiled QP-data function when a C compiler is there (else, or False,
         casadi's evaluator: the same numbers).
     """
 
@@ -207,7 +210,9 @@ class RtiSolver:
         self.horizon, self.p, self.weights, self.settings = horizon, np.asarray(p), weights, \
             settings
         self.layout = QpLayout(horizon)
-        self.shooting, self.engine = compiled_function(shooting_function(horizon), compiled)
+        self.qp_data, self.engine = compiled_function(
+            qp_data_function(horizon, settings.pulse_probe), compiled)
+        self._weights = weight_vector(weights)
         self.interval, _ = compiled_function(interval_function(horizon.substeps), compiled)
         solver = available_qp_solver(settings.qp_solver)
         if solver != settings.qp_solver:
@@ -434,8 +439,8 @@ class RtiSolver:
         status = str(stats.get("return_status", ""))
         if not stats.get("success", False):
             return None, status, iterations
+        violation = constraint_violation(result["x"], qp_args)
         dz = np.asarray(result["x"]).ravel()
-        violation = constraint_violation(dz, qp_args)
         if not violation <= FEASIBILITY_TOL:  # NaN included
             return None, f"{status}, but a constraint broken by {violation:.3g}", iterations
         return {**result, "x": dz}, status, iterations  # x as numpy, converted once
@@ -453,38 +458,10 @@ class RtiSolver:
         """The QP at the plan ``(x_bar, u_bar)`` with the initial state fixed to ``x_hat``,
         warm-started from the multipliers ``lam_g``, ``lam_x``; None when the model is not
         finite along the plan."""
-        lay, n = self.layout, self.horizon.samples
-        # Below the recruitment threshold the pulse has no effect at all, so its derivative
-        # there is 0 and a plan without FES could never leave it. Where the plan is below, the
-        # pulse's column of B is the sensitivity at the probe (the start of the recruitment
-        # curve's linear part): a one-sided secant of the dead zone. The shooting function
-        # evaluates both in its one call.
-        below = u_bar[:, PULSE] < self.settings.pulse_probe
-        probe = u_bar.copy()
-        probe[below, PULSE] = self.settings.pulse_probe
-        x_next, a, b, b_pulse = (np.asarray(v) for v in self.shooting(
-            x_bar[:-1].T, u_bar.T, probe.T, data["tables"], self.p))
-        x_next = x_next.T
-        if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(a))
-                and np.all(np.isfinite(b)) and np.all(np.isfinite(b_pulse))):
+        h, g, a, lba, uba, lbx, ubx, x0, model = self.qp_data(
+            x_bar.T, u_bar.T, data["tables"], self.p, x_hat, data["theta_ref"], data["swing"],
+            data["u_max"], self._weights)
+        if not model.is_regular():   # a NaN or an infinity in the model along the plan
             return None
-        a = a.reshape(N_X, n, N_X).transpose(1, 0, 2)  # columns stacked per k
-        b = b.reshape(N_X, n, N_U).transpose(1, 0, 2)
-        b[below, :, PULSE] = b_pulse.T[below]
-        defect = (x_next - x_bar[1:]) / X_SCALE  # A dx + B du - dx_next = -defect
-        valve_room = 1.0 - u_bar[:, INFLATE] - u_bar[:, EXHAUST]
-        lba = lay.rows(-defect, np.full(n, -np.inf))
-        uba = lay.rows(-defect, valve_room)
-        lbx, ubx = np.full(lay.n_w, -np.inf), np.full(lay.n_w, np.inf)
-        fixed = (x_hat - x_bar[0]) / X_SCALE
-        lbx[lay.x_index[0]] = ubx[lay.x_index[0]] = fixed
-        u_low = np.zeros((n, N_U))
-        u_high = np.column_stack([data["u_max"], np.ones(n), np.ones(n)])
-        lbx[lay.u_index] = (u_low - u_bar) / U_SCALE
-        ubx[lay.u_index] = (u_high - u_bar) / U_SCALE
-        h, g = lay.cost(x_bar, u_bar, data, self.weights)
-        x0 = np.zeros(lay.n_w)
-        x0[lay.x_index[0]] = fixed
-        return {"h": ca.DM(lay.h_sparsity, h), "g": g,
-                "a": ca.DM(lay.a_sparsity, lay.a_values(a, b)), "lba": lba, "uba": uba,
-                "lbx": lbx, "ubx": ubx, "x0": x0, "lam_a0": lam_g, "lam_x0": lam_x}
+        return {"h": h, "g": g, "a": a, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx,
+                "x0": x0, "lam_a0": lam_g, "lam_x0": lam_x}
