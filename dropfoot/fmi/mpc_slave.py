@@ -16,15 +16,16 @@ from typing import Any, ClassVar
 
 from pythonfmu.enums import Fmi2Status
 
-from dropfoot.control.laws import controller_consistency
-from dropfoot.control.mpc.spec import LoopTiming, MpcSpec, split_model_parameters
+from dropfoot.control.mpc.spec import (
+    LoopTiming,
+    MpcSpec,
+    mpc_consistency,
+    split_model_parameters,
+)
 from dropfoot.fmi.slave import TableSlave
-from dropfoot.model.backend import MATH
-from dropfoot.model.parameters import make_params
-from dropfoot.model.plant import PLANT_SUBSYSTEMS
 from dropfoot.model.timegrid import first_sample_from, sample_at
 
-__all__ = ["MpcSlave", "mpc_consistency", "model_overrides"]
+__all__ = ["MpcSlave", "model_overrides"]
 
 _TIME, _LAST, _HELD = 0, 1, 2
 _SNAPSHOT = "__mpc__"
@@ -35,23 +36,6 @@ def model_overrides(p: Any) -> tuple[dict[str, dict[str, float]], dict[str, floa
     """The prediction model's plant and gait overrides from the FMU's ``model.*``
     parameters (:func:`dropfoot.control.mpc.spec.split_model_parameters`)."""
     return split_model_parameters(vars(p))
-
-
-def mpc_consistency(p: Any) -> list[str]:
-    """The controllers' checks, a horizon of at least one sample, and the plant subsystems'
-    own checks on the prediction model's parameters (those the plant FMUs make)."""
-    problems = controller_consistency(p)
-    plant, _ = model_overrides(p)
-    for sub in PLANT_SUBSYSTEMS:
-        values = make_params(sub.parameters, plant.get(sub.name), check=False)
-        problems += [f"prediction model: {msg}" for msg in sub.consistency(values, MATH)]
-    if p.horizon < p.sample_period:
-        problems.append(f"parameter 'horizon' = {p.horizon!r} s: allowed horizon >= "
-                        f"sample_period ({p.sample_period!r} s)")
-    for name in ("substeps", "estimator_substeps"):
-        if getattr(p, name) != int(getattr(p, name)):
-            problems.append(f"parameter '{name}' = {getattr(p, name)!r}: allowed an integer")
-    return problems
 
 
 class MpcSlave(TableSlave):

@@ -32,8 +32,10 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 
+from cosim.interface import read_interface
 from cosim.master import ALGORITHMS, Master
 from cosim.results import CsvWriter, read_csv
+from dropfoot.control.mpc.spec import MPC_MODEL_IDENTIFIER, MPC_SPEC
 from dropfoot.errors import SettingsError
 from dropfoot.fmi.build import DEFAULT_MACRO_STEP
 from dropfoot.fmi.library import (
@@ -217,6 +219,18 @@ class PreparedRun:
     controller_multiple: int
 
 
+def _checked_as(controller: str, fmu: Path) -> str | None:
+    """Whose table checks ``controller.*`` before a run: a named controller's, our MPC FMU's
+    (recognised by its model identifier), else none (a foreign FMU checks its own)."""
+    if controller in CONTROLLER_NAMES:
+        return controller
+    try:
+        identifier = read_interface(fmu).model_identifier
+    except (OSError, ValueError):   # not readable: resolve/wiring report that
+        return None
+    return MPC_SPEC.name if identifier == MPC_MODEL_IDENTIFIER else None
+
+
 def prepare_run(settings: SimulationSettings, fmu_dir: Path | str) -> PreparedRun:
     """Check ``settings`` and wire the orthosis, before anything is instantiated.
 
@@ -232,8 +246,7 @@ def prepare_run(settings: SimulationSettings, fmu_dir: Path | str) -> PreparedRu
 
     check_settings(settings)
     fmu = resolve_controller(settings.controller, fmu_dir)
-    named = settings.controller if settings.controller in CONTROLLER_NAMES else None
-    validate_parameters(settings.parameters, named)
+    validate_parameters(settings.parameters, _checked_as(settings.controller, fmu))
     gait = make_params(GAIT, settings.parameters.get("gait"))
     _grid_multiple(gait.cycle_period, settings.record_interval, "gait.cycle_period",
                    "record interval")  # every cycle starts and ends on a recorded sample

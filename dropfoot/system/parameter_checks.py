@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any, Callable, Mapping
 
 from dropfoot.control.laws import controller_consistency
+from dropfoot.control.mpc.spec import MPC_SPEC, mpc_consistency
 from dropfoot.model.backend import MATH
 from dropfoot.model.gait_environment import gait_consistency
 from dropfoot.model.parameters import BOUND_TO_GAIT, CONTROLLERS, GAIT, ParameterError, make_params
@@ -39,8 +40,9 @@ def validate_parameters(parameters: Mapping[str, Mapping[str, float]],
         :func:`dropfoot.system.scenario.parse_assignments`.
     controller
         One of :data:`dropfoot.control.laws.CONTROLLER_NAMES`, whose table checks
-        ``controller.*``; None for a foreign controller FMU (its parameters are checked against
-        its modelDescription by the master).
+        ``controller.*``; ``"controller_mpc"`` for our MPC FMU (its parameters and the
+        prediction model's); None for a foreign controller FMU (its parameters are checked
+        against its modelDescription by the master).
 
     Raises
     ------
@@ -66,6 +68,8 @@ def validate_parameters(parameters: Mapping[str, Mapping[str, float]],
     if controller in CONTROLLERS:  # its timing is the gait's, checked with the gait above
         problems += _table_problems("controller", CONTROLLERS[controller], own,
                                     controller_consistency)
+    elif controller == MPC_SPEC.name:   # our MPC FMU, plugged in by path
+        problems += _table_problems("controller", MPC_SPEC.parameters, own, mpc_consistency)
     if parameters.get("gait", {}).get("triggered", 0.0) == 1.0:
         problems.append("gait: parameter 'triggered' = 1.0: the simulate command runs the "
                         "periodic gait only (triggered = 0)")

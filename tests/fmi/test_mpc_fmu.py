@@ -218,3 +218,22 @@ def test_the_orthosis_gives_the_mpc_the_gaits_mode_unless_it_is_set(mpc_fmu, tmp
     assert mode({}) == 0.0
     assert mode({"gait": {"triggered": 1.0}}) == 1.0
     assert mode({"gait": {"triggered": 1.0}, "controller": {"triggered": 0.0}}) == 0.0
+
+
+@pytest.mark.parametrize(("assignment", "needle"), [
+    ("controller.command_delay=0.05", "'command_delay' = 0.05 is out of range"),
+    ("controller.model.muscle.tau_fat=-1", "'model.muscle.tau_fat' = -1.0 is out of range"),
+    ("controller.horizon_s=1", "'horizon_s'")])
+def test_simulate_refuses_bad_mpc_parameters_before_it_starts(mpc_fmu, fmu_dir, tmp_path,
+                                                              capsys, assignment, needle):
+    """Our MPC FMU, plugged in by path, is recognised and its ``--set controller.*`` values
+    checked against its table (and the prediction model's) before anything runs: a usage
+    error (exit 2) naming the value, one line, nothing written."""
+    from dropfoot.cli.app import main
+
+    out = tmp_path / "out"
+    rc = main(["simulate", "--controller", str(mpc_fmu), "--cycles", "1", "--set", assignment,
+               "--fmu-dir", str(fmu_dir), "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and "Traceback" not in err, err
+    assert not out.exists()

@@ -14,13 +14,21 @@ casadi here: the build reads this spec for the units.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
-from dropfoot.control.laws import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, HOST_TIMING_INPUTS
-from dropfoot.model.parameters import ANKLE, GAIT, MPC, MUSCLE, PAM_VALVE, Parameter
+from dropfoot.control.laws import (
+    CONTROLLER_INPUTS,
+    CONTROLLER_OUTPUTS,
+    HOST_TIMING_INPUTS,
+    controller_consistency,
+)
+from dropfoot.model.backend import MATH
+from dropfoot.model.parameters import ANKLE, GAIT, MPC, MUSCLE, PAM_VALVE, Parameter, make_params
+from dropfoot.model.plant import PLANT_SUBSYSTEMS
 from dropfoot.model.subsystems import Signal
 
-__all__ = ["MpcSpec", "MPC_SPEC", "MPC_REPORTS", "LoopTiming", "MODEL_PREFIX", "MODEL_PARAMETERS",
+__all__ = ["MpcSpec", "MPC_SPEC", "MPC_REPORTS", "LoopTiming", "MPC_MODEL_IDENTIFIER",
+           "mpc_consistency", "MODEL_PREFIX", "MODEL_PARAMETERS",
            "MODEL_GAIT_PARAMETERS", "model_parameter_name", "split_model_parameters",
            "model_bindings"]
 
@@ -103,6 +111,28 @@ MPC_REPORTS: tuple[Signal, ...] = (
                             "shifted previous plan was applied"),
     Signal("failures", "1", "Samples whose QP failed: the shifted previous plan was applied"),
 )
+
+
+MPC_MODEL_IDENTIFIER = "DropfootControllerMpc"
+"""The model identifier of our ``controller_mpc.fmu`` (its script's class): a run recognises it
+and checks ``--set controller.*`` against :attr:`MpcSpec.parameters` before it starts."""
+
+
+def mpc_consistency(p: Any) -> list[str]:
+    """The controllers' checks, a horizon of at least one sample, and the plant subsystems'
+    own checks on the prediction model's parameters (those the plant FMUs make)."""
+    problems = controller_consistency(p)
+    plant, _ = split_model_parameters(vars(p))
+    for sub in PLANT_SUBSYSTEMS:
+        values = make_params(sub.parameters, plant.get(sub.name), check=False)
+        problems += [f"prediction model: {msg}" for msg in sub.consistency(values, MATH)]
+    if p.horizon < p.sample_period:
+        problems.append(f"parameter 'horizon' = {p.horizon!r} s: allowed horizon >= "
+                        f"sample_period ({p.sample_period!r} s)")
+    for name in ("substeps", "estimator_substeps"):
+        if getattr(p, name) != int(getattr(p, name)):
+            problems.append(f"parameter '{name}' = {getattr(p, name)!r}: allowed an integer")
+    return problems
 
 
 @dataclass(frozen=True)
