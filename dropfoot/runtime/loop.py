@@ -35,7 +35,6 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from dropfoot._version import __version__
-from dropfoot.control.laws import GAIT_MODE_PARAMETER
 from dropfoot.model.parameters import SAMPLE_PERIOD
 from dropfoot.runtime import CLOCK_SCALES
 from dropfoot.runtime.controller_host import ControllerHost
@@ -220,13 +219,12 @@ def controller_parameters(settings: RuntimeSettings) -> dict[str, float]:
     :data:`~dropfoot.control.laws.GAIT_MODE_PARAMETER` from the cycle source (1 for the angle
     trigger, 0 for the footswitch) where the FMU has it and the settings leave it out."""
     from cosim.interface import read_interface
+    from dropfoot.system.controller_interface import with_gait_mode
 
-    values = dict(settings.parameters)
-    if settings.controller is not None and GAIT_MODE_PARAMETER not in values:
-        declared = read_interface(settings.controller).variables.get(GAIT_MODE_PARAMETER)
-        if declared is not None and declared.causality == "parameter":
-            values[GAIT_MODE_PARAMETER] = 1.0 if settings.cycle_source == "angle" else 0.0
-    return values
+    if settings.controller is None:
+        return dict(settings.parameters)
+    return with_gait_mode(read_interface(settings.controller), settings.parameters,
+                          settings.cycle_source == "angle")
 
 
 def _gait_values(settings: RuntimeSettings, host: ControllerHost | SequencePlayer

@@ -16,12 +16,26 @@ controller`` checks it together with the FMI rules.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Mapping
 
 from cosim.errors import WiringError
 from cosim.interface import Interface, read_interface
+from dropfoot.control.laws import GAIT_MODE_PARAMETER
 from dropfoot.system.contracts import CONTRACTS, CONTROLLER_CONTRACT, contract_problems
 
-__all__ = ["CONTROLLER_CONTRACT", "controller_problems", "check_controller"]
+__all__ = ["CONTROLLER_CONTRACT", "controller_problems", "check_controller", "with_gait_mode"]
+
+
+def with_gait_mode(interface: Interface, parameters: Mapping[str, float],
+                   triggered: bool) -> dict[str, float]:
+    """``parameters`` with :data:`~dropfoot.control.laws.GAIT_MODE_PARAMETER` set to
+    ``triggered`` (1 or 0) where the controller declares that parameter and ``parameters``
+    leave it out (the orthosis gives it the gait's mode, the runtime its cycle source's)."""
+    values = dict(parameters)
+    declared = interface.variables.get(GAIT_MODE_PARAMETER)
+    if declared is not None and declared.causality == "parameter":
+        values.setdefault(GAIT_MODE_PARAMETER, 1.0 if triggered else 0.0)
+    return values
 
 
 def controller_problems(interface: Interface) -> list[str]:

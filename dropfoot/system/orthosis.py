@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import Mapping
 
 from cosim.ssp import Component, Connection, System
-from dropfoot.control.laws import GAIT_MODE_PARAMETER
 from dropfoot.control.mpc.spec import model_bindings
 from dropfoot.model.parameters import BOUND_TO_GAIT, GAIT, make_params
 from dropfoot.model.timegrid import steps_in
-from dropfoot.system.controller_interface import check_controller
+from dropfoot.system.controller_interface import check_controller, with_gait_mode
 from dropfoot.system.plant import PLANT_COMPONENTS, PLANT_CONNECTIONS
 
 __all__ = ["ORTHOSIS_CONNECTIONS", "CONTROLLER", "orthosis_system", "controller_multiple"]
@@ -75,9 +74,9 @@ def orthosis_system(fmu_dir: Path | str, controller_fmu: Path | str,
     # a model value set on the controller itself wins (a deliberately mismatched model).
     for name, value in model_bindings(interface.variables, parameters).items():
         parameters[CONTROLLER].setdefault(name, value)
-    mode = interface.variables.get(GAIT_MODE_PARAMETER)
-    if mode is not None and mode.causality == "parameter":   # the gait it models is this one
-        parameters[CONTROLLER].setdefault(GAIT_MODE_PARAMETER, float(gait.triggered))
+    # the gait a model-based controller predicts is this one
+    parameters[CONTROLLER] = with_gait_mode(interface, parameters[CONTROLLER],
+                                            bool(gait.triggered))
     fmu_dir = Path(fmu_dir).resolve()
     sources = {c: fmu_dir / f"{c}.fmu" for c in ("gait", *PLANT_COMPONENTS)}
     sources[CONTROLLER] = Path(controller_fmu).resolve()

@@ -9,18 +9,18 @@ interface):
    periodic from the cycle time;
 3. the first command of the plan is returned (and remembered for step 1 of the next sample).
 
-Command delay
+Loop timing
     A device loop's command does not act at its measurement's instant: the sensor frame is a
-    few ms old when the controller reads it, the call takes some, the link some more
-    (parameter ``command_delay``, ``d``; 0 in the co-simulation master, where a sample's
-    command acts from its sample on). The previous command acts until ``d`` into each sample.
-    So step 1 propagates ``u_{k-2}`` over ``[0, d)`` and ``u_{k-1}`` over ``[d, T)``, and
-    step 2 starts from the estimate carried ``d`` ahead with ``u_{k-1}`` (the command in
-    flight), its gait clock ``d`` later, so the plan's commands are the ones acting from
-    ``t_k + d`` on. Without this the filter sees each burst of FES act later and weaker than
-    it predicts, and reads that as fatigue that it cannot unlearn while the muscle rests (a 10
-    ms delay in the monolithic loop: fitness estimate 0.966 against a true 0.9997, and the
-    cost-to-go then gives up the FES; docs/mpc.md).
+    few ms old when the controller reads it, the call takes some, the link some more. The host
+    reports what it measures (:class:`LoopTiming`: the measurement's age, the last send delay;
+    0 in the co-simulation master, where a sample's command acts from its sample on) and the
+    parameter ``command_delay`` adds what it cannot see. Step 1 then runs from one
+    measurement's instant to the next, the command before acting until the last one took over;
+    step 2 starts from the estimate carried to where this sample's command will act, with the
+    command in flight, its gait clock moved with it. Without this the filter sees each burst
+    of FES act later and weaker than it predicts, and reads that as fatigue that it cannot
+    unlearn while the muscle rests (commands 10 ms late in the monolithic loop: a rested
+    muscle estimated 0.030 low, and the cost-to-go then gives up the FES; docs/mpc.md).
 
 Everything a rollback must restore (estimate, covariance, plan, multipliers, the last command,
 counters) is in :meth:`MpcController.snapshot` as plain lists.

@@ -180,8 +180,8 @@ def shooting_function(horizon: Horizon) -> Any:
     """:func:`interval_function` over the ``N`` intervals of the horizon at once
     (``map``, serial): inputs ``X[n_x x N]``, ``U[n_u x N]``, ``U_probe[n_u x N]``,
     ``tables[4 x N*M]``, ``p``; outputs ``X_next``, ``A``, ``B`` at ``U`` and ``B_pulse``, the
-    pulse width's column of ``B`` at ``U_probe`` (:meth:`~dropfoot.control.mpc.rti.RtiSolver.
-    _qp_arguments` uses it below the recruitment threshold): one call for the tick's model."""
+    pulse width's column of ``B`` at ``U_probe`` (:func:`qp_data_function` uses it below the
+    recruitment threshold): one call for the tick's model."""
     n, m = horizon.samples, horizon.substeps
     mapped = interval_function(m).map(n)
     probed = pulse_sensitivity_function(m).map(n)

@@ -99,21 +99,14 @@ class RtiStats:
 def clip_commands(u: np.ndarray, u_max: float) -> np.ndarray:
     """Commands forced onto constraints (18) and the valve rule: pulse width in ``[0,
     u_max]``, duties in [0, 1], ``inflate + exhaust <= 1`` (both scaled down if not). The QP
-    meets them to its tolerance; this removes its round-off before anything is applied."""
-    out = np.array(u, dtype=float)
-    out[PULSE] = min(max(out[PULSE], 0.0), u_max)
-    out[INFLATE] = min(max(out[INFLATE], 0.0), 1.0)
-    out[EXHAUST] = min(max(out[EXHAUST], 0.0), 1.0)
-    total = out[INFLATE] + out[EXHAUST]
-    if total > 1.0:
-        out[INFLATE] /= total
-        out[EXHAUST] = 1.0 - out[INFLATE]
-    return out
+    meets them to its tolerance; this removes its round-off before anything is applied.
+    :func:`clip_plan` of a one-interval plan."""
+    return clip_plan(np.asarray(u, dtype=float)[None, :], np.array([u_max]))[0]
 
 
 def clip_plan(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-    """:func:`clip_commands` on every interval of a plan ``(N, n_u)`` at once, with the pulse
-    bound ``u_max[k]`` of each interval."""
+    """:func:`clip_commands`' rule on every interval of a plan ``(N, n_u)`` at once, with the
+    pulse bound ``u_max[k]`` of each interval."""
     out = np.array(u, dtype=float)
     out[:, PULSE] = np.minimum(np.maximum(out[:, PULSE], 0.0), u_max)
     out[:, INFLATE:] = np.clip(out[:, INFLATE:], 0.0, 1.0)
