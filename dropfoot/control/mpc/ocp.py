@@ -340,16 +340,16 @@ class QpLayout:
         self.x_index = np.array([[k * self.block + i for i in range(N_X)] for k in range(n + 1)])
         self.u_index = np.array([[k * self.block + N_X + j for j in range(N_U)]
                                  for k in range(n)])
-        rows, cols = [], []
         stage = N_X + 1  # the rows of interval k: its dynamics, then its valve row
+        self.dynamics_rows = np.array([[k * stage + i for i in range(N_X)] for k in range(n)])
+        self.valve_rows = np.array([k * stage + N_X for k in range(n)])
+        rows, cols = [], []
         for k in range(n):
             for i in range(N_X):  # A_k dx_k + B_k du_k - dx_{k+1}
-                r = k * stage + i
-                rows += [r] * (N_X + N_U + 1)
+                rows += [self.dynamics_rows[k][i]] * (N_X + N_U + 1)
                 cols += list(self.x_index[k]) + list(self.u_index[k]) + [self.x_index[k + 1][i]]
         for k in range(n):
-            r = k * stage + N_X
-            rows += [r, r]
+            rows += [self.valve_rows[k]] * 2
             cols += [self.u_index[k][INFLATE], self.u_index[k][EXHAUST]]
         self.a_sparsity = ca.Sparsity.triplet(self.n_g, self.n_w, rows, cols)
         self.h_sparsity = ca.Sparsity.diag(self.n_w)
@@ -364,12 +364,15 @@ class QpLayout:
     def rows(self, dynamics: np.ndarray, valve: np.ndarray) -> np.ndarray:
         """One vector over the rows of ``A`` from a value per dynamics row ``(N, n_x)`` and
         per valve row ``(N,)``."""
-        return np.column_stack([dynamics, valve]).ravel()
+        out = np.empty(self.n_g)
+        out[self.dynamics_rows] = dynamics
+        out[self.valve_rows] = valve
+        return out
 
     def split_rows(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The inverse of :meth:`rows`: ``(N, n_x)`` dynamics and ``(N,)`` valve values."""
-        table = np.asarray(values).reshape(self.horizon.samples, N_X + 1)
-        return table[:, :N_X], table[:, N_X]
+        values = np.asarray(values)
+        return values[self.dynamics_rows], values[self.valve_rows]
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """States ``(N+1, n_x)`` and commands ``(N, n_u)`` (physical units) of a scaled
@@ -452,6 +455,18 @@ def _cost_function(horizon: Horizon) -> Any:
                        ["X", "U", "theta_ref", "swing", "w"], ["h", "g"])
 
 
+def _placed(size: int, parts: Any) -> Any:
+    """A casadi vector of ``size`` entries from ``(index, values)`` parts: entry
+    ``index[k][i]`` is ``values[i, k]`` (the layout's indices, :class:`QpLayout`, the one
+    definition of where each variable and row goes)."""
+    entries: list[Any] = [None] * size
+    for index, values in parts:
+        for k, positions in enumerate(index):
+            for i, position in enumerate(positions):
+                entries[position] = values[i, k]
+    return ca.vertcat(*entries)
+
+
 def qp_data_function(horizon: Horizon, pulse_probe: float) -> Any:
     """The QP of one real-time iteration as one Function, so that its data never passes
     through numpy (a numpy array of a thousand numbers takes some 70 us to become a casadi
@@ -494,25 +509,24 @@ def qp_data_function(horizon: Horizon, pulse_probe: float) -> Any:
     a_nz = ca.vertcat(*blocks, valves)[[int(i) for i in layout.a_order]]
     defect = (x_next - x[:, 1:]) / ca.repmat(ca.DM(X_SCALE), 1, n)
     valve_room = 1.0 - u[INFLATE, :] - u[EXHAUST, :]
-    lba = ca.vertcat(*[ca.vertcat(-defect[:, k], -ca.inf) for k in range(n)])
-    uba = ca.vertcat(*[ca.vertcat(-defect[:, k], valve_room[k]) for k in range(n)])
+    rows = (layout.dynamics_rows, layout.valve_rows[:, None])
+    lba = _placed(layout.n_g, zip(rows, (-defect, -ca.DM.inf(1, n))))
+    uba = _placed(layout.n_g, zip(rows, (-defect, valve_room)))
     fixed = (x_hat - x[:, 0]) / ca.DM(X_SCALE)
-    free = ca.DM.inf(N_X)
-    lbx, ubx, x0 = [], [], []
-    for k in range(n):
-        u_high = ca.vertcat(u_max[k], 1.0, 1.0)
-        lbx += [fixed if k == 0 else -free, (0.0 - u[:, k]) / ca.DM(U_SCALE)]
-        ubx += [fixed if k == 0 else free, (u_high - u[:, k]) / ca.DM(U_SCALE)]
-        x0 += [fixed if k == 0 else ca.DM.zeros(N_X), ca.DM.zeros(N_U)]
-    lbx.append(-free)
-    ubx.append(free)
-    x0.append(ca.DM.zeros(N_X))
+    u_scale = ca.repmat(ca.DM(U_SCALE), 1, n)
+    u_high = ca.vertcat(u_max.T, ca.DM.ones(2, n))
+    variables = (layout.x_index, layout.u_index)
+    lbx = _placed(layout.n_w, zip(variables, (ca.horzcat(fixed, -ca.DM.inf(N_X, n)),
+                                              (0.0 - u) / u_scale)))
+    ubx = _placed(layout.n_w, zip(variables, (ca.horzcat(fixed, ca.DM.inf(N_X, n)),
+                                              (u_high - u) / u_scale)))
+    x0 = _placed(layout.n_w, zip(variables, (ca.horzcat(fixed, ca.DM.zeros(N_X, n)),
+                                             ca.DM.zeros(N_U, n))))
     h, g = _cost_terms(layout, x, u, theta_ref, swing, w)
     model = ca.vertcat(ca.vec(x_next), ca.vec(a), ca.vec(b), ca.vec(b_pulse))
     return ca.Function(
         f"dropfoot_mpc_qp_data_{n}x{horizon.substeps}",
         [x, u, tables, p, x_hat, theta_ref, swing, u_max, w],
-        [ca.diag(h), g, ca.MX(layout.a_sparsity, a_nz), lba, uba, ca.vertcat(*lbx),
-         ca.vertcat(*ubx), ca.vertcat(*x0), model],
+        [ca.diag(h), g, ca.MX(layout.a_sparsity, a_nz), lba, uba, lbx, ubx, x0, model],
         ["X", "U", "tables", "p", "x_hat", "theta_ref", "swing", "u_max", "w"],
         ["h", "g", "a", "lba", "uba", "lbx", "ubx", "x0", "model"])
