@@ -27,8 +27,10 @@ direct feedthrough, at the controller's sample instants: at ``t_k`` the master s
 inputs of its sample). The host does the same calls in the same order, so a controller gives
 the same commands here as in co-simulation (``tests/runtime/test_controller_host.py``). ``t``
 is the controller's time, ``k * sample_period`` from the start of the run, not the wall clock;
-when ticks were missed (``t`` past the end of the last step) the FMU is first stepped over the
-gap with the last inputs held, so its time stays continuous as FMI requires.
+the FMU's own time counts from the first call (``t - t_first``; the run's first ticks, while
+the IMUs calibrate, call no controller). When ticks were missed (``t`` past the end of the last
+step) the FMU is first stepped over the gap with the last inputs held, so its time stays
+continuous as FMI requires.
 
 The child ignores SIGINT (a Ctrl-C at the terminal reaches the whole process group: the parent
 handles it and stops the child in order) and is killed by the kernel if the parent dies
@@ -412,6 +414,7 @@ def _child_main(conn: Any, setup: dict[str, Any]) -> None:
     period, in_vrs, out_vrs = setup["sample_period"], setup["inputs"], setup["outputs"]
     inject = setup.get("inject")
     fmu_time = 0.0
+    first_call: float | None = None
     while True:
         try:
             request = conn.recv()
@@ -427,13 +430,17 @@ def _child_main(conn: Any, setup: dict[str, Any]) -> None:
                 if inject[0] == "nan":
                     conn.send(("ok", [math.nan] * len(out_vrs)))
                     continue
-            if t > fmu_time + 1e-6 * period:  # missed ticks: hold the last inputs over them
+            # the FMU's time counts from the first call: the run's first ticks (the IMUs'
+            # calibration) are no gap to step over (an MPC took 90-160 ms for those 40 samples)
+            first_call = t if first_call is None else first_call
+            at = t - first_call
+            if at > fmu_time + 1e-6 * period:  # missed ticks: hold the last inputs over them
                 slave.doStep(currentCommunicationPoint=fmu_time,
-                             communicationStepSize=t - fmu_time)
+                             communicationStepSize=at - fmu_time)
             slave.setReal(in_vrs, values)
             outputs = slave.getReal(out_vrs)
-            slave.doStep(currentCommunicationPoint=t, communicationStepSize=period)
-            fmu_time = t + period
+            slave.doStep(currentCommunicationPoint=at, communicationStepSize=period)
+            fmu_time = at + period
         except Exception as exc:
             # Leave the instance as it is: after fmi2Fatal FMI allows no further call, and
             # pythonfmu 0.7 would release its objects twice (see cosim.master). The parent

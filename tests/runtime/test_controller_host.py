@@ -89,6 +89,17 @@ def test_the_host_gives_the_masters_commands(hybrid_fmu, multiple):
     assert (got[:, 0] > 0).sum() >= 10 and (got[:, 1] > 0).sum() >= 10  # FES and PAM acted
 
 
+def test_the_fmus_time_counts_from_the_first_call(faulty_fmus):
+    """A run's first call comes after the IMUs' calibration (here at 1 s): the FMU's time
+    starts there. The raising controller fails at its own t = 0.2 s, on the 9th call, not on
+    the first, which would have stepped it over the second before with the first inputs held
+    (an MPC took 90-160 ms for those 40 samples in HIL, and the next call passed its budget)."""
+    with ControllerHost(faulty_fmus["raising"], {"fault_time": 0.2}, budget=RELAXED) as host:
+        faults = [host.step(1.0 + k * H, dict.fromkeys(INPUTS, 0.0)).fault for k in range(10)]
+    assert faults[:8] == [None] * 8
+    assert "controller bug at t = 0.2 s" in faults[8]
+
+
 def test_a_missed_tick_holds_the_inputs_over_it(hybrid_fmu):
     """A tick the loop missed (no call at sample 36, in swing, the PID active): the FMU is
     stepped over the gap with the inputs of sample 35, which is what the master does when the
