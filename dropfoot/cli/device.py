@@ -33,6 +33,9 @@ CLOCK_SCALE = Bounds(*CLOCK_SCALES)
 SECONDS = Bounds(0.0, 86400.0)
 NOISE_DEG = Bounds(0.0, 10.0)
 LATENCY = Bounds(0.0, 0.5)
+RECORD_INTERVAL = Bounds(0.001, 1.0)
+SWITCH_INTERVAL_S = 2e-4
+"""device-sim's GIL switch interval [s] (Python's default: 5 ms; see _cmd_device_sim)."""
 FAULT_AT = Bounds(0.0, 3600.0)
 
 HIL_FAULTS: dict[str, str] = {
@@ -91,6 +94,7 @@ def _patient(args: argparse.Namespace):
                                  mode=args.mode, clock_scale=args.clock_scale,
                                  noise_amplitude=math.radians(args.noise_deg), seed=args.seed,
                                  standing_time=args.standing_time,
+                                 record_interval=args.record_interval,
                                  calibrated_current_mA=args.current_ma)
         return VirtualPatient.from_options(options)
     except SettingsError as exc:
@@ -109,16 +113,24 @@ def _add_patient_options(p: argparse.ArgumentParser) -> None:
                help="extra random delay of each sensor frame, up to this [s] (default: 0)")
     add_number(p, "--seed", Bounds(0, 2**31 - 1, integer=True), default=1,
                help="seed of the noise and the IMU mount offsets (default: 1)")
+    add_number(p, "--record-interval", RECORD_INTERVAL, default=0.005, metavar="S",
+               help="spacing of the rows of the patient's record, patient.csv [s], a "
+                    "multiple of its 1 ms step (default: 0.005)")
 
 
 def _cmd_device_sim(args: argparse.Namespace) -> int:
     from dropfoot.devicesim.board import BoardEmulator
+    from dropfoot.devicesim.patient import write_patient_record
     from dropfoot.devicesim.rehastim import RehaStim2Emulator
     from dropfoot.devicesim.server import DeviceSim
 
     board_faults, stimulator_faults = _board_faults(args), _stimulator_faults(args)
     record = Path(args.record) if args.record else None
     patient = _patient(args)
+    # the emulators' threads share the interpreter with the patient's stepping: with the
+    # default 5 ms switch interval a command could wait that long for the GIL before it is
+    # read and time-stamped, so that it acted on the patient later than it arrived
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     sim = DeviceSim(patient, RehaStim2Emulator(patient, stimulator_faults),
                     BoardEmulator(patient, faults=board_faults, wait_for_host=True))
     stop = {"why": None}
@@ -141,7 +153,7 @@ def _cmd_device_sim(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
         if record is not None:
             record.mkdir(parents=True, exist_ok=True)
-            patient.history().to_csv(record / "patient.csv", index=False)
+            write_patient_record(patient, record)
         patient.close()
     return 130 if stop["why"] == "SIGINT" else 0
 
@@ -474,6 +486,7 @@ def _cmd_hil(args: argparse.Namespace) -> int:
         "--params", args.params, "--clock-scale", str(args.clock_scale),
         "--noise-deg", str(args.noise_deg), "--latency", str(args.latency),
         "--jitter", str(args.jitter), "--current-ma", str(limits.current_mA),
+        "--record-interval", str(args.record_interval),
         "--fmu-dir", str(fmu_dir), "--seed", str(args.seed)] + sim_faults
     sim = subprocess.Popen(sim_cmd, stdout=subprocess.DEVNULL, preexec_fn=_die_with_parent)
     runtime = None

@@ -48,7 +48,9 @@ Stimulation current
 """
 from __future__ import annotations
 
+import json
 import math
+import os
 import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -69,7 +71,8 @@ from dropfoot.system.plant import PLANT_COMPONENTS
 
 __all__ = ["PatientSample", "PatientOptions", "VirtualPatient", "PATIENT_CONNECTIONS",
            "COMMAND_INPUTS", "PATIENT_BASE_STEP", "IMU_ACCURACY", "MODES",
-           "effective_pulse_width", "shank_trajectory", "patient_system"]
+           "effective_pulse_width", "shank_trajectory", "patient_system",
+           "write_patient_record", "RECORD_FILE", "RECORD_CLOCK_FILE"]
 
 PATIENT_BASE_STEP = 1e-3
 """Default macro step of the patient [s] (see the module docstring for why not 5 ms)."""
@@ -92,15 +95,23 @@ PATIENT_CONNECTIONS = tuple(c for c in ORTHOSIS_CONNECTIONS
 COMMAND_INPUTS = ("muscle.pulse_width", "pam_valve.valve_inflate", "pam_valve.valve_exhaust")
 """The inputs the controller drove in the orthosis: here set by the emulated devices."""
 _RECORD = ("ankle.theta", "ankle.theta_dot", "pam_valve.pressure", "gait.cycle_time",
-           "gait.cycle_index", "muscle.fitness")
+           "gait.cycle_index", "muscle.fitness", "muscle.activation")
 _COLUMNS = ("time", "plant_time", "standing", "theta", "theta_dot", "pressure", "pulse_width",
             "pulse_width_command", "current", "valve_inflate", "valve_exhaust", "cycle_time",
-            "cycle_index", "fitness")
+            "cycle_index", "fitness", "activation")
 _UNITS = {"time": "s", "plant_time": "s", "standing": "1", "theta": "rad", "theta_dot": "rad/s",
           "pressure": "Pa", "pulse_width": "us", "pulse_width_command": "us", "current": "mA",
           "valve_inflate": "1", "valve_exhaust": "1", "cycle_time": "s", "cycle_index": "1",
-          "fitness": "1"}
+          "fitness": "1", "activation": "1"}
 _GRID_TOL = 1e-9
+RECORD_FILE = "patient.csv"
+"""The patient's true trajectory (:meth:`VirtualPatient.history`)."""
+RECORD_CLOCK_FILE = "patient.json"
+"""Its clock: ``t0_monotonic`` (wall time of its time 0), ``clock_scale``, ``base_step``,
+``record_interval``, ``standing_time``, ``overruns`` and the ``stimulation_lateness`` of
+:attr:`VirtualPatient.command_lateness` (count, p50, p99, max). With the run log's ``clock`` meta
+(the runtime's device time 0) the two records share one time axis:
+``patient time = device time + (monotonic0 - t0_monotonic) * clock_scale``."""
 
 
 @dataclass(frozen=True)
@@ -333,6 +344,8 @@ class VirtualPatient:
         self.mount_offsets = (imu_noise(4 * seed + 2, 0, amplitude),
                               imu_noise(4 * seed + 2, 1, amplitude))
         self.overruns = 0
+        self.command_lateness: list[float] = []
+        """Per timed stimulation command: when it took effect minus when it arrived [s]."""
         self._t0 = t0
         self._n = 0  # patient steps since t0, the standing phase included
         self._command = (0.0, 0.0, False)  # pulse width [us], current [mA], active
@@ -383,6 +396,7 @@ class VirtualPatient:
         with self._lock:
             if now is not None:
                 self._advance(now)
+                self._note_lateness(now)
             self._command = (width, current, bool(active))
             self._apply("muscle.pulse_width", effective_pulse_width(
                 width, current, bool(active), self.options.calibrated_current_mA))
@@ -397,6 +411,13 @@ class VirtualPatient:
                 self._advance(now)
             self._apply("pam_valve.valve_inflate", inflate)
             self._apply("pam_valve.valve_exhaust", exhaust)
+
+    def _note_lateness(self, now: float) -> None:
+        """How much later than ``now`` a stimulation command takes effect [s of simulation]:
+        the grid step (up to ``base_step`` early) and, when another thread advanced the model
+        past ``now`` first, the time it ran ahead (late)."""
+        assert self._t0 is not None
+        self.command_lateness.append(self.t - (now - self._t0) * self.options.clock_scale)
 
     def _apply(self, name: str, value: float) -> None:
         if self._applied[name] != value:
@@ -415,6 +436,13 @@ class VirtualPatient:
     def t(self) -> float:
         """Simulation time [s] since ``t0``."""
         return self._n * self._h
+
+    @property
+    def t0(self) -> float | None:
+        """Wall time [s] of simulation time 0 (None before the clock started); a later value
+        after an overrun dropped wall time (``max_advance``)."""
+        with self._lock:
+            return self._t0
 
     def _advance(self, now: float) -> None:
         """Step to ``(now - t0) * clock_scale`` (grid, never backwards, at most max_advance)."""
@@ -483,7 +511,8 @@ class VirtualPatient:
             values["ankle.theta_dot"], values["pam_valve.pressure"],
             self._applied["muscle.pulse_width"], width, current,
             self._applied["pam_valve.valve_inflate"], self._applied["pam_valve.valve_exhaust"],
-            values["gait.cycle_time"], values["gait.cycle_index"], values["muscle.fitness"]))
+            values["gait.cycle_time"], values["gait.cycle_index"], values["muscle.fitness"],
+            values["muscle.activation"]))
 
     def history(self) -> pd.DataFrame:
         """The true trajectory, a row every ``record_interval`` of the steps taken so far.
@@ -492,7 +521,8 @@ class VirtualPatient:
         ``theta``, ``theta_dot``, ``pressure``, ``pulse_width`` (applied to the model),
         ``pulse_width_command`` and ``current`` (as commanded), ``valve_inflate``,
         ``valve_exhaust``, the gait FMU's ``cycle_time`` and ``cycle_index``, and the muscle's
-        ``fitness``; each row holds the state at its time and the commands applied from then.
+        ``fitness`` and ``activation`` (what the MPC's estimator estimates); each row holds the
+        state at its time and the commands applied from then.
         ``attrs["units"]`` gives the units (SI; pulse widths in us, current in mA).
         """
         with self._lock:
@@ -512,3 +542,32 @@ class VirtualPatient:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _lateness_summary(lateness: list[float]) -> dict[str, float | int]:
+    """Count, median, 99th percentile and largest of the stimulation commands' lateness."""
+    if not lateness:
+        return {"count": 0}
+    ordered = sorted(lateness)
+    return {"count": len(ordered), "p50": ordered[len(ordered) // 2],
+            "p99": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))],
+            "max": ordered[-1]}
+
+
+def write_patient_record(patient: VirtualPatient, folder: Path | str) -> tuple[Path, Path]:
+    """Write :data:`RECORD_FILE` (the history) and :data:`RECORD_CLOCK_FILE` (its clock) into
+    ``folder``, each whole or not at all (written aside, then renamed)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    options = patient.options
+    clock = {"t0_monotonic": patient.t0, "clock_scale": options.clock_scale,
+             "base_step": options.base_step, "record_interval": options.record_interval,
+             "standing_time": options.standing_time, "overruns": patient.overruns,
+             "stimulation_lateness": _lateness_summary(patient.command_lateness)}
+    paths = folder / RECORD_FILE, folder / RECORD_CLOCK_FILE
+    partial = [path.with_name(f".{path.name}.partial") for path in paths]
+    patient.history().to_csv(partial[0], index=False)
+    partial[1].write_text(json.dumps(clock, indent=1) + "\n", encoding="utf-8")
+    for aside, path in zip(partial, paths):
+        os.replace(aside, path)
+    return paths

@@ -195,14 +195,15 @@ class _Clock:
     def __init__(self, scale: float) -> None:
         self.scale = scale
         self._t0 = time.perf_counter_ns()
-        self._monotonic0 = time.monotonic()
+        self.monotonic0 = time.monotonic()
+        """``time.monotonic()`` at device time 0."""
 
     def now(self) -> float:
         return (time.perf_counter_ns() - self._t0) * 1e-9 * self.scale
 
     def of_monotonic(self, t: float) -> float:
         """Device time of a ``time.monotonic()`` reading (the links stamp with it)."""
-        return (t - self._monotonic0) * self.scale
+        return (t - self.monotonic0) * self.scale
 
     def wait_until(self, deadline: float) -> None:
         # sleep to within half a millisecond, then yield in short sleeps: a busy wait would
@@ -289,6 +290,11 @@ class RuntimeLoop:
         self._commands = SAFE_COMMANDS
         self._send_delay = 0.0
         """Device seconds from the last tick's start to its commands sent."""
+        self._stimulator_sent: tuple[int, float] | None = None
+        """The last tick's stimulator update: its sequence number and the tick's time."""
+        self._stimulator_delay: float | None = None
+        """Device seconds from that tick to the update written to the stimulator's port (from
+        the client's acknowledgement); None until the acknowledgement is in."""
 
     # -- sensors ----------------------------------------------------------------------------
     def _sense(self, now: float, tick: _Tick) -> tuple[float | None, float | None,
@@ -382,6 +388,10 @@ class RuntimeLoop:
         for ack in self.devices.stimulator.poll_acks():
             if ack.round_trip_s is not None:
                 self._ack_latency = ack.round_trip_s
+            if self._stimulator_sent is not None and ack.seq == self._stimulator_sent[0] \
+                    and ack.written_at is not None:
+                self._stimulator_delay = (self._clock.of_monotonic(ack.written_at)
+                                          - self._stimulator_sent[1])
         tick.row["stim_ack_latency"] = self._ack_latency
         return faults
 
@@ -404,15 +414,26 @@ class RuntimeLoop:
         return outputs, []
 
     # -- the commands -----------------------------------------------------------------------
-    def _send(self, commands: Commands) -> None:
+    def _send(self, commands: Commands, now: float) -> None:
         # the board first: venting the PAM does not wait for the stimulator's pipe
         board, stimulator = self.devices.board, self.devices.stimulator
         # the board times its valves in wall time: the period lasts sample_period / scale
         board.send_command(commands.inflate, commands.exhaust,
                            round(self.s.sample_period / self.s.clock_scale * 1e6))
+        self._stimulator_sent = self._stimulator_delay = None
         if commands != self._commands or commands.stimulating:
-            stimulator.update(commands.pulse_width_us, commands.current_mA)
+            seq = stimulator.update(commands.pulse_width_us, commands.current_mA)
+            if seq is not None:
+                self._stimulator_sent = (seq, now)
         self._commands = commands
+
+    def _last_send_delay(self) -> float:
+        """The controller's ``last_send_delay``: when the last tick's pulse reached the
+        stimulator's port, from the client's acknowledgement; else when this process sent
+        its commands. The client's process runs niced, so its write came 0.5-3.6 ms after
+        this process's send at real time in HIL (docs/runtime.md): an MPC's estimator that
+        takes the send for the pulse's start reads a burst as weaker than it is."""
+        return self._send_delay if self._stimulator_delay is None else self._stimulator_delay
 
     def tick(self, k: int, now: float, lateness: float, missed: int,
              extra_faults: list[Fault]) -> TickResult:
@@ -427,7 +448,7 @@ class RuntimeLoop:
             inputs = {"theta": theta, "theta_dot": theta_dot,
                       "cycle_time": tick.row["cycle_time"], "pressure": pressure,
                       "sensor_age": max(now - self._position_at, 0.0),
-                      "last_send_delay": self._send_delay}
+                      "last_send_delay": self._last_send_delay()}
         outputs, controller_faults = self._control(k, inputs, tick)
         cycle_time = tick.row.get("cycle_time") if self.position.cycle_index >= 0 else None
         if self.sequence is not None:   # a protocol: its trial's time in place of the gait's
@@ -444,7 +465,7 @@ class RuntimeLoop:
         if result.state is State.INIT and self.angle is not None and \
                 self.devices.stimulator.ready:
             self.supervisor.arm()
-        self._send(result.commands)
+        self._send(result.commands, now)
         self._send_delay = self._clock.now() - now
         c = result.commands
         tick.row.update(cmd_pulse_width=c.pulse_width_us, cmd_current=c.current_mA,
@@ -649,7 +670,11 @@ def run_runtime(settings: RuntimeSettings, stimulator: Any, open_board: Callable
             board = open_board()
             loop = RuntimeLoop(settings, Devices(board, stimulator), host, log)
             log.write_meta({"gait_used": loop.gait})   # what the report scores with
-            outcome = loop.run(_Clock(settings.clock_scale), signals)
+            clock = _Clock(settings.clock_scale)
+            # device time 0 on the system's monotonic clock: the devices' records (the virtual
+            # patient's patient.json) go onto the run's time axis by it
+            log.write_meta({"clock": {"monotonic0": clock.monotonic0, "scale": clock.scale}})
+            outcome = loop.run(clock, signals)
             log.event("end", {"state": outcome.state, "reasons": outcome.reasons,
                               "missed_ticks": outcome.missed_ticks})
             return outcome

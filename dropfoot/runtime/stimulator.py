@@ -47,7 +47,7 @@ import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -106,6 +106,10 @@ class AckReport:
         ``time.monotonic()`` when the ack was back (system-wide clock).
     round_trip_s : float or None
         From :meth:`StimulatorProcess.update` to the ack [s] (None for seq 0).
+    written_at : float or None
+        ``time.monotonic()`` when the call's command was written to the port (its last write
+        before the ack), or None if it wrote nothing. The client runs niced, so this can
+        trail :meth:`StimulatorProcess.update` by milliseconds on a busy machine.
     """
 
     seq: int
@@ -115,6 +119,7 @@ class AckReport:
     latency_s: float
     acked_at: float
     round_trip_s: float | None = None
+    written_at: float | None = None
 
 
 @dataclass(frozen=True)
@@ -376,8 +381,7 @@ class StimulatorProcess:
         while self._unacked and self._unacked[0][0] <= report.seq:
             self._unacked.popleft()
         if sent is not None:
-            report = AckReport(report.seq, report.command, report.result, report.ok,
-                               report.latency_s, report.acked_at, report.acked_at - sent)
+            report = replace(report, round_trip_s=report.acked_at - sent)
         self._acks.append(report)
 
     def _issue(self, kind: str, message: str, key: int) -> None:
@@ -446,6 +450,24 @@ class _AckTap:
         return packets
 
 
+class _WriteTap:
+    """Sees when the library writes to its port (the library does not say)."""
+
+    def __init__(self, port: Any):
+        self._inner = port.write
+        self.last: float | None = None
+        port.write = self._tapped
+
+    def _tapped(self, data: bytes) -> Any:
+        written = self._inner(data)
+        self.last = time.monotonic()
+        return written
+
+    def take(self) -> float | None:
+        last, self.last = self.last, None
+        return last
+
+
 class _Child:
     """The loop of the child process."""
 
@@ -459,6 +481,7 @@ class _Child:
         self._amplitude = (0, 0)
         self.stim: Any = None
         self._tap: _AckTap | None = None
+        self._writes: _WriteTap | None = None
 
     def send(self, *message: Any) -> None:
         self._reports.send(message)
@@ -471,6 +494,7 @@ class _Child:
 
         self.stim = Rehastim2(self._config.port, show_log=False)
         self._tap = _AckTap(self.stim)
+        self._writes = _WriteTap(self.stim.port)
         self._call(0, [Command.StopChannelListModeAck, Command.InitChannelListModeAck],
                    lambda: self.stim.init_channel(
                        stimulation_interval=self._config.stimulation_interval_ms,
@@ -520,25 +544,28 @@ class _Child:
 
     def _call(self, seq: int, expected: list[int], call: Any) -> bool:
         """Run a library call and report each ack it read; True when all were as expected."""
-        assert self._tap is not None
+        assert self._tap is not None and self._writes is not None
         self._tap.take()
+        self._writes.take()
         t0 = time.monotonic()
         call()
         ok = True
         packets = self._tap.take()
+        written = self._writes.take()
         for i, (raw, t) in enumerate(packets):
             want = expected[i] if i < len(expected) else None
-            ok = self._report_ack(seq, raw, want, t - t0, t) and ok
+            ok = self._report_ack(seq, raw, want, t - t0, t, written) and ok
         return ok and len(packets) == len(expected)
 
     def _report_ack(self, seq: int, raw: bytes, expected: int | None, latency: float,
-                    t: float) -> bool:
+                    t: float, written: float | None) -> bool:
         try:
             packet = parse_frame(raw)
         except FrameError as error:
             self.issue("corrupt_ack", f"ack of update {seq} is corrupt ({error.reason}): "
                                       f"{raw.hex(' ')}")
-            self.send("ack", AckReport(seq, "corrupt", None, False, latency, t))
+            self.send("ack", AckReport(seq, "corrupt", None, False, latency, t,
+                                       written_at=written))
             return False
         result = int.from_bytes(packet.data[:1], "big", signed=True) if packet.data else None
         ok = packet.command == expected and result == 0
@@ -547,7 +574,8 @@ class _Child:
                                          f"{packet.name}")
         elif result != 0:
             self.issue("error_ack", f"{packet.name} for update {seq} has result {result}")
-        self.send("ack", AckReport(seq, packet.name, result, ok, latency, t))
+        self.send("ack", AckReport(seq, packet.name, result, ok, latency, t,
+                                   written_at=written))
         return ok
 
 

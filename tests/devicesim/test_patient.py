@@ -1,10 +1,12 @@
 """The virtual patient behind the emulators, driven by explicit times (no sleeping)."""
 from __future__ import annotations
 
+import json
 import math
 import threading
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from cosim import Master
@@ -14,9 +16,12 @@ from dropfoot.devicesim.patient import (
     SHANK_AT_HEEL_STRIKE,
     SHANK_AT_TOE_OFF,
     PatientOptions,
+    RECORD_CLOCK_FILE,
+    RECORD_FILE,
     VirtualPatient,
     effective_pulse_width,
     shank_trajectory,
+    write_patient_record,
 )
 from dropfoot.errors import ParameterSetError, SettingsError
 from dropfoot.model.parameters import ANKLE, GAIT, make_params
@@ -259,16 +264,52 @@ def test_history_records_the_true_trajectory(fmu_dir):
     assert list(history.columns) == ["time", "plant_time", "standing", "theta", "theta_dot",
                                      "pressure", "pulse_width", "pulse_width_command",
                                      "current", "valve_inflate", "valve_exhaust", "cycle_time",
-                                     "cycle_index", "fitness"]
+                                     "cycle_index", "fitness", "activation"]
     assert history.attrs["units"]["pressure"] == "Pa" and len(history) == 200
     assert np.allclose(np.diff(history["time"]), 0.01)
     early = history[history["time"] < 0.5 - _EDGE]
     assert (early["pulse_width"] == 75.0).all() and (early["pulse_width_command"] == 100.0).all()
     assert (early["valve_inflate"] == 0.3).all() and (early["current"] == 30.0).all()
+    # stimulated, the muscle's activation rises (G(s)); it decays after
+    assert early["activation"].iloc[-1] > 0.05 and history["activation"].iloc[0] == 0.0
+    assert history["activation"].iloc[-1] < 0.01
     trigger = make_params(GAIT).trigger_angle
     started = history[history["cycle_index"] >= 0.0]
     assert len(started) > 0 and history["cycle_index"].iloc[0] == -1.0
     assert started["theta"].iloc[0] <= trigger + 1e-3  # triggered where the foot passed it
+
+
+def test_a_timed_command_acts_from_its_arrival_and_its_lateness_is_kept(fmu_dir):
+    """A command given with ``now`` acts from the 1 ms step at or before it (lateness in
+    (-1 ms, 0]); one whose ``now`` the model has already passed (another thread advanced it)
+    acts from the model's time, late by the difference, and is counted so."""
+    with make(fmu_dir) as patient:
+        patient.sample(0.1)
+        patient.set_stimulation(100.0, 20.0, True, now=0.1234)
+        patient.sample(0.2)
+        patient.set_stimulation(0.0, 20.0, False, now=0.19)
+        early, late = patient.command_lateness
+    assert -1e-3 < early <= 1e-12 and early == pytest.approx(0.123 - 0.1234, abs=1e-9)
+    assert late == pytest.approx(0.01, abs=1e-9)
+
+
+def test_the_record_is_written_whole_with_its_clock(fmu_dir, tmp_path):
+    """patient.csv is the history; patient.json its clock (t0 on the monotonic clock, the
+    scale and steps) and the commands' lateness; no partial file is left."""
+    with make(fmu_dir, record_interval=2e-3, clock_scale=0.5) as patient:
+        patient.sample(0.1)
+        patient.set_stimulation(80.0, 20.0, True, now=0.1)
+        patient.sample(0.2)
+        csv, clock = write_patient_record(patient, tmp_path / "rec")
+        history = patient.history()
+    assert (csv.name, clock.name) == (RECORD_FILE, RECORD_CLOCK_FILE)
+    assert len(pd.read_csv(csv)) == len(history) == 50
+    meta = json.loads(clock.read_text())
+    assert meta["t0_monotonic"] == 0.0 and meta["clock_scale"] == 0.5
+    assert meta["record_interval"] == 2e-3 and meta["overruns"] == 0
+    assert meta["stimulation_lateness"]["count"] == 1
+    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == [RECORD_FILE,
+                                                                     RECORD_CLOCK_FILE]
 
 
 def test_two_threads_share_the_patient(fmu_dir):

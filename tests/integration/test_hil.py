@@ -157,6 +157,31 @@ def test_the_runtime_measures_what_the_patient_did(hybrid_run):
                                rtol=sampling + 0.03)
 
 
+def test_the_patients_record_and_the_run_log_share_one_time_axis(hybrid_run):
+    """patient.json's t0 and the run log's clock put both records on one axis: every change
+    of the pulse width the runtime sent shows in the patient's applied command after its tick
+    and within 15 ms of device time (the send, the stimulator's process and the emulator; at
+    clock scale 0.5 a wall-clock delay counts half), and each command the patient took was
+    late by less than 5 ms past its arrival (a 1 ms step; more only when the board's thread
+    advanced the model first)."""
+    import json
+
+    import pandas as pd
+
+    clock = read_meta(hybrid_run / LOG_FILE)["clock"]
+    patient = json.loads((hybrid_run / "patient.json").read_text(encoding="utf-8"))
+    shift = (clock["monotonic0"] - patient["t0_monotonic"]) * patient["clock_scale"]
+    rows = pd.read_csv(hybrid_run / "patient.csv")
+    ticks = read_ticks(hybrid_run / LOG_FILE).dropna(subset=["cmd_pulse_width"])
+    sent = ticks[ticks["cmd_pulse_width"].round().diff().abs() > 0.5]
+    assert len(sent) >= CYCLES
+    for tick_time, width in zip(sent["t"] + shift, sent["cmd_pulse_width"].round()):
+        after = rows[(rows["time"] >= tick_time - 5e-3) & (rows["time"] <= tick_time + 0.015)]
+        took = after[(after["pulse_width_command"] - width).abs() < 0.5]
+        assert len(took) and took["time"].iloc[0] >= tick_time - 5e-3, (tick_time, width)
+    assert patient["stimulation_lateness"]["max"] < 5e-3
+
+
 def test_report_of_a_hil_log_writes_the_files_of_simulate(hybrid_run, tmp_path):
     out = tmp_path / "report"
     done = subprocess.run([sys.executable, "-m", "dropfoot", "report", str(hybrid_run),

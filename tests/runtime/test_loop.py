@@ -15,7 +15,7 @@ from dropfoot.runtime.limits import PatientLimits
 from dropfoot.runtime.loop import Devices, RuntimeLoop, RuntimeSettings, _Clock, _Signals
 from dropfoot.runtime.runlog import RunLog, read_events, read_ticks
 from dropfoot.runtime.sequence import SequencePlayer
-from dropfoot.runtime.stimulator import StimulatorIssue
+from dropfoot.runtime.stimulator import AckReport, StimulatorIssue
 
 LIMITS = PatientLimits(current_mA=20.0, per_cycle_max_s=5.0, continuous_max_s=4.5)
 
@@ -74,6 +74,28 @@ class FakeStimulator:
 
     def kill(self) -> None:
         self.calls.append("kill")
+
+
+class AckingStimulator(FakeStimulator):
+    """Acknowledges each update at once, its bytes written ``write_after`` s after it was
+    sent (None: the client reports no write time)."""
+
+    def __init__(self, write_after: float | None) -> None:
+        super().__init__()
+        self.write_after = write_after
+        self._acks: list[AckReport] = []
+
+    def update(self, pulse_width_us: float, current_mA: float | None = None) -> int:
+        seq = super().update(pulse_width_us, current_mA)
+        now = time.monotonic()
+        written = None if self.write_after is None else now + self.write_after
+        self._acks.append(AckReport(seq, "StartChannelListModeAck", 0, True, 0.004,
+                                    now + 0.006, written_at=written))
+        return seq
+
+    def poll_acks(self):
+        acks, self._acks = self._acks, []
+        return acks
 
 
 def _loop(tmp_path, stimulator=None, log=None):
@@ -136,3 +158,21 @@ def test_board_timestamps_set_the_frame_times_not_their_arrival(tmp_path):
     assert times[0] == pytest.approx(0.001)   # the smallest delay (1 ms) is the offset
     # the board's clock wraps at 2**32 us without a jump
     assert loop._frame_time(2**32 - 5_000, 43.0) < loop._frame_time(5_000, 43.01)
+
+
+@pytest.mark.parametrize("write_after", [0.003, None])
+def test_the_controller_is_told_when_the_pulse_reached_the_stimulators_port(tmp_path,
+                                                                            write_after):
+    """The stimulator's client reports when it wrote each update, here 3 ms after the loop
+    sent it: the next tick's ``last_send_delay`` counts from the tick's start to that write
+    (so at least 3 ms). Without the report it is the loop's own send (well under 3 ms here)."""
+    loop, _ = _loop(tmp_path, stimulator=AckingStimulator(write_after))
+    loop.run(_Clock(1.0), _Signals())
+    ticks = read_ticks(tmp_path / "run.sqlite")
+    after_update = ticks[ticks["cmd_pulse_width"].shift(1) > 0]
+    told = after_update["in_last_send_delay"].dropna()
+    assert len(told) >= 7
+    if write_after is None:
+        assert told.max() < 0.003
+    else:
+        assert told.min() >= 0.003 and told.max() < 0.003 + 0.010

@@ -79,6 +79,8 @@ def test_updates_reach_the_patient():
             ack = _update_and_wait(stim, pw)
             assert ack.ok and ack.command == "StartChannelListModeAck" and ack.result == 0
             assert ack.round_trip_s is not None and ack.round_trip_s >= ack.latency_s > 0
+            # the update's bytes went out within the library's call, before its ack
+            assert ack.acked_at - ack.latency_s <= ack.written_at <= ack.acked_at
             assert patient.last == (float(pw), 40.0, True)
         _update_and_wait(stim, 150, 20)
         assert emu.state().channels == {1: ChannelOutput(150, 20)}
