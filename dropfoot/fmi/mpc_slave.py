@@ -93,7 +93,7 @@ class MpcSlave(TableSlave):
                                timing=LoopTiming(sensor_age, last_send_delay))
         values = [out.pulse_width, out.valve_inflate, out.valve_exhaust, out.theta_ref,
                   out.x_hat[2], out.x_hat[0], out.solve_time, float(out.overruns),
-                  float(out.failures)]
+                  float(out.failures), float(out.estimator_restarts)]
         self._pending = (key, values, before)
         return values
 

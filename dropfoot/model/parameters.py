@@ -532,6 +532,12 @@ MPC: tuple[Parameter, ...] = CONTROLLER_COMMON + (
        "assumed: above 1 so that model errors that average out are not rectified into "
        "fatigue by the bound (a 2 ms command timing error: 0.97 for a rested muscle with the "
        "bound at 1, docs/mpc.md)", lower=1.0, upper=10.0),
+    _p("innovation_gate", 16.27, "1", "Estimator: a measurement whose normalised innovation "
+       "squared passes this is one the model cannot explain (the foot held or standing): the "
+       "measured states restart from it, activation and fitness are not corrected by it "
+       "(0: never)", "assumed: the chi-square 99.9 % quantile of 3 measurements (a consistent "
+       "filter passes it once in 1000 samples); the HIL standing phase read as fatigue "
+       "without it (docs/mpc.md)", lower=0.0),
     _p("sigma_activation", 2e-3, "1", "Estimator: process noise of activation per sample",
        "assumed: model error of the activation dynamics", **POSITIVE),
     _p("sigma_activation_rate", 0.05, "1/s", "Estimator: process noise of da/dt per sample",

@@ -151,7 +151,7 @@ def remark_2_costs():
 @pytest.mark.parametrize("reading", list(REMARK_2_READINGS))
 def test_remark_2_the_whole_cycle_horizon_beats_the_shortest(remark_2_costs, reading):
     """Remark 2's limit: predicting over t_m = T (one whole cycle) costs less than over
-    t_m = 0.1 s (4 samples). Measured: 1.494 against 6.981 (defaults), 0.857 against 1.398
+    t_m = 0.1 s (4 samples). Measured: 1.504 against 7.063 (defaults), 0.857 against 1.465
     (eq. 19 as written); the next test has all six."""
     costs = remark_2_costs(reading)
     assert costs[-1] < costs[0], dict(zip(REMARK_2_HORIZONS, costs))
@@ -166,9 +166,9 @@ _NOT_MONOTONIC = (
 
 @pytest.mark.parametrize("reading", [
     pytest.param("defaults", marks=pytest.mark.xfail(strict=True, reason=_NOT_MONOTONIC.format(
-        "6.981, 2.235, 1.538, 1.303, 1.415, 1.494 (defaults: the fatigue cost-to-go)"))),
+        "7.063, 2.243, 1.551, 1.312, 1.414, 1.504 (defaults: the fatigue cost-to-go)"))),
     pytest.param("eq19_as_written", marks=pytest.mark.xfail(strict=True, reason=(
-        _NOT_MONOTONIC.format("1.398, 0.850, 0.844, 0.845, 0.847, 0.857 (eq. 19 as "
+        _NOT_MONOTONIC.format("1.465, 0.850, 0.844, 0.845, 0.847, 0.857 (eq. 19 as "
                               "written)"))))])
 def test_remark_2_J_falls_monotonically_as_the_horizon_grows_to_T(remark_2_costs, reading):
     """Remark 2 read strictly: each longer horizon costs no more than the shorter ones."""

@@ -20,6 +20,7 @@ pytest.importorskip("casadi")
 
 from dropfoot.control.mpc import ocp  # noqa: E402
 from dropfoot.control.mpc.controller import MpcController  # noqa: E402
+from dropfoot.control.mpc.estimator import MEASURED  # noqa: E402
 from dropfoot.control.mpc.spec import LoopTiming  # noqa: E402
 from dropfoot.model.parameters import GAIT, MPC, ParameterError, make_params  # noqa: E402
 from dropfoot.sim.mpc_loop import sampled_closed_loop  # noqa: E402
@@ -48,7 +49,7 @@ def _run(plant_delay, mpc: dict, report_timing: bool = False, output_interval: f
 
 def test_a_command_delay_the_mpc_knows_keeps_the_estimate_on_the_truth():
     """Commands acting 10 ms after their measurement, the MPC's ``command_delay`` 10 ms: the
-    estimate stays within 0.002 of the truth (measured: 1.6e-3 at worst, 3.7e-4 at the end)
+    estimate stays within 0.002 of the truth (measured: 1.7e-3 at worst, 3.8e-4 at the end)
     and the FES is used in every cycle."""
     final, worst, peaks = _run(0.010, {"command_delay": 0.010})
     assert worst < 0.002 and final < 0.001
@@ -57,10 +58,14 @@ def test_a_command_delay_the_mpc_knows_keeps_the_estimate_on_the_truth():
 
 def test_a_command_delay_the_mpc_does_not_know_reads_as_fatigue():
     """The same 10 ms, the MPC assuming none (the co-simulation's timing): the estimate of a
-    rested muscle falls by more than 0.02 (measured: 0.030 at the end, 0.52 at worst in the
-    first burst) and the MPC gives up the FES after the first cycle. This is what the device
-    loop did before the MPC modelled its delay."""
-    final, _, peaks = _run(0.010, {"command_delay": 0.0})
+    rested muscle falls by more than 0.01 (measured: 0.016 at the end, 0.13 at worst in the
+    first burst; the FES still used, in bursts of 125-128 us against 236-300 us told the
+    delay). Without the innovation gate, which lets the first burst's largest errors pass,
+    it falls by more than 0.02 (measured 0.030) and the MPC gives up the FES after the first
+    cycle: what the device loop did before the MPC modelled its delay."""
+    final, _, _ = _run(0.010, {"command_delay": 0.0})
+    assert final > 0.01
+    final, _, peaks = _run(0.010, {"command_delay": 0.0, "innovation_gate": 0.0})
     assert final > 0.02
     assert peaks[0] > FES_USED_US and max(peaks[1:]) < FES_USED_US
 
@@ -68,7 +73,7 @@ def test_a_command_delay_the_mpc_does_not_know_reads_as_fatigue():
 def test_jitter_the_host_reports_sample_by_sample_is_followed():
     """A delay that jitters by +-2.5 ms around 10 ms from sample to sample, 1 ms steps, the
     MPC told each sample's (the runtime's ``last_send_delay``): within 0.002 of the truth
-    (measured: 1.1e-3 at worst), the FES in every cycle."""
+    (measured: 1.2e-3 at worst), the FES in every cycle."""
     rng = np.random.default_rng(1)
     delays = np.round(0.010 + rng.uniform(-0.0025, 0.0025, size=200), 3)
     final, worst, peaks = _run(lambda k: float(delays[k]), {"command_delay": 0.0},
@@ -91,7 +96,7 @@ def test_the_filters_own_bound_above_one_does_not_rectify_a_timing_error():
 
 @pytest.mark.xfail(strict=True, reason=(
     "a command acting 5 ms later than the MPC assumes (15 against 10 ms) still reads as "
-    "fatigue: the estimate ends 0.058 below the truth (a rested muscle) after 3 cycles, the "
+    "fatigue: the estimate ends 0.054 below the truth (a rested muscle) after 3 cycles, the "
     "FES given up after the first (one pulse of 86 us): the first burst's weaker start is "
     "what the filter learns from, with "
     "the wide initial fitness prior (sigma_fitness_start 0.3); set command_delay at or above "
@@ -150,3 +155,66 @@ def test_timing_inputs_a_master_left_wrong_count_as_the_co_simulations():
         assert (a.pulse_width, a.valve_inflate, a.valve_exhaust) == (
             b.pulse_width, b.valve_inflate, b.valve_exhaust)
         assert a.x_hat == b.x_hat
+
+
+def _held_then_burst(gate: float, held: int = 40) -> tuple[float, int, int]:
+    """The seated patient's foot held at 0 for ``held`` samples (the virtual patient stands
+    for the IMUs' calibration while the runtime already calls the controller), then free:
+    the truth is the estimator's own model from rest, fitness 1, with one lone 300 us pulse
+    10 samples after the release. The lowest fitness estimate, the restarts while held and
+    after."""
+    c = MpcController({"triggered": 1.0, "innovation_gate": gate})
+    ekf, steps = c.ekf, c.estimator_horizon.substeps
+    table = c._part(c.ctrl.cycle_period, PERIOD, steps)
+    p_atm = ekf.settings.p_atm
+    ekf.start(np.zeros(3), 1.0, c.ctrl.sigma_fitness_start)
+    for _ in range(held):
+        ekf.predict(np.zeros((3, steps)), table)
+        ekf.update(np.zeros(3))
+    while_held = ekf.restarts
+    truth = np.zeros(ocp.N_X)
+    truth[ocp.FITNESS], truth[ocp.PRESSURE] = 1.0, p_atm
+    lowest = 1.0
+    for pulse in [0.0] * 10 + [300.0] + [0.0] * 20:
+        commands = np.tile(np.array([[pulse], [0.0], [0.0]]), steps)
+        truth = np.asarray(ekf.interval(truth, commands, table, ekf.p)[0]).ravel()
+        ekf.predict(commands, table)
+        ekf.update(truth[list(MEASURED)] - np.array([0.0, 0.0, p_atm]))
+        lowest = min(lowest, float(ekf.estimate[ocp.FITNESS]))
+    return lowest, while_held, ekf.restarts - while_held
+
+
+def test_a_held_foot_is_not_read_as_fatigue_at_the_next_burst():
+    """Without the innovation gate the filter's angle sits between the held foot and the
+    free foot its model lets drop; the bias, still decaying when the first pulse comes, is
+    read as fatigue: a rested muscle's estimate falls below 0.9 (measured 0.873; in HIL at
+    real time one 75 us pulse took it to 0.82). With the gate every held sample restarts the
+    measured states, and the burst is read as if the foot had never been held (to 1e-6;
+    measured: equal), with no restart once the foot is free."""
+    never_held, _, _ = _held_then_burst(16.27, held=0)
+    gated, while_held, after = _held_then_burst(16.27)
+    ungated, _, _ = _held_then_burst(0.0)
+    assert never_held > 0.999
+    assert abs(gated - never_held) < 1e-6 and while_held == 40 and after == 0
+    assert ungated < 0.9
+
+
+def test_a_restart_takes_the_measurement_and_keeps_what_is_not_measured():
+    """Past the gate: the measured states are the measurement, their covariance the
+    measurement noise's, uncorrelated with activation, its rate and fitness, whose estimate
+    and covariance stay as predicted."""
+    c = MpcController({"innovation_gate": 16.27})
+    ekf = c.ekf
+    ekf.start(np.array([0.0, 0.0, 0.0]), 0.8, 0.3)
+    steps = c.estimator_horizon.substeps
+    ekf.predict(np.tile(np.array([[200.0], [0.0], [0.0]]), steps),
+                c._part(0.7, PERIOD, steps))
+    unmeasured = [i for i in range(ocp.N_X) if i not in MEASURED]
+    x, cov = ekf.x.copy(), ekf.cov.copy()
+    assert ekf.update(np.array([0.5, 3.0, 1e5])) is False and ekf.restarts == 1
+    assert np.allclose(ekf.x[list(MEASURED)], [0.5, 3.0, 1e5 + ekf.settings.p_atm])
+    assert np.array_equal(ekf.x[unmeasured], x[unmeasured])
+    assert np.array_equal(ekf.cov[np.ix_(unmeasured, unmeasured)],
+                          cov[np.ix_(unmeasured, unmeasured)])
+    assert np.all(ekf.cov[np.ix_(unmeasured, list(MEASURED))] == 0.0)
+    assert np.array_equal(ekf.cov[np.ix_(list(MEASURED), list(MEASURED))], ekf.r)

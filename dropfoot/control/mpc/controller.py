@@ -82,6 +82,7 @@ class MpcOutput:
     solve_time: float
     overruns: int
     failures: int
+    estimator_restarts: int
 
 
 def _seconds(value: float) -> float:
@@ -196,8 +197,7 @@ class MpcController:
         return MpcOutput(float(u[0]), float(u[1]), float(u[2]),
                          float(reference_angle(cycle_time, self.gait.cycle_period)),
                          tuple(float(v) for v in self.ekf.estimate), stats.last_time,
-                         stats.overruns,
-                         stats.failures)
+                         stats.overruns, stats.failures, self.ekf.restarts)
 
     def _acting_after_tick(self, send_delay: float) -> float:
         """Seconds from a tick to its command acting: the host's send delay and the
@@ -246,7 +246,8 @@ class MpcController:
                 "x_plan": None if rti.x_plan is None else rti.x_plan.tolist(),
                 "u_plan": None if rti.u_plan is None else rti.u_plan.tolist(),
                 "lam_g": rti.lam_g.tolist(), "lam_x": rti.lam_x.tolist(),
-                "counters": [rti.stats.ticks, rti.stats.overruns, rti.stats.failures]}
+                "counters": [rti.stats.ticks, rti.stats.overruns, rti.stats.failures],
+                "estimator_restarts": self.ekf.restarts}
 
     def restore(self, state: Mapping[str, Any]) -> None:
         """Return to a :meth:`snapshot`."""
@@ -264,3 +265,4 @@ class MpcController:
         rti.lam_x = np.asarray(state["lam_x"], float)
         rti.stats.ticks, rti.stats.overruns, rti.stats.failures = (int(v) for v in
                                                                    state["counters"])
+        self.ekf.restarts = int(state["estimator_restarts"])

@@ -11,6 +11,19 @@ sample) lets the filter correct a wrong initial guess while FES acts. Without st
 fitness is unobservable: its variance grows and the estimate follows eq. (1)'s recovery until
 FES acts again.
 
+Innovation gate
+    A measurement the model cannot explain (its normalised innovation squared, ``ν' S⁻¹ ν``,
+    past ``innovation_gate``) does not correct the unmeasured states: the measured ones
+    restart from it, their covariance that of the measurement and uncorrelated with the rest,
+    and activation and fitness keep their prediction (:attr:`Ekf.restarts` counts them). Before
+    a cycle the foot may be held: the virtual patient stands for the IMUs' calibration while
+    the runtime already calls the controller, so the filter's angle sat 0.14 rad below the
+    measured one (its model lets the free foot drop). That bias, still decaying at the first
+    burst of FES, was read as fatigue: one 75 us pulse took a rested muscle's estimate to 0.82
+    (HIL at real time, docs/mpc.md). The gate looks at ``S``, which carries the fitness
+    uncertainty while the muscle is active, so a burst on a muscle weaker than guessed stays
+    within it and is learned from.
+
 Bounds
     After each step the filter's own state is kept in ``[f_min, fitness_max]`` (activation in
     ``[0, 1]``, pressure in ``[p_atm, p_atm + p_supply]``). What it hands on
@@ -58,6 +71,9 @@ class EkfSettings:
     p_supply: float
     fitness_max: float = 1.0
     """Upper bound of the filter's own fitness (what it hands on is at most 1)."""
+    innovation_gate: float = 0.0
+    """Bound of the normalised innovation squared past which the measured states restart
+    (0: never)."""
 
     @classmethod
     def from_parameters(cls, ctrl: Any, muscle: Any, pam: Any) -> "EkfSettings":
@@ -65,7 +81,8 @@ class EkfSettings:
         return cls((ctrl.sigma_activation, ctrl.sigma_activation_rate, ctrl.sigma_fitness,
                     ctrl.sigma_pressure, ctrl.sigma_theta, ctrl.sigma_theta_dot),
                    (ctrl.noise_theta, ctrl.noise_theta_dot, ctrl.noise_pressure),
-                   muscle.f_min, pam.p_atm, pam.p_supply, ctrl.fitness_max)
+                   muscle.f_min, pam.p_atm, pam.p_supply, ctrl.fitness_max,
+                   ctrl.innovation_gate)
 
 
 class Ekf:
@@ -91,6 +108,8 @@ class Ekf:
             self.h[row, state] = 1.0
         self.x = np.zeros(N_X)
         self.cov = np.eye(N_X)
+        self.restarts = 0
+        """Measurements past the innovation gate (the measured states restarted)."""
 
     def start(self, measured: np.ndarray, fitness_guess: float, sigma_fitness: float) -> None:
         """Initialise from the first measurement: the measured states as measured, a muscle
@@ -128,14 +147,33 @@ class Ekf:
         """The state estimate within the physical bounds (fitness at most 1)."""
         return self._bounded(self.x, 1.0)
 
-    def update(self, measured: np.ndarray) -> None:
-        """Correct with ``(θ, θ̇, gauge pressure)``."""
-        innovation = self._physical(measured) - self.h @ self.x
+    def update(self, measured: np.ndarray) -> bool:
+        """Correct with ``(θ, θ̇, gauge pressure)``; False when the measurement was past the
+        innovation gate and the measured states restarted from it instead (module
+        docstring)."""
+        z = self._physical(measured)
+        innovation = z - self.h @ self.x
         s = self.h @ self.cov @ self.h.T + self.r
+        gate = self.settings.innovation_gate
+        if gate > 0.0 and float(innovation @ np.linalg.solve(s, innovation)) > gate:
+            self._restart_measured(z)
+            return False
         gain = np.linalg.solve(s, self.h @ self.cov).T
         self.x = self.x + gain @ innovation
         joseph = np.eye(N_X) - gain @ self.h  # Joseph form: P stays symmetric positive
         self.cov = joseph @ self.cov @ joseph.T + gain @ self.r @ gain.T
+        self._clamp()
+        return True
+
+    def _restart_measured(self, z: np.ndarray) -> None:
+        """The measured states from the measurement ``z`` (physical units), their covariance
+        the measurement's, uncorrelated with the unmeasured states, which keep theirs."""
+        measured = list(MEASURED)
+        self.x[measured] = z
+        self.cov[measured, :] = 0.0
+        self.cov[:, measured] = 0.0
+        self.cov[np.ix_(measured, measured)] = self.r
+        self.restarts += 1
         self._clamp()
 
     def _clamp(self) -> None:

@@ -5,7 +5,8 @@ controller (:data:`dropfoot.control.laws.CONTROLLER_INPUTS`, :data:`~dropfoot.co
 CONTROLLER_OUTPUTS`); two more inputs take the loop timing a device host measures
 (:data:`~dropfoot.control.laws.HOST_TIMING_INPUTS`, left at 0 in co-simulation); the other
 outputs expose the estimator (fitness and activation) and the
-solver (time of the last solve, overruns of the deadline, failed QPs). Beside the MPC's own
+solver (time of the last solve, overruns of the deadline, failed QPs) and the estimator's
+restarts at its innovation gate. Beside the MPC's own
 parameters (:data:`dropfoot.model.parameters.MPC`) the FMU has the prediction model's
 (:data:`MODEL_PARAMETERS`, ``model.<component>.<name>``), which
 :func:`dropfoot.system.orthosis.orthosis_system` binds to the patient's plant values. No
@@ -110,6 +111,9 @@ MPC_REPORTS: tuple[Signal, ...] = (
     Signal("overruns", "1", "Samples whose solve passed the deadline (realtime = 1): the "
                             "shifted previous plan was applied"),
     Signal("failures", "1", "Samples whose QP failed: the shifted previous plan was applied"),
+    Signal("estimator_restarts", "1", "Measurements past the estimator's innovation gate: the "
+                                      "model could not explain them, the measured states "
+                                      "restarted from them"),
 )
 
 
