@@ -61,6 +61,7 @@ import pandas as pd
 from cosim.master import Master, Session
 from cosim.ssp import Component, System
 from dropfoot.errors import SettingsError
+from dropfoot.io.outputs import PATIENT_CSV, PATIENT_JSON
 from dropfoot.model.gait import imu_noise
 from dropfoot.model.parameter_sets import ParameterSet
 from dropfoot.model.parameters import GAIT, make_params
@@ -72,7 +73,7 @@ from dropfoot.system.plant import PLANT_COMPONENTS
 __all__ = ["PatientSample", "PatientOptions", "VirtualPatient", "PATIENT_CONNECTIONS",
            "COMMAND_INPUTS", "PATIENT_BASE_STEP", "IMU_ACCURACY", "MODES",
            "effective_pulse_width", "shank_trajectory", "patient_system",
-           "write_patient_record", "RECORD_FILE", "RECORD_CLOCK_FILE"]
+           "write_patient_record"]
 
 PATIENT_BASE_STEP = 1e-3
 """Default macro step of the patient [s] (see the module docstring for why not 5 ms)."""
@@ -104,14 +105,7 @@ _UNITS = {"time": "s", "plant_time": "s", "standing": "1", "theta": "rad", "thet
           "valve_inflate": "1", "valve_exhaust": "1", "cycle_time": "s", "cycle_index": "1",
           "fitness": "1", "activation": "1"}
 _GRID_TOL = 1e-9
-RECORD_FILE = "patient.csv"
-"""The patient's true trajectory (:meth:`VirtualPatient.history`)."""
-RECORD_CLOCK_FILE = "patient.json"
-"""Its clock: ``t0_monotonic`` (wall time of its time 0), ``clock_scale``, ``base_step``,
-``record_interval``, ``standing_time``, ``overruns`` and the ``stimulation_lateness`` of
-:attr:`VirtualPatient.command_lateness` (count, p50, p99, max). With the run log's ``clock`` meta
-(the runtime's device time 0) the two records share one time axis:
-``patient time = device time + (monotonic0 - t0_monotonic) * clock_scale``."""
+
 
 
 @dataclass(frozen=True)
@@ -555,8 +549,9 @@ def _lateness_summary(lateness: list[float]) -> dict[str, float | int]:
 
 
 def write_patient_record(patient: VirtualPatient, folder: Path | str) -> tuple[Path, Path]:
-    """Write :data:`RECORD_FILE` (the history) and :data:`RECORD_CLOCK_FILE` (its clock) into
-    ``folder``, each whole or not at all (written aside, then renamed)."""
+    """Write :data:`~dropfoot.io.outputs.PATIENT_CSV` (the history) and
+    :data:`~dropfoot.io.outputs.PATIENT_JSON` (its clock) into ``folder``, each whole or not at
+    all (written aside, then renamed)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     options = patient.options
@@ -564,7 +559,7 @@ def write_patient_record(patient: VirtualPatient, folder: Path | str) -> tuple[P
              "base_step": options.base_step, "record_interval": options.record_interval,
              "standing_time": options.standing_time, "overruns": patient.overruns,
              "stimulation_lateness": _lateness_summary(patient.command_lateness)}
-    paths = folder / RECORD_FILE, folder / RECORD_CLOCK_FILE
+    paths = folder / PATIENT_CSV, folder / PATIENT_JSON
     partial = [path.with_name(f".{path.name}.partial") for path in paths]
     patient.history().to_csv(partial[0], index=False)
     partial[1].write_text(json.dumps(clock, indent=1) + "\n", encoding="utf-8")

@@ -33,6 +33,14 @@ CYCLES_CSV = "cycles.csv"
 SUMMARY_JSON = "summary.json"
 SYSTEM_SSD = "SystemStructure.ssd"
 """The wiring of the run as SSP 1.0, readable by other SSP tools and by ``cosim.read_ssd``."""
+PATIENT_CSV = "patient.csv"
+"""The virtual patient's true trajectory (``device-sim --record``; ``report`` scores it)."""
+PATIENT_JSON = "patient.json"
+"""Its clock: ``t0_monotonic`` (wall time of its time 0), ``clock_scale``, ``base_step``,
+``record_interval``, ``standing_time``, ``overruns`` and the ``stimulation_lateness`` of
+:attr:`dropfoot.devicesim.patient.VirtualPatient.command_lateness` (count, p50, p99, max).
+With the run log's ``clock`` meta (the runtime's device time 0) the two records share one
+time axis: ``patient time = device time + (monotonic0 - t0_monotonic) * clock_scale``."""
 
 
 def json_safe(value: Any) -> Any:

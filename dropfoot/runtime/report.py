@@ -22,16 +22,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from dropfoot.io.outputs import PATIENT_CSV
 from dropfoot.model.gait import reference_angle
 from dropfoot.model.parameters import SAMPLE_PERIOD
 from dropfoot.runtime.gait_events import gait_parameters
 from dropfoot.runtime.runlog import LOG_FILE, read_events, read_meta, read_ticks
 from dropfoot.sim.triggered_metrics import triggered_cycle_metrics
 
-__all__ = ["PATIENT_FILE", "log_timeseries", "patient_timeseries", "timing_summary",
+__all__ = ["log_timeseries", "patient_timeseries", "timing_summary",
            "write_report"]
 
-PATIENT_FILE = "patient.csv"
 """The virtual patient's true trajectory in a hardware-in-the-loop run's log folder."""
 
 
@@ -172,7 +172,7 @@ def write_report(log: Path | str, out_dir: Path | str, figures: bool = True) -> 
                                "controller_fmu": meta.get("controller_fmu"),
                                "controller_sha256": meta.get("controller_sha256"),
                                "limits": meta.get("limits")}
-    truth_file = path.parent / PATIENT_FILE
+    truth_file = path.parent / PATIENT_CSV
     if truth_file.is_file():
         truth = triggered_cycle_metrics(patient_timeseries(truth_file, g), g)
         truth.to_csv(out / "cycles_true.csv", index=False)

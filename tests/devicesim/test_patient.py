@@ -16,14 +16,13 @@ from dropfoot.devicesim.patient import (
     SHANK_AT_HEEL_STRIKE,
     SHANK_AT_TOE_OFF,
     PatientOptions,
-    RECORD_CLOCK_FILE,
-    RECORD_FILE,
     VirtualPatient,
     effective_pulse_width,
     shank_trajectory,
     write_patient_record,
 )
 from dropfoot.errors import ParameterSetError, SettingsError
+from dropfoot.io.outputs import PATIENT_CSV, PATIENT_JSON
 from dropfoot.model.parameters import ANKLE, GAIT, make_params
 from dropfoot.model.statics import static_equilibrium
 from dropfoot.system.plant import plant_system
@@ -302,14 +301,13 @@ def test_the_record_is_written_whole_with_its_clock(fmu_dir, tmp_path):
         patient.sample(0.2)
         csv, clock = write_patient_record(patient, tmp_path / "rec")
         history = patient.history()
-    assert (csv.name, clock.name) == (RECORD_FILE, RECORD_CLOCK_FILE)
+    assert (csv.name, clock.name) == (PATIENT_CSV, PATIENT_JSON)
     assert len(pd.read_csv(csv)) == len(history) == 50
     meta = json.loads(clock.read_text())
     assert meta["t0_monotonic"] == 0.0 and meta["clock_scale"] == 0.5
     assert meta["record_interval"] == 2e-3 and meta["overruns"] == 0
     assert meta["stimulation_lateness"]["count"] == 1
-    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == [RECORD_FILE,
-                                                                     RECORD_CLOCK_FILE]
+    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == [PATIENT_CSV, PATIENT_JSON]
 
 
 def test_two_threads_share_the_patient(fmu_dir):
