@@ -430,9 +430,9 @@ class RuntimeLoop:
     def _last_send_delay(self) -> float:
         """The controller's ``last_send_delay``: when the last tick's pulse reached the
         stimulator's port, from the client's acknowledgement; else when this process sent
-        its commands. The client's process runs niced, so its write came 0.5-3.6 ms after
-        this process's send at real time in HIL (docs/runtime.md): an MPC's estimator that
-        takes the send for the pulse's start reads a burst as weaker than it is."""
+        its commands. The client's process runs niced: at real time in HIL its write came a
+        median 0.5 ms, at most 3.4 ms after this tick's work (docs/runtime.md), and an MPC's
+        estimator that takes the send for the pulse's start reads a burst as weaker."""
         return self._send_delay if self._stimulator_delay is None else self._stimulator_delay
 
     def tick(self, k: int, now: float, lateness: float, missed: int,
