@@ -101,6 +101,22 @@ def _patient(args: argparse.Namespace):
         raise UserError(str(exc)) from None
 
 
+def _check_patient_options(args: argparse.Namespace) -> None:
+    """The patient's options as device-sim will check them, before hil starts anything (a
+    usage error then leaves no log folder behind)."""
+    import math
+
+    from dropfoot.devicesim.patient import PatientOptions, check_options
+    from dropfoot.errors import SettingsError
+
+    try:
+        check_options(PatientOptions(clock_scale=args.clock_scale, seed=args.seed,
+                                     noise_amplitude=math.radians(args.noise_deg),
+                                     record_interval=args.record_interval))
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
+
+
 def _add_patient_options(p: argparse.ArgumentParser) -> None:
     """The virtual patient's and its sensors' options (device-sim's, passed on by hil)."""
     add_number(p, "--clock-scale", CLOCK_SCALE, default=1.0,
@@ -475,6 +491,7 @@ def _cmd_hil(args: argparse.Namespace) -> int:
                                       / default_limits)
     limits = _limits(limits_file)
     _require_controller(args)
+    _check_patient_options(args)
     fmu_dir = ensure_fmus(args.fmu_dir, announce=lambda m: print(m, file=sys.stderr))
     what = ["--protocol", args.protocol] if args.protocol else \
         ["--controller", str(_controller_path(args.controller, str(fmu_dir)))]

@@ -52,6 +52,15 @@ def test_hil_refuses_a_clock_the_board_cannot_keep(tmp_path, capsys):
     assert "0.5 <= clock_scale <= 1" in capsys.readouterr().err
 
 
+def test_hil_refuses_a_record_interval_off_the_patients_grid_before_it_starts(tmp_path,
+                                                                              capsys):
+    """Checked as device-sim would, but before anything starts: no log folder is left."""
+    assert main(["hil", "--controller", "hybrid", "--record-interval", "0.0015",
+                 "--log", str(tmp_path / "log"), "--fmu-dir", str(tmp_path / "fmus")]) == 2
+    assert "not a multiple of base_step = 0.001 s" in capsys.readouterr().err
+    assert not (tmp_path / "log").exists() and not (tmp_path / "fmus").exists()
+
+
 def test_runtime_sets_only_the_controllers_start_values(tmp_path, capsys, fmu_dir):
     code = main(["runtime", "--controller", str(fmu_dir / "controller_hybrid.fmu"),
                  "--stimulator", "/dev/null", "--board", "/dev/null",
