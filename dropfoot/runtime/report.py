@@ -22,14 +22,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dropfoot.io.outputs import PATIENT_CSV
+from dropfoot.io.outputs import PATIENT_CSV, PATIENT_JSON
 from dropfoot.model.gait import reference_angle
 from dropfoot.model.parameters import SAMPLE_PERIOD
 from dropfoot.runtime.gait_events import gait_parameters
 from dropfoot.runtime.runlog import LOG_FILE, read_events, read_meta, read_ticks
 from dropfoot.sim.triggered_metrics import triggered_cycle_metrics
 
-__all__ = ["log_timeseries", "patient_timeseries", "timing_summary",
+__all__ = ["pulse_delivery", "log_timeseries", "patient_timeseries", "timing_summary",
            "write_report"]
 
 """The virtual patient's true trajectory in a hardware-in-the-loop run's log folder."""
@@ -129,6 +129,51 @@ def timing_summary(log: Path | str) -> dict[str, Any]:
     }
 
 
+DELIVERY_WINDOW_S = (-5e-3, 0.05)
+"""Where :func:`pulse_delivery` looks for a command in the patient's record, from its tick [s]
+of device time: from a record step before it (the record's grid) to two samples after."""
+
+
+def pulse_delivery(log: Path | str) -> pd.DataFrame | None:
+    """When each change of the pulse width the runtime sent reached the virtual patient.
+
+    Needs the patient's record and its clock beside the run log (``hil`` writes them; the
+    record's own spacing, ``--record-interval``, is the resolution). The run log's ``clock``
+    meta and ``patient.json`` put both on one time axis
+    (:data:`~dropfoot.io.outputs.PATIENT_JSON`).
+
+    Returns
+    -------
+    pandas.DataFrame or None
+        Per change: ``t`` (the tick, device time [s]), ``pulse_width`` [us], ``delivered``
+        (from the tick to the first record row with it [s]; NaN when not found within
+        :data:`DELIVERY_WINDOW_S`) and ``reported`` (the controller's ``last_send_delay`` at
+        the next tick [s], NaN when it has none). None without the records.
+    """
+    path = _log_file(log)
+    clock_file, record_file = path.parent / PATIENT_JSON, path.parent / PATIENT_CSV
+    clock = read_meta(path).get("clock")
+    if clock is None or not clock_file.is_file() or not record_file.is_file():
+        return None
+    patient = json.loads(clock_file.read_text(encoding="utf-8"))
+    shift = (clock["monotonic0"] - patient["t0_monotonic"]) * patient["clock_scale"]
+    rows = pd.read_csv(record_file)
+    times, widths = rows["time"].to_numpy(float), rows["pulse_width_command"].to_numpy(float)
+    ticks = read_ticks(path).dropna(subset=["cmd_pulse_width"]).reset_index(drop=True)
+    sent = ticks["cmd_pulse_width"].round()
+    reported = (ticks["in_last_send_delay"] if "in_last_send_delay" in ticks
+                else pd.Series(math.nan, index=ticks.index)).shift(-1)
+    changed = ticks.index[sent.diff().abs() > 0.5]
+    out = []
+    for k in changed:
+        at = ticks.at[k, "t"] + shift
+        near = (times >= at + DELIVERY_WINDOW_S[0]) & (times <= at + DELIVERY_WINDOW_S[1])
+        took = np.flatnonzero(near & (np.abs(widths - sent[k]) < 0.5))
+        out.append((ticks.at[k, "t"], sent[k], times[took[0]] - at if took.size else math.nan,
+                    reported[k]))
+    return pd.DataFrame(out, columns=["t", "pulse_width", "delivered", "reported"])
+
+
 def _log_file(log: Path | str) -> Path:
     path = Path(log)
     return path / LOG_FILE if path.is_dir() else path
@@ -178,6 +223,11 @@ def write_report(log: Path | str, out_dir: Path | str, figures: bool = True) -> 
         truth.to_csv(out / "cycles_true.csv", index=False)
         written.append(out / "cycles_true.csv")
         summary["true"] = _cycle_summary(truth)
+    delivery = pulse_delivery(path)
+    if delivery is not None:
+        summary["timing"]["pulse_delivery_s"] = _stats(delivery["delivered"])
+        summary["timing"]["pulse_delivery_after_report_s"] = _stats(
+            delivery["delivered"] - delivery["reported"])
     (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False)
                                       + "\n", encoding="utf-8")
     written.append(out / "summary.json")

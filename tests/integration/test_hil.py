@@ -158,27 +158,24 @@ def test_the_runtime_measures_what_the_patient_did(hybrid_run):
 
 
 def test_the_patients_record_and_the_run_log_share_one_time_axis(hybrid_run):
-    """patient.json's t0 and the run log's clock put both records on one axis: every change
-    of the pulse width the runtime sent shows in the patient's applied command after its tick
-    and within 15 ms of device time (the send, the stimulator's process and the emulator; at
-    clock scale 0.5 a wall-clock delay counts half), and each command the patient took was
-    late by less than 5 ms past its arrival (a 1 ms step; more only when the board's thread
-    advanced the model first)."""
+    """patient.json's t0 and the run log's clock put both records on one axis
+    (``report.pulse_delivery``): every change of the pulse width the runtime sent shows in the
+    patient's record after its tick (within the record's 5 ms step) and within 15 ms of device
+    time (the send, the stimulator's process and the emulator; at clock scale 0.5 a wall-clock
+    delay counts half); the summary has the delivery's statistics. Each command the patient
+    took was late by less than 5 ms past its arrival (a 1 ms step; more only when the board's
+    thread advanced the model first)."""
     import json
 
-    import pandas as pd
+    from dropfoot.runtime.report import pulse_delivery
 
-    clock = read_meta(hybrid_run / LOG_FILE)["clock"]
+    delivery = pulse_delivery(hybrid_run)
+    assert delivery is not None and len(delivery) >= CYCLES
+    assert delivery["delivered"].notna().all(), delivery[delivery["delivered"].isna()]
+    assert delivery["delivered"].between(-5e-3, 0.015).all(), delivery["delivered"].describe()
+    summary = json.loads((hybrid_run / "report" / "summary.json").read_text(encoding="utf-8"))
+    assert summary["timing"]["pulse_delivery_s"]["max"] == delivery["delivered"].max()
     patient = json.loads((hybrid_run / "patient.json").read_text(encoding="utf-8"))
-    shift = (clock["monotonic0"] - patient["t0_monotonic"]) * patient["clock_scale"]
-    rows = pd.read_csv(hybrid_run / "patient.csv")
-    ticks = read_ticks(hybrid_run / LOG_FILE).dropna(subset=["cmd_pulse_width"])
-    sent = ticks[ticks["cmd_pulse_width"].round().diff().abs() > 0.5]
-    assert len(sent) >= CYCLES
-    for tick_time, width in zip(sent["t"] + shift, sent["cmd_pulse_width"].round()):
-        after = rows[(rows["time"] >= tick_time - 5e-3) & (rows["time"] <= tick_time + 0.015)]
-        took = after[(after["pulse_width_command"] - width).abs() < 0.5]
-        assert len(took) and took["time"].iloc[0] >= tick_time - 5e-3, (tick_time, width)
     assert patient["stimulation_lateness"]["max"] < 5e-3
 
 
