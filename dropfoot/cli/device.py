@@ -13,6 +13,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from dropfoot.cli.options import (
     SIMULATED_CYCLES,
@@ -80,8 +81,6 @@ def _stimulator_faults(args: argparse.Namespace):
 
 
 def _patient(args: argparse.Namespace):
-    import math
-
     from dropfoot.devicesim.patient import PatientOptions, VirtualPatient
     from dropfoot.errors import SettingsError
     from dropfoot.fmi.library import ensure_fmus
@@ -91,28 +90,31 @@ def _patient(args: argparse.Namespace):
     try:
         options = PatientOptions(fmu_dir=fmu_dir, parameter_set=args.params,
                                  overrides={k: v for k, v in overrides.items() if v},
-                                 mode=args.mode, clock_scale=args.clock_scale,
-                                 noise_amplitude=math.radians(args.noise_deg), seed=args.seed,
-                                 standing_time=args.standing_time,
-                                 record_interval=args.record_interval,
-                                 calibrated_current_mA=args.current_ma)
+                                 mode=args.mode, standing_time=args.standing_time,
+                                 calibrated_current_mA=args.current_ma,
+                                 **_shared_patient_options(args))
         return VirtualPatient.from_options(options)
     except SettingsError as exc:
         raise UserError(str(exc)) from None
 
 
+def _shared_patient_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The :class:`~dropfoot.devicesim.patient.PatientOptions` fields of the options that
+    device-sim and hil share (:func:`_add_patient_options`)."""
+    import math
+
+    return {"clock_scale": args.clock_scale, "noise_amplitude": math.radians(args.noise_deg),
+            "seed": args.seed, "record_interval": args.record_interval}
+
+
 def _check_patient_options(args: argparse.Namespace) -> None:
     """The patient's options as device-sim will check them, before hil starts anything (a
     usage error then leaves no log folder behind)."""
-    import math
-
     from dropfoot.devicesim.patient import PatientOptions, check_options
     from dropfoot.errors import SettingsError
 
     try:
-        check_options(PatientOptions(clock_scale=args.clock_scale, seed=args.seed,
-                                     noise_amplitude=math.radians(args.noise_deg),
-                                     record_interval=args.record_interval))
+        check_options(PatientOptions(**_shared_patient_options(args)))
     except SettingsError as exc:
         raise UserError(str(exc)) from None
 
