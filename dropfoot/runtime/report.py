@@ -32,8 +32,6 @@ from dropfoot.sim.triggered_metrics import triggered_cycle_metrics
 __all__ = ["pulse_delivery", "log_timeseries", "patient_timeseries", "timing_summary",
            "write_report"]
 
-"""The virtual patient's true trajectory in a hardware-in-the-loop run's log folder."""
-
 
 def _gait(meta: dict[str, Any]) -> Any:
     """The gait timing the run used: the loop's (``gait_used``: the settings' over the

@@ -73,7 +73,8 @@ TICK_COLUMNS: dict[str, tuple[str, str, str]] = {
     "in_sensor_age": ("REAL", "s", "Loop timing for the controller: the angle's age at the "
                                    "tick (device time)"),
     "in_last_send_delay": ("REAL", "s", "Loop timing for the controller: the last tick's "
-                                        "commands sent this long after its start"),
+                                        "pulse written to the stimulator's port (else its "
+                                        "commands sent) this long after its start"),
     "out_pulse_width": ("REAL", "us", "Controller output pulse_width, raw"),
     "out_valve_inflate": ("REAL", "1", "Controller output valve_inflate, raw"),
     "out_valve_exhaust": ("REAL", "1", "Controller output valve_exhaust, raw"),
